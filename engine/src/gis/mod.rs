@@ -1,0 +1,87 @@
+//! GDAL raster I/O and PROJ coordinate transforms (system libraries).
+//!
+//! Exactly one PROJ library is in the process: the `proj` crate links Debian's libproj,
+//! the same one GDAL uses.
+
+use std::path::Path;
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum GisError {
+    #[error("cannot open '{path}': {source}")]
+    Open {
+        path: String,
+        #[source]
+        source: gdal::errors::GdalError,
+    },
+    #[error("coordinate transform {from} -> {to}: {message}")]
+    Transform {
+        from: String,
+        to: String,
+        message: String,
+    },
+}
+
+/// All `KEY=VALUE` items of one metadata domain of a raster (e.g. `"RPC"`), in file order.
+pub fn read_metadata_domain(path: &Path, domain: &str) -> Result<Vec<(String, String)>, GisError> {
+    use gdal::Metadata;
+    let dataset = gdal::Dataset::open(path).map_err(|source| GisError::Open {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let items = dataset.metadata_domain(domain).unwrap_or_default();
+    Ok(items
+        .iter()
+        .filter_map(|item| item.split_once('='))
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect())
+}
+
+/// A PROJ transformation between two CRSs given as `EPSG:N` (or any PROJ definition),
+/// always in (x = easting/longitude, y = northing/latitude) order.
+pub struct CrsTransform {
+    proj: proj::Proj,
+    from: String,
+    to: String,
+}
+
+impl CrsTransform {
+    pub fn new(from: &str, to: &str) -> Result<Self, GisError> {
+        let proj = proj::Proj::new_known_crs(from, to, None).map_err(|e| GisError::Transform {
+            from: from.to_string(),
+            to: to.to_string(),
+            message: e.to_string(),
+        })?;
+        Ok(Self {
+            proj,
+            from: from.to_string(),
+            to: to.to_string(),
+        })
+    }
+
+    pub fn apply(&self, x: f64, y: f64) -> Result<(f64, f64), GisError> {
+        self.proj.convert((x, y)).map_err(|e| GisError::Transform {
+            from: self.from.clone(),
+            to: self.to.clone(),
+            message: e.to_string(),
+        })
+    }
+}
+
+/// The runtime PROJ library version, e.g. "9.1.1".
+pub fn proj_runtime_version() -> Result<String, GisError> {
+    let transform = CrsTransform::new("EPSG:4326", "EPSG:3857")?;
+    let info = transform.proj.lib_info().map_err(|e| GisError::Transform {
+        from: "EPSG:4326".into(),
+        to: "EPSG:3857".into(),
+        message: e.to_string(),
+    })?;
+    Ok(info
+        .release
+        .trim_start_matches("Rel. ")
+        .split(',')
+        .next()
+        .unwrap_or_default()
+        .to_string())
+}

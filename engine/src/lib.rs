@@ -1,0 +1,15 @@
+//! The science of dsmtiles, with no HTTP: RPC cameras and geodesy, synthetic scenes,
+//! pair selection, rectification, matchers, triangulation, rasterisation, fusion, tiles.
+//!
+//! Each pipeline stage is one module taking and returning plain data, so every stage
+//! can be tested alone.
+
+pub mod image;
+pub mod matching;
+pub mod versions;
+
+#[cfg(feature = "gis")]
+pub mod gis;
+
+#[cfg(feature = "net")]
+pub mod net;

@@ -1,0 +1,3 @@
+//! The paper's network (PSMNet-derived) through tch.
+
+pub mod device;

@@ -1,0 +1,41 @@
+//! The `dsmtiles` command line: one subcommand per job.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+/// dsmtiles: Digital Surface Models from overlapping satellite images with RPC cameras,
+/// computed lazily per tile and served over HTTP.
+#[derive(Debug, Parser)]
+#[command(name = "dsmtiles", version, propagate_version = true)]
+pub struct Cli {
+    /// Log filter (tracing syntax), e.g. `info`, `debug`, `dsmtiles=trace`. Also DSMTILES_LOG.
+    #[arg(long, global = true, env = "DSMTILES_LOG", default_value = "info")]
+    pub log: String,
+
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Write the service's OpenAPI document (YAML), as committed at openapi/openapi.yaml.
+    Openapi {
+        /// Output file; standard output when absent.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+}
+
+/// `--version` text: the crate version and the native libraries this binary runs with.
+pub fn long_version() -> String {
+    let native = engine::versions::native_versions();
+    let show = |v: Option<String>| v.unwrap_or_else(|| "not linked".into());
+    format!(
+        "{}\nlibtorch {}\nGDAL {}\nPROJ {}",
+        env!("CARGO_PKG_VERSION"),
+        show(native.libtorch),
+        show(native.gdal),
+        show(native.proj)
+    )
+}

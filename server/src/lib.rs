@@ -1,0 +1,19 @@
+//! The dsmtiles service (axum) and the command-line jobs behind the `dsmtiles` binary.
+
+pub mod api;
+pub mod cli;
+
+use std::path::Path;
+
+/// Write a file so that readers never see it half-written: a temporary file beside it,
+/// then a rename.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
+    std::io::Write::write_all(&mut tmp, bytes)?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    Ok(())
+}

@@ -1,0 +1,41 @@
+use anyhow::{Context, Result};
+use clap::{CommandFactory, FromArgMatches};
+use server::cli::{long_version, Cli, Command};
+
+fn main() -> std::process::ExitCode {
+    let matches = Cli::command().long_version(long_version()).get_matches();
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(cli) => cli,
+        Err(e) => e.exit(),
+    };
+    init_logging(&cli.log);
+    match run(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn init_logging(filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_new(filter).unwrap_or_else(|_| "info".into());
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Openapi { output } => {
+            let yaml = server::api::openapi_yaml().context("serialising the OpenAPI document")?;
+            match output {
+                Some(path) => server::write_atomically(&path, yaml.as_bytes())
+                    .with_context(|| format!("writing {}", path.display()))?,
+                None => print!("{yaml}"),
+            }
+        }
+    }
+    Ok(())
+}
