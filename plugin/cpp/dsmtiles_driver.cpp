@@ -9,7 +9,9 @@ static int DSMTILESIdentify(GDALOpenInfo *open_info) {
     return dsmtiles_identify(open_info->pszFilename);
 }
 
-extern "C" void GDALRegister_DSMTILES() {
+// Called from the exported Rust entry point GDALRegister_DSMTILES (a cdylib exports only
+// Rust symbols, so the C++ object is linked in through this call).
+extern "C" void dsmtiles_register_driver() {
     if (!GDAL_CHECK_VERSION("DSMTILES")) return;
     if (GDALGetDriverByName("DSMTILES") != nullptr) return;
 

@@ -11,6 +11,18 @@ pub fn is_connection_string(name: &str) -> bool {
         && name[..CONNECTION_PREFIX.count_bytes()].eq_ignore_ascii_case("DSMTILES:")
 }
 
+extern "C" {
+    fn dsmtiles_register_driver();
+}
+
+/// GDAL's plugin entry point: registers the `DSMTILES` driver.
+#[no_mangle]
+#[allow(non_snake_case)]
+pub extern "C" fn GDALRegister_DSMTILES() {
+    // SAFETY: the C++ registration takes no arguments and is idempotent.
+    unsafe { dsmtiles_register_driver() }
+}
+
 #[no_mangle]
 pub extern "C" fn dsmtiles_connection_prefix() -> *const c_char {
     CONNECTION_PREFIX.as_ptr()
