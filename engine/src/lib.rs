@@ -4,6 +4,8 @@
 //! Each pipeline stage is one module taking and returning plain data, so every stage
 //! can be tested alone.
 
+pub mod camera;
+pub mod geodesy;
 pub mod image;
 pub mod matching;
 pub mod versions;

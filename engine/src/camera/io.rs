@@ -1,0 +1,240 @@
+//! Reading cameras: GDAL's `RPC` metadata domain (GeoTIFF RPC tag, NITF RPC00A/B — GDAL
+//! already remaps RPC00A —, `.RPB` and `_RPC.TXT` sidecars) and vendor XML files
+//! (Pléiades/SPOT DIMAP `RPC_*.XML` with 1-based image offsets, Maxar/DigitalGlobe `.XML`
+//! with RPC00A or RPC00B coefficients).
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::acquisition::{read_json_sidecar, Acquisition};
+use super::rpc::{parse_coefficients, parse_scalar, rpc00a_to_b, Rpc};
+use super::CameraError;
+
+/// A camera read from a file: its RPC, the image size when known, acquisition metadata.
+#[derive(Debug, Clone, Serialize)]
+pub struct CameraFile {
+    pub path: PathBuf,
+    pub rpc: Rpc,
+    pub width_px: Option<usize>,
+    pub height_px: Option<usize>,
+    pub acquisition: Acquisition,
+}
+
+/// Reads the camera of `path`: vendor XML when the file is XML, any GDAL raster otherwise.
+/// Every error names `path`.
+pub fn read_camera(path: &Path) -> Result<CameraFile, CameraError> {
+    read_camera_inner(path).map_err(|e| e.in_file(path))
+}
+
+fn read_camera_inner(path: &Path) -> Result<CameraFile, CameraError> {
+    let mut camera = if looks_like_xml(path)? {
+        let text = std::fs::read_to_string(path)?;
+        read_vendor_xml(path, &text)?
+    } else {
+        read_gdal(path)?
+    };
+    camera.acquisition = read_json_sidecar(path)?.or(camera.acquisition);
+    Ok(camera)
+}
+
+fn looks_like_xml(path: &Path) -> Result<bool, CameraError> {
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("xml"))
+    {
+        return Ok(true);
+    }
+    let mut head = [0u8; 64];
+    let n = std::io::Read::read(&mut std::fs::File::open(path)?, &mut head)?;
+    let text = String::from_utf8_lossy(&head[..n]);
+    Ok(text
+        .trim_start_matches('\u{feff}')
+        .trim_start()
+        .starts_with('<'))
+}
+
+/// Parses a Pléiades/SPOT DIMAP (`Dimap_Document`) or Maxar/DigitalGlobe (`isd` with
+/// `RPB`) document.
+pub fn read_vendor_xml(path: &Path, text: &str) -> Result<CameraFile, CameraError> {
+    let doc = roxmltree::Document::parse(text).map_err(|e| CameraError::Xml(e.to_string()))?;
+    let root = doc.root_element();
+    let (rpc, width_px, height_px) = if root.has_tag_name("Dimap_Document") {
+        dimap_rpc(&doc)?
+    } else if let Some(image) = find(root, "RPB").and_then(|rpb| find(rpb, "IMAGE")) {
+        let rpc = digitalglobe_rpc(image)?;
+        let size = |name: &str| find_text(root, name).and_then(|t| t.parse::<usize>().ok());
+        (rpc, size("NUMCOLUMNS"), size("NUMROWS"))
+    } else {
+        return Err(CameraError::NoRpc(format!(
+            "XML root <{}> is neither a DIMAP document nor a DigitalGlobe file with an <RPB> block",
+            root.tag_name().name()
+        )));
+    };
+    rpc.validate()?;
+    Ok(CameraFile {
+        path: path.to_path_buf(),
+        rpc,
+        width_px,
+        height_px,
+        acquisition: Acquisition::from_xml(&doc),
+    })
+}
+
+fn find<'a, 'i>(node: roxmltree::Node<'a, 'i>, name: &str) -> Option<roxmltree::Node<'a, 'i>> {
+    node.descendants().find(|n| n.has_tag_name(name))
+}
+
+fn find_text<'a>(node: roxmltree::Node<'a, '_>, name: &str) -> Option<&'a str> {
+    find(node, name).and_then(|n| n.text()).map(str::trim)
+}
+
+fn required_text<'a>(node: roxmltree::Node<'a, '_>, name: &str) -> Result<&'a str, CameraError> {
+    find_text(node, name).ok_or_else(|| CameraError::MissingField { field: name.into() })
+}
+
+/// DIMAP v2: `Global_RFM/Inverse_Model` (ground → image, `SAMP_NUM_COEFF_1…20` …) and
+/// `RFM_Validity` (offsets and scales). Pléiades and SPOT 6/7 count pixels from 1, so their
+/// image offsets are shifted by −1; Pléiades Neo (`GroundtoImage_Values`) counts from 0.
+fn dimap_rpc(
+    doc: &roxmltree::Document,
+) -> Result<(Rpc, Option<usize>, Option<usize>), CameraError> {
+    let root = doc.root_element();
+    let (model, one_based) = match find(root, "Inverse_Model") {
+        Some(m) => (m, true),
+        None => match find(root, "GroundtoImage_Values") {
+            Some(m) => (m, false),
+            None => {
+                return Err(CameraError::NoRpc(
+                    "DIMAP document without Rational_Function_Model/Global_RFM/Inverse_Model"
+                        .into(),
+                ))
+            }
+        },
+    };
+    let validity = find(root, "RFM_Validity").ok_or_else(|| CameraError::MissingField {
+        field: "RFM_Validity".into(),
+    })?;
+    let coeffs = |prefix: &str| -> Result<[f64; 20], CameraError> {
+        let mut out = [0.0; 20];
+        for (i, c) in out.iter_mut().enumerate() {
+            let field = format!("{prefix}_{}", i + 1);
+            *c = parse_scalar(&field, required_text(model, &field)?)?;
+        }
+        Ok(out)
+    };
+    let scalar = |name: &str| required_text(validity, name).and_then(|t| parse_scalar(name, t));
+    let shift = if one_based { 1.0 } else { 0.0 };
+    let rpc = Rpc {
+        line_num: coeffs("LINE_NUM_COEFF")?,
+        line_den: coeffs("LINE_DEN_COEFF")?,
+        samp_num: coeffs("SAMP_NUM_COEFF")?,
+        samp_den: coeffs("SAMP_DEN_COEFF")?,
+        line_off: scalar("LINE_OFF")? - shift,
+        line_scale: scalar("LINE_SCALE")?,
+        samp_off: scalar("SAMP_OFF")? - shift,
+        samp_scale: scalar("SAMP_SCALE")?,
+        lat_off: scalar("LAT_OFF")?,
+        lat_scale: scalar("LAT_SCALE")?,
+        lon_off: scalar("LONG_OFF")?,
+        lon_scale: scalar("LONG_SCALE")?,
+        height_off: scalar("HEIGHT_OFF")?,
+        height_scale: scalar("HEIGHT_SCALE")?,
+    };
+    let size = |name: &str| find_text(root, name).and_then(|t| t.parse::<usize>().ok());
+    // In an RPC_*.XML the raster size is the last row/col of the direct model's domain.
+    let width = size("NCOLS").or_else(|| size("LAST_COL"));
+    let height = size("NROWS").or_else(|| size("LAST_ROW"));
+    Ok((rpc, width, height))
+}
+
+/// Maxar/DigitalGlobe `RPB/IMAGE`: `LINEOFFSET` …, `LINENUMCOEFList/LINENUMCOEF` (20
+/// numbers); `SPECID` RPC00A coefficients are remapped to RPC00B order.
+fn digitalglobe_rpc(image: roxmltree::Node) -> Result<Rpc, CameraError> {
+    let rpc00a = find_text(image, "SPECID").is_some_and(|s| s.eq_ignore_ascii_case("RPC00A"));
+    let coeffs = |name: &str| -> Result<[f64; 20], CameraError> {
+        let c = parse_coefficients(name, required_text(image, name)?)?;
+        Ok(if rpc00a { rpc00a_to_b(&c) } else { c })
+    };
+    let scalar = |name: &str| required_text(image, name).and_then(|t| parse_scalar(name, t));
+    Ok(Rpc {
+        line_num: coeffs("LINENUMCOEF")?,
+        line_den: coeffs("LINEDENCOEF")?,
+        samp_num: coeffs("SAMPNUMCOEF")?,
+        samp_den: coeffs("SAMPDENCOEF")?,
+        line_off: scalar("LINEOFFSET")?,
+        line_scale: scalar("LINESCALE")?,
+        samp_off: scalar("SAMPOFFSET")?,
+        samp_scale: scalar("SAMPSCALE")?,
+        lat_off: scalar("LATOFFSET")?,
+        lat_scale: scalar("LATSCALE")?,
+        lon_off: scalar("LONGOFFSET")?,
+        lon_scale: scalar("LONGSCALE")?,
+        height_off: scalar("HEIGHTOFFSET")?,
+        height_scale: scalar("HEIGHTSCALE")?,
+    })
+}
+
+#[cfg(feature = "gis")]
+fn read_gdal(path: &Path) -> Result<CameraFile, CameraError> {
+    use gdal::Metadata;
+    let dataset = gdal::Dataset::open(path).map_err(|source| crate::gis::GisError::Open {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let domain = |name: &str| -> Vec<(String, String)> {
+        dataset
+            .metadata_domain(name)
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|item| item.split_once('='))
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect()
+    };
+    let items = domain("RPC");
+    if items.is_empty() {
+        return Err(CameraError::NoRpc(
+            "GDAL finds no RPC metadata in this raster (no RPC tag, RPC00B TRE, .RPB or _RPC.TXT sidecar)"
+                .into(),
+        ));
+    }
+    let rpc = Rpc::from_gdal_metadata(&items)?;
+    let (width, height) = dataset.raster_size();
+    let imd = domain("IMD");
+    let mut acquisition =
+        Acquisition::from_imd_pairs(imd.iter().map(|(k, v)| (k.as_str(), v.as_str())));
+    let default = domain("");
+    if let Some((_, dt)) = default.iter().find(|(k, _)| k == "TIFFTAG_DATETIME") {
+        acquisition = acquisition.or(Acquisition {
+            datetime: Some(dt.trim().to_string()),
+            ..Acquisition::default()
+        });
+    }
+    if let Some(imd_file) = sidecar_with_extension(path, "IMD") {
+        if let Ok(text) = std::fs::read_to_string(&imd_file) {
+            acquisition = acquisition.or(Acquisition::from_imd_text(&text));
+        }
+    }
+    Ok(CameraFile {
+        path: path.to_path_buf(),
+        rpc,
+        width_px: Some(width),
+        height_px: Some(height),
+        acquisition,
+    })
+}
+
+#[cfg(not(feature = "gis"))]
+fn read_gdal(_path: &Path) -> Result<CameraFile, CameraError> {
+    Err(CameraError::UnknownFormat(
+        "not XML, and this build has no GDAL support (feature `gis`) to read rasters".into(),
+    ))
+}
+
+#[cfg(feature = "gis")]
+fn sidecar_with_extension(path: &Path, ext: &str) -> Option<PathBuf> {
+    [ext.to_ascii_uppercase(), ext.to_ascii_lowercase()]
+        .iter()
+        .map(|e| path.with_extension(e))
+        .find(|p| p.is_file())
+}
