@@ -97,15 +97,15 @@ impl EnuFrame {
     }
 }
 
-pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
-pub(crate) fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
+pub fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-pub(crate) fn norm3(a: [f64; 3]) -> f64 {
+pub fn norm3(a: [f64; 3]) -> f64 {
     dot3(a, a).sqrt()
 }
 
@@ -242,18 +242,20 @@ mod tests {
     fn utm_through_proj_agrees_with_local_scale() {
         let (epsg, e0, n0) = lonlat_to_utm(55.7, -21.2).expect("PROJ");
         assert_eq!(epsg, 32740);
-        let (_, e1, n1) = lonlat_to_utm(55.7 + 1e-3, -21.2 + 1e-3).expect("PROJ");
+        let (_, e1, _) = lonlat_to_utm(55.7 + 1e-3, -21.2).expect("PROJ");
+        let (_, _, n2) = lonlat_to_utm(55.7, -21.2 + 1e-3).expect("PROJ");
         let (lon_m, lat_m) = metres_per_degree(-21.2);
-        // UTM scale factor within 0.1 % of 1 near the central meridian (57°E).
+        // UTM scale factor within 0.1 % of 1 near the central meridian (57°E); the grid is
+        // rotated from true north by < 0.5° here (cos > 0.9999).
         assert!(
-            ((e1 - e0) / (lon_m * 1e-3) - 1.0).abs() < 2e-3,
+            ((e1 - e0) / (lon_m * 1e-3) - 1.0).abs() < 1e-3,
             "{}",
             e1 - e0
         );
         assert!(
-            ((n1 - n0) / (lat_m * 1e-3) - 1.0).abs() < 2e-3,
+            ((n2 - n0) / (lat_m * 1e-3) - 1.0).abs() < 1e-3,
             "{}",
-            n1 - n0
+            n2 - n0
         );
         let (x, y) = lonlat_to_web_mercator(0.0, 0.0).expect("PROJ");
         assert!(x.abs() < 1e-6 && y.abs() < 1e-6);

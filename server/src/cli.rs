@@ -19,6 +19,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// RPC camera geometry of an image: project/localise points (stdin → stdout), info.
+    Camera(crate::cmd_camera::CameraArgs),
     /// Write the service's OpenAPI document (YAML), as committed at openapi/openapi.yaml.
     Openapi {
         /// Output file; standard output when absent.

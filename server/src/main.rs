@@ -28,6 +28,7 @@ fn init_logging(filter: &str) {
 
 fn run(command: Command) -> Result<()> {
     match command {
+        Command::Camera(args) => server::cmd_camera::run(args)?,
         Command::Openapi { output } => {
             let yaml = server::api::openapi_yaml().context("serialising the OpenAPI document")?;
             match output {

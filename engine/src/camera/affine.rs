@@ -135,3 +135,52 @@ pub fn fit_affine(
         .fold(0.0, f64::max);
     Ok((col, row, max))
 }
+
+/// The largest square tile (side in metres, at most `max_side_m`) centred on a ground point
+/// over which the affine approximation of `rpc`, with heights `[h + h_below_m, h + h_above_m]`,
+/// stays below `max_residual_px`; with the residual reached there. Found by bisection
+/// (the residual grows with the tile), to 1 % of the side.
+pub fn largest_affine_tile_m(
+    rpc: &Rpc,
+    (lon_deg, lat_deg, h_m): (f64, f64, f64),
+    (h_below_m, h_above_m): (f64, f64),
+    max_residual_px: f64,
+    max_side_m: f64,
+) -> Result<(f64, f64), CameraError> {
+    let residual = |side: f64| -> Result<f64, CameraError> {
+        let b = GroundBox::around(
+            lon_deg,
+            lat_deg,
+            h_m,
+            side / 2.0,
+            side / 2.0,
+            h_below_m,
+            h_above_m,
+        );
+        approximate_affine(rpc, &b).map(|(_, r)| r)
+    };
+    let at_max = residual(max_side_m)?;
+    if at_max < max_residual_px {
+        return Ok((max_side_m, at_max));
+    }
+    let (mut lo, mut hi) = (0.0, max_side_m);
+    let mut lo_residual = 0.0;
+    while hi - lo > 0.01 * max_side_m {
+        let mid = 0.5 * (lo + hi);
+        let r = residual(mid)?;
+        if r < max_residual_px {
+            lo = mid;
+            lo_residual = r;
+        } else {
+            hi = mid;
+        }
+    }
+    if lo == 0.0 {
+        return Err(CameraError::Invalid(format!(
+            "no tile of at least {:.1} m keeps the affine residual below {max_residual_px} px \
+             for heights [h{h_below_m:+}, h{h_above_m:+}] m",
+            0.01 * max_side_m
+        )));
+    }
+    Ok((lo, lo_residual))
+}

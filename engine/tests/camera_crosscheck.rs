@@ -1,0 +1,301 @@
+//! Our RPC against two independent implementations on the real Pléiades images: GDAL's
+//! RPC transformer (`gdaltransform`, run now) and rpcm (fixtures committed by
+//! scripts/fixtures/camera_rpcm.py). Projection < 1e-3 px, localisation < 1e-8°.
+//! Also the vendor XML readers (DIMAP with 1-based offsets, DigitalGlobe RPC00B/RPC00A).
+
+mod camera_common;
+
+use std::collections::BTreeMap;
+
+use camera_common::{fixture, gdaltransform, read_table, shared_data, IMAGES};
+use engine::camera::{read_camera, read_rpc, Rpc};
+
+const PROJECTION_TOL_PX: f64 = 1e-3;
+const LOCALISATION_TOL_DEG: f64 = 1e-8;
+/// rpcm puts the centre of the top-left pixel at (0, 0), GDAL and dsmtiles at (0.5, 0.5).
+const RPCM_TO_GDAL_PX: f64 = 0.5;
+
+fn by_image(table: &str) -> BTreeMap<String, Vec<Vec<f64>>> {
+    let mut out: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
+    for (name, values) in read_table(table) {
+        out.entry(name).or_default().push(values);
+    }
+    out
+}
+
+#[test]
+fn projection_agrees_with_rpcm() {
+    let Some(data) = shared_data("projection_agrees_with_rpcm") else {
+        return;
+    };
+    let table = by_image("rpcm_projection.txt");
+    assert_eq!(table.len(), IMAGES.len());
+    for (image, rows) in &table {
+        let rpc = read_rpc(&data.join(image)).expect("RPC");
+        let mut worst = 0.0f64;
+        for r in rows {
+            let (col, row) = rpc.project(r[0], r[1], r[2]);
+            worst =
+                worst.max((col - (r[3] + RPCM_TO_GDAL_PX)).hypot(row - (r[4] + RPCM_TO_GDAL_PX)));
+        }
+        eprintln!(
+            "{image}: max |ours − rpcm| projection {worst:.2e} px over {} points",
+            rows.len()
+        );
+        assert!(worst < PROJECTION_TOL_PX, "{image}: {worst} px");
+    }
+}
+
+#[test]
+fn localisation_agrees_with_rpcm() {
+    let Some(data) = shared_data("localisation_agrees_with_rpcm") else {
+        return;
+    };
+    for (image, rows) in &by_image("rpcm_localization.txt") {
+        let rpc = read_rpc(&data.join(image)).expect("RPC");
+        let mut worst = 0.0f64;
+        for r in rows {
+            let (lon, lat) = rpc
+                .localize(r[0] + RPCM_TO_GDAL_PX, r[1] + RPCM_TO_GDAL_PX, r[2])
+                .expect("localise");
+            worst = worst.max((lon - r[3]).abs().max((lat - r[4]).abs()));
+        }
+        eprintln!("{image}: max |ours − rpcm| localisation {worst:.2e}°");
+        assert!(worst < LOCALISATION_TOL_DEG, "{image}: {worst}°");
+    }
+}
+
+#[test]
+fn projection_agrees_with_gdal_rpc_transformer() {
+    let Some(data) = shared_data("projection_agrees_with_gdal_rpc_transformer") else {
+        return;
+    };
+    for (image, rows) in &by_image("rpcm_projection.txt") {
+        let path = data.join(image);
+        let rpc = read_rpc(&path).expect("RPC");
+        let input: String = rows
+            .iter()
+            .map(|r| format!("{} {} {}\n", r[0], r[1], r[2]))
+            .collect();
+        let path_str = path.to_str().expect("utf-8 path");
+        let gdal = gdaltransform(&["-i", "-rpc", "-output_xy", path_str], &input);
+        assert_eq!(gdal.len(), rows.len());
+        let mut worst = 0.0f64;
+        for (r, g) in rows.iter().zip(&gdal) {
+            let (col, row) = rpc.project(r[0], r[1], r[2]);
+            worst = worst.max((col - g[0]).hypot(row - g[1]));
+        }
+        eprintln!("{image}: max |ours − GDAL| projection {worst:.2e} px");
+        assert!(worst < PROJECTION_TOL_PX, "{image}: {worst} px");
+    }
+}
+
+#[test]
+fn localisation_agrees_with_gdal_rpc_transformer() {
+    let Some(data) = shared_data("localisation_agrees_with_gdal_rpc_transformer") else {
+        return;
+    };
+    for (image, rows) in &by_image("rpcm_localization.txt") {
+        let path = data.join(image);
+        let rpc = read_rpc(&path).expect("RPC");
+        // GDAL's default inversion stops at 0.1 px; ask it for the same precision as ours.
+        let path_str = path.to_str().expect("utf-8 path");
+        let mut worst = 0.0f64;
+        for r in rows {
+            let (col, row, h) = (r[0] + RPCM_TO_GDAL_PX, r[1] + RPCM_TO_GDAL_PX, r[2]);
+            let height = format!("RPC_HEIGHT={h}");
+            let gdal = gdaltransform(
+                &[
+                    "-rpc",
+                    "-to",
+                    &height,
+                    "-to",
+                    "RPC_PIXEL_ERROR_THRESHOLD=1e-8",
+                    "-output_xy",
+                    path_str,
+                ],
+                &format!("{col} {row}\n"),
+            );
+            let (lon, lat) = rpc.localize(col, row, h).expect("localise");
+            worst = worst.max((lon - gdal[0][0]).abs().max((lat - gdal[0][1]).abs()));
+        }
+        eprintln!("{image}: max |ours − GDAL| localisation {worst:.2e}°");
+        assert!(worst < LOCALISATION_TOL_DEG, "{image}: {worst}°");
+    }
+}
+
+#[test]
+fn rpc_written_to_gdal_metadata_reads_back_exactly_through_gdal() {
+    use gdal::Metadata;
+    let Some(data) = shared_data("rpc_written_to_gdal_metadata_reads_back_exactly_through_gdal")
+    else {
+        return;
+    };
+    let rpc = read_rpc(&data.join("pair/img_02.tif"))
+        .expect("RPC")
+        .cropped_scaled(100.0, 50.0, 2.0);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("with_rpc.tif");
+    {
+        let driver = gdal::DriverManager::get_driver_by_name("GTiff").expect("GTiff driver");
+        let mut ds = driver
+            .create_with_band_type::<u8, _>(&path, 64, 64, 1)
+            .expect("create GeoTIFF");
+        for (k, v) in rpc.to_gdal_metadata() {
+            ds.set_metadata_item(&k, &v, "RPC").expect("set RPC item");
+        }
+    }
+    let back = read_rpc(&path).expect("read back");
+    assert_eq!(back, rpc);
+    // and GDAL's transformer uses the same camera
+    let (col, row) = rpc.project(55.65, -21.232, 1100.0);
+    let gdal = gdaltransform(
+        &["-i", "-rpc", "-output_xy", path.to_str().expect("utf-8")],
+        "55.65 -21.232 1100\n",
+    );
+    assert!(
+        (gdal[0][0] - col).hypot(gdal[0][1] - row) < PROJECTION_TOL_PX,
+        "{gdal:?} vs {col} {row}"
+    );
+}
+
+#[test]
+fn vendor_xml_projection_agrees_with_rpcm() {
+    let table = by_image("xml_projection.txt");
+    assert!(table.contains_key("dimap_img_01.xml") && table.contains_key("dg_img_02.xml"));
+    for (file, rows) in &table {
+        let rpc = read_rpc(&fixture(file)).expect("vendor XML RPC");
+        let mut worst = 0.0f64;
+        for r in rows {
+            let (col, row) = rpc.project(r[0], r[1], r[2]);
+            worst =
+                worst.max((col - (r[3] + RPCM_TO_GDAL_PX)).hypot(row - (r[4] + RPCM_TO_GDAL_PX)));
+        }
+        assert!(worst < PROJECTION_TOL_PX, "{file}: {worst} px");
+    }
+}
+
+#[test]
+fn dimap_one_based_offsets_match_the_geotiff_camera() {
+    let Some(data) = shared_data("dimap_one_based_offsets_match_the_geotiff_camera") else {
+        return;
+    };
+    let tif = read_rpc(&data.join("pair/img_01.tif")).expect("GeoTIFF RPC");
+    let dimap = read_rpc(&fixture("dimap_img_01.xml")).expect("DIMAP RPC");
+    assert_eq!(dimap.line_num, tif.line_num);
+    assert!(
+        (dimap.line_off - tif.line_off).abs() < 1e-9
+            && (dimap.samp_off - tif.samp_off).abs() < 1e-9
+    );
+    let (c1, r1) = tif.project(55.65, -21.232, 1100.0);
+    let (c2, r2) = dimap.project(55.65, -21.232, 1100.0);
+    assert!((c1 - c2).hypot(r1 - r2) < 1e-9);
+}
+
+/// RPC00A puts `xyz` before the squares. Evaluate the A-ordered file's coefficients with
+/// the RPC00A monomials written out here, and compare with our reading of the file.
+#[test]
+fn rpc00a_is_remapped_to_rpc00b() {
+    let a_file = read_rpc(&fixture("dg_img_02_rpc00a.xml")).expect("RPC00A file");
+    let b_file = read_rpc(&fixture("dg_img_02.xml")).expect("RPC00B file");
+    assert_eq!(a_file, b_file);
+    assert_ne!(
+        a_file.line_num[7], a_file.line_num[10],
+        "fixture must distinguish the orders"
+    );
+
+    let text = std::fs::read_to_string(fixture("dg_img_02_rpc00a.xml")).expect("fixture");
+    let list = |tag: &str| -> Vec<f64> {
+        let start = text.find(&format!("<{tag}>")).expect("tag") + tag.len() + 2;
+        let end = text[start..].find('<').expect("end") + start;
+        text[start..end]
+            .split_whitespace()
+            .map(|v| v.parse().expect("number"))
+            .collect()
+    };
+    let a_terms = |x: f64, y: f64, z: f64| -> [f64; 20] {
+        [
+            1.0,
+            x,
+            y,
+            z,
+            x * y,
+            x * z,
+            y * z,
+            x * y * z,
+            x * x,
+            y * y,
+            z * z,
+            x * x * x,
+            x * y * y,
+            x * z * z,
+            x * x * y,
+            y * y * y,
+            y * z * z,
+            x * x * z,
+            y * y * z,
+            z * z * z,
+        ]
+    };
+    let eval = |c: &[f64], t: &[f64; 20]| c.iter().zip(t).map(|(a, b)| a * b).sum::<f64>();
+    let (x, y, z) = (0.3, -0.4, 0.7);
+    let t = a_terms(x, y, z);
+    let rpc: &Rpc = &a_file;
+    let col_a = eval(&list("SAMPNUMCOEF"), &t) / eval(&list("SAMPDENCOEF"), &t) * rpc.samp_scale
+        + rpc.samp_off
+        + 0.5;
+    let row_a = eval(&list("LINENUMCOEF"), &t) / eval(&list("LINEDENCOEF"), &t) * rpc.line_scale
+        + rpc.line_off
+        + 0.5;
+    let (col, row) = rpc.project(
+        rpc.lon_off + x * rpc.lon_scale,
+        rpc.lat_off + y * rpc.lat_scale,
+        rpc.height_off + z * rpc.height_scale,
+    );
+    assert!(
+        (col - col_a).abs() < 1e-6 && (row - row_a).abs() < 1e-6,
+        "{col} {row} vs {col_a} {row_a}"
+    );
+}
+
+#[test]
+fn vendor_xml_acquisition_metadata_is_read() {
+    let dimap = read_camera(&fixture("dimap_img_01.xml")).expect("DIMAP");
+    let a = &dimap.acquisition;
+    assert_eq!(a.satellite.as_deref(), Some("PLEIADES 1B"));
+    assert_eq!(a.datetime.as_deref(), Some("2013-06-29T06:37:22.125Z"));
+    assert_eq!(a.satellite_azimuth_deg, Some(97.5));
+    assert_eq!(a.satellite_elevation_deg, Some(90.0 - 12.25));
+    assert_eq!(
+        (a.sun_azimuth_deg, a.sun_elevation_deg),
+        (Some(35.5), Some(41.75))
+    );
+    assert_eq!((dimap.width_px, dimap.height_px), (Some(1024), Some(1024)));
+
+    let dg = read_camera(&fixture("dg_img_02.xml")).expect("DG");
+    let a = &dg.acquisition;
+    assert_eq!(a.satellite.as_deref(), Some("WV03"));
+    assert_eq!(a.datetime.as_deref(), Some("2016-01-02T07:08:09.123456Z"));
+    assert_eq!(
+        (a.satellite_azimuth_deg, a.satellite_elevation_deg),
+        (Some(250.75), Some(71.5))
+    );
+    assert_eq!(
+        (a.sun_azimuth_deg, a.sun_elevation_deg),
+        (Some(160.5), Some(38.25))
+    );
+}
+
+#[test]
+fn geotiff_without_acquisition_leaves_fields_absent() {
+    let Some(data) = shared_data("geotiff_without_acquisition_leaves_fields_absent") else {
+        return;
+    };
+    let camera = read_camera(&data.join("pair/img_01.tif")).expect("camera");
+    assert_eq!(
+        (camera.width_px, camera.height_px),
+        (Some(1024), Some(1024))
+    );
+    assert!(camera.acquisition.sun_azimuth_deg.is_none());
+    assert!(camera.acquisition.satellite_elevation_deg.is_none());
+}
