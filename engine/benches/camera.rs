@@ -1,7 +1,8 @@
 //! Camera geometry throughput: RPC projections and localisations per second on one core.
 //!
 //! Uses the RPC of the real Pléiades image `../shared/data/pleiades-s2p/pair/img_01.tif`
-//! when present, else a fixed synthetic RPC with the same structure (printed at start).
+//! (or `$DSMTILES_SHARED_DATA/pair/img_01.tif`)
+//! (or `$DSMTILES_SHARED_DATA/pair/img_01.tif`) when present, else a fixed synthetic RPC with the same structure (printed at start).
 
 use std::hint::black_box;
 use std::path::Path;
@@ -10,8 +11,12 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use engine::camera::Rpc;
 
 fn bench_rpc() -> Rpc {
-    let image = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data/pleiades-s2p/pair/img_01.tif");
+    let data = std::env::var_os("DSMTILES_SHARED_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pleiades-s2p")
+        });
+    let image = data.join("pair/img_01.tif");
     match engine::camera::read_rpc(&image) {
         Ok(rpc) => {
             eprintln!("camera bench: RPC of {}", image.display());

@@ -142,8 +142,13 @@ fn point_far_outside_the_validity_box() {
     );
     let err = rpc.localize(100.0, 100.0, 1e7).expect_err("absurd height");
     assert!(
-        matches!(err, CameraError::OutsideValidity { .. }),
+        matches!(err, CameraError::HeightOutsideValidity { .. }),
         "{err:?}"
+    );
+    assert!(
+        err.to_string()
+            .contains("height 10000000 m is far outside the RPC height range"),
+        "{err}"
     );
     assert!(rpc.localize(f64::NAN, 1.0, 0.0).is_err());
 }

@@ -95,7 +95,8 @@ pub fn run(args: CameraArgs) -> Result<()> {
 }
 
 fn load(image: &Path) -> Result<CameraFile> {
-    read_camera(image).with_context(|| format!("reading the camera of {}", image.display()))
+    // the engine's error names the file
+    read_camera(image).context("reading the camera")
 }
 
 /// Reads three numbers per stdin line, writes `f`'s answer (or `nan nan`) per line.

@@ -117,18 +117,19 @@ impl GroundBox {
 
 #[derive(Debug, Error)]
 pub enum CameraError {
-    /// Any problem met while reading one file: names the file, then the problem.
+    /// Any problem met while reading one file: names the file, then the problem. (The
+    /// problem is part of the message, not a separate `source`, so that error chains do not
+    /// print it twice.)
     #[error("'{path}': {problem}")]
     File {
         path: String,
-        #[source]
         problem: Box<CameraError>,
     },
     #[error("cannot read: {0}")]
-    Io(#[from] std::io::Error),
+    Io(std::io::Error),
     #[cfg(feature = "gis")]
-    #[error(transparent)]
-    Gis(#[from] crate::gis::GisError),
+    #[error("{0}")]
+    Gis(crate::gis::GisError),
     #[error("no RPC camera found ({0})")]
     NoRpc(String),
     #[error("RPC field {field} is missing")]
@@ -156,6 +157,12 @@ pub enum CameraError {
         z: f64,
         limit: f64,
     },
+    #[error("height {h_m} m is far outside the RPC height range [{h_min_m}, {h_max_m}] m")]
+    HeightOutsideValidity {
+        h_m: f64,
+        h_min_m: f64,
+        h_max_m: f64,
+    },
     #[error(
         "localisation of pixel ({col_px}, {row_px}) at height {h_m} m did not converge \
          after {iterations} Newton iterations (residual {residual_px:.3e} px)"
@@ -173,6 +180,19 @@ pub enum CameraError {
     Fit(String),
     #[error("invalid input: {0}")]
     Invalid(String),
+}
+
+impl From<std::io::Error> for CameraError {
+    fn from(e: std::io::Error) -> Self {
+        CameraError::Io(e)
+    }
+}
+
+#[cfg(feature = "gis")]
+impl From<crate::gis::GisError> for CameraError {
+    fn from(e: crate::gis::GisError) -> Self {
+        CameraError::Gis(e)
+    }
 }
 
 impl CameraError {

@@ -267,8 +267,10 @@ impl Rpc {
         }
     }
 
-    /// One chunk of `LANES` points, written so that the compiler vectorises across lanes.
+    /// One chunk of `LANES` points, written so that the compiler vectorises across lanes
+    /// (plain index loops over fixed-size arrays are what LLVM vectorises best here).
     #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
     fn project_lanes(
         &self,
         inv: [f64; 3],
@@ -290,6 +292,13 @@ impl Rpc {
             y[l] = (lat[l] - self.lat_off) * inv[1];
             z[l] = (h[l] - self.height_off) * inv[2];
         }
+        let mut t = [[0.0; LANES]; 20];
+        for l in 0..LANES {
+            let v = terms(x[l], y[l], z[l]);
+            for k in 0..20 {
+                t[k][l] = v[k];
+            }
+        }
         for k in 0..20 {
             let (a, b, c, d) = (
                 self.samp_num[k],
@@ -298,11 +307,10 @@ impl Rpc {
                 self.line_den[k],
             );
             for l in 0..LANES {
-                let t = term(k, x[l], y[l], z[l]);
-                sn[l] += a * t;
-                sd[l] += b * t;
-                ln[l] += c * t;
-                ld[l] += d * t;
+                sn[l] += a * t[k][l];
+                sd[l] += b * t[k][l];
+                ln[l] += c * t[k][l];
+                ld[l] += d * t[k][l];
             }
         }
         for l in 0..LANES {
@@ -323,14 +331,11 @@ impl Rpc {
         }
         let z = (h_m - self.height_off) / self.height_scale;
         if z.abs() > VALIDITY_LIMIT {
-            return Err(CameraError::OutsideValidity {
-                lon_deg: f64::NAN,
-                lat_deg: f64::NAN,
+            let reach = VALIDITY_LIMIT * self.height_scale.abs();
+            return Err(CameraError::HeightOutsideValidity {
                 h_m,
-                x: f64::NAN,
-                y: f64::NAN,
-                z,
-                limit: VALIDITY_LIMIT,
+                h_min_m: self.height_off - reach,
+                h_max_m: self.height_off + reach,
             });
         }
         let target_c = (col_px - GDAL_PIXEL_SHIFT - self.samp_off) / self.samp_scale;
@@ -532,33 +537,6 @@ impl Rpc {
             }
         }
         Ok(())
-    }
-}
-
-/// A term value, `terms(x, y, z)[k]`, for the lane loop (k is a loop constant there).
-#[inline(always)]
-fn term(k: usize, x: f64, y: f64, z: f64) -> f64 {
-    match k {
-        0 => 1.0,
-        1 => x,
-        2 => y,
-        3 => z,
-        4 => x * y,
-        5 => x * z,
-        6 => y * z,
-        7 => x * x,
-        8 => y * y,
-        9 => z * z,
-        10 => x * y * z,
-        11 => x * x * x,
-        12 => x * y * y,
-        13 => x * z * z,
-        14 => x * x * y,
-        15 => y * y * y,
-        16 => y * z * z,
-        17 => x * x * z,
-        18 => y * y * z,
-        _ => z * z * z,
     }
 }
 
