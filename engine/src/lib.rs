@@ -13,3 +13,6 @@ pub mod gis;
 
 #[cfg(feature = "net")]
 pub mod net;
+
+#[cfg(feature = "gis")]
+pub mod sim;
