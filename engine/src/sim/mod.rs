@@ -251,21 +251,46 @@ pub fn write_scene(
     Ok(description)
 }
 
+/// Largest RPC residual accepted against the simulated sensor (issue 4: < 0.01 px).
+pub const RPC_TOLERANCE_PX: f64 = 0.01;
+
 mod rpc {
     use super::scene::RpcFitSummary;
-    use super::{Scene, SimError};
+    use super::{Scene, SimError, RPC_TOLERANCE_PX};
+    use crate::camera::{fit_rpc, GroundBox};
 
-    /// Fits an RPC to view `k`'s sensor over its footprint between the scene's heights.
-    pub fn fit_view(
-        scene: &Scene,
-        k: usize,
-        h_min_m: f64,
-        h_max_m: f64,
-    ) -> Result<(Vec<(String, String)>, RpcFitSummary), SimError> {
-        let _ = (scene, k, h_min_m, h_max_m);
-        Err(SimError::Rpc {
+    /// Fits an RPC to view `k`'s sensor over its footprint between `h_min_m` and `h_max_m`
+    /// (widened by 10 m each way) and checks it against the tolerance.
+    pub fn fit_view(scene: &Scene, k: usize, h_min_m: f64, h_max_m: f64) -> Result<(Vec<(String, String)>, RpcFitSummary), SimError> {
+        let (h_min_m, h_max_m) = (h_min_m - 10.0, h_max_m + 10.0);
+        let [lon_min_deg, lon_max_deg, lat_min_deg, lat_max_deg] = scene.view_ground_box_deg(k, h_min_m, h_max_m)?;
+        let ground = GroundBox {
+            lon_min_deg,
+            lon_max_deg,
+            lat_min_deg,
+            lat_max_deg,
+            h_min_m,
+            h_max_m,
+        };
+        let camera = scene.view_camera(k)?;
+        let sensor = &scene.views[k].sensor;
+        let (rpc, report) = fit_rpc(&camera, &ground, sensor.width_px, sensor.height_px).map_err(|e| SimError::Rpc {
             view: k,
-            message: "RPC fitting (engine::camera) is not merged yet".into(),
-        })
+            message: e.to_string(),
+        })?;
+        let worst = report.max_residual_px.max(report.held_out_max_residual_px);
+        if !(worst < RPC_TOLERANCE_PX) {
+            return Err(SimError::Rpc {
+                view: k,
+                message: format!("residual {worst:.4} px exceeds {RPC_TOLERANCE_PX} px"),
+            });
+        }
+        let summary = RpcFitSummary {
+            view: k,
+            max_residual_px: report.max_residual_px,
+            rms_residual_px: report.rms_residual_px,
+            held_out_max_residual_px: report.held_out_max_residual_px,
+        };
+        Ok((rpc.to_gdal_metadata(), summary))
     }
 }
