@@ -25,6 +25,8 @@ pub enum Command {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+    /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
+    Sim(crate::cmd_sim::SimArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

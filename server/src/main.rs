@@ -36,6 +36,7 @@ fn run(command: Command) -> Result<()> {
                 None => print!("{yaml}"),
             }
         }
+        Command::Sim(args) => server::cmd_sim::run(args)?,
     }
     Ok(())
 }

@@ -383,6 +383,9 @@ impl Streets {
 
 const SIDEWALK_M: f64 = 2.5;
 
+/// Bare ground of one cell: height, class, albedo, slope.
+type GroundCell = (f32, u8, f32, [f32; 2]);
+
 /// The procedural city: objects in the local frame plus the terrain and street functions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct City {
@@ -959,25 +962,23 @@ impl City {
                 (block.half_v_m - 4.0) * t.sin(),
             );
             let (x, y) = block.point(u, v);
-            self.push_tree(rng, x, y, 2.5, 4.0, 7.0, 12.0);
+            self.push_tree(rng, (x, y), (2.5, 4.0), (7.0, 12.0));
         }
     }
 
+    /// A tree at (x, y) with crown radius and height drawn from the given ranges (metres).
     fn push_tree(
         &mut self,
         rng: &mut ChaCha8Rng,
-        x: f64,
-        y: f64,
-        r_min: f64,
-        r_max: f64,
-        h_min: f64,
-        h_max: f64,
+        (x, y): (f64, f64),
+        radius_m: (f64, f64),
+        height_m: (f64, f64),
     ) {
         let tree = Tree {
             cx_m: x,
             cy_m: y,
-            radius_m: rng.gen_range(r_min..r_max),
-            height_m: rng.gen_range(h_min..h_max),
+            radius_m: rng.gen_range(radius_m.0..radius_m.1),
+            height_m: rng.gen_range(height_m.0..height_m.1),
             albedo: rng.gen_range(0.08..0.13),
             seed: rng.gen(),
         };
@@ -1007,7 +1008,7 @@ impl City {
             if self.dtm_m(x, y).1 {
                 continue;
             }
-            self.push_tree(rng, x, y, 2.5, 6.0, 6.0, 18.0);
+            self.push_tree(rng, (x, y), (2.5, 6.0), (6.0, 18.0));
         }
     }
 
@@ -1095,7 +1096,7 @@ impl City {
                 rng.gen_range(-0.4..0.4) * (rect.half_u_m - depth),
                 rng.gen_range(-0.4..0.4) * (rect.half_v_m - depth),
             );
-            self.push_tree(rng, x, y, 2.0, 4.0, 6.0, 10.0);
+            self.push_tree(rng, (x, y), (2.0, 4.0), (6.0, 10.0));
         }
     }
 
@@ -1140,7 +1141,7 @@ impl City {
                 s += width;
                 if rng.gen_bool(0.12) {
                     // A garden with a tree.
-                    self.push_tree(rng, rect.cx_m, rect.cy_m, 2.5, 4.5, 6.0, 12.0);
+                    self.push_tree(rng, (rect.cx_m, rect.cy_m), (2.5, 4.5), (6.0, 12.0));
                     continue;
                 }
                 let height = if rng.gen_bool(0.25) {
@@ -1197,7 +1198,7 @@ impl City {
                         && !self.is_water_or_bank(x, y)
                         && rng.gen_bool(0.85)
                     {
-                        self.push_tree(rng, x, y, 2.0, 3.5, 6.0, 11.0);
+                        self.push_tree(rng, (x, y), (2.0, 3.5), (6.0, 11.0));
                     }
                     // Kerbside parking, cars along the street.
                     let car_off = centre + side * (width / 2.0 - 1.4);
@@ -1272,7 +1273,7 @@ impl City {
     fn paint_ground(&self, field: &mut HeightField) {
         let spec = field.spec;
         let w = spec.width;
-        let rows: Vec<Vec<(f32, u8, f32, [f32; 2])>> = (0..spec.height)
+        let rows: Vec<Vec<GroundCell>> = (0..spec.height)
             .into_par_iter()
             .map(|j| {
                 (0..w)

@@ -261,9 +261,15 @@ mod rpc {
 
     /// Fits an RPC to view `k`'s sensor over its footprint between `h_min_m` and `h_max_m`
     /// (widened by 10 m each way) and checks it against the tolerance.
-    pub fn fit_view(scene: &Scene, k: usize, h_min_m: f64, h_max_m: f64) -> Result<(Vec<(String, String)>, RpcFitSummary), SimError> {
+    pub fn fit_view(
+        scene: &Scene,
+        k: usize,
+        h_min_m: f64,
+        h_max_m: f64,
+    ) -> Result<(Vec<(String, String)>, RpcFitSummary), SimError> {
         let (h_min_m, h_max_m) = (h_min_m - 10.0, h_max_m + 10.0);
-        let [lon_min_deg, lon_max_deg, lat_min_deg, lat_max_deg] = scene.view_ground_box_deg(k, h_min_m, h_max_m)?;
+        let [lon_min_deg, lon_max_deg, lat_min_deg, lat_max_deg] =
+            scene.view_ground_box_deg(k, h_min_m, h_max_m)?;
         let ground = GroundBox {
             lon_min_deg,
             lon_max_deg,
@@ -274,12 +280,15 @@ mod rpc {
         };
         let camera = scene.view_camera(k)?;
         let sensor = &scene.views[k].sensor;
-        let (rpc, report) = fit_rpc(&camera, &ground, sensor.width_px, sensor.height_px).map_err(|e| SimError::Rpc {
-            view: k,
-            message: e.to_string(),
-        })?;
+        let (rpc, report) =
+            fit_rpc(&camera, &ground, sensor.width_px, sensor.height_px).map_err(|e| {
+                SimError::Rpc {
+                    view: k,
+                    message: e.to_string(),
+                }
+            })?;
         let worst = report.max_residual_px.max(report.held_out_max_residual_px);
-        if !(worst < RPC_TOLERANCE_PX) {
+        if worst.is_nan() || worst >= RPC_TOLERANCE_PX {
             return Err(SimError::Rpc {
                 view: k,
                 message: format!("residual {worst:.4} px exceeds {RPC_TOLERANCE_PX} px"),
@@ -292,5 +301,238 @@ mod rpc {
             held_out_max_residual_px: report.held_out_max_residual_px,
         };
         Ok((rpc.to_gdal_metadata(), summary))
+    }
+}
+
+/// Centroid (GDAL pixel convention) of the bright blob around (col, row): the pixels of a
+/// `2·radius + 1` window brighter than halfway between the window's median and its maximum,
+/// weighted by their excess. `None` when the window leaves the image or has no contrast.
+pub fn bright_blob_centroid(
+    image: &Image<u16>,
+    col: f64,
+    row: f64,
+    radius: usize,
+) -> Option<(f64, f64)> {
+    let (c0, r0) = (
+        col.floor() as isize - radius as isize,
+        row.floor() as isize - radius as isize,
+    );
+    let side = 2 * radius as isize + 1;
+    if c0 < 0 || r0 < 0 || c0 + side > image.width as isize || r0 + side > image.height as isize {
+        return None;
+    }
+    let mut window: Vec<(usize, usize, f64)> = Vec::new();
+    for r in r0..r0 + side {
+        for c in c0..c0 + side {
+            window.push((
+                c as usize,
+                r as usize,
+                f64::from(*image.get(c as usize, r as usize)),
+            ));
+        }
+    }
+    let mut values: Vec<f64> = window.iter().map(|w| w.2).collect();
+    values.sort_by(f64::total_cmp);
+    let median = values[values.len() / 2];
+    let max = values[values.len() - 1];
+    if max - median < 50.0 {
+        return None;
+    }
+    let threshold = median + 0.5 * (max - median);
+    let (mut sc, mut sr, mut sw) = (0.0, 0.0, 0.0);
+    for &(c, r, v) in &window {
+        if v > threshold {
+            let w = v - median;
+            sc += w * (c as f64 + 0.5);
+            sr += w * (r as f64 + 0.5);
+            sw += w;
+        }
+    }
+    Some((sc / sw, sr / sw))
+}
+
+use crate::image::Image;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Rpc;
+    use gdal::Dataset;
+
+    fn small_config(seed: u64) -> SceneConfig {
+        SceneConfig {
+            seed,
+            views: 3,
+            size_px: 256,
+            gsd_m: 1.0,
+            ..SceneConfig::default()
+        }
+    }
+
+    fn read_u16(path: &Path) -> Image<u16> {
+        let ds = Dataset::open(path).expect("open view");
+        let band = ds.rasterband(1).expect("band");
+        let (w, h) = ds.raster_size();
+        let buf = band
+            .read_as::<u16>((0, 0), (w, h), (w, h), None)
+            .expect("read");
+        Image::from_vec(w, h, buf.data().to_vec()).expect("size")
+    }
+
+    fn read_f32(path: &Path) -> (Image<f32>, [f64; 6]) {
+        let ds = Dataset::open(path).expect("open truth");
+        let band = ds.rasterband(1).expect("band");
+        let (w, h) = ds.raster_size();
+        let buf = band
+            .read_as::<f32>((0, 0), (w, h), (w, h), None)
+            .expect("read");
+        (
+            Image::from_vec(w, h, buf.data().to_vec()).expect("size"),
+            ds.geo_transform().expect("geotransform"),
+        )
+    }
+
+    #[test]
+    fn written_scene_reads_back_and_markers_land_where_the_rpc_puts_them() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let scene = Scene::new(small_config(11)).expect("scene");
+        let description = write_scene(&scene, dir.path(), true, &mut |_| {}).expect("write");
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .expect("list")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(
+            names,
+            [
+                "preview.png",
+                "scene.json",
+                "truth_class.tif",
+                "truth_dsm.tif",
+                "truth_dtm.tif",
+                "view_00.tif",
+                "view_01.tif",
+                "view_02.tif"
+            ]
+        );
+        assert!(description
+            .rpc_fit
+            .iter()
+            .all(|f| f.max_residual_px < RPC_TOLERANCE_PX));
+
+        let (dsm, gt) = read_f32(&dir.path().join("truth_dsm.tif"));
+        assert_eq!(dsm.data, scene.truth().dsm_m.data);
+        let to_geo = CrsTransform::new(&scene.frame.crs(), "EPSG:4326").expect("proj");
+        let mut checked = 0;
+        for view in &scene.views {
+            let path = dir.path().join(&view.file);
+            let items = crate::gis::read_metadata_domain(&path, "RPC").expect("RPC domain");
+            let rpc = Rpc::from_gdal_metadata(&items).expect("RPC parses");
+            let meta = crate::gis::read_metadata_domain(&path, "").expect("metadata");
+            let sun: f64 = meta
+                .iter()
+                .find(|(k, _)| k == "SUN_ELEVATION_DEG")
+                .expect("sun item")
+                .1
+                .parse()
+                .expect("number");
+            assert!((sun - view.acquisition.sun_elevation_deg).abs() < 1e-3);
+            let image = read_u16(&path);
+            assert!(image.data.iter().all(|&v| v < 4096), "more than 12 bits");
+            for marker in &scene.city.markers {
+                // The truth DSM from the file, at the marker's UTM position.
+                let (e, n) = (
+                    marker.x_m + scene.frame.centre_e_m,
+                    marker.y_m + scene.frame.centre_n_m,
+                );
+                let (i, j) = (
+                    ((e - gt[0]) / gt[1]) as usize,
+                    ((n - gt[3]) / gt[5]) as usize,
+                );
+                let h = f64::from(*dsm.get(i, j));
+                assert!(
+                    (h - marker.h_m).abs() < 0.01,
+                    "{}: truth {h} vs marker {}",
+                    marker.name,
+                    marker.h_m
+                );
+                let (lon, lat) = to_geo.apply(e, n).expect("to lon/lat");
+                let (col, row) = rpc.project(lon, lat, h);
+                let radius = (marker.size_m / scene.config.gsd_m) as usize + 3;
+                let Some((bc, br)) = bright_blob_centroid(&image, col, row, radius) else {
+                    continue;
+                };
+                let miss = (bc - col).hypot(br - row);
+                eprintln!("view {} {}: predicted ({col:.2}, {row:.2}), found ({bc:.2}, {br:.2}), miss {miss:.3} px", view.index, marker.name);
+                assert!(
+                    miss < 0.6,
+                    "view {} {}: RPC says ({col:.2}, {row:.2}), image has ({bc:.2}, {br:.2})",
+                    view.index,
+                    marker.name
+                );
+                // The wrong height misses: the geometry really depends on the truth heights.
+                if marker.name == "helipad" {
+                    let (c0, r0) = rpc.project(lon, lat, scene.config.city.ground_height_m);
+                    if view.sensor.off_nadir_deg > 10.0 {
+                        assert!((c0 - col).hypot(r0 - row) > 50.0);
+                    }
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked >= 3, "only {checked} markers were inside the views");
+    }
+
+    #[test]
+    fn same_seed_same_bytes_other_seed_other_scene() {
+        let dirs: Vec<_> = (0..3)
+            .map(|_| tempfile::tempdir().expect("tempdir"))
+            .collect();
+        for (dir, seed) in dirs.iter().zip([5, 5, 6]) {
+            let config = SceneConfig {
+                size_px: 96,
+                gsd_m: 2.0,
+                views: 2,
+                ..small_config(seed)
+            };
+            write_scene(
+                &Scene::new(config).expect("scene"),
+                dir.path(),
+                false,
+                &mut |_| {},
+            )
+            .expect("write");
+        }
+        for file in [
+            "truth_dsm.tif",
+            "truth_class.tif",
+            "view_00.tif",
+            "view_01.tif",
+            "scene.json",
+        ] {
+            let read = |k: usize| std::fs::read(dirs[k].path().join(file)).expect("read");
+            assert_eq!(read(0), read(1), "{file} differs for the same seed");
+            assert_ne!(read(0), read(2), "{file} is the same for another seed");
+        }
+    }
+
+    #[test]
+    fn classes_and_heights_are_sane() {
+        let scene = Scene::new(small_config(2)).expect("scene");
+        let truth = scene.truth();
+        let codes: Vec<u8> = city::class_code::TABLE.iter().map(|c| c.0).collect();
+        assert!(truth.class.data.iter().all(|c| codes.contains(c)));
+        let (lo, hi) = scene.height_range_m();
+        let ground = scene.config.city.ground_height_m;
+        assert!(
+            lo > ground - 20.0 && hi > ground + 150.0 && hi < ground + 200.0,
+            "{lo} … {hi}"
+        );
+        for (k, (d, t)) in truth.dsm_m.data.iter().zip(&truth.dtm_m.data).enumerate() {
+            assert!(d >= t, "cell {k}: DSM {d} below DTM {t}");
+            if truth.class.data[k] == city::class_code::BUILDING {
+                assert!(d - t > 1.0, "building cell {k} only {} m high", d - t);
+            }
+        }
     }
 }

@@ -14,7 +14,7 @@ use super::city::{
 use super::render::{
     leaf_on, render_radiance, sun_position_deg, to_digital_numbers, Illumination, RenderConfig,
 };
-use super::sensor::SensorModel;
+use super::sensor::{Pointing, SensorModel};
 use super::SimError;
 use crate::gis::CrsTransform;
 use crate::image::Image;
@@ -435,7 +435,8 @@ pub struct SceneDescription {
 }
 
 fn plan_views(config: &SceneConfig) -> Vec<ViewPlan> {
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed_0f_u64.wrapping_mul(0x1000_0001));
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(config.seed ^ 0x005e_ed0f_u64.wrapping_mul(0x1000_0001));
     let k = config.views;
     // Distinct revisit dates spread over the year, in order.
     let mut days: Vec<u32> = Vec::new();
@@ -466,16 +467,14 @@ fn plan_views(config: &SceneConfig) -> Vec<ViewPlan> {
             let azimuth = (az0 + index as f64 * 360.0 / k as f64 + rng.gen_range(-25.0..25.0))
                 .rem_euclid(360.0);
             let heading = 190.0 + rng.gen_range(-4.0..4.0);
-            let sensor = SensorModel::new(
-                config.size_px,
-                config.size_px,
-                config.gsd_m,
-                config.altitude_m,
-                off_nadir,
-                azimuth,
-                heading,
-                aim,
-            );
+            let pointing = Pointing {
+                altitude_m: config.altitude_m,
+                off_nadir_deg: off_nadir,
+                satellite_azimuth_deg: azimuth,
+                flight_heading_deg: heading,
+            };
+            let sensor =
+                SensorModel::new(config.size_px, config.size_px, config.gsd_m, &pointing, aim);
             let (month, dom) = date_from_day_of_year(config.year, day);
             let secs = (hour_utc * 3600.0).round() as u32;
             ViewPlan {

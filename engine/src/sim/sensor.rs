@@ -51,6 +51,16 @@ pub fn slant_range_m(elevation_deg: f64, altitude_m: f64) -> f64 {
     ((re + altitude_m).powi(2) - (re * e.cos()).powi(2)).sqrt() - re * e.sin()
 }
 
+/// Where the satellite is and looks: orbit altitude, off-nadir angle, the satellite's
+/// azimuth seen from the scene, and the flight heading (all degrees clockwise from north).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pointing {
+    pub altitude_m: f64,
+    pub off_nadir_deg: f64,
+    pub satellite_azimuth_deg: f64,
+    pub flight_heading_deg: f64,
+}
+
 /// One view's camera. Build with [`SensorModel::new`]; the unit vectors are stored so that
 /// scene.json documents the model completely.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,12 +95,15 @@ impl SensorModel {
         width_px: usize,
         height_px: usize,
         gsd_m: f64,
-        altitude_m: f64,
-        off_nadir_deg: f64,
-        satellite_azimuth_deg: f64,
-        flight_heading_deg: f64,
+        pointing: &Pointing,
         aim_m: Vec3,
     ) -> Self {
+        let Pointing {
+            altitude_m,
+            off_nadir_deg,
+            satellite_azimuth_deg,
+            flight_heading_deg,
+        } = *pointing;
         let satellite_elevation_deg = elevation_from_off_nadir_deg(off_nadir_deg, altitude_m);
         let (az, el) = (
             satellite_azimuth_deg.to_radians(),
@@ -189,16 +202,13 @@ mod tests {
     use super::*;
 
     fn sensor() -> SensorModel {
-        SensorModel::new(
-            1024,
-            900,
-            0.5,
-            694_000.0,
-            24.0,
-            120.0,
-            190.0,
-            [3.0, -4.0, 60.0],
-        )
+        let pointing = Pointing {
+            altitude_m: 694_000.0,
+            off_nadir_deg: 24.0,
+            satellite_azimuth_deg: 120.0,
+            flight_heading_deg: 190.0,
+        };
+        SensorModel::new(1024, 900, 0.5, &pointing, [3.0, -4.0, 60.0])
     }
 
     #[test]

@@ -61,14 +61,15 @@ pub fn write_geotiff<T: GdalType + Copy>(
     for (key, value) in rpc {
         dataset.set_metadata_item(key, value, "RPC").map_err(err)?;
     }
-    let mut band = dataset.rasterband(1).map_err(err)?;
-    if let Some(nodata) = nodata {
-        band.set_no_data_value(Some(nodata)).map_err(err)?;
+    {
+        let mut band = dataset.rasterband(1).map_err(err)?;
+        if let Some(nodata) = nodata {
+            band.set_no_data_value(Some(nodata)).map_err(err)?;
+        }
+        let mut buffer = Buffer::new((image.width, image.height), image.data.clone());
+        band.write((0, 0), (image.width, image.height), &mut buffer)
+            .map_err(err)?;
     }
-    let mut buffer = Buffer::new((image.width, image.height), image.data.clone());
-    band.write((0, 0), (image.width, image.height), &mut buffer)
-        .map_err(err)?;
-    drop(band);
     dataset.flush_cache().map_err(err)?;
     dataset.close().map_err(err)?;
     Ok(())

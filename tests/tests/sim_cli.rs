@@ -1,0 +1,284 @@
+//! `dsmtiles sim` end to end: the real binary writes a scene; GDAL's own tools (gdalinfo,
+//! gdaltransform with GDAL's RPC transformer, gdal_translate) read it back.
+
+use std::path::Path;
+use std::process::Command;
+
+use dsmtiles_tests::{dsmtiles, stderr};
+
+fn gdal_tool(args: &[&str], stdin: Option<&str>) -> String {
+    let mut child = Command::new(args[0])
+        .args(&args[1..])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawn {}: {e}", args[0]));
+    if let Some(text) = stdin {
+        use std::io::Write;
+        child
+            .stdin
+            .take()
+            .expect("stdin")
+            .write_all(text.as_bytes())
+            .expect("write stdin");
+    }
+    let out = child.wait_with_output().expect("wait");
+    assert!(
+        out.status.success(),
+        "{:?}: {}",
+        args,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn numbers(text: &str) -> Vec<f64> {
+    text.split_whitespace()
+        .filter_map(|t| t.parse().ok())
+        .collect()
+}
+
+/// A window of a raster as numbers, through `gdal_translate -of AAIGrid`.
+fn read_window(path: &Path, col0: usize, row0: usize, side: usize) -> Vec<f64> {
+    let text = gdal_tool(
+        &[
+            "gdal_translate",
+            "-q",
+            "-of",
+            "AAIGrid",
+            "-srcwin",
+            &col0.to_string(),
+            &row0.to_string(),
+            &side.to_string(),
+            &side.to_string(),
+            path.to_str().expect("utf-8 path"),
+            "/vsistdout/",
+        ],
+        None,
+    );
+    // Skip the 5 header lines (ncols, nrows, xllcorner, yllcorner, cellsize).
+    text.lines().skip(5).flat_map(numbers).collect()
+}
+
+#[test]
+fn sim_writes_views_that_gdal_tools_read_with_rpc_and_acquisition_metadata() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out_dir = dir.path().join("scene");
+    let out = out_dir.to_str().expect("utf-8");
+    let run = dsmtiles(&[
+        "sim", "--out", out, "--seed", "4", "--views", "2", "--size", "256", "--gsd", "1", "--log",
+        "warn",
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    for file in [
+        "truth_dsm.tif",
+        "truth_dtm.tif",
+        "truth_class.tif",
+        "view_00.tif",
+        "view_01.tif",
+        "scene.json",
+    ] {
+        assert!(out_dir.join(file).is_file(), "{file} missing");
+    }
+    assert!(
+        !out_dir.join("preview.png").exists(),
+        "preview without --preview"
+    );
+
+    let dsm_info = gdal_tool(
+        &[
+            "gdalinfo",
+            out_dir.join("truth_dsm.tif").to_str().expect("path"),
+        ],
+        None,
+    );
+    assert!(dsm_info.contains("Type=Float32"), "{dsm_info}");
+    assert!(dsm_info.contains("UTM zone 40S"), "{dsm_info}");
+    let class_info = gdal_tool(
+        &[
+            "gdalinfo",
+            out_dir.join("truth_class.tif").to_str().expect("path"),
+        ],
+        None,
+    );
+    assert!(class_info.contains("Type=Byte"), "{class_info}");
+
+    let scene: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.join("scene.json")).expect("scene.json"),
+    )
+    .expect("json");
+    let centre_e = scene["frame"]["centre_e_m"].as_f64().expect("centre_e");
+    let centre_n = scene["frame"]["centre_n_m"].as_f64().expect("centre_n");
+    let helipad = scene["markers"]
+        .as_array()
+        .expect("markers")
+        .iter()
+        .find(|m| m["name"] == "helipad")
+        .expect("helipad");
+    let (e, n, h) = (
+        centre_e + helipad["x_m"].as_f64().expect("x"),
+        centre_n + helipad["y_m"].as_f64().expect("y"),
+        helipad["h_m"].as_f64().expect("h"),
+    );
+    // The truth DSM at the helipad, read by GDAL, is the helipad's height.
+    let truth = numbers(&gdal_tool(
+        &[
+            "gdallocationinfo",
+            "-valonly",
+            "-geoloc",
+            out_dir.join("truth_dsm.tif").to_str().expect("path"),
+            &e.to_string(),
+            &n.to_string(),
+        ],
+        None,
+    ));
+    assert!(
+        (truth[0] - h).abs() < 0.01,
+        "truth {truth:?} vs helipad {h}"
+    );
+    let lonlat = numbers(&gdal_tool(
+        &[
+            "gdaltransform",
+            "-s_srs",
+            "EPSG:32740",
+            "-t_srs",
+            "EPSG:4326",
+        ],
+        Some(&format!("{e} {n} {h}\n")),
+    ));
+
+    let mut found = 0;
+    for (k, view) in scene["views"].as_array().expect("views").iter().enumerate() {
+        let path = out_dir.join(format!("view_{k:02}.tif"));
+        let info = gdal_tool(&["gdalinfo", path.to_str().expect("path")], None);
+        assert!(info.contains("Type=UInt16"), "{info}");
+        assert!(
+            info.contains("RPC Metadata:") && info.contains("LINE_NUM_COEFF="),
+            "no RPC domain:\n{info}"
+        );
+        let date = view["acquisition"]["datetime_utc"].as_str().expect("date");
+        assert!(
+            info.contains(&format!("ACQUISITION_DATETIME={date}")),
+            "{info}"
+        );
+        for key in [
+            "SUN_AZIMUTH_DEG=",
+            "SUN_ELEVATION_DEG=",
+            "SATELLITE_AZIMUTH_DEG=",
+            "SATELLITE_ELEVATION_DEG=",
+        ] {
+            assert!(info.contains(key), "{key} missing:\n{info}");
+        }
+        // GDAL's own RPC transformer puts the helipad (truth position and height) where the
+        // rendered bright square is.
+        let pixel = numbers(&gdal_tool(
+            &["gdaltransform", "-i", "-rpc", path.to_str().expect("path")],
+            Some(&format!("{} {} {}\n", lonlat[0], lonlat[1], lonlat[2])),
+        ));
+        let (col, row) = (pixel[0], pixel[1]);
+        let radius = 10usize;
+        if col < radius as f64 + 1.0
+            || row < radius as f64 + 1.0
+            || col > 255.0 - radius as f64
+            || row > 255.0 - radius as f64
+        {
+            continue;
+        }
+        let (c0, r0) = (col as usize - radius, row as usize - radius);
+        let side = 2 * radius + 1;
+        let window = read_window(&path, c0, r0, side);
+        assert_eq!(window.len(), side * side);
+        let mut sorted = window.clone();
+        sorted.sort_by(f64::total_cmp);
+        let (median, max) = (sorted[sorted.len() / 2], sorted[sorted.len() - 1]);
+        let threshold = median + 0.5 * (max - median);
+        let (mut sc, mut sr, mut sw) = (0.0, 0.0, 0.0);
+        for (idx, &v) in window.iter().enumerate() {
+            if v > threshold {
+                sc += (v - median) * ((c0 + idx % side) as f64 + 0.5);
+                sr += (v - median) * ((r0 + idx / side) as f64 + 0.5);
+                sw += v - median;
+            }
+        }
+        let (bc, br) = (sc / sw, sr / sw);
+        assert!(
+            (bc - col).hypot(br - row) < 0.75,
+            "view {k}: GDAL RPC says ({col:.2}, {row:.2}), bright square at ({bc:.2}, {br:.2})"
+        );
+        found += 1;
+    }
+    assert!(found >= 1, "the helipad was inside no view");
+}
+
+#[test]
+fn sim_preview_and_determinism() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let a = dir.path().join("a");
+    let b = dir.path().join("b");
+    for out in [&a, &b] {
+        let run = dsmtiles(&[
+            "sim",
+            "--out",
+            out.to_str().expect("utf-8"),
+            "--seed",
+            "9",
+            "--views",
+            "1",
+            "--size",
+            "128",
+            "--gsd",
+            "2",
+            "--preview",
+            "--log",
+            "warn",
+        ]);
+        assert!(run.status.success(), "{}", stderr(&run));
+    }
+    let png = std::fs::read(a.join("preview.png")).expect("preview.png");
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    for file in ["view_00.tif", "truth_dsm.tif", "scene.json", "preview.png"] {
+        assert_eq!(
+            std::fs::read(a.join(file)).expect("a"),
+            std::fs::read(b.join(file)).expect("b"),
+            "{file} differs"
+        );
+    }
+}
+
+#[test]
+fn sim_bad_arguments_fail_clearly_without_writing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out_dir = dir.path().join("never");
+    let out = out_dir.to_str().expect("utf-8");
+    for (args, expect) in [
+        (vec!["--size", "5"], "size"),
+        (vec!["--gsd", "-1"], "gsd"),
+        (vec!["--views", "0"], "views"),
+        (vec!["--lat", "89"], "lat"),
+        (vec!["--gsd", "abc"], "--gsd"),
+    ] {
+        let mut full = vec!["sim", "--out", out];
+        full.extend(args.iter());
+        let run = dsmtiles(&full);
+        assert!(!run.status.success(), "{args:?} succeeded");
+        let err = stderr(&run);
+        assert!(
+            err.contains(expect),
+            "{args:?}: error does not name '{expect}': {err}"
+        );
+        assert!(!out_dir.exists(), "{args:?} left {out_dir:?} behind");
+    }
+    // --out naming a file.
+    let file = dir.path().join("file.txt");
+    std::fs::write(&file, "x").expect("write");
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        file.to_str().expect("utf-8"),
+        "--size",
+        "64",
+    ]);
+    assert!(!run.status.success());
+    assert!(stderr(&run).contains("not a directory"), "{}", stderr(&run));
+}
