@@ -66,7 +66,7 @@ impl Default for CityConfig {
             terrain_undulation_m: 4.0,
             river: true,
             max_tower_height_m: 165.0,
-            towers_per_km2: 10.0,
+            towers_per_km2: 5.0,
             pitched_roof_fraction: 0.35,
             courtyard_fraction: 0.15,
             roof_details: true,
@@ -383,9 +383,6 @@ impl Streets {
 
 const SIDEWALK_M: f64 = 2.5;
 
-/// Bare ground of one cell: height, class, albedo, slope.
-type GroundCell = (f32, u8, f32, [f32; 2]);
-
 /// The procedural city: objects in the local frame plus the terrain and street functions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct City {
@@ -443,7 +440,7 @@ impl GridSpec {
 }
 
 /// Side of the coarse tiles holding the maximum height, for skipping empty space.
-pub const TILE_CELLS: usize = 16;
+pub const TILE_CELLS: usize = 8;
 
 /// The rasterised surface for one state: solid surface (ground, buildings, cars), tree
 /// canopy with its opacity, bare ground, classes and the reflectance the renderer needs.
@@ -1241,26 +1238,12 @@ impl City {
 
     /// Paints the city in `state` onto `spec`.
     pub fn rasterize(&self, spec: GridSpec, state: SceneState) -> HeightField {
-        let n = spec.width * spec.height;
-        let mut field = HeightField {
-            spec,
-            solid_m: vec![0.0; n],
-            canopy_m: vec![f32::NEG_INFINITY; n],
-            canopy_alpha: vec![0.0; n],
-            canopy_albedo: vec![0.0; n],
-            dtm_m: vec![0.0; n],
-            class: vec![class_code::GROUND; n],
-            albedo: vec![0.0; n],
-            slope: vec![[0.0; 2]; n],
-            wall_albedo: vec![0.3; n],
-            wall_angle_rad: vec![0.0; n],
-            windows: vec![false; n],
-            tile_max_m: Vec::new(),
-            tiles_x: 0,
-            max_m: 0.0,
-            min_m: 0.0,
-        };
-        self.paint_ground(&mut field);
+        self.rasterize_on(self.ground(spec), state)
+    }
+
+    /// Paints the objects present in `state` onto a copy of a bare-ground field from
+    /// [`City::ground`] (which is the same for every state, so it can be computed once).
+    pub fn rasterize_on(&self, mut field: HeightField, state: SceneState) -> HeightField {
         for placed in &self.items {
             if placed.presence.in_state(state) {
                 self.paint_item(&mut field, &placed.item);
@@ -1270,43 +1253,56 @@ impl City {
         field
     }
 
-    fn paint_ground(&self, field: &mut HeightField) {
-        let spec = field.spec;
+    /// The bare ground on `spec`: terrain, river, streets, sidewalks, grass and soil.
+    pub fn ground(&self, spec: GridSpec) -> HeightField {
+        let n = spec.width * spec.height;
         let w = spec.width;
-        let rows: Vec<Vec<GroundCell>> = (0..spec.height)
+        let cells: Vec<(f32, u8, f32)> = (0..spec.height)
             .into_par_iter()
-            .map(|j| {
-                (0..w)
-                    .map(|i| {
-                        let (x, y) = spec.cell_centre(i, j);
-                        let (h, water) = self.dtm_m(x, y);
-                        let d = 0.25;
-                        let gx = (self.dtm_m(x + d, y).0 - self.dtm_m(x - d, y).0) / (2.0 * d);
-                        let gy = (self.dtm_m(x, y + d).0 - self.dtm_m(x, y - d).0) / (2.0 * d);
-                        let class = if water {
-                            class_code::WATER
-                        } else {
-                            class_code::GROUND
-                        };
-                        (
-                            h as f32,
-                            class,
-                            self.ground_albedo(x, y, water) as f32,
-                            [gx as f32, gy as f32],
-                        )
-                    })
-                    .collect()
+            .flat_map_iter(|j| {
+                (0..w).map(move |i| {
+                    let (x, y) = spec.cell_centre(i, j);
+                    let (h, water) = self.dtm_m(x, y);
+                    let class = if water {
+                        class_code::WATER
+                    } else {
+                        class_code::GROUND
+                    };
+                    (h as f32, class, self.ground_albedo(x, y, water) as f32)
+                })
             })
             .collect();
-        for (j, row) in rows.into_iter().enumerate() {
-            for (i, (h, class, albedo, slope)) in row.into_iter().enumerate() {
-                let k = j * w + i;
-                field.solid_m[k] = h;
-                field.dtm_m[k] = h;
-                field.class[k] = class;
-                field.albedo[k] = albedo;
-                field.slope[k] = slope;
-            }
+        let dtm_m: Vec<f32> = cells.iter().map(|c| c.0).collect();
+        // Central differences on the grid (one-sided at the border).
+        let slope: Vec<[f32; 2]> = (0..n)
+            .into_par_iter()
+            .map(|k| {
+                let (i, j) = (k % w, k / w);
+                let (i0, i1) = (i.saturating_sub(1), (i + 1).min(w - 1));
+                let (j0, j1) = (j.saturating_sub(1), (j + 1).min(spec.height - 1));
+                let g = spec.gsd_m as f32;
+                let gx = (dtm_m[j * w + i1] - dtm_m[j * w + i0]) / (g * (i1 - i0).max(1) as f32);
+                let gy = -(dtm_m[j1 * w + i] - dtm_m[j0 * w + i]) / (g * (j1 - j0).max(1) as f32);
+                [gx, gy]
+            })
+            .collect();
+        HeightField {
+            spec,
+            solid_m: dtm_m.clone(),
+            canopy_m: vec![f32::NEG_INFINITY; n],
+            canopy_alpha: vec![0.0; n],
+            canopy_albedo: vec![0.0; n],
+            dtm_m,
+            class: cells.iter().map(|c| c.1).collect(),
+            albedo: cells.iter().map(|c| c.2).collect(),
+            slope,
+            wall_albedo: vec![0.3; n],
+            wall_angle_rad: vec![0.0; n],
+            windows: vec![false; n],
+            tile_max_m: Vec::new(),
+            tiles_x: 0,
+            max_m: 0.0,
+            min_m: 0.0,
         }
     }
 

@@ -254,6 +254,8 @@ pub fn write_scene(
 /// Largest RPC residual accepted against the simulated sensor (issue 4: < 0.01 px).
 pub const RPC_TOLERANCE_PX: f64 = 0.01;
 
+pub use rpc::fit_view as fit_view_rpc;
+
 mod rpc {
     use super::scene::RpcFitSummary;
     use super::{Scene, SimError, RPC_TOLERANCE_PX};

@@ -242,6 +242,7 @@ pub struct Scene {
     pub truth_grid: GridSpec,
     pub views: Vec<ViewPlan>,
     truth: OnceLock<Truth>,
+    ground: OnceLock<HeightField>,
 }
 
 fn date_from_day_of_year(year: i32, day_of_year: u32) -> (u32, u32) {
@@ -293,13 +294,16 @@ impl Scene {
             truth_grid,
             views,
             truth: OnceLock::new(),
+            ground: OnceLock::new(),
         })
     }
 
     /// The truth: the city at the first date without transient objects.
     pub fn truth(&self) -> &Truth {
         self.truth.get_or_init(|| {
-            let field = self.city.rasterize(self.truth_grid, SceneState::TRUTH);
+            let field = self
+                .city
+                .rasterize_on(self.ground().clone(), SceneState::TRUTH);
             let g = self.truth_grid;
             Truth {
                 grid: g,
@@ -335,7 +339,13 @@ impl Scene {
             view: Some(k),
             after_change: self.views[k].acquisition.after_change,
         };
-        self.city.rasterize(self.truth_grid, state)
+        self.city.rasterize_on(self.ground().clone(), state)
+    }
+
+    /// The bare ground on the truth grid, shared by the truth and every view.
+    fn ground(&self) -> &HeightField {
+        self.ground
+            .get_or_init(|| self.city.ground(self.truth_grid))
     }
 
     /// Renders view `k` to DNs.
