@@ -37,6 +37,7 @@ fn run(command: Command) -> Result<()> {
                 None => print!("{yaml}"),
             }
         }
+        Command::Sim(args) => server::cmd_sim::run(args)?,
     }
     Ok(())
 }
