@@ -8,6 +8,12 @@ use thiserror::Error;
 
 use crate::image::{GrayImage, Image, Mask};
 
+pub mod census;
+pub mod refine;
+pub mod sgm;
+
+pub use sgm::{SgmConfig, SgmMatcher};
+
 /// Two epipolar-rectified images of the same size, with masks of the pixels that lie inside
 /// their source images.
 #[derive(Debug, Clone)]

@@ -1,0 +1,226 @@
+//! Census transform and Hamming matching costs.
+//!
+//! A pixel's census signature has one bit per window neighbour, set where the neighbour is
+//! darker than the centre. Invalid pixels (masked or NaN) never set a bit, and the matching
+//! cost of a reference pixel against a target pixel is the Hamming distance of their
+//! signatures: a `u8` in `0..=bits`.
+
+use serde::{Deserialize, Serialize};
+
+/// Census window, `width × height` pixels, both odd, with at most 64 comparison bits
+/// (`width·height − 1 ≤ 64`: 5×5, 7×7, 9×7 …).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CensusWindow {
+    pub width: usize,
+    pub height: usize,
+}
+
+impl Default for CensusWindow {
+    fn default() -> Self {
+        Self {
+            width: 5,
+            height: 5,
+        }
+    }
+}
+
+impl CensusWindow {
+    /// Number of comparison bits in a signature (the largest possible cost).
+    pub fn bits(&self) -> usize {
+        self.width * self.height - 1
+    }
+
+    /// `Err` with a message naming the problem when the window is unusable.
+    pub fn validate(&self) -> Result<(), String> {
+        let (w, h) = (self.width, self.height);
+        if w < 3 || h < 3 || w % 2 == 0 || h % 2 == 0 {
+            return Err(format!(
+                "census window {w}×{h}: width and height must be odd and at least 3"
+            ));
+        }
+        if w * h - 1 > 64 {
+            return Err(format!(
+                "census window {w}×{h} has {} comparison bits; at most 64 fit a signature (e.g. 9×7)",
+                w * h - 1
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Census signatures of a row-major `width × height` image whose invalid pixels are NaN.
+/// Borders replicate the edge pixels.
+pub fn census_transform(
+    pixels: &[f32],
+    width: usize,
+    height: usize,
+    window: CensusWindow,
+) -> Vec<u64> {
+    use rayon::prelude::*;
+    let mut signatures = vec![0u64; width * height];
+    if width == 0 || height == 0 {
+        return signatures;
+    }
+    let (rx, ry) = (window.width / 2, window.height / 2);
+    let padded_row = |y: isize| -> Vec<f32> {
+        let row_index = y.clamp(0, height as isize - 1) as usize;
+        let row = &pixels[row_index * width..(row_index + 1) * width];
+        let mut padded = Vec::with_capacity(width + 2 * rx);
+        padded.extend(std::iter::repeat_n(row[0], rx));
+        padded.extend_from_slice(row);
+        padded.extend(std::iter::repeat_n(row[width - 1], rx));
+        padded
+    };
+    signatures
+        .par_chunks_mut(width)
+        .enumerate()
+        .for_each(|(y, out)| {
+            let centre = &pixels[y * width..(y + 1) * width];
+            let mut bit = 0u32;
+            for dy in -(ry as isize)..=(ry as isize) {
+                let source = padded_row(y as isize + dy);
+                for dx in 0..window.width {
+                    if dy == 0 && dx == rx {
+                        continue;
+                    }
+                    let neighbours = &source[dx..dx + width];
+                    for ((signature, &n), &c) in out.iter_mut().zip(neighbours).zip(centre) {
+                        // NaN compares false: invalid neighbours and centres set no bit.
+                        *signature |= ((n < c) as u64) << bit;
+                    }
+                    bit += 1;
+                }
+            }
+        });
+    signatures
+}
+
+/// Matching costs of one reference row against the same target row, for every
+/// reference pixel `x` and disparity `d = min_disparity + k`, `k < levels`:
+/// `out[x·levels + k]`, the Hamming distance to target pixel `x − d`.
+///
+/// Target pixels outside the image or invalid give `invalid_cost`; invalid reference
+/// pixels get cost 0 at every disparity (aggregation passes through them unchanged).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn cost_row(
+    reference: &[u64],
+    reference_valid: &[bool],
+    target: &[u64],
+    target_valid: &[bool],
+    min_disparity: i32,
+    levels: usize,
+    invalid_cost: u8,
+    out: &mut [u8],
+) {
+    let width = reference.len();
+    for (x, costs) in out.chunks_exact_mut(levels).enumerate().take(width) {
+        if !reference_valid[x] {
+            costs.fill(0);
+            continue;
+        }
+        // Target column for level k is u0 − k; valid levels have 0 ≤ u0 − k < width.
+        let u0 = x as i64 - min_disparity as i64;
+        let k_lo = (u0 - width as i64 + 1).clamp(0, levels as i64) as usize;
+        let k_hi = (u0 + 1).clamp(0, levels as i64) as usize; // exclusive
+        costs[..k_lo].fill(invalid_cost);
+        costs[k_hi.max(k_lo)..].fill(invalid_cost);
+        if k_hi <= k_lo {
+            continue;
+        }
+        let r = reference[x];
+        let u_lo = (u0 - k_hi as i64 + 1) as usize;
+        let u_hi = (u0 - k_lo as i64) as usize; // inclusive
+        let signatures = &target[u_lo..=u_hi];
+        let valid = &target_valid[u_lo..=u_hi];
+        for ((cost, &t), &v) in costs[k_lo..k_hi]
+            .iter_mut()
+            .zip(signatures.iter().rev())
+            .zip(valid.iter().rev())
+        {
+            let hamming = (r ^ t).count_ones() as u8;
+            *cost = if v { hamming } else { invalid_cost };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_validation_names_the_problem() {
+        assert!(CensusWindow::default().validate().is_ok());
+        assert!(CensusWindow {
+            width: 9,
+            height: 7
+        }
+        .validate()
+        .is_ok());
+        let even = CensusWindow {
+            width: 4,
+            height: 5,
+        };
+        assert!(even.validate().unwrap_err().contains("odd"));
+        let big = CensusWindow {
+            width: 9,
+            height: 9,
+        };
+        assert!(big.validate().unwrap_err().contains("80 comparison bits"));
+    }
+
+    #[test]
+    fn census_bits_follow_neighbour_order() {
+        // 3×3 image, 3×3 window: the centre pixel's bits are its 8 neighbours in row order.
+        let pixels = [1.0, 9.0, 2.0, 9.0, 5.0, 9.0, 3.0, f32::NAN, 4.0];
+        let window = CensusWindow {
+            width: 3,
+            height: 3,
+        };
+        let signatures = census_transform(&pixels, 3, 3, window);
+        // darker than 5: offsets 0 (1.0), 2 (2.0), 5 (3.0), 7 (4.0); NaN sets nothing.
+        assert_eq!(signatures[4], 0b1010_0101);
+        // A NaN centre compares false with everything.
+        assert_eq!(signatures[7], 0);
+    }
+
+    #[test]
+    fn costs_are_hamming_distances_and_invalid_outside() {
+        let reference = [0b1111u64, 0b0000, 0b1010];
+        let target = [0b0000u64, 0b1111, 0b1011];
+        let valid = [true, true, true];
+        let mut out = [0u8; 3 * 3];
+        // levels d = -1, 0, 1
+        cost_row(&reference, &valid, &target, &valid, -1, 3, 99, &mut out);
+        // x = 0: u = 1 (d = -1), 0 (d = 0), -1 (outside)
+        assert_eq!(&out[0..3], &[0, 4, 99]);
+        // x = 1: u = 2, 1, 0
+        assert_eq!(&out[3..6], &[3, 4, 0]);
+        // x = 2: u = 3 (outside), 2, 1
+        assert_eq!(&out[6..9], &[99, 1, 2]);
+        let target_valid = [true, false, true];
+        cost_row(
+            &reference,
+            &valid,
+            &target,
+            &target_valid,
+            -1,
+            3,
+            99,
+            &mut out,
+        );
+        assert_eq!(&out[3..6], &[3, 99, 0]);
+        let reference_valid = [true, false, true];
+        cost_row(
+            &reference,
+            &reference_valid,
+            &target,
+            &valid,
+            -1,
+            3,
+            99,
+            &mut out,
+        );
+        assert_eq!(&out[3..6], &[0, 0, 0]);
+    }
+}
