@@ -101,6 +101,7 @@ pub fn census_transform(
 ///
 /// Target pixels outside the image or invalid give `invalid_cost`; invalid reference
 /// pixels get cost 0 at every disparity (aggregation passes through them unchanged).
+/// Each pixel's costs occupy `stride ≥ levels` entries, the extra ones `invalid_cost`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(crate) fn cost_row(
@@ -110,11 +111,14 @@ pub(crate) fn cost_row(
     target_valid: &[bool],
     min_disparity: i32,
     levels: usize,
+    stride: usize,
     invalid_cost: u8,
     out: &mut [u8],
 ) {
     let width = reference.len();
-    for (x, costs) in out.chunks_exact_mut(levels).enumerate().take(width) {
+    for (x, padded_costs) in out.chunks_exact_mut(stride).enumerate().take(width) {
+        let (costs, padding) = padded_costs.split_at_mut(levels);
+        padding.fill(invalid_cost);
         if !reference_valid[x] {
             costs.fill(0);
             continue;
@@ -191,7 +195,7 @@ mod tests {
         let valid = [true, true, true];
         let mut out = [0u8; 3 * 3];
         // levels d = -1, 0, 1
-        cost_row(&reference, &valid, &target, &valid, -1, 3, 99, &mut out);
+        cost_row(&reference, &valid, &target, &valid, -1, 3, 3, 99, &mut out);
         // x = 0: u = 1 (d = -1), 0 (d = 0), -1 (outside)
         assert_eq!(&out[0..3], &[0, 4, 99]);
         // x = 1: u = 2, 1, 0
@@ -206,6 +210,7 @@ mod tests {
             &target_valid,
             -1,
             3,
+            3,
             99,
             &mut out,
         );
@@ -218,9 +223,24 @@ mod tests {
             &valid,
             -1,
             3,
+            3,
             99,
             &mut out,
         );
         assert_eq!(&out[3..6], &[0, 0, 0]);
+        // Padded to 4 entries per pixel: the extra one holds the invalid cost.
+        let mut padded = [0u8; 3 * 4];
+        cost_row(
+            &reference,
+            &valid,
+            &target,
+            &valid,
+            -1,
+            3,
+            4,
+            99,
+            &mut padded,
+        );
+        assert_eq!(&padded[4..8], &[3, 4, 0, 99]);
     }
 }

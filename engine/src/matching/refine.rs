@@ -36,6 +36,8 @@ pub(crate) struct RowRefineParams<'a> {
     pub target: &'a [f32],
     pub height: usize,
     pub levels: usize,
+    /// Entries per pixel in the cost rows (`≥ levels`).
+    pub stride: usize,
     pub min_disparity: i32,
     pub reference_valid: &'a [bool],
     pub target_valid: &'a [bool],
@@ -52,7 +54,7 @@ pub(crate) struct RowScratch {
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
-/// `sums[x·levels + k]` (disparity `min_disparity + k`).
+/// `sums[x·stride + k]` (disparity `min_disparity + k`).
 #[inline(always)]
 pub(crate) fn refine_row(
     sums: &[u16],
@@ -72,7 +74,7 @@ pub(crate) fn refine_row(
         if !params.reference_valid[x] {
             continue;
         }
-        let costs = &sums[x * levels..(x + 1) * levels];
+        let costs = &sums[x * params.stride..x * params.stride + levels];
         let (best_level, best) = first_minimum(costs);
         let u = x as i64 - params.min_disparity as i64 - best_level as i64;
         if u < 0 || u >= width as i64 || !params.target_valid[u as usize] {
@@ -133,7 +135,7 @@ fn right_winners(
         }
         let r0 = (width as i64 - 1 - u0 + k_lo as i64) as usize;
         let n = k_hi - k_lo;
-        let costs = &sums[x * levels + k_lo..x * levels + k_hi];
+        let costs = &sums[x * params.stride + k_lo..x * params.stride + k_hi];
         let best = &mut scratch.right_best[r0..r0 + n];
         let level = &mut scratch.right_level[r0..r0 + n];
         for (i, ((b, l), &c)) in best.iter_mut().zip(level.iter_mut()).zip(costs).enumerate() {
@@ -148,8 +150,15 @@ fn right_winners(
 #[inline(always)]
 fn first_minimum(costs: &[u16]) -> (usize, u16) {
     let best = costs.iter().copied().min().unwrap_or(u16::MAX);
-    let level = costs.iter().position(|&c| c == best).unwrap_or(0);
-    (level, best)
+    // Find the chunk holding it with branch-free (vectorised) tests, then the level.
+    const CHUNK: usize = 32;
+    for (c, chunk) in costs.chunks(CHUNK).enumerate() {
+        if chunk.iter().fold(false, |hit, &v| hit | (v == best)) {
+            let within = chunk.iter().position(|&v| v == best).unwrap_or(0);
+            return (c * CHUNK + within, best);
+        }
+    }
+    (0, best)
 }
 
 /// The smallest cost more than one level away from `best_level` (`u16::MAX` if none).
@@ -198,33 +207,41 @@ fn subpixel_offset(costs: &[u16], level: usize, mode: Subpixel) -> f32 {
 #[inline(always)]
 fn gradient_step(params: &RowRefineParams<'_>, width: usize, x: usize, d: f32) -> f32 {
     let (hx, hy) = GRADIENT_HALF_WINDOW;
+    // Every window pixel xx samples the target at xx − d: the same cell offset and fraction.
+    let t = x as f32 - d;
+    let t0 = t.floor();
+    let fraction = t - t0;
+    let u_of_x = t0 as i64; // target cell of the centre column
+                            // columns xx = x + dx with 0 ≤ xx < width and 0 ≤ u_of_x + dx, u_of_x + dx + 1 < width
+    let dx_lo = (-(hx as i64)).max(-(x as i64)).max(-u_of_x);
+    let dx_hi = (hx as i64)
+        .min(width as i64 - 1 - x as i64)
+        .min(width as i64 - 2 - u_of_x);
+    if dx_hi < dx_lo {
+        return d;
+    }
+    let columns = (dx_hi - dx_lo + 1) as usize;
+    let x_start = (x as i64 + dx_lo) as usize;
+    let u_start = (u_of_x + dx_lo) as usize;
     let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
     let y0 = params.y.saturating_sub(hy);
     let y1 = (params.y + hy + 1).min(params.height);
-    let x0 = x.saturating_sub(hx);
-    let x1 = (x + hx + 1).min(width);
     for yy in y0..y1 {
-        let reference = &params.reference[yy * width..(yy + 1) * width];
-        let target = &params.target[yy * width..(yy + 1) * width];
-        for (xx, &i) in reference.iter().enumerate().take(x1).skip(x0) {
-            let t = xx as f32 - d;
-            let t0 = t.floor();
-            if t0 < 0.0 || t0 + 1.0 >= width as f32 {
-                continue;
-            }
-            let (u, f) = (t0 as usize, t - t0);
-            let (j0, j1) = (target[u], target[u + 1]);
-            // NaN anywhere (invalid pixel) drops the sample.
+        let row = yy * width;
+        let reference = &params.reference[row + x_start..row + x_start + columns];
+        let target = &params.target[row + u_start..row + u_start + columns + 1];
+        for (i, &r_value) in reference.iter().enumerate() {
+            let (j0, j1) = (target[i], target[i + 1]);
             let g = j1 - j0;
-            let r = i - (j0 + f * g);
-            if !r.is_finite() {
-                continue;
+            let r = r_value - (j0 + fraction * g);
+            // NaN (an invalid pixel) drops the sample.
+            if r.is_finite() {
+                n += 1.0;
+                sum_r += r;
+                sum_g += g;
+                sum_rg += r * g;
+                sum_gg += g * g;
             }
-            n += 1.0;
-            sum_r += r;
-            sum_g += g;
-            sum_rg += r * g;
-            sum_gg += g * g;
         }
     }
     if n < 3.0 {

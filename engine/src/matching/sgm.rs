@@ -425,7 +425,7 @@ fn aggregate_pass(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Row
             return;
         }
     }
-    aggregate_pass_portable(problem, backward, slots);
+    aggregate_pass_portable::<false>(problem, backward, slots);
 }
 
 /// The portable code compiled for AVX-512 (32 `u16` lanes, vector popcount).
@@ -436,7 +436,7 @@ unsafe fn aggregate_pass_avx512(
     backward: bool,
     slots: &[Mutex<RowSlot>],
 ) {
-    aggregate_pass_portable(problem, backward, slots)
+    aggregate_pass_portable::<true>(problem, backward, slots)
 }
 
 /// The portable code compiled for AVX2 (16 `u16` lanes).
@@ -447,7 +447,7 @@ unsafe fn aggregate_pass_avx2(
     backward: bool,
     slots: &[Mutex<RowSlot>],
 ) {
-    aggregate_pass_portable(problem, backward, slots)
+    aggregate_pass_portable::<true>(problem, backward, slots)
 }
 
 /// Padding value around each path vector: larger than any aggregated cost, small enough
@@ -464,9 +464,15 @@ fn padded_vectors(count: usize, levels: usize) -> Vec<u16> {
     v
 }
 
+/// Levels processed together by the aggregation (one 256-bit vector of `u16`); the level
+/// count is rounded up to a multiple (extra levels get the invalid cost and are never
+/// chosen) so every loop runs on whole vectors without remainders or alias checks.
+pub(crate) const LANES: usize = 16;
+
 /// One step of one path at one pixel: `L(p, d) = C(p, d) + min(L(p−r, d), L(p−r, d±1) + P1,
 /// min L(p−r) + P2) − min L(p−r)`; adds `L` to `sum` (or stores it when `FIRST`).
-/// `previous` and `out` are padded vectors. Returns `min_d L(p, d)`.
+/// `previous` and `out` are padded vectors; `cost.len()` is a multiple of [`LANES`].
+/// Returns `min_d L(p, d)`.
 #[inline(always)]
 fn path_step<const FIRST: bool>(
     cost: &[u8],
@@ -499,25 +505,116 @@ fn path_step<const FIRST: bool>(
     minimum
 }
 
+/// [`path_step`] with AVX2 intrinsics, 16 levels at a time (the auto-vectorised loop
+/// carries alias checks and remainder loops that cost more than the arithmetic).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn path_step_avx2<const FIRST: bool>(
+    cost: &[u8],
+    previous: &[u16],
+    previous_min: u16,
+    p1: u16,
+    p2: u16,
+    out: &mut [u16],
+    sum: &mut [u16],
+) -> u16 {
+    use std::arch::x86_64::*;
+    let levels = cost.len();
+    assert!(
+        levels % LANES == 0
+            && previous.len() >= levels + 2
+            && out.len() >= levels + 2
+            && sum.len() >= levels
+    );
+    let p1 = _mm256_set1_epi16(p1 as i16);
+    let jump = _mm256_set1_epi16(previous_min.wrapping_add(p2) as i16);
+    let subtract = _mm256_set1_epi16(previous_min as i16);
+    let mut minimum = _mm256_set1_epi16(-1);
+    let (pp, op, sp, cp) = (
+        previous.as_ptr(),
+        out.as_mut_ptr(),
+        sum.as_mut_ptr(),
+        cost.as_ptr(),
+    );
+    let mut o = 0;
+    while o < levels {
+        // SAFETY: o + 16 ≤ levels and the slices were checked to hold levels + 2 entries.
+        unsafe {
+            let below = _mm256_loadu_si256(pp.add(o) as *const __m256i);
+            let same = _mm256_loadu_si256(pp.add(o + 1) as *const __m256i);
+            let above = _mm256_loadu_si256(pp.add(o + 2) as *const __m256i);
+            let c = _mm256_cvtepu8_epi16(_mm_loadu_si128(cp.add(o) as *const __m128i));
+            let smooth = _mm256_min_epu16(
+                _mm256_min_epu16(same, jump),
+                _mm256_min_epu16(_mm256_add_epi16(below, p1), _mm256_add_epi16(above, p1)),
+            );
+            let l = _mm256_sub_epi16(_mm256_add_epi16(c, smooth), subtract);
+            _mm256_storeu_si256(op.add(o + 1) as *mut __m256i, l);
+            let s = if FIRST {
+                l
+            } else {
+                _mm256_add_epi16(_mm256_loadu_si256(sp.add(o) as *const __m256i), l)
+            };
+            _mm256_storeu_si256(sp.add(o) as *mut __m256i, s);
+            minimum = _mm256_min_epu16(minimum, l);
+        }
+        o += LANES;
+    }
+    let halves = _mm_min_epu16(
+        _mm256_castsi256_si128(minimum),
+        _mm256_extracti128_si256::<1>(minimum),
+    );
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
+}
+
+/// [`path_step`], through AVX2 intrinsics when `AVX2` (only set where the CPU has it).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<RowSlot>]) {
+fn path_step_dispatch<const FIRST: bool, const AVX2: bool>(
+    cost: &[u8],
+    previous: &[u16],
+    previous_min: u16,
+    p1: u16,
+    p2: u16,
+    out: &mut [u16],
+    sum: &mut [u16],
+) -> u16 {
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 {
+        // SAFETY: AVX2 is only requested by the passes compiled for it after detection.
+        return unsafe { path_step_avx2::<FIRST>(cost, previous, previous_min, p1, p2, out, sum) };
+    }
+    path_step::<FIRST>(cost, previous, previous_min, p1, p2, out, sum)
+}
+
+#[inline(always)]
+fn aggregate_pass_portable<const AVX2: bool>(
+    problem: &StripProblem<'_>,
+    backward: bool,
+    slots: &[Mutex<RowSlot>],
+) {
     let images = problem.images;
     let config = problem.config;
     let width = images.width;
     let levels = problem.levels;
-    let padded = levels + 2;
+    let stride = levels.next_multiple_of(LANES);
+    let padded = stride + 2;
     let diagonals = config.paths == SgmPaths::Eight;
     let p1 = config.p1;
     let p2_lut = config.p2_by_intensity_step();
     let p2_at = |a: u8, b: u8| p2_lut[a.abs_diff(b) as usize];
     let invalid_cost = config.census_window.bits() as u8;
 
-    let mut cost = vec![0u8; width * levels];
-    let mut sums = vec![0u16; width * levels];
+    let mut cost = vec![0u8; width * stride];
+    let mut sums = vec![0u16; width * stride];
     let mut spare: Option<Vec<u16>> = None;
     let path_rows = |enabled: bool| {
         if enabled {
-            padded_vectors(width, levels)
+            padded_vectors(width, stride)
         } else {
             Vec::new()
         }
@@ -529,8 +626,8 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
     let mut minima = vec![[0u16; 3]; width];
     let mut minima_next = vec![[0u16; 3]; width];
     let (mut horizontal, mut horizontal_next) =
-        (padded_vectors(1, levels), padded_vectors(1, levels));
-    let zero = padded_vectors(1, levels);
+        (padded_vectors(1, stride), padded_vectors(1, stride));
+    let zero = padded_vectors(1, stride);
     let mut scratch = RowScratch::default();
 
     let rows = problem.rows.clone();
@@ -550,6 +647,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
             &images.target_valid[row.clone()],
             problem.min_disparity,
             levels,
+            stride,
             invalid_cost,
             &mut cost,
         );
@@ -568,10 +666,10 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
             } else {
                 x - 1
             };
-            let c = &cost[x * levels..(x + 1) * levels];
-            let sum = &mut sums[x * levels..(x + 1) * levels];
+            let c = &cost[x * stride..(x + 1) * stride];
+            let sum = &mut sums[x * stride..(x + 1) * stride];
             let p2 = p2_at(intensity[x], intensity[x_before]);
-            horizontal_min = path_step::<true>(
+            horizontal_min = path_step_dispatch::<true, AVX2>(
                 c,
                 &horizontal,
                 horizontal_min,
@@ -584,7 +682,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
 
             let here = x * padded..(x + 1) * padded;
             let p2 = p2_at(intensity[x], intensity_previous[x]);
-            minima_next[x][0] = path_step::<false>(
+            minima_next[x][0] = path_step_dispatch::<false, AVX2>(
                 c,
                 &vertical[here.clone()],
                 minima[x][0],
@@ -603,7 +701,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][1] = path_step::<false>(
+                minima_next[x][1] = path_step_dispatch::<false, AVX2>(
                     c,
                     previous,
                     previous_min,
@@ -621,7 +719,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][2] = path_step::<false>(
+                minima_next[x][2] = path_step_dispatch::<false, AVX2>(
                     c,
                     previous,
                     previous_min,
@@ -643,7 +741,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
             match std::mem::replace(&mut *guard, RowSlot::Empty) {
                 RowSlot::Partial(other) => Some(other),
                 _ => {
-                    let fresh = spare.take().unwrap_or_else(|| vec![0u16; width * levels]);
+                    let fresh = spare.take().unwrap_or_else(|| vec![0u16; width * stride]);
                     *guard = RowSlot::Partial(std::mem::replace(&mut sums, fresh));
                     None
                 }
@@ -661,6 +759,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
                 target: &images.target,
                 height: images.height,
                 levels,
+                stride,
                 min_disparity: problem.min_disparity,
                 reference_valid: &images.reference_valid[row.clone()],
                 target_valid: &images.target_valid[row.clone()],
@@ -724,13 +823,28 @@ mod tests {
         let cost = [3u8, 0, 5, 7];
         let mut previous = padded_vectors(1, 4);
         previous[1..5].copy_from_slice(&[10, 4, 20, 30]);
-        let (mut out, mut sum) = (padded_vectors(1, 4), [100u16; 4]);
-        let min = path_step::<false>(&cost, &previous, 4, 2, 9, &mut out, &mut sum);
+        // padded to LANES levels, the extra ones at the invalid cost
+        let mut cost_lanes = [24u8; LANES];
+        cost_lanes[..4].copy_from_slice(&cost);
+        let mut previous_lanes = padded_vectors(1, LANES);
+        previous_lanes[1..5].copy_from_slice(&previous[1..5]);
+        previous_lanes[5..LANES + 1].fill(40);
+        let (mut out_lanes, mut sum) = (padded_vectors(1, LANES), [100u16; LANES]);
+        let min = path_step::<false>(
+            &cost_lanes,
+            &previous_lanes,
+            4,
+            2,
+            9,
+            &mut out_lanes,
+            &mut sum,
+        );
+        let out = &out_lanes[..6];
         // k0: min(10, 4+2, 13) = 6 → 3+6−4 = 5; k1: min(4, …) = 4 → 0; k2: min(20, 6, 13) = 6
         // → 5+6−4 = 7; k3: min(30, 22, 13) = 13 → 7+13−4 = 16
         assert_eq!(&out[1..5], &[5, 0, 7, 16]);
-        assert_eq!(sum, [105, 100, 107, 116]);
+        assert_eq!(&sum[..4], &[105, 100, 107, 116]);
         assert_eq!(min, 0);
-        assert_eq!((out[0], out[5]), (PAD, PAD));
+        assert_eq!((out_lanes[0], out_lanes[LANES + 1]), (PAD, PAD));
     }
 }

@@ -1,0 +1,164 @@
+"""Side-by-side throughput of dsmtiles' SGM matcher and OpenCV's StereoSGBM (SGBM_3WAY).
+
+Writes a rectified test pair, then alternates timed runs of both matchers on it and prints
+pixel-disparities per second (width · height · levels / time) for each and their ratio,
+plus each one's accuracy against the known disparity. Run through scripts/bench-sgm.
+"""
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import cv2
+import numpy as np
+
+
+
+def to_u8(image):
+    low, high = np.percentile(image, [1, 99])
+    return np.clip((image.astype(np.float64) - low) * 255.0 / max(high - low, 1e-9), 0, 255).astype(np.uint8)
+
+
+def source_image(data, size):
+    """A real Pléiades crop when the data is there, else a synthetic texture."""
+    path = os.path.join(data, "pair", "img_01.tif")
+    try:
+        import tifffile
+
+        full = tifffile.imread(path)
+        # ROI of config.json (x=150, y=150, 700×700) plus room for the shifts.
+        crop = full[150:150 + size, 150:150 + size + 160]
+        return to_u8(crop), f"Pléiades img_01.tif crop at (150, 150), {size}×{size}"
+    except (ImportError, OSError, FileNotFoundError):
+        print(f"SKIP real data: {path} not readable; using a synthetic texture", file=sys.stderr)
+        rng = np.random.default_rng(1)
+        noise = rng.normal(size=(size, size + 160)).astype(np.float32)
+        return to_u8(cv2.GaussianBlur(noise, (0, 0), 1.2)), f"synthetic blurred noise {size}×{size}"
+
+
+def make_pair(source, size, levels):
+    """Reference = source crop; target(u, y) = source(u + d_t(u, y), y) with a smooth disparity
+    field plus a raised block (a building), all inside [8, levels − 8]. Returns the pair and
+    the true disparity on the reference grid (NaN where occluded or unknown)."""
+    h, w = size, size
+    y, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    lo, hi = 8.0, levels - 8.0
+    d_t = lo + (hi - lo) * (0.25 + 0.25 * u / w + 0.15 * np.sin(2 * np.pi * y / h))
+    block = (u > 0.45 * w) & (u < 0.65 * w) & (y > 0.3 * h) & (y < 0.6 * h)
+    d_t = np.where(block, np.minimum(d_t + 0.3 * (hi - lo), hi), d_t)
+    map_x = (u + d_t).astype(np.float32)
+    map_y = y.astype(np.float32)
+    target = cv2.remap(source, map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    reference = source[:h, :w].copy()
+    # Truth on the reference grid: x = u + d_t(u) where the mapping is unique and visible.
+    truth = np.full((h, w), np.nan)
+    for row in range(h):
+        xs = u[row] + d_t[row]
+        order = np.argsort(xs, kind="stable")
+        # pixels seen by the target are those x hit by some u; interpolate d there
+        visible_x = np.arange(w)
+        monotone = np.all(np.diff(xs) > 0)
+        if monotone:
+            truth[row] = np.interp(visible_x, xs, d_t[row], left=np.nan, right=np.nan)
+        else:
+            truth[row] = np.interp(visible_x, xs[order], d_t[row][order], left=np.nan, right=np.nan)
+    # Unsmooth jumps (block edges): leave 3 px around them out of the evaluation.
+    jumps = np.zeros_like(block)
+    jumps[:, 1:] |= np.abs(np.diff(truth, axis=1)) > 1.5
+    jumps = cv2.dilate(jumps.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    truth[jumps] = np.nan
+    return reference, target, truth
+
+
+def write_pgm(path, image):
+    with open(path, "wb") as f:
+        f.write(f"P5\n{image.shape[1]} {image.shape[0]}\n255\n".encode())
+        f.write(np.ascontiguousarray(image, dtype=np.uint8).tobytes())
+
+
+def accuracy(disparity, truth):
+    known = np.isfinite(truth)
+    found = known & np.isfinite(disparity)
+    error = np.abs(disparity[found] - truth[found])
+    return found.sum() / known.sum(), float(np.median(error)), float(np.mean(error < 1.0))
+
+
+def opencv_sgbm(reference, target, levels, threads):
+    cv2.setNumThreads(threads)
+    block = 5
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=levels,
+        blockSize=block,
+        P1=8 * block * block,
+        P2=32 * block * block,
+        disp12MaxDiff=1,
+        uniquenessRatio=10,
+        speckleWindowSize=100,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+    return sgbm
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--runner", required=True, help="path of the sgm_bench example binary")
+    parser.add_argument("--data", default=os.environ.get("DSMTILES_DATA", "../shared/data/pleiades-s2p"),
+                        help="pleiades-s2p data directory (default: $DSMTILES_DATA or ../shared/data/pleiades-s2p)")
+    parser.add_argument("--size", type=int, default=700)
+    parser.add_argument("--levels", type=int, default=128, help="disparity levels (multiple of 16)")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per matcher per round")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    if args.levels % 16:
+        sys.exit("--levels must be a multiple of 16 (OpenCV's numDisparities)")
+
+    source, description = source_image(args.data, args.size)
+    reference, target, truth = make_pair(source, args.size, args.levels)
+    h, w = reference.shape
+    work = tempfile.mkdtemp(prefix="bench-sgm-")
+    ref_path, tgt_path = os.path.join(work, "reference.pgm"), os.path.join(work, "target.pgm")
+    out_path = os.path.join(work, "dsmtiles.f32")
+    write_pgm(ref_path, reference)
+    write_pgm(tgt_path, target)
+
+    sgbm = opencv_sgbm(reference, target, args.levels, args.threads)
+    cv_disparity = sgbm.compute(reference, target)  # warm-up
+    ours_ms, cv_ms = [], []
+    for _ in range(args.rounds):
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            cv_disparity = sgbm.compute(reference, target)
+            cv_ms.append((time.perf_counter() - start) * 1e3)
+        result = subprocess.run(
+            [args.runner, ref_path, tgt_path, "0", str(args.levels - 1), str(args.repeats),
+             str(args.threads), out_path],
+            check=True, capture_output=True, text=True,
+        )
+        ours_ms += [float(line.split()[1]) for line in result.stdout.splitlines() if line.startswith("run_ms")]
+
+    ours = np.fromfile(out_path, dtype="<f4").reshape(h, w)
+    cv = cv_disparity.astype(np.float64) / 16.0
+    cv[cv_disparity < 0] = np.nan  # invalid: (minDisparity − 1)·16
+    work_pd = w * h * args.levels
+    ours_med, cv_med = statistics.median(ours_ms), statistics.median(cv_ms)
+    print(f"pair: {description}; {w}×{h}, {args.levels} levels ({work_pd / 1e6:.1f} M pixel-disparities), "
+          f"{args.threads} threads, {len(ours_ms)} runs each, alternating")
+    for name, med, times, disp in (("dsmtiles sgm (8 paths, census 5×5)", ours_med, ours_ms, ours),
+                                   ("OpenCV StereoSGBM SGBM_3WAY (bs 5)", cv_med, cv_ms, cv)):
+        valid, med_err, within1 = accuracy(disp, truth)
+        print(f"{name:38s} median {med:8.1f} ms (min {min(times):7.1f}) "
+              f"{work_pd / med / 1e6:7.3f} G pd/s | valid {valid:.3f}, median |err| {med_err:.3f} px, "
+              f"|err| < 1 px {within1:.3f}")
+    print(f"ratio dsmtiles / OpenCV throughput: {cv_med / ours_med:.2f}")
+    print(f"opencv {cv2.__version__}")
+
+
+if __name__ == "__main__":
+    main()
