@@ -299,3 +299,42 @@ fn geotiff_without_acquisition_leaves_fields_absent() {
     assert!(camera.acquisition.sun_azimuth_deg.is_none());
     assert!(camera.acquisition.satellite_elevation_deg.is_none());
 }
+
+/// `.RPB` and `_RPC.TXT` sidecars: written by us, read by GDAL beside a plain GeoTIFF (the
+/// path users hit), and read by us directly; all three must be the same camera.
+#[test]
+fn rpb_and_rpc_txt_sidecars_read_through_gdal() {
+    use engine::camera::io::{to_rpb_text, to_rpc_txt};
+    let rpc = read_rpc(&fixture("dg_img_02.xml")).expect("RPC");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let driver = gdal::DriverManager::get_driver_by_name("GTiff").expect("GTiff");
+    for (stem, sidecar, text) in [
+        ("rpb", "rpb.RPB", to_rpb_text(&rpc)),
+        ("txt", "txt_RPC.TXT", to_rpc_txt(&rpc)),
+    ] {
+        let image = dir.path().join(format!("{stem}.tif"));
+        driver
+            .create_with_band_type::<u8, _>(&image, 16, 16, 1)
+            .expect("create GeoTIFF");
+        std::fs::write(dir.path().join(sidecar), text).expect("write sidecar");
+        let through_gdal = read_rpc(&image).unwrap_or_else(|e| panic!("GDAL reads {sidecar}: {e}"));
+        let direct = read_rpc(&dir.path().join(sidecar)).expect("our sidecar parser");
+        for (lon, lat, h) in [(55.65, -21.232, 1100.0), (55.70, -21.30, 2000.0)] {
+            let a = rpc.project(lon, lat, h);
+            let b = through_gdal.project(lon, lat, h);
+            let c = direct.project(lon, lat, h);
+            assert!(
+                (a.0 - b.0).hypot(a.1 - b.1) < 1e-6,
+                "{sidecar} via GDAL: {a:?} vs {b:?}"
+            );
+            assert!(
+                (a.0 - c.0).hypot(a.1 - c.1) < 1e-9,
+                "{sidecar} direct: {a:?} vs {c:?}"
+            );
+        }
+        let p = image.to_str().expect("utf-8");
+        let gdal = gdaltransform(&["-i", "-rpc", "-output_xy", p], "55.65 -21.232 1100\n");
+        let (col, row) = rpc.project(55.65, -21.232, 1100.0);
+        assert!((gdal[0][0] - col).hypot(gdal[0][1] - row) < PROJECTION_TOL_PX);
+    }
+}

@@ -28,7 +28,16 @@ pub fn read_camera(path: &Path) -> Result<CameraFile, CameraError> {
 }
 
 fn read_camera_inner(path: &Path) -> Result<CameraFile, CameraError> {
-    let mut camera = if looks_like_xml(path)? {
+    let mut camera = if let Some(kind) = sidecar_kind(path) {
+        let text = std::fs::read_to_string(path)?;
+        CameraFile {
+            path: path.to_path_buf(),
+            rpc: parse_sidecar(kind, &text)?,
+            width_px: None,
+            height_px: None,
+            acquisition: Acquisition::default(),
+        }
+    } else if looks_like_xml(path)? {
         let text = std::fs::read_to_string(path)?;
         read_vendor_xml(path, &text)?
     } else {
@@ -237,4 +246,143 @@ fn sidecar_with_extension(path: &Path, ext: &str) -> Option<PathBuf> {
         .iter()
         .map(|e| path.with_extension(e))
         .find(|p| p.is_file())
+}
+
+/// The two text sidecar formats GDAL reads beside an image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SidecarKind {
+    /// DigitalGlobe `IMAGE.RPB`: `lineOffset = 123.5;`, `lineNumCoef = ( a, b, … );`.
+    Rpb,
+    /// `IMAGE_RPC.TXT` (Ikonos/GeoEye convention): `LINE_OFF: +000123.50 pixels`,
+    /// `LINE_NUM_COEFF_1: …`.
+    RpcTxt,
+}
+
+fn sidecar_kind(path: &Path) -> Option<SidecarKind> {
+    let name = path.file_name()?.to_str()?.to_ascii_uppercase();
+    if name.ends_with(".RPB") {
+        Some(SidecarKind::Rpb)
+    } else if name.ends_with("_RPC.TXT") {
+        Some(SidecarKind::RpcTxt)
+    } else {
+        None
+    }
+}
+
+const RPB_KEYS: [(&str, &str); 14] = [
+    ("lineOffset", "LINE_OFF"),
+    ("sampOffset", "SAMP_OFF"),
+    ("latOffset", "LAT_OFF"),
+    ("longOffset", "LONG_OFF"),
+    ("heightOffset", "HEIGHT_OFF"),
+    ("lineScale", "LINE_SCALE"),
+    ("sampScale", "SAMP_SCALE"),
+    ("latScale", "LAT_SCALE"),
+    ("longScale", "LONG_SCALE"),
+    ("heightScale", "HEIGHT_SCALE"),
+    ("lineNumCoef", "LINE_NUM_COEFF"),
+    ("lineDenCoef", "LINE_DEN_COEFF"),
+    ("sampNumCoef", "SAMP_NUM_COEFF"),
+    ("sampDenCoef", "SAMP_DEN_COEFF"),
+];
+
+/// Parses an `.RPB` or `_RPC.TXT` sidecar's text.
+pub fn parse_sidecar(kind: SidecarKind, text: &str) -> Result<Rpc, CameraError> {
+    let items: Vec<(String, String)> = match kind {
+        SidecarKind::Rpb => {
+            // statements end with ';' and lists span lines inside parentheses
+            let mut items = Vec::new();
+            for statement in text.split(';') {
+                let Some((key, value)) = statement.split_once('=') else {
+                    continue;
+                };
+                let key = key.split_whitespace().last().unwrap_or("");
+                if let Some((_, gdal_key)) =
+                    RPB_KEYS.iter().find(|(k, _)| k.eq_ignore_ascii_case(key))
+                {
+                    let value = value.replace(['(', ')'], " ");
+                    items.push(((*gdal_key).to_string(), value.trim().to_string()));
+                }
+            }
+            items
+        }
+        SidecarKind::RpcTxt => {
+            let mut scalars = Vec::new();
+            let mut lists: [Vec<String>; 4] = Default::default();
+            let list_keys = [
+                "LINE_NUM_COEFF",
+                "LINE_DEN_COEFF",
+                "SAMP_NUM_COEFF",
+                "SAMP_DEN_COEFF",
+            ];
+            for line in text.lines() {
+                let Some((key, value)) = line.split_once(':') else {
+                    continue;
+                };
+                let key = key.trim().to_ascii_uppercase();
+                let value = value.split_whitespace().next().unwrap_or("").to_string();
+                if let Some((i, _)) = list_keys
+                    .iter()
+                    .enumerate()
+                    .find(|(_, k)| key.starts_with(&format!("{k}_")))
+                {
+                    lists[i].push(value);
+                } else {
+                    scalars.push((key, value));
+                }
+            }
+            for (key, values) in list_keys.iter().zip(lists) {
+                if !values.is_empty() {
+                    scalars.push(((*key).to_string(), values.join(" ")));
+                }
+            }
+            scalars
+        }
+    };
+    Rpc::from_gdal_metadata(&items)
+}
+
+/// The camera as a DigitalGlobe `.RPB` sidecar (GDAL reads `IMAGE.RPB` beside `IMAGE.tif`).
+pub fn to_rpb_text(rpc: &Rpc) -> String {
+    let list = |c: &[f64; 20]| {
+        let items: Vec<String> = c.iter().map(|v| format!("\t\t\t{v:e}")).collect();
+        format!("(\n{})", items.join(",\n"))
+    };
+    format!(
+        "satId = \"UNKNOWN\";\nbandId = \"P\";\nSpecId = \"RPC00B\";\nBEGIN_GROUP = IMAGE\n\
+         \terrBias = -1;\n\terrRand = -1;\n\
+         \tlineOffset = {};\n\tsampOffset = {};\n\tlatOffset = {};\n\tlongOffset = {};\n\theightOffset = {};\n\
+         \tlineScale = {};\n\tsampScale = {};\n\tlatScale = {};\n\tlongScale = {};\n\theightScale = {};\n\
+         \tlineNumCoef = {};\n\tlineDenCoef = {};\n\tsampNumCoef = {};\n\tsampDenCoef = {};\n\
+         END_GROUP = IMAGE\nEND;\n",
+        rpc.line_off,
+        rpc.samp_off,
+        rpc.lat_off,
+        rpc.lon_off,
+        rpc.height_off,
+        rpc.line_scale,
+        rpc.samp_scale,
+        rpc.lat_scale,
+        rpc.lon_scale,
+        rpc.height_scale,
+        list(&rpc.line_num),
+        list(&rpc.line_den),
+        list(&rpc.samp_num),
+        list(&rpc.samp_den),
+    )
+}
+
+/// The camera as an `_RPC.TXT` sidecar (GDAL reads `IMAGE_RPC.TXT` beside `IMAGE.tif`).
+pub fn to_rpc_txt(rpc: &Rpc) -> String {
+    let mut out = String::new();
+    for (key, value) in rpc.to_gdal_metadata() {
+        if key.ends_with("_COEFF") {
+            for (i, v) in value.split_whitespace().enumerate() {
+                out += &format!("{key}_{}: {v}\n", i + 1);
+            }
+        } else {
+            out += &format!("{key}: {value}\n");
+        }
+    }
+    out
 }
