@@ -338,3 +338,48 @@ fn rpb_and_rpc_txt_sidecars_read_through_gdal() {
         assert!((gdal[0][0] - col).hypot(gdal[0][1] - row) < PROJECTION_TOL_PX);
     }
 }
+
+/// Acquisition metadata from a JSON sidecar and a DigitalGlobe `.IMD` file beside a raster.
+#[test]
+fn acquisition_from_json_and_imd_sidecars() {
+    use gdal::Metadata;
+    let rpc = read_rpc(&fixture("dg_img_02.xml")).expect("RPC");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let driver = gdal::DriverManager::get_driver_by_name("GTiff").expect("GTiff");
+    let image = dir.path().join("scene.tif");
+    {
+        let mut ds = driver
+            .create_with_band_type::<u8, _>(&image, 16, 16, 1)
+            .expect("create GeoTIFF");
+        for (k, v) in rpc.to_gdal_metadata() {
+            ds.set_metadata_item(&k, &v, "RPC").expect("RPC item");
+        }
+    }
+    std::fs::write(
+        dir.path().join("scene.IMD"),
+        "BEGIN_GROUP = IMAGE_1\n\tsatId = \"WV02\";\n\tfirstLineTime = 2015-05-06T07:08:09.000000Z;\n\tmeanSunAz = 150.1;\n\tmeanSunEl = 60.2;\n\tmeanSatAz = 20.3;\n\tmeanSatEl = 70.4;\nEND_GROUP = IMAGE_1\n",
+    )
+    .expect("IMD");
+    let camera = read_camera(&image).expect("camera");
+    let a = &camera.acquisition;
+    assert_eq!(a.satellite.as_deref(), Some("WV02"));
+    assert_eq!(a.sun_azimuth_deg, Some(150.1));
+    assert_eq!(a.satellite_elevation_deg, Some(70.4));
+    // a JSON sidecar wins over the IMD, field by field
+    std::fs::write(
+        dir.path().join("scene.tif.acquisition.json"),
+        r#"{"sun_azimuth_deg": 151.5, "datetime": "2015-05-06T07:08:10Z"}"#,
+    )
+    .expect("json");
+    let a = read_camera(&image).expect("camera").acquisition;
+    assert_eq!(a.sun_azimuth_deg, Some(151.5));
+    assert_eq!(a.datetime.as_deref(), Some("2015-05-06T07:08:10Z"));
+    assert_eq!(a.sun_elevation_deg, Some(60.2));
+    // a malformed sidecar is an error naming it
+    std::fs::write(dir.path().join("scene.tif.acquisition.json"), "{ not json").expect("json");
+    let err = read_camera(&image).expect_err("bad JSON");
+    assert!(
+        err.to_string().contains("scene.tif.acquisition.json"),
+        "{err}"
+    );
+}

@@ -333,6 +333,48 @@ mod tests {
     }
 
     #[test]
+    fn fits_affine_and_perspective_cameras() {
+        let ground = GroundBox {
+            lon_min_deg: 5.30,
+            lon_max_deg: 5.35,
+            lat_min_deg: 43.20,
+            lat_max_deg: 43.25,
+            h_min_m: 0.0,
+            h_max_m: 500.0,
+        };
+        // affine: the denominator is constant, the linearised system nearly degenerate
+        let affine = |lon: f64, lat: f64, h: f64| {
+            (
+                1000.0 + 8e4 * (lon - 5.3) + 2e3 * (lat - 43.2) + 0.3 * h,
+                1200.0 - 1.1e5 * (lat - 43.2) + 5e2 * (lon - 5.3) - 0.1 * h,
+            )
+        };
+        let (_, report) = fit_rpc(&affine, &ground, 4000, 5500).expect("affine fit");
+        assert!(
+            report.max_residual_px < 1e-6 && report.held_out_max_residual_px < 1e-6,
+            "{report:?}"
+        );
+        // perspective camera 600 km above the scene, looking 20° off nadir, in ENU metres
+        let frame = crate::geodesy::EnuFrame::new(5.325, 43.225, 0.0);
+        let centre = [-2.0e5, 0.0, 6.0e5];
+        let perspective = |lon: f64, lat: f64, h: f64| {
+            let p = frame.geodetic_to_enu(lon, lat, h);
+            let d = [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]];
+            // camera axes: look towards the origin
+            let f = 1.2e6; // focal length in pixels (0.5 m GSD at ~630 km)
+            let (c, s) = (20f64.to_radians().cos(), 20f64.to_radians().sin());
+            let z = d[0] * s - d[2] * c; // depth along the viewing axis
+            let x = d[0] * c + d[2] * s;
+            (2500.0 + f * x / z, 2500.0 - f * d[1] / z)
+        };
+        let (_, report) = fit_rpc(&perspective, &ground, 5000, 5000).expect("perspective fit");
+        assert!(
+            report.max_residual_px < 1e-3 && report.held_out_max_residual_px < 1e-3,
+            "{report:?}"
+        );
+    }
+
+    #[test]
     fn refuses_an_empty_box() {
         let camera = |lon: f64, lat: f64, _h: f64| (lon, lat);
         let ground = GroundBox {

@@ -44,6 +44,7 @@ fn read_camera_inner(path: &Path) -> Result<CameraFile, CameraError> {
         read_gdal(path)?
     };
     camera.acquisition = read_json_sidecar(path)?.or(camera.acquisition);
+    tracing::debug!(path = %path.display(), validity = ?camera.rpc.validity(), "read RPC camera");
     Ok(camera)
 }
 
