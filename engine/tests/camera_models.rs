@@ -5,7 +5,7 @@ mod camera_common;
 use std::path::Path;
 
 use camera_common::{read_table, shared_data};
-use engine::camera::affine::largest_affine_tile_m;
+use engine::camera::affine::{approximate_affine_in_frame, largest_affine_tile_m};
 use engine::camera::view::{
     convergence_angle_deg, footprint, overlap, view_angles, view_direction_ecef,
 };

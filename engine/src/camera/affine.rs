@@ -184,3 +184,50 @@ pub fn largest_affine_tile_m(
     }
     Ok((lo, lo_residual))
 }
+
+/// An affine camera in any local frame, e.g. UTM metres or ENU: samples the same grid as
+/// [`approximate_affine`] over `ground`, maps each point through `to_local`
+/// (lon°, lat°, h m) → (x, y, z) and fits `col = col_coeffs · (x, y, z, 1)`,
+/// `row = row_coeffs · (x, y, z, 1)`. Returns `(col_coeffs, row_coeffs, max residual px)`.
+pub fn approximate_affine_in_frame(
+    rpc: &Rpc,
+    ground: &GroundBox,
+    to_local: &dyn Fn(f64, f64, f64) -> [f64; 3],
+) -> Result<([f64; 4], [f64; 4], f64), CameraError> {
+    ground.validate()?;
+    let mut local = Vec::new();
+    let mut pixels = Vec::new();
+    for k in 0..GRID[2] {
+        for j in 0..GRID[1] {
+            for i in 0..GRID[0] {
+                let t = |i: usize, n: usize| i as f64 / (n - 1) as f64;
+                let lon =
+                    ground.lon_min_deg + t(i, GRID[0]) * (ground.lon_max_deg - ground.lon_min_deg);
+                let lat =
+                    ground.lat_min_deg + t(j, GRID[1]) * (ground.lat_max_deg - ground.lat_min_deg);
+                let h = ground.h_min_m + t(k, GRID[2]) * (ground.h_max_m - ground.h_min_m);
+                pixels.push(rpc.project_checked(lon, lat, h)?);
+                let p = to_local(lon, lat, h);
+                if !p.iter().all(|v| v.is_finite()) {
+                    return Err(CameraError::Invalid(format!(
+                        "the local frame maps ({lon}, {lat}, {h}) to a non-finite point"
+                    )));
+                }
+                local.push(p);
+            }
+        }
+    }
+    // centre the coordinates so that the least squares is well conditioned (UTM values
+    // are ~1e6), then move the constant back
+    let n = local.len() as f64;
+    let mean = [0, 1, 2].map(|a| local.iter().map(|p| p[a]).sum::<f64>() / n);
+    let centred: Vec<[f64; 3]> = local
+        .iter()
+        .map(|p| [p[0] - mean[0], p[1] - mean[1], p[2] - mean[2]])
+        .collect();
+    let (mut col, mut row, max) = fit_affine(&centred, &pixels)?;
+    for c in [&mut col, &mut row] {
+        c[3] -= c[0] * mean[0] + c[1] * mean[1] + c[2] * mean[2];
+    }
+    Ok((col, row, max))
+}
