@@ -73,6 +73,34 @@ fn affine_approximation_of_the_pair_over_a_500m_box() {
             residual_px < 0.05 && side_m >= 100.0,
             "{name}: {side_m} m, {residual_px} px"
         );
+        // the same fit in UTM metres (PROJ) and in local ENU: lon/lat → UTM/ENU is not affine
+        // at the centimetre level over 500 m (the meridians converge: ~15 mm across the tile
+        // here), so the residuals differ by a few hundredths of a pixel at most
+        let (epsg, _, _) = lonlat_to_utm(lon, lat).expect("PROJ");
+        let utm = engine::geodesy::epsg_transform(4326, epsg).expect("PROJ");
+        let to_utm = |lo: f64, la: f64, z: f64| {
+            let (e, n) = utm.apply(lo, la).expect("PROJ");
+            [e, n, z]
+        };
+        let (c_utm, _, utm_px) =
+            approximate_affine_in_frame(rpc, &ground, &to_utm).expect("UTM affine");
+        assert!(
+            (utm_px - max_px).abs() < 0.03,
+            "{name}: UTM {utm_px} vs {max_px}"
+        );
+        let (e, n) = utm.apply(lon, lat).expect("PROJ");
+        let c = rpc.project(lon, lat, h).0;
+        let c_aff = c_utm[0] * e + c_utm[1] * n + c_utm[2] * h + c_utm[3];
+        assert!((c - c_aff).abs() <= utm_px, "{name}: {c} vs {c_aff}");
+        let frame = engine::geodesy::EnuFrame::new(lon, lat, h);
+        let to_enu = |lo: f64, la: f64, z: f64| frame.geodetic_to_enu(lo, la, z);
+        let (_, _, enu_px) =
+            approximate_affine_in_frame(rpc, &ground, &to_enu).expect("ENU affine");
+        assert!(
+            (enu_px - max_px).abs() < 0.03,
+            "{name}: ENU {enu_px} vs {max_px}"
+        );
+        eprintln!("{name}: 500 m affine residual: lon/lat {max_px:.4} px, UTM {utm_px:.4} px, ENU {enu_px:.4} px");
         let shrunk = GroundBox::around(lon, lat, h, side_m / 2.0, side_m / 2.0, -50.0, 150.0);
         let (affine, shrunk_px) = approximate_affine(rpc, &shrunk).expect("affine");
         assert!(shrunk_px < 0.05, "{name}: {shrunk_px}");
