@@ -383,3 +383,48 @@ fn acquisition_from_json_and_imd_sidecars() {
         "{err}"
     );
 }
+
+/// A Pléiades product directory: `RPC_<id>.XML` holds the camera, `DIM_<id>.XML` the raster
+/// size and acquisition angles; either file gives the whole camera.
+#[test]
+fn dimap_product_rpc_and_dim_files_are_read_together() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rpc_text = std::fs::read_to_string(fixture("dimap_img_01.xml")).expect("fixture");
+    // the RPC file of a real product carries no acquisition angles
+    let start = rpc_text.find("  <Geometric_Data>").expect("block");
+    let end = rpc_text.find("</Geometric_Data>").expect("block") + "</Geometric_Data>\n".len();
+    let rpc_only = format!("{}{}", &rpc_text[..start], &rpc_text[end..]);
+    std::fs::write(dir.path().join("RPC_PHR1B_P_TEST.XML"), rpc_only).expect("write");
+    std::fs::write(
+        dir.path().join("DIM_PHR1B_P_TEST.XML"),
+        "<?xml version=\"1.0\"?><Dimap_Document><Raster_Data><Raster_Dimensions><NROWS>40000</NROWS><NCOLS>38582</NCOLS></Raster_Dimensions></Raster_Data>\
+         <Geometric_Data><Use_Area><Located_Geometric_Values><TIME>2013-06-29T06:37:22.5Z</TIME>\
+         <Acquisition_Angles><AZIMUTH_ANGLE>180.25</AZIMUTH_ANGLE><INCIDENCE_ANGLE>10.5</INCIDENCE_ANGLE></Acquisition_Angles>\
+         <Solar_Incidences><SUN_AZIMUTH>33.0</SUN_AZIMUTH><SUN_ELEVATION>44.0</SUN_ELEVATION></Solar_Incidences>\
+         </Located_Geometric_Values></Use_Area></Geometric_Data></Dimap_Document>",
+    )
+    .expect("write");
+    let reference = read_rpc(&fixture("dimap_img_01.xml")).expect("fixture RPC");
+    for name in ["RPC_PHR1B_P_TEST.XML", "DIM_PHR1B_P_TEST.XML"] {
+        let camera = read_camera(&dir.path().join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(camera.rpc, reference, "{name}");
+        assert_eq!(
+            (camera.width_px, camera.height_px),
+            (Some(38582), Some(40000)),
+            "{name}"
+        );
+        let a = &camera.acquisition;
+        assert_eq!(
+            a.datetime.as_deref(),
+            Some("2013-06-29T06:37:22.5Z"),
+            "{name}"
+        );
+        assert_eq!(a.satellite_azimuth_deg, Some(180.25), "{name}");
+        assert_eq!(a.satellite_elevation_deg, Some(79.5), "{name}");
+        assert_eq!(
+            (a.sun_azimuth_deg, a.sun_elevation_deg),
+            (Some(33.0), Some(44.0)),
+            "{name}"
+        );
+    }
+}

@@ -38,13 +38,59 @@ fn read_camera_inner(path: &Path) -> Result<CameraFile, CameraError> {
             acquisition: Acquisition::default(),
         }
     } else if looks_like_xml(path)? {
-        let text = std::fs::read_to_string(path)?;
-        read_vendor_xml(path, &text)?
+        read_dimap_pair_or_xml(path)?
     } else {
         read_gdal(path)?
     };
     camera.acquisition = read_json_sidecar(path)?.or(camera.acquisition);
     tracing::debug!(path = %path.display(), validity = ?camera.rpc.validity(), "read RPC camera");
+    Ok(camera)
+}
+
+/// A Pléiades/SPOT product keeps its RPC in `RPC_<id>.XML` and the acquisition angles and
+/// raster size in `DIM_<id>.XML` beside it: given either file, read both when both exist.
+fn read_dimap_pair_or_xml(path: &Path) -> Result<CameraFile, CameraError> {
+    let sibling = |from: &str, to: &str| -> Option<PathBuf> {
+        let name = path.file_name()?.to_str()?;
+        let rest = name.strip_prefix(from)?;
+        Some(path.with_file_name(format!("{to}{rest}"))).filter(|p| p.is_file())
+    };
+    if let Some(rpc_file) = sibling("DIM_", "RPC_") {
+        let dim_text = std::fs::read_to_string(path)?;
+        let dim =
+            roxmltree::Document::parse(&dim_text).map_err(|e| CameraError::Xml(e.to_string()))?;
+        let rpc_text = std::fs::read_to_string(&rpc_file)
+            .map_err(|e| CameraError::Io(e).in_file(&rpc_file))?;
+        let mut camera = read_vendor_xml(&rpc_file, &rpc_text).map_err(|e| e.in_file(&rpc_file))?;
+        camera.path = path.to_path_buf();
+        camera.acquisition = Acquisition::from_xml(&dim).or(camera.acquisition);
+        let size =
+            |name: &str| find_text(dim.root_element(), name).and_then(|t| t.parse::<usize>().ok());
+        camera.width_px = size("NCOLS").or(camera.width_px);
+        camera.height_px = size("NROWS").or(camera.height_px);
+        return Ok(camera);
+    }
+    let text = std::fs::read_to_string(path)?;
+    let mut camera = read_vendor_xml(path, &text)?;
+    if let Some(dim_file) = sibling("RPC_", "DIM_") {
+        // the acquisition is optional: an unreadable DIM file only loses it
+        match std::fs::read_to_string(&dim_file) {
+            Ok(dim_text) => match roxmltree::Document::parse(&dim_text) {
+                Ok(dim) => {
+                    camera.acquisition = Acquisition::from_xml(&dim).or(camera.acquisition);
+                    let size = |name: &str| {
+                        find_text(dim.root_element(), name).and_then(|t| t.parse::<usize>().ok())
+                    };
+                    camera.width_px = size("NCOLS").or(camera.width_px);
+                    camera.height_px = size("NROWS").or(camera.height_px);
+                }
+                Err(e) => {
+                    tracing::warn!(path = %dim_file.display(), "ignoring malformed DIMAP file: {e}")
+                }
+            },
+            Err(e) => tracing::warn!(path = %dim_file.display(), "cannot read DIMAP file: {e}"),
+        }
+    }
     Ok(camera)
 }
 
