@@ -209,8 +209,9 @@ impl CameraError {
 }
 
 /// The RPC of an image: any GDAL-readable raster with an `RPC` metadata domain
-/// (GeoTIFF RPC tag, NITF RPC00A/B, `.RPB` and `_RPC.TXT` sidecars) or a vendor XML file
-/// (Pléiades/SPOT DIMAP `RPC_*.XML`, Maxar/DigitalGlobe `.XML`).
+/// (GeoTIFF RPC tag, NITF RPC00A/B, `.RPB` and `_RPC.TXT` sidecars), a vendor XML file
+/// (Pléiades/SPOT DIMAP `RPC_*.XML` or its `DIM_*.XML`, Maxar/DigitalGlobe `.XML`), or an
+/// `.RPB` / `_RPC.TXT` sidecar itself. See [`read_camera`] for the size and acquisition too.
 pub fn read_rpc(path: &Path) -> Result<Rpc, CameraError> {
     io::read_camera(path).map(|camera| camera.rpc)
 }
