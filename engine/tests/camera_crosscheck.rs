@@ -299,3 +299,132 @@ fn geotiff_without_acquisition_leaves_fields_absent() {
     assert!(camera.acquisition.sun_azimuth_deg.is_none());
     assert!(camera.acquisition.satellite_elevation_deg.is_none());
 }
+
+/// `.RPB` and `_RPC.TXT` sidecars: written by us, read by GDAL beside a plain GeoTIFF (the
+/// path users hit), and read by us directly; all three must be the same camera.
+#[test]
+fn rpb_and_rpc_txt_sidecars_read_through_gdal() {
+    use engine::camera::io::{to_rpb_text, to_rpc_txt};
+    let rpc = read_rpc(&fixture("dg_img_02.xml")).expect("RPC");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let driver = gdal::DriverManager::get_driver_by_name("GTiff").expect("GTiff");
+    for (stem, sidecar, text) in [
+        ("rpb", "rpb.RPB", to_rpb_text(&rpc)),
+        ("txt", "txt_RPC.TXT", to_rpc_txt(&rpc)),
+    ] {
+        let image = dir.path().join(format!("{stem}.tif"));
+        driver
+            .create_with_band_type::<u8, _>(&image, 16, 16, 1)
+            .expect("create GeoTIFF");
+        std::fs::write(dir.path().join(sidecar), text).expect("write sidecar");
+        let through_gdal = read_rpc(&image).unwrap_or_else(|e| panic!("GDAL reads {sidecar}: {e}"));
+        let direct = read_rpc(&dir.path().join(sidecar)).expect("our sidecar parser");
+        for (lon, lat, h) in [(55.65, -21.232, 1100.0), (55.70, -21.30, 2000.0)] {
+            let a = rpc.project(lon, lat, h);
+            let b = through_gdal.project(lon, lat, h);
+            let c = direct.project(lon, lat, h);
+            assert!(
+                (a.0 - b.0).hypot(a.1 - b.1) < 1e-6,
+                "{sidecar} via GDAL: {a:?} vs {b:?}"
+            );
+            assert!(
+                (a.0 - c.0).hypot(a.1 - c.1) < 1e-9,
+                "{sidecar} direct: {a:?} vs {c:?}"
+            );
+        }
+        let p = image.to_str().expect("utf-8");
+        let gdal = gdaltransform(&["-i", "-rpc", "-output_xy", p], "55.65 -21.232 1100\n");
+        let (col, row) = rpc.project(55.65, -21.232, 1100.0);
+        assert!((gdal[0][0] - col).hypot(gdal[0][1] - row) < PROJECTION_TOL_PX);
+    }
+}
+
+/// Acquisition metadata from a JSON sidecar and a DigitalGlobe `.IMD` file beside a raster.
+#[test]
+fn acquisition_from_json_and_imd_sidecars() {
+    use gdal::Metadata;
+    let rpc = read_rpc(&fixture("dg_img_02.xml")).expect("RPC");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let driver = gdal::DriverManager::get_driver_by_name("GTiff").expect("GTiff");
+    let image = dir.path().join("scene.tif");
+    {
+        let mut ds = driver
+            .create_with_band_type::<u8, _>(&image, 16, 16, 1)
+            .expect("create GeoTIFF");
+        for (k, v) in rpc.to_gdal_metadata() {
+            ds.set_metadata_item(&k, &v, "RPC").expect("RPC item");
+        }
+    }
+    std::fs::write(
+        dir.path().join("scene.IMD"),
+        "BEGIN_GROUP = IMAGE_1\n\tsatId = \"WV02\";\n\tfirstLineTime = 2015-05-06T07:08:09.000000Z;\n\tmeanSunAz = 150.1;\n\tmeanSunEl = 60.2;\n\tmeanSatAz = 20.3;\n\tmeanSatEl = 70.4;\nEND_GROUP = IMAGE_1\n",
+    )
+    .expect("IMD");
+    let camera = read_camera(&image).expect("camera");
+    let a = &camera.acquisition;
+    assert_eq!(a.satellite.as_deref(), Some("WV02"));
+    assert_eq!(a.sun_azimuth_deg, Some(150.1));
+    assert_eq!(a.satellite_elevation_deg, Some(70.4));
+    // a JSON sidecar wins over the IMD, field by field
+    std::fs::write(
+        dir.path().join("scene.tif.acquisition.json"),
+        r#"{"sun_azimuth_deg": 151.5, "datetime": "2015-05-06T07:08:10Z"}"#,
+    )
+    .expect("json");
+    let a = read_camera(&image).expect("camera").acquisition;
+    assert_eq!(a.sun_azimuth_deg, Some(151.5));
+    assert_eq!(a.datetime.as_deref(), Some("2015-05-06T07:08:10Z"));
+    assert_eq!(a.sun_elevation_deg, Some(60.2));
+    // a malformed sidecar is an error naming it
+    std::fs::write(dir.path().join("scene.tif.acquisition.json"), "{ not json").expect("json");
+    let err = read_camera(&image).expect_err("bad JSON");
+    assert!(
+        err.to_string().contains("scene.tif.acquisition.json"),
+        "{err}"
+    );
+}
+
+/// A Pléiades product directory: `RPC_<id>.XML` holds the camera, `DIM_<id>.XML` the raster
+/// size and acquisition angles; either file gives the whole camera.
+#[test]
+fn dimap_product_rpc_and_dim_files_are_read_together() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rpc_text = std::fs::read_to_string(fixture("dimap_img_01.xml")).expect("fixture");
+    // the RPC file of a real product carries no acquisition angles
+    let start = rpc_text.find("  <Geometric_Data>").expect("block");
+    let end = rpc_text.find("</Geometric_Data>").expect("block") + "</Geometric_Data>\n".len();
+    let rpc_only = format!("{}{}", &rpc_text[..start], &rpc_text[end..]);
+    std::fs::write(dir.path().join("RPC_PHR1B_P_TEST.XML"), rpc_only).expect("write");
+    std::fs::write(
+        dir.path().join("DIM_PHR1B_P_TEST.XML"),
+        "<?xml version=\"1.0\"?><Dimap_Document><Raster_Data><Raster_Dimensions><NROWS>40000</NROWS><NCOLS>38582</NCOLS></Raster_Dimensions></Raster_Data>\
+         <Geometric_Data><Use_Area><Located_Geometric_Values><TIME>2013-06-29T06:37:22.5Z</TIME>\
+         <Acquisition_Angles><AZIMUTH_ANGLE>180.25</AZIMUTH_ANGLE><INCIDENCE_ANGLE>10.5</INCIDENCE_ANGLE></Acquisition_Angles>\
+         <Solar_Incidences><SUN_AZIMUTH>33.0</SUN_AZIMUTH><SUN_ELEVATION>44.0</SUN_ELEVATION></Solar_Incidences>\
+         </Located_Geometric_Values></Use_Area></Geometric_Data></Dimap_Document>",
+    )
+    .expect("write");
+    let reference = read_rpc(&fixture("dimap_img_01.xml")).expect("fixture RPC");
+    for name in ["RPC_PHR1B_P_TEST.XML", "DIM_PHR1B_P_TEST.XML"] {
+        let camera = read_camera(&dir.path().join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(camera.rpc, reference, "{name}");
+        assert_eq!(
+            (camera.width_px, camera.height_px),
+            (Some(38582), Some(40000)),
+            "{name}"
+        );
+        let a = &camera.acquisition;
+        assert_eq!(
+            a.datetime.as_deref(),
+            Some("2013-06-29T06:37:22.5Z"),
+            "{name}"
+        );
+        assert_eq!(a.satellite_azimuth_deg, Some(180.25), "{name}");
+        assert_eq!(a.satellite_elevation_deg, Some(79.5), "{name}");
+        assert_eq!(
+            (a.sun_azimuth_deg, a.sun_elevation_deg),
+            (Some(33.0), Some(44.0)),
+            "{name}"
+        );
+    }
+}
