@@ -439,8 +439,16 @@ impl GridSpec {
     }
 }
 
-/// Side of the coarse tiles holding the maximum height, for skipping empty space.
-pub const TILE_CELLS: usize = 8;
+/// Sides of the tiles holding the maximum height, coarse to fine, for skipping empty space.
+pub const TILE_LEVELS_CELLS: [usize; 2] = [64, 8];
+
+/// The maximum surface height over each `cells × cells` tile.
+#[derive(Debug, Clone)]
+pub struct TileLevel {
+    pub cells: usize,
+    pub tiles_x: usize,
+    pub max_m: Vec<f32>,
+}
 
 /// The rasterised surface for one state: solid surface (ground, buildings, cars), tree
 /// canopy with its opacity, bare ground, classes and the reflectance the renderer needs.
@@ -461,9 +469,8 @@ pub struct HeightField {
     /// Orientation of the building a cell belongs to (its walls' u axis).
     pub wall_angle_rad: Vec<f32>,
     pub windows: Vec<bool>,
-    /// Max of solid and canopy over each TILE_CELLS² tile.
-    pub tile_max_m: Vec<f32>,
-    pub tiles_x: usize,
+    /// Max of solid and canopy over tiles, coarse to fine ([`TILE_LEVELS_CELLS`]).
+    pub tiles: Vec<TileLevel>,
     pub max_m: f32,
     pub min_m: f32,
 }
@@ -486,24 +493,27 @@ impl HeightField {
     fn finish(&mut self) {
         let w = self.spec.width;
         let h = self.spec.height;
-        self.tiles_x = w.div_ceil(TILE_CELLS);
-        let tiles_y = h.div_ceil(TILE_CELLS);
-        let mut tiles = vec![f32::NEG_INFINITY; self.tiles_x * tiles_y];
-        let mut max_m = f32::NEG_INFINITY;
-        let mut min_m = f32::INFINITY;
-        for j in 0..h {
-            for i in 0..w {
-                let k = j * w + i;
-                let top = self.solid_m[k].max(self.canopy_m[k]);
-                let t = (j / TILE_CELLS) * self.tiles_x + i / TILE_CELLS;
-                tiles[t] = tiles[t].max(top);
-                max_m = max_m.max(top);
-                min_m = min_m.min(self.solid_m[k]);
-            }
-        }
-        self.tile_max_m = tiles;
-        self.max_m = max_m;
-        self.min_m = min_m;
+        let top: Vec<f32> = self.surface_m();
+        self.max_m = top.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        self.min_m = self.solid_m.iter().cloned().fold(f32::INFINITY, f32::min);
+        self.tiles = TILE_LEVELS_CELLS
+            .iter()
+            .map(|&cells| {
+                let tiles_x = w.div_ceil(cells);
+                let mut max_m = vec![f32::NEG_INFINITY; tiles_x * h.div_ceil(cells)];
+                for j in 0..h {
+                    for i in 0..w {
+                        let t = (j / cells) * tiles_x + i / cells;
+                        max_m[t] = max_m[t].max(top[j * w + i]);
+                    }
+                }
+                TileLevel {
+                    cells,
+                    tiles_x,
+                    max_m,
+                }
+            })
+            .collect();
     }
 }
 
@@ -1299,8 +1309,7 @@ impl City {
             wall_albedo: vec![0.3; n],
             wall_angle_rad: vec![0.0; n],
             windows: vec![false; n],
-            tile_max_m: Vec::new(),
-            tiles_x: 0,
+            tiles: Vec::new(),
             max_m: 0.0,
             min_m: 0.0,
         }
@@ -1462,18 +1471,38 @@ mod tests {
                 after_change: true,
             },
         );
-        let differing = |a: &HeightField, b: &HeightField| {
+        let differing = |a: &HeightField, b: &HeightField, above_m: f32| {
             a.solid_m
                 .iter()
                 .zip(&b.solid_m)
-                .filter(|(x, y)| (*x - *y).abs() > 1.0)
+                .filter(|(x, y)| (*x - *y).abs() > above_m)
                 .count()
         };
-        assert!(differing(&truth, &v0) > 0, "no cars in view 0");
-        assert!(
-            differing(&v0, &v1) > differing(&truth, &v0),
-            "the dates do not differ"
+        // Cars (≤ 1.7 m) are in the views, not in the truth, and differ between dates.
+        assert!(differing(&truth, &v0, 1.0) > 100, "no cars in view 0");
+        assert_eq!(differing(&truth, &v0, 3.0), 0, "more than cars differ");
+        let v0_again = city.rasterize(
+            spec,
+            SceneState {
+                view: Some(0),
+                after_change: true,
+            },
         );
+        let v1_before = city.rasterize(
+            spec,
+            SceneState {
+                view: Some(1),
+                after_change: false,
+            },
+        );
+        assert!(
+            differing(&v0, &v1_before, 1.0) > 100,
+            "the same cars on both dates"
+        );
+        // Buildings (≥ 3 m) change only with the change state.
+        assert_eq!(differing(&v0, &v1_before, 3.0), 0);
+        assert!(differing(&v0, &v0_again, 3.0) > 200, "no building changed");
+        assert!(differing(&v1, &v0_again, 3.0) == 0);
         assert_eq!(
             truth.solid_m,
             city.rasterize(spec, SceneState::TRUTH).solid_m

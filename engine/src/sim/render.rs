@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::city::{class_code, HeightField, TILE_CELLS};
+use super::city::{class_code, HeightField};
 use super::noise::mix64;
 use super::sensor::SensorModel;
 use crate::image::Image;
@@ -211,6 +211,46 @@ fn cell_after_step(
     }
 }
 
+/// Skips the coarsest tile around cell (i, j) that the ray crosses entirely above the
+/// tile's maximum height: for a descending ray its height where it leaves the tile, for an
+/// ascending one its height now. Returns the new parameter, cell and the axis crossed.
+fn try_skip(
+    field: &HeightField,
+    ray: &GridRay,
+    t: f64,
+    i: isize,
+    j: isize,
+    step: [isize; 2],
+    descending: bool,
+) -> Option<(f64, isize, isize, usize)> {
+    let (w, h) = (field.spec.width as isize, field.spec.height as isize);
+    for level in &field.tiles {
+        let size = level.cells as isize;
+        let (ti, tj) = (i / size, j / size);
+        let max = level.max_m[tj as usize * level.tiles_x + ti as usize] as f64;
+        let (x0, y0) = (ti * size, tj * size);
+        let (x1, y1) = ((x0 + size).min(w), (y0 + size).min(h));
+        let (t_exit, axis) = ray.exit(x0 as f64, x1 as f64, y0 as f64, y1 as f64);
+        let z_low = ray.o[2] + if descending { t_exit } else { t } * ray.d[2];
+        if z_low > max + 1e-4 {
+            let next = if axis == 0 {
+                if step[0] > 0 {
+                    x1
+                } else {
+                    x0 - 1
+                }
+            } else if step[1] > 0 {
+                y1
+            } else {
+                y0 - 1
+            };
+            let (ni, nj) = cell_after_step(ray, t_exit, axis, next, [x0, y0], [x1 - 1, y1 - 1]);
+            return Some((t_exit, ni, nj, axis));
+        }
+    }
+    None
+}
+
 struct CastResult {
     solid: Hit,
     canopy: Option<(Hit, f32)>,
@@ -254,7 +294,6 @@ fn cast_down(field: &HeightField, ray: &GridRay) -> CastResult {
     let mut j = (p[1].floor() as isize).clamp(0, h - 1);
     let mut entered: Option<usize> = None;
     let mut canopy: Option<(Hit, f32)> = None;
-    let tile = TILE_CELLS as isize;
     loop {
         if i < 0 || j < 0 || i >= w || j >= h {
             return CastResult {
@@ -267,35 +306,9 @@ fn cast_down(field: &HeightField, ray: &GridRay) -> CastResult {
                 canopy,
             };
         }
-        let (ti, tj) = (i / tile, j / tile);
-        let tile_max = field.tile_max_m[tj as usize * field.tiles_x + ti as usize] as f64;
-        let (tx0, ty0) = ((ti * tile) as f64, (tj * tile) as f64);
-        let (t_tile, axis_tile) = ray.exit(
-            tx0,
-            (tx0 + tile as f64).min(w as f64),
-            ty0,
-            (ty0 + tile as f64).min(h as f64),
-        );
-        if ray.o[2] + t_tile * ray.d[2] > tile_max + 1e-4 {
-            t = t_tile;
-            let lo = [ti * tile, tj * tile];
-            let hi = [
-                (ti * tile + tile - 1).min(w - 1),
-                (tj * tile + tile - 1).min(h - 1),
-            ];
-            let next = if axis_tile == 0 {
-                if step[0] > 0 {
-                    ti * tile + tile
-                } else {
-                    ti * tile - 1
-                }
-            } else if step[1] > 0 {
-                tj * tile + tile
-            } else {
-                tj * tile - 1
-            };
-            (i, j) = cell_after_step(ray, t, axis_tile, next, lo, hi);
-            entered = Some(axis_tile);
+        if let Some((t_next, ni, nj, axis)) = try_skip(field, ray, t, i, j, step, true) {
+            (t, i, j) = (t_next, ni, nj);
+            entered = Some(axis);
             continue;
         }
         let (t_cell, axis_cell) = ray.exit(i as f64, i as f64 + 1.0, j as f64, j as f64 + 1.0);
@@ -358,7 +371,6 @@ fn sun_transmittance(
     let mut j = ray.o[1].floor() as isize;
     let mut first = skip_first;
     let mut transmit = 1.0f32;
-    let tile = TILE_CELLS as isize;
     let max_m = field.max_m as f64;
     loop {
         if i < 0 || j < 0 || i >= w || j >= h {
@@ -368,35 +380,11 @@ fn sun_transmittance(
         if z_in > max_m {
             return transmit;
         }
-        let (ti, tj) = (i / tile, j / tile);
-        let tile_max = field.tile_max_m[tj as usize * field.tiles_x + ti as usize] as f64;
-        if !first && z_in > tile_max + 1e-4 {
-            let (tx0, ty0) = ((ti * tile) as f64, (tj * tile) as f64);
-            let (t_tile, axis) = ray.exit(
-                tx0,
-                (tx0 + tile as f64).min(w as f64),
-                ty0,
-                (ty0 + tile as f64).min(h as f64),
-            );
-            t = t_tile;
-            let lo = [ti * tile, tj * tile];
-            let hi = [
-                (ti * tile + tile - 1).min(w - 1),
-                (tj * tile + tile - 1).min(h - 1),
-            ];
-            let next = if axis == 0 {
-                if step[0] > 0 {
-                    ti * tile + tile
-                } else {
-                    ti * tile - 1
-                }
-            } else if step[1] > 0 {
-                tj * tile + tile
-            } else {
-                tj * tile - 1
-            };
-            (i, j) = cell_after_step(ray, t, axis, next, lo, hi);
-            continue;
+        if !first {
+            if let Some((t_next, ni, nj, _)) = try_skip(field, ray, t, i, j, step, false) {
+                (t, i, j) = (t_next, ni, nj);
+                continue;
+            }
         }
         if !first {
             let k = j as usize * spec.width + i as usize;
