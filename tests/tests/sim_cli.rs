@@ -216,6 +216,24 @@ fn sim_preview_and_determinism() {
     let dir = tempfile::tempdir().expect("tempdir");
     let a = dir.path().join("a");
     let b = dir.path().join("b");
+    // An earlier two-view scene in `a` is replaced entirely by the one-view scene below.
+    let earlier = dsmtiles(&[
+        "sim",
+        "--out",
+        a.to_str().expect("utf-8"),
+        "--seed",
+        "3",
+        "--views",
+        "2",
+        "--size",
+        "64",
+        "--gsd",
+        "2",
+        "--log",
+        "warn",
+    ]);
+    assert!(earlier.status.success(), "{}", stderr(&earlier));
+    assert!(a.join("view_01.tif").is_file());
     for out in [&a, &b] {
         let run = dsmtiles(&[
             "sim",
@@ -235,6 +253,10 @@ fn sim_preview_and_determinism() {
         ]);
         assert!(run.status.success(), "{}", stderr(&run));
     }
+    assert!(
+        !a.join("view_01.tif").exists(),
+        "a stale view of the earlier scene is left"
+    );
     let png = std::fs::read(a.join("preview.png")).expect("preview.png");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     for file in ["view_00.tif", "truth_dsm.tif", "scene.json", "preview.png"] {

@@ -247,6 +247,7 @@ pub fn write_scene(
         let (from, to) = (staging.dir.join(file), out_dir.join(file));
         std::fs::rename(&from, &to).map_err(|e| io_error(&to, e))?;
     }
+    remove_stale_outputs(out_dir, &files)?;
     progress(Progress::Done);
     Ok(description)
 }
@@ -255,6 +256,20 @@ pub fn write_scene(
 pub const RPC_TOLERANCE_PX: f64 = 0.01;
 
 pub use rpc::fit_view as fit_view_rpc;
+
+/// Removes views and a preview left by an earlier scene in the same directory (e.g. one
+/// with more views), so the directory holds exactly one scene.
+fn remove_stale_outputs(out_dir: &Path, written: &[String]) -> Result<(), SimError> {
+    let entries = std::fs::read_dir(out_dir).map_err(|e| io_error(out_dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let ours = (name.starts_with("view_") && name.ends_with(".tif")) || name == "preview.png";
+        if ours && !written.contains(&name) {
+            std::fs::remove_file(entry.path()).map_err(|e| io_error(&entry.path(), e))?;
+        }
+    }
+    Ok(())
+}
 
 mod rpc {
     use super::scene::RpcFitSummary;

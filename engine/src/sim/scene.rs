@@ -403,7 +403,7 @@ impl Scene {
             truth_grid: self.truth_grid,
             truth_geotransform: self.truth_geotransform(),
             height_range_m: [h_min_m, h_max_m],
-            truth_state: "the city at the first view's date, without cars".into(),
+            truth_state: "first-return surface (ground, buildings with roof details, tree canopy top) at the first view's date, without cars; the views see partly through canopy".into(),
             class_codes: class_code::TABLE
                 .iter()
                 .map(|&(c, n)| (c, n.to_string()))
