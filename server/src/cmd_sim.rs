@@ -1,6 +1,6 @@
 //! `dsmtiles sim`: write a synthetic satellite scene with exact ground truth.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -23,67 +23,88 @@ use indicatif::{ProgressBar, ProgressStyle};
     after_help = "Example:\n  dsmtiles sim --out scene --seed 7 --views 3 --size 1024 --gsd 0.5 --preview"
 )]
 pub struct SimArgs {
-    /// Output directory (created if missing; existing scene files are replaced).
+    /// Output directory (created if missing; an earlier scene there is replaced).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Random seed: each seed is a different city, dates and viewpoints.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Number of views (1 … 99), on different dates with different viewpoints.
-    #[arg(long, default_value_t = 3)]
-    pub views: usize,
-    /// Width and height of each view in pixels (32 … 8192).
-    #[arg(long, default_value_t = 1024, value_name = "PX")]
-    pub size: usize,
-    /// Ground sample distance of the truth and (near nadir) of the views, metres.
-    #[arg(
-        long,
-        default_value_t = 0.5,
-        value_name = "M",
-        allow_negative_numbers = true
-    )]
-    pub gsd: f64,
-    /// Scene centre latitude, degrees.
-    #[arg(long, default_value_t = scene::DEFAULT_LAT_DEG, allow_negative_numbers = true)]
-    pub lat: f64,
-    /// Scene centre longitude, degrees.
-    #[arg(long, default_value_t = scene::DEFAULT_LON_DEG, allow_negative_numbers = true)]
-    pub lon: f64,
-    /// Height of the landmark tower near the centre, metres (the tallest structure).
-    #[arg(
-        long,
-        default_value_t = 165.0,
-        value_name = "M",
-        allow_negative_numbers = true
-    )]
-    pub max_height: f64,
-    /// Largest off-nadir angle of the views, degrees.
-    #[arg(
-        long,
-        default_value_t = 30.0,
-        value_name = "DEG",
-        allow_negative_numbers = true
-    )]
-    pub max_off_nadir: f64,
+    /// Scene configuration (JSON): every control of the city, sensor and radiometry, as in
+    /// the `config` object of a scene.json (a whole scene.json is accepted too, so a scene
+    /// can be regenerated from it). Flags given on the command line override it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Random seed: each seed is a different city, dates and viewpoints [default: 1].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Number of views (1 … 99), on different dates with different viewpoints [default: 3].
+    #[arg(long)]
+    pub views: Option<usize>,
+    /// Width and height of each view in pixels (32 … 8192) [default: 1024].
+    #[arg(long, value_name = "PX")]
+    pub size: Option<usize>,
+    /// Ground sample distance of the truth and (near nadir) of the views, metres [default: 0.5].
+    #[arg(long, value_name = "M", allow_negative_numbers = true)]
+    pub gsd: Option<f64>,
+    /// Scene centre latitude, degrees [default: -20.9].
+    #[arg(long, allow_negative_numbers = true)]
+    pub lat: Option<f64>,
+    /// Scene centre longitude, degrees [default: 55.45].
+    #[arg(long, allow_negative_numbers = true)]
+    pub lon: Option<f64>,
+    /// Height of the landmark tower near the centre (the tallest structure), metres [default: 165].
+    #[arg(long, value_name = "M", allow_negative_numbers = true)]
+    pub max_height: Option<f64>,
+    /// Largest off-nadir angle of the views, degrees [default: 30].
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+    pub max_off_nadir: Option<f64>,
     /// Also write preview.png, a contact sheet of the views and the truth.
     #[arg(long)]
     pub preview: bool,
 }
 
+/// A scene configuration from a JSON file: a `SceneConfig` object or a whole scene.json.
+fn read_config(path: &Path) -> Result<SceneConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading --config '{}'", path.display()))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("--config '{}' is not valid JSON", path.display()))?;
+    let config = match value.get("generator").and(value.get("config")) {
+        Some(inner) => inner.clone(),
+        None => value,
+    };
+    serde_json::from_value(config)
+        .with_context(|| format!("--config '{}' is not a scene configuration", path.display()))
+}
+
 impl SimArgs {
-    pub fn config(&self) -> SceneConfig {
-        let mut config = SceneConfig {
-            seed: self.seed,
-            views: self.views,
-            size_px: self.size,
-            gsd_m: self.gsd,
-            centre_lon_deg: self.lon,
-            centre_lat_deg: self.lat,
-            max_off_nadir_deg: self.max_off_nadir,
-            ..SceneConfig::default()
+    /// The configuration: the --config file (or the defaults), then the flags given.
+    pub fn config(&self) -> Result<SceneConfig> {
+        let mut config = match &self.config {
+            Some(path) => read_config(path)?,
+            None => SceneConfig {
+                centre_lon_deg: scene::DEFAULT_LON_DEG,
+                centre_lat_deg: scene::DEFAULT_LAT_DEG,
+                ..SceneConfig::default()
+            },
         };
-        config.city.max_tower_height_m = self.max_height;
-        config
+        let set = |target: &mut f64, value: Option<f64>| {
+            if let Some(v) = value {
+                *target = v;
+            }
+        };
+        if let Some(seed) = self.seed {
+            config.seed = seed;
+        }
+        if let Some(views) = self.views {
+            config.views = views;
+        }
+        if let Some(size) = self.size {
+            config.size_px = size;
+        }
+        set(&mut config.gsd_m, self.gsd);
+        set(&mut config.centre_lat_deg, self.lat);
+        set(&mut config.centre_lon_deg, self.lon);
+        set(&mut config.city.max_tower_height_m, self.max_height);
+        set(&mut config.max_off_nadir_deg, self.max_off_nadir);
+        Ok(config)
     }
 }
 
@@ -95,7 +116,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         );
     }
     // Validate everything before anything is written.
-    let scene = Scene::new(args.config()).context("planning the scene")?;
+    let scene = Scene::new(args.config()?).context("planning the scene")?;
     let steps = scene.views.len() as u64 + 1 + u64::from(args.preview);
     let bar = ProgressBar::new(steps);
     bar.set_style(

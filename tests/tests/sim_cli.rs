@@ -266,6 +266,39 @@ fn sim_preview_and_determinism() {
             "{file} differs"
         );
     }
+    // scene.json regenerates the scene; a flag on top of it changes it.
+    let c = dir.path().join("c");
+    let config = a.join("scene.json");
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        c.to_str().expect("utf-8"),
+        "--config",
+        config.to_str().expect("utf-8"),
+        "--log",
+        "warn",
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    assert_eq!(
+        std::fs::read(a.join("view_00.tif")).expect("a"),
+        std::fs::read(c.join("view_00.tif")).expect("c")
+    );
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        c.to_str().expect("utf-8"),
+        "--config",
+        config.to_str().expect("utf-8"),
+        "--seed",
+        "10",
+        "--log",
+        "warn",
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    assert_ne!(
+        std::fs::read(a.join("view_00.tif")).expect("a"),
+        std::fs::read(c.join("view_00.tif")).expect("c")
+    );
 }
 
 #[test]
@@ -291,6 +324,27 @@ fn sim_bad_arguments_fail_clearly_without_writing() {
         );
         assert!(!out_dir.exists(), "{args:?} left {out_dir:?} behind");
     }
+    // A configuration file with a misspelt control.
+    let config = dir.path().join("config.json");
+    std::fs::write(
+        &config,
+        r#"{"views": 2, "city": {"max_tower_hieght_m": 90}}"#,
+    )
+    .expect("write");
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        out,
+        "--config",
+        config.to_str().expect("utf-8"),
+    ]);
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("max_tower_hieght_m"),
+        "{}",
+        stderr(&run)
+    );
+    assert!(!out_dir.exists());
     // --out naming a file.
     let file = dir.path().join("file.txt");
     std::fs::write(&file, "x").expect("write");
