@@ -717,4 +717,112 @@ mod tests {
         assert_ne!(a, to_digital_numbers(&img, &config, 10));
         assert!(a.data.iter().all(|&v| v < 4096));
     }
+
+    fn scene() -> crate::sim::Scene {
+        crate::sim::Scene::new(crate::sim::SceneConfig {
+            size_px: 256,
+            gsd_m: 1.0,
+            ..Default::default()
+        })
+        .expect("scene")
+    }
+
+    #[test]
+    fn the_tower_shadows_the_ground_away_from_the_sun_but_not_its_roof() {
+        let scene = scene();
+        let helipad = scene
+            .city
+            .markers
+            .iter()
+            .find(|m| m.name == "helipad")
+            .expect("helipad");
+        let ground = scene.city.terrain_m(helipad.x_m, helipad.y_m);
+        for k in 0..scene.views.len() {
+            let field = scene.view_field(k);
+            let light = scene.views[k].acquisition.illumination();
+            let vis = shadow_map(&field, &light);
+            let sun = light.sun_dir();
+            let horizontal = sun[0].hypot(sun[1]);
+            let (ux, uy) = (sun[0] / horizontal, sun[1] / horizontal);
+            let shadow_length = (helipad.h_m - ground) / light.sun_elevation_deg.to_radians().tan();
+            let at = |x: f64, y: f64| {
+                let (gx, gy) = field.spec.to_grid(x, y);
+                assert!(
+                    gx >= 0.0
+                        && gy >= 0.0
+                        && (gx as usize) < field.spec.width
+                        && (gy as usize) < field.spec.height
+                );
+                vis[field.idx(gx as usize, gy as usize)]
+            };
+            // Half-way along the shadow the sun ray passes the tower at half its height.
+            let half = 0.5 * shadow_length;
+            assert_eq!(
+                at(helipad.x_m - ux * half, helipad.y_m - uy * half),
+                0.0,
+                "view {k}: no shadow"
+            );
+            assert_eq!(
+                at(helipad.x_m, helipad.y_m),
+                1.0,
+                "view {k}: the tower top is shadowed"
+            );
+        }
+    }
+
+    #[test]
+    fn rays_stop_at_the_first_surface_exactly() {
+        let scene = scene();
+        let helipad = scene
+            .city
+            .markers
+            .iter()
+            .find(|m| m.name == "helipad")
+            .expect("helipad");
+        let target = scene
+            .city
+            .markers
+            .iter()
+            .find(|m| m.name == "calibration_target")
+            .expect("target");
+        for k in 0..scene.views.len() {
+            let field = scene.view_field(k);
+            let sensor = &scene.views[k].sensor;
+            let hit_height = |p: [f64; 3]| {
+                let (col, row) = sensor.project_local(p);
+                let (o, d) = sensor.ray(col, row);
+                let ray = GridRay::from_local(&field, o, d);
+                let cast = cast_down(&field, &ray);
+                ray.at(cast.solid.t)[2]
+            };
+            // The rendered helipad and the painted target are hit at their own heights.
+            let top = hit_height([helipad.x_m, helipad.y_m, helipad.h_m]);
+            // Heights are stored as f32.
+            assert!(
+                (top - helipad.h_m).abs() < 1e-4,
+                "view {k}: helipad hit at {top} m, is at {} m",
+                helipad.h_m
+            );
+            assert!((hit_height([target.x_m, target.y_m, target.h_m]) - target.h_m).abs() < 0.05);
+            // Ground right behind the tower (away from the satellite) is hidden by the tower.
+            if sensor.off_nadir_deg > 10.0 {
+                let away = [-sensor.look_from[0], -sensor.look_from[1]];
+                let norm = away[0].hypot(away[1]);
+                let ground = scene.city.terrain_m(helipad.x_m, helipad.y_m);
+                let reach = 0.5 * (helipad.h_m - ground)
+                    / sensor.satellite_elevation_deg.to_radians().tan();
+                let (x, y) = (
+                    helipad.x_m + away[0] / norm * reach,
+                    helipad.y_m + away[1] / norm * reach,
+                );
+                let (gx, gy) = field.spec.to_grid(x, y);
+                let z = field.dtm_m[field.idx(gx as usize, gy as usize)] as f64;
+                let seen = hit_height([x, y, z]);
+                assert!(
+                    seen > z + 30.0,
+                    "view {k}: ground behind the tower seen at {seen} m (ground {z} m)"
+                );
+            }
+        }
+    }
 }
