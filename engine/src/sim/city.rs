@@ -720,8 +720,9 @@ impl City {
                 self.park(rng, block, 1.2);
             } else {
                 let r: f64 = rng.gen();
-                if r < tower_probability {
-                    let h = rng.gen_range(50.0..(0.85 * self.config.max_tower_height_m).max(55.0));
+                let tower_max_m = 0.85 * self.config.max_tower_height_m;
+                if r < tower_probability && tower_max_m > 55.0 {
+                    let h = rng.gen_range(50.0..tower_max_m);
                     self.tower(rng, block, h, false);
                 } else if r < tower_probability + 0.1 {
                     self.park(rng, block, 1.0);
@@ -858,6 +859,10 @@ impl City {
 
     fn landmark_tower(&mut self, rng: &mut ChaCha8Rng, block: &Rect) {
         let h = self.config.max_tower_height_m;
+        if h < 3.0 {
+            // No landmark tower asked for: an ordinary block.
+            return self.parcels(rng, block, false);
+        }
         self.tower(rng, block, h, true);
     }
 
@@ -867,17 +872,19 @@ impl City {
             .min(block.half_u_m.min(block.half_v_m) - 1.0)
             .max(4.0);
         let base = self.min_terrain_under(block);
-        // Podium over most of the block.
+        // Podium over most of the block, lower than the tower.
         let podium = Building {
             rect: block.sub(0.0, 0.0, block.half_u_m - 2.0, block.half_v_m - 2.0),
-            eave_m: base + rng.gen_range(6.0..14.0),
+            eave_m: base + rng.gen_range(6.0..14.0f64).min(0.5 * height_m),
             roof: Roof::Flat { parapet_m: 0.8 },
             courtyard: None,
             roof_albedo: rng.gen_range(0.2..0.35),
             wall_albedo: rng.gen_range(0.25..0.4),
             windows: true,
         };
-        self.push_building(rng, podium, Presence::Always);
+        if height_m >= 20.0 {
+            self.push_building(rng, podium, Presence::Always);
+        }
         let rect = block.sub(
             rng.gen_range(-3.0..3.0),
             rng.gen_range(-3.0..3.0),
