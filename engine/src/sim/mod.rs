@@ -152,6 +152,21 @@ pub fn write_scene(
     preview: bool,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SceneDescription, SimError> {
+    let created = !out_dir.exists();
+    let result = write_scene_into(scene, out_dir, preview, progress);
+    if result.is_err() && created {
+        // Only succeeds when empty: nothing of ours is left, nothing else is touched.
+        let _ = std::fs::remove_dir(out_dir);
+    }
+    result
+}
+
+fn write_scene_into(
+    scene: &Scene,
+    out_dir: &Path,
+    preview: bool,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<SceneDescription, SimError> {
     std::fs::create_dir_all(out_dir).map_err(|e| io_error(out_dir, e))?;
     let staging = Staging {
         dir: out_dir.join(format!(".sim-staging-{}", std::process::id())),

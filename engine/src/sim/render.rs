@@ -704,6 +704,23 @@ mod tests {
     }
 
     #[test]
+    fn vegetation_season_follows_the_hemisphere() {
+        // Mid-January is southern midsummer and northern midwinter.
+        assert!(leaf_on(15, -21.0) > 0.99 && leaf_on(15, 48.0) < 0.05);
+        assert!(leaf_on(196, -21.0) < 0.05 && leaf_on(196, 48.0) > 0.99);
+        let summer = Illumination {
+            sun_azimuth_deg: 0.0,
+            sun_elevation_deg: 60.0,
+            leaf_on: 1.0,
+        };
+        let winter = Illumination {
+            leaf_on: 0.0,
+            ..summer
+        };
+        assert!(winter.canopy_opacity() < 0.5 * summer.canopy_opacity() + 0.01);
+    }
+
+    #[test]
     fn blur_preserves_mean_and_noise_is_deterministic() {
         let mut img = Image::filled(32, 32, 0.2f32);
         img.data[16 * 32 + 16] = 1.0;
