@@ -352,6 +352,27 @@ fn cast_down(field: &HeightField, ray: &GridRay) -> CastResult {
     }
 }
 
+/// The first surface (solid or canopy top, as in the truth DSM) that the ray through pixel
+/// (col, row) of `sensor` meets, in local coordinates; `None` when the ray leaves the grid.
+/// This is the exact correspondence a pair's ground-truth disparity is built from.
+pub fn first_surface_point(
+    field: &HeightField,
+    sensor: &SensorModel,
+    col: f64,
+    row: f64,
+) -> Option<[f64; 3]> {
+    let (o, d) = sensor.ray(col, row);
+    let ray = GridRay::from_local(field, o, d);
+    let cast = cast_down(field, &ray);
+    if cast.solid.surface == Surface::Outside {
+        return None;
+    }
+    let t = cast
+        .canopy
+        .map_or(cast.solid.t, |(hit, _)| hit.t.min(cast.solid.t));
+    Some([o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]])
+}
+
 /// Fraction of direct sun reaching a point: 0 behind a solid, reduced through canopy.
 /// `skip_first` ignores the starting cell (a point on that cell's own top).
 fn sun_transmittance(
@@ -821,6 +842,13 @@ mod tests {
                 helipad.h_m
             );
             assert!((hit_height([target.x_m, target.y_m, target.h_m]) - target.h_m).abs() < 0.05);
+            let (col, row) = sensor.project_local([helipad.x_m, helipad.y_m, helipad.h_m]);
+            let p = first_surface_point(&field, sensor, col, row).expect("inside");
+            assert!(
+                (p[0] - helipad.x_m).hypot(p[1] - helipad.y_m) < 1e-3
+                    && (p[2] - helipad.h_m).abs() < 1e-4,
+                "{p:?}"
+            );
             // Ground right behind the tower (away from the satellite) is hidden by the tower.
             if sensor.off_nadir_deg > 10.0 {
                 let away = [-sensor.look_from[0], -sensor.look_from[1]];

@@ -326,6 +326,13 @@ impl Scene {
         })
     }
 
+    /// The height field of the truth state (for exact correspondences, e.g. pair disparity
+    /// truth with [`super::render::first_surface_point`]).
+    pub fn truth_field(&self) -> HeightField {
+        self.city
+            .rasterize_on(self.ground().clone(), SceneState::TRUTH)
+    }
+
     /// Truth surface height at UTM (easting, northing) in the scene's zone.
     pub fn truth_height_at(&self, e_m: f64, n_m: f64) -> Option<f64> {
         self.truth()
