@@ -216,6 +216,24 @@ fn sim_preview_and_determinism() {
     let dir = tempfile::tempdir().expect("tempdir");
     let a = dir.path().join("a");
     let b = dir.path().join("b");
+    // An earlier two-view scene in `a` is replaced entirely by the one-view scene below.
+    let earlier = dsmtiles(&[
+        "sim",
+        "--out",
+        a.to_str().expect("utf-8"),
+        "--seed",
+        "3",
+        "--views",
+        "2",
+        "--size",
+        "64",
+        "--gsd",
+        "2",
+        "--log",
+        "warn",
+    ]);
+    assert!(earlier.status.success(), "{}", stderr(&earlier));
+    assert!(a.join("view_01.tif").is_file());
     for out in [&a, &b] {
         let run = dsmtiles(&[
             "sim",
@@ -235,6 +253,10 @@ fn sim_preview_and_determinism() {
         ]);
         assert!(run.status.success(), "{}", stderr(&run));
     }
+    assert!(
+        !a.join("view_01.tif").exists(),
+        "a stale view of the earlier scene is left"
+    );
     let png = std::fs::read(a.join("preview.png")).expect("preview.png");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     for file in ["view_00.tif", "truth_dsm.tif", "scene.json", "preview.png"] {
@@ -244,6 +266,39 @@ fn sim_preview_and_determinism() {
             "{file} differs"
         );
     }
+    // scene.json regenerates the scene; a flag on top of it changes it.
+    let c = dir.path().join("c");
+    let config = a.join("scene.json");
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        c.to_str().expect("utf-8"),
+        "--config",
+        config.to_str().expect("utf-8"),
+        "--log",
+        "warn",
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    assert_eq!(
+        std::fs::read(a.join("view_00.tif")).expect("a"),
+        std::fs::read(c.join("view_00.tif")).expect("c")
+    );
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        c.to_str().expect("utf-8"),
+        "--config",
+        config.to_str().expect("utf-8"),
+        "--seed",
+        "10",
+        "--log",
+        "warn",
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    assert_ne!(
+        std::fs::read(a.join("view_00.tif")).expect("a"),
+        std::fs::read(c.join("view_00.tif")).expect("c")
+    );
 }
 
 #[test]
@@ -269,6 +324,27 @@ fn sim_bad_arguments_fail_clearly_without_writing() {
         );
         assert!(!out_dir.exists(), "{args:?} left {out_dir:?} behind");
     }
+    // A configuration file with a misspelt control.
+    let config = dir.path().join("config.json");
+    std::fs::write(
+        &config,
+        r#"{"views": 2, "city": {"max_tower_hieght_m": 90}}"#,
+    )
+    .expect("write");
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        out,
+        "--config",
+        config.to_str().expect("utf-8"),
+    ]);
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("max_tower_hieght_m"),
+        "{}",
+        stderr(&run)
+    );
+    assert!(!out_dir.exists());
     // --out naming a file.
     let file = dir.path().join("file.txt");
     std::fs::write(&file, "x").expect("write");

@@ -152,6 +152,21 @@ pub fn write_scene(
     preview: bool,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SceneDescription, SimError> {
+    let created = !out_dir.exists();
+    let result = write_scene_into(scene, out_dir, preview, progress);
+    if result.is_err() && created {
+        // Only succeeds when empty: nothing of ours is left, nothing else is touched.
+        let _ = std::fs::remove_dir(out_dir);
+    }
+    result
+}
+
+fn write_scene_into(
+    scene: &Scene,
+    out_dir: &Path,
+    preview: bool,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<SceneDescription, SimError> {
     std::fs::create_dir_all(out_dir).map_err(|e| io_error(out_dir, e))?;
     let staging = Staging {
         dir: out_dir.join(format!(".sim-staging-{}", std::process::id())),
@@ -247,6 +262,7 @@ pub fn write_scene(
         let (from, to) = (staging.dir.join(file), out_dir.join(file));
         std::fs::rename(&from, &to).map_err(|e| io_error(&to, e))?;
     }
+    remove_stale_outputs(out_dir, &files)?;
     progress(Progress::Done);
     Ok(description)
 }
@@ -255,6 +271,20 @@ pub fn write_scene(
 pub const RPC_TOLERANCE_PX: f64 = 0.01;
 
 pub use rpc::fit_view as fit_view_rpc;
+
+/// Removes views and a preview left by an earlier scene in the same directory (e.g. one
+/// with more views), so the directory holds exactly one scene.
+fn remove_stale_outputs(out_dir: &Path, written: &[String]) -> Result<(), SimError> {
+    let entries = std::fs::read_dir(out_dir).map_err(|e| io_error(out_dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let ours = (name.starts_with("view_") && name.ends_with(".tif")) || name == "preview.png";
+        if ours && !written.contains(&name) {
+            std::fs::remove_file(entry.path()).map_err(|e| io_error(&entry.path(), e))?;
+        }
+    }
+    Ok(())
+}
 
 mod rpc {
     use super::scene::RpcFitSummary;

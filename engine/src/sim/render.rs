@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::city::{class_code, HeightField, TILE_CELLS};
+use super::city::{class_code, HeightField};
 use super::noise::mix64;
 use super::sensor::SensorModel;
 use crate::image::Image;
@@ -211,6 +211,46 @@ fn cell_after_step(
     }
 }
 
+/// Skips the coarsest tile around cell (i, j) that the ray crosses entirely above the
+/// tile's maximum height: for a descending ray its height where it leaves the tile, for an
+/// ascending one its height now. Returns the new parameter, cell and the axis crossed.
+fn try_skip(
+    field: &HeightField,
+    ray: &GridRay,
+    t: f64,
+    i: isize,
+    j: isize,
+    step: [isize; 2],
+    descending: bool,
+) -> Option<(f64, isize, isize, usize)> {
+    let (w, h) = (field.spec.width as isize, field.spec.height as isize);
+    for level in &field.tiles {
+        let size = level.cells as isize;
+        let (ti, tj) = (i / size, j / size);
+        let max = level.max_m[tj as usize * level.tiles_x + ti as usize] as f64;
+        let (x0, y0) = (ti * size, tj * size);
+        let (x1, y1) = ((x0 + size).min(w), (y0 + size).min(h));
+        let (t_exit, axis) = ray.exit(x0 as f64, x1 as f64, y0 as f64, y1 as f64);
+        let z_low = ray.o[2] + if descending { t_exit } else { t } * ray.d[2];
+        if z_low > max + 1e-4 {
+            let next = if axis == 0 {
+                if step[0] > 0 {
+                    x1
+                } else {
+                    x0 - 1
+                }
+            } else if step[1] > 0 {
+                y1
+            } else {
+                y0 - 1
+            };
+            let (ni, nj) = cell_after_step(ray, t_exit, axis, next, [x0, y0], [x1 - 1, y1 - 1]);
+            return Some((t_exit, ni, nj, axis));
+        }
+    }
+    None
+}
+
 struct CastResult {
     solid: Hit,
     canopy: Option<(Hit, f32)>,
@@ -254,7 +294,6 @@ fn cast_down(field: &HeightField, ray: &GridRay) -> CastResult {
     let mut j = (p[1].floor() as isize).clamp(0, h - 1);
     let mut entered: Option<usize> = None;
     let mut canopy: Option<(Hit, f32)> = None;
-    let tile = TILE_CELLS as isize;
     loop {
         if i < 0 || j < 0 || i >= w || j >= h {
             return CastResult {
@@ -267,35 +306,9 @@ fn cast_down(field: &HeightField, ray: &GridRay) -> CastResult {
                 canopy,
             };
         }
-        let (ti, tj) = (i / tile, j / tile);
-        let tile_max = field.tile_max_m[tj as usize * field.tiles_x + ti as usize] as f64;
-        let (tx0, ty0) = ((ti * tile) as f64, (tj * tile) as f64);
-        let (t_tile, axis_tile) = ray.exit(
-            tx0,
-            (tx0 + tile as f64).min(w as f64),
-            ty0,
-            (ty0 + tile as f64).min(h as f64),
-        );
-        if ray.o[2] + t_tile * ray.d[2] > tile_max + 1e-4 {
-            t = t_tile;
-            let lo = [ti * tile, tj * tile];
-            let hi = [
-                (ti * tile + tile - 1).min(w - 1),
-                (tj * tile + tile - 1).min(h - 1),
-            ];
-            let next = if axis_tile == 0 {
-                if step[0] > 0 {
-                    ti * tile + tile
-                } else {
-                    ti * tile - 1
-                }
-            } else if step[1] > 0 {
-                tj * tile + tile
-            } else {
-                tj * tile - 1
-            };
-            (i, j) = cell_after_step(ray, t, axis_tile, next, lo, hi);
-            entered = Some(axis_tile);
+        if let Some((t_next, ni, nj, axis)) = try_skip(field, ray, t, i, j, step, true) {
+            (t, i, j) = (t_next, ni, nj);
+            entered = Some(axis);
             continue;
         }
         let (t_cell, axis_cell) = ray.exit(i as f64, i as f64 + 1.0, j as f64, j as f64 + 1.0);
@@ -339,6 +352,27 @@ fn cast_down(field: &HeightField, ray: &GridRay) -> CastResult {
     }
 }
 
+/// The first surface (solid or canopy top, as in the truth DSM) that the ray through pixel
+/// (col, row) of `sensor` meets, in local coordinates; `None` when the ray leaves the grid.
+/// This is the exact correspondence a pair's ground-truth disparity is built from.
+pub fn first_surface_point(
+    field: &HeightField,
+    sensor: &SensorModel,
+    col: f64,
+    row: f64,
+) -> Option<[f64; 3]> {
+    let (o, d) = sensor.ray(col, row);
+    let ray = GridRay::from_local(field, o, d);
+    let cast = cast_down(field, &ray);
+    if cast.solid.surface == Surface::Outside {
+        return None;
+    }
+    let t = cast
+        .canopy
+        .map_or(cast.solid.t, |(hit, _)| hit.t.min(cast.solid.t));
+    Some([o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]])
+}
+
 /// Fraction of direct sun reaching a point: 0 behind a solid, reduced through canopy.
 /// `skip_first` ignores the starting cell (a point on that cell's own top).
 fn sun_transmittance(
@@ -358,7 +392,6 @@ fn sun_transmittance(
     let mut j = ray.o[1].floor() as isize;
     let mut first = skip_first;
     let mut transmit = 1.0f32;
-    let tile = TILE_CELLS as isize;
     let max_m = field.max_m as f64;
     loop {
         if i < 0 || j < 0 || i >= w || j >= h {
@@ -368,35 +401,11 @@ fn sun_transmittance(
         if z_in > max_m {
             return transmit;
         }
-        let (ti, tj) = (i / tile, j / tile);
-        let tile_max = field.tile_max_m[tj as usize * field.tiles_x + ti as usize] as f64;
-        if !first && z_in > tile_max + 1e-4 {
-            let (tx0, ty0) = ((ti * tile) as f64, (tj * tile) as f64);
-            let (t_tile, axis) = ray.exit(
-                tx0,
-                (tx0 + tile as f64).min(w as f64),
-                ty0,
-                (ty0 + tile as f64).min(h as f64),
-            );
-            t = t_tile;
-            let lo = [ti * tile, tj * tile];
-            let hi = [
-                (ti * tile + tile - 1).min(w - 1),
-                (tj * tile + tile - 1).min(h - 1),
-            ];
-            let next = if axis == 0 {
-                if step[0] > 0 {
-                    ti * tile + tile
-                } else {
-                    ti * tile - 1
-                }
-            } else if step[1] > 0 {
-                tj * tile + tile
-            } else {
-                tj * tile - 1
-            };
-            (i, j) = cell_after_step(ray, t, axis, next, lo, hi);
-            continue;
+        if !first {
+            if let Some((t_next, ni, nj, _)) = try_skip(field, ray, t, i, j, step, false) {
+                (t, i, j) = (t_next, ni, nj);
+                continue;
+            }
         }
         if !first {
             let k = j as usize * spec.width + i as usize;
@@ -716,6 +725,23 @@ mod tests {
     }
 
     #[test]
+    fn vegetation_season_follows_the_hemisphere() {
+        // Mid-January is southern midsummer and northern midwinter.
+        assert!(leaf_on(15, -21.0) > 0.99 && leaf_on(15, 48.0) < 0.05);
+        assert!(leaf_on(196, -21.0) < 0.05 && leaf_on(196, 48.0) > 0.99);
+        let summer = Illumination {
+            sun_azimuth_deg: 0.0,
+            sun_elevation_deg: 60.0,
+            leaf_on: 1.0,
+        };
+        let winter = Illumination {
+            leaf_on: 0.0,
+            ..summer
+        };
+        assert!(winter.canopy_opacity() < 0.5 * summer.canopy_opacity() + 0.01);
+    }
+
+    #[test]
     fn blur_preserves_mean_and_noise_is_deterministic() {
         let mut img = Image::filled(32, 32, 0.2f32);
         img.data[16 * 32 + 16] = 1.0;
@@ -728,5 +754,120 @@ mod tests {
         assert_eq!(a, to_digital_numbers(&img, &config, 9));
         assert_ne!(a, to_digital_numbers(&img, &config, 10));
         assert!(a.data.iter().all(|&v| v < 4096));
+    }
+
+    fn scene() -> crate::sim::Scene {
+        crate::sim::Scene::new(crate::sim::SceneConfig {
+            size_px: 256,
+            gsd_m: 1.0,
+            ..Default::default()
+        })
+        .expect("scene")
+    }
+
+    #[test]
+    fn the_tower_shadows_the_ground_away_from_the_sun_but_not_its_roof() {
+        let scene = scene();
+        let helipad = scene
+            .city
+            .markers
+            .iter()
+            .find(|m| m.name == "helipad")
+            .expect("helipad");
+        let ground = scene.city.terrain_m(helipad.x_m, helipad.y_m);
+        for k in 0..scene.views.len() {
+            let field = scene.view_field(k);
+            let light = scene.views[k].acquisition.illumination();
+            let vis = shadow_map(&field, &light);
+            let sun = light.sun_dir();
+            let horizontal = sun[0].hypot(sun[1]);
+            let (ux, uy) = (sun[0] / horizontal, sun[1] / horizontal);
+            let shadow_length = (helipad.h_m - ground) / light.sun_elevation_deg.to_radians().tan();
+            let at = |x: f64, y: f64| {
+                let (gx, gy) = field.spec.to_grid(x, y);
+                assert!(
+                    gx >= 0.0
+                        && gy >= 0.0
+                        && (gx as usize) < field.spec.width
+                        && (gy as usize) < field.spec.height
+                );
+                vis[field.idx(gx as usize, gy as usize)]
+            };
+            // Half-way along the shadow the sun ray passes the tower at half its height.
+            let half = 0.5 * shadow_length;
+            assert_eq!(
+                at(helipad.x_m - ux * half, helipad.y_m - uy * half),
+                0.0,
+                "view {k}: no shadow"
+            );
+            assert_eq!(
+                at(helipad.x_m, helipad.y_m),
+                1.0,
+                "view {k}: the tower top is shadowed"
+            );
+        }
+    }
+
+    #[test]
+    fn rays_stop_at_the_first_surface_exactly() {
+        let scene = scene();
+        let helipad = scene
+            .city
+            .markers
+            .iter()
+            .find(|m| m.name == "helipad")
+            .expect("helipad");
+        let target = scene
+            .city
+            .markers
+            .iter()
+            .find(|m| m.name == "calibration_target")
+            .expect("target");
+        for k in 0..scene.views.len() {
+            let field = scene.view_field(k);
+            let sensor = &scene.views[k].sensor;
+            let hit_height = |p: [f64; 3]| {
+                let (col, row) = sensor.project_local(p);
+                let (o, d) = sensor.ray(col, row);
+                let ray = GridRay::from_local(&field, o, d);
+                let cast = cast_down(&field, &ray);
+                ray.at(cast.solid.t)[2]
+            };
+            // The rendered helipad and the painted target are hit at their own heights.
+            let top = hit_height([helipad.x_m, helipad.y_m, helipad.h_m]);
+            // Heights are stored as f32.
+            assert!(
+                (top - helipad.h_m).abs() < 1e-4,
+                "view {k}: helipad hit at {top} m, is at {} m",
+                helipad.h_m
+            );
+            assert!((hit_height([target.x_m, target.y_m, target.h_m]) - target.h_m).abs() < 0.05);
+            let (col, row) = sensor.project_local([helipad.x_m, helipad.y_m, helipad.h_m]);
+            let p = first_surface_point(&field, sensor, col, row).expect("inside");
+            assert!(
+                (p[0] - helipad.x_m).hypot(p[1] - helipad.y_m) < 1e-3
+                    && (p[2] - helipad.h_m).abs() < 1e-4,
+                "{p:?}"
+            );
+            // Ground right behind the tower (away from the satellite) is hidden by the tower.
+            if sensor.off_nadir_deg > 10.0 {
+                let away = [-sensor.look_from[0], -sensor.look_from[1]];
+                let norm = away[0].hypot(away[1]);
+                let ground = scene.city.terrain_m(helipad.x_m, helipad.y_m);
+                let reach = 0.5 * (helipad.h_m - ground)
+                    / sensor.satellite_elevation_deg.to_radians().tan();
+                let (x, y) = (
+                    helipad.x_m + away[0] / norm * reach,
+                    helipad.y_m + away[1] / norm * reach,
+                );
+                let (gx, gy) = field.spec.to_grid(x, y);
+                let z = field.dtm_m[field.idx(gx as usize, gy as usize)] as f64;
+                let seen = hit_height([x, y, z]);
+                assert!(
+                    seen > z + 30.0,
+                    "view {k}: ground behind the tower seen at {seen} m (ground {z} m)"
+                );
+            }
+        }
     }
 }

@@ -326,6 +326,13 @@ impl Scene {
         })
     }
 
+    /// The height field of the truth state (for exact correspondences, e.g. pair disparity
+    /// truth with [`super::render::first_surface_point`]).
+    pub fn truth_field(&self) -> HeightField {
+        self.city
+            .rasterize_on(self.ground().clone(), SceneState::TRUTH)
+    }
+
     /// Truth surface height at UTM (easting, northing) in the scene's zone.
     pub fn truth_height_at(&self, e_m: f64, n_m: f64) -> Option<f64> {
         self.truth()
@@ -403,7 +410,7 @@ impl Scene {
             truth_grid: self.truth_grid,
             truth_geotransform: self.truth_geotransform(),
             height_range_m: [h_min_m, h_max_m],
-            truth_state: "the city at the first view's date, without cars".into(),
+            truth_state: "first-return surface (ground, buildings with roof details, tree canopy top) at the first view's date, without cars; the views see partly through canopy".into(),
             class_codes: class_code::TABLE
                 .iter()
                 .map(|&(c, n)| (c, n.to_string()))
