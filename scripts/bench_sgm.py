@@ -87,7 +87,7 @@ def accuracy(disparity, truth):
     return found.sum() / known.sum(), float(np.median(error)), float(np.mean(error < 1.0))
 
 
-def opencv_sgbm(reference, target, levels, threads):
+def opencv_sgbm(levels, threads, mode):
     cv2.setNumThreads(threads)
     block = 5
     sgbm = cv2.StereoSGBM_create(
@@ -100,7 +100,7 @@ def opencv_sgbm(reference, target, levels, threads):
         uniquenessRatio=10,
         speckleWindowSize=100,
         speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+        mode=mode,
     )
     return sgbm
 
@@ -108,13 +108,14 @@ def opencv_sgbm(reference, target, levels, threads):
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--runner", required=True, help="path of the sgm_bench example binary")
-    parser.add_argument("--data", default=os.environ.get("DSMTILES_DATA", "../shared/data/pleiades-s2p"),
-                        help="pleiades-s2p data directory (default: $DSMTILES_DATA or ../shared/data/pleiades-s2p)")
+    parser.add_argument("--data", default=os.environ.get("DSMTILES_SHARED_DATA", "../shared/data/pleiades-s2p"),
+                        help="pleiades-s2p data directory (default: $DSMTILES_SHARED_DATA or ../shared/data/pleiades-s2p)")
     parser.add_argument("--size", type=int, default=700)
     parser.add_argument("--levels", type=int, default=128, help="disparity levels (multiple of 16)")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per matcher per round")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--with-hh", action="store_true", help="also time OpenCV's 8-path MODE_HH")
     args = parser.parse_args()
     if args.levels % 16:
         sys.exit("--levels must be a multiple of 16 (OpenCV's numDisparities)")
@@ -128,14 +129,21 @@ def main():
     write_pgm(ref_path, reference)
     write_pgm(tgt_path, target)
 
-    sgbm = opencv_sgbm(reference, target, args.levels, args.threads)
-    cv_disparity = sgbm.compute(reference, target)  # warm-up
-    ours_ms, cv_ms = [], []
+    opencv = [("OpenCV SGBM_3WAY (5 paths, bs 5)", cv2.STEREO_SGBM_MODE_SGBM_3WAY)]
+    if args.with_hh:
+        opencv.append(("OpenCV MODE_HH (8 paths, bs 5)", cv2.STEREO_SGBM_MODE_HH))
+    matchers = [(name, opencv_sgbm(args.levels, args.threads, mode)) for name, mode in opencv]
+    cv_ms = {name: [] for name, _ in matchers}
+    cv_out = {}
+    for name, sgbm in matchers:
+        cv_out[name] = sgbm.compute(reference, target)  # warm-up
+    ours_ms = []
     for _ in range(args.rounds):
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            cv_disparity = sgbm.compute(reference, target)
-            cv_ms.append((time.perf_counter() - start) * 1e3)
+        for name, sgbm in matchers:
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                cv_out[name] = sgbm.compute(reference, target)
+                cv_ms[name].append((time.perf_counter() - start) * 1e3)
         result = subprocess.run(
             [args.runner, ref_path, tgt_path, "0", str(args.levels - 1), str(args.repeats),
              str(args.threads), out_path],
@@ -144,19 +152,24 @@ def main():
         ours_ms += [float(line.split()[1]) for line in result.stdout.splitlines() if line.startswith("run_ms")]
 
     ours = np.fromfile(out_path, dtype="<f4").reshape(h, w)
-    cv = cv_disparity.astype(np.float64) / 16.0
-    cv[cv_disparity < 0] = np.nan  # invalid: (minDisparity − 1)·16
     work_pd = w * h * args.levels
-    ours_med, cv_med = statistics.median(ours_ms), statistics.median(cv_ms)
     print(f"pair: {description}; {w}×{h}, {args.levels} levels ({work_pd / 1e6:.1f} M pixel-disparities), "
           f"{args.threads} threads, {len(ours_ms)} runs each, alternating")
-    for name, med, times, disp in (("dsmtiles sgm (8 paths, census 5×5)", ours_med, ours_ms, ours),
-                                   ("OpenCV StereoSGBM SGBM_3WAY (bs 5)", cv_med, cv_ms, cv)):
+    rows = [("dsmtiles sgm (8 paths, census 5×5)", ours_ms, ours)]
+    for name, _ in matchers:
+        raw = cv_out[name]
+        disparity = raw.astype(np.float64) / 16.0
+        disparity[raw < 0] = np.nan  # invalid: (minDisparity − 1)·16
+        rows.append((name, cv_ms[name], disparity))
+    for name, times, disp in rows:
+        med = statistics.median(times)
         valid, med_err, within1 = accuracy(disp, truth)
-        print(f"{name:38s} median {med:8.1f} ms (min {min(times):7.1f}) "
-              f"{work_pd / med / 1e6:7.3f} G pd/s | valid {valid:.3f}, median |err| {med_err:.3f} px, "
+        print(f"{name:36s} median {med:7.1f} ms (min {min(times):6.1f}) "
+              f"{work_pd / (med / 1e3) / 1e9:6.3f} G pd/s | valid {valid:.3f}, median |err| {med_err:.3f} px, "
               f"|err| < 1 px {within1:.3f}")
-    print(f"ratio dsmtiles / OpenCV throughput: {cv_med / ours_med:.2f}")
+    ours_med = statistics.median(ours_ms)
+    for name, _ in matchers:
+        print(f"ratio dsmtiles / {name} throughput: {statistics.median(cv_ms[name]) / ours_med:.2f}")
     print(f"opencv {cv2.__version__}")
 
 
