@@ -555,7 +555,7 @@ fn strips_bound_memory_and_agree_with_one_volume() {
     let whole = SgmMatcher::default()
         .match_pair(&scene.pair, range())
         .unwrap();
-    // 1 MiB holds 2·192·33 bytes × 82 rows: the 128 rows need strips.
+    // 1 MiB holds 109 rows of 192 × (48 + 2) bytes: the 128 rows need strips.
     let strips = SgmMatcher::new(SgmConfig {
         max_volume_mib: 1,
         strip_overlap_rows: 24,

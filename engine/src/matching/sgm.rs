@@ -16,11 +16,13 @@
 //! ## Memory
 //! Per pass: a cost row (`W·D` bytes), a sum row (`2·W·D`), and the previous and current
 //! rows of the vertical/diagonal paths (`6 × 2·W·(D+2)`): about 15·W·D bytes. The parked
-//! partial sums peak at `2·W·D` bytes per row of the strip being matched (both passes park
-//! rows until they meet in the middle), so a strip of `R` rows holds `2·W·R·D` bytes.
+//! partial sums, compressed to one byte per level (the excess over the pixel's minimum,
+//! saturated at 255) plus two bytes per pixel, peak at about `W·D` bytes per row of the strip
+//! being matched (both passes park rows until they meet in the middle), so a strip of `R`
+//! rows holds about `W·R·D` bytes.
 //! Images whose full volume exceeds [`SgmConfig::max_volume_mib`] are matched in horizontal
 //! strips with [`SgmConfig::strip_overlap_rows`] rows of overlap on each side, keeping the
-//! memory at `2·W·D·(strip + 2·overlap)` bytes plus the census signatures
+//! memory at `W·D·(strip + 2·overlap)` bytes plus the census signatures
 //! (16 bytes per pixel) and the output (8 bytes per pixel).
 
 use std::sync::Mutex;
@@ -68,7 +70,7 @@ pub struct SgmConfig {
     /// Largest disparity step between 4-neighbours of one speckle region.
     pub speckle_max_step_px: f32,
     pub subpixel: Subpixel,
-    /// Largest aggregation volume (`2·W·rows·D` bytes) held at once; taller images are
+    /// Largest aggregation volume (`W·rows·D` bytes) held at once; taller images are
     /// matched in overlapping strips.
     pub max_volume_mib: usize,
     /// Rows matched above and below each strip so paths enter it already settled.
@@ -203,7 +205,7 @@ impl Matcher for SgmMatcher {
             });
         }
         let images = PreparedPair::new(pair, &self.config);
-        let bytes_per_row = 2 * width * levels;
+        let bytes_per_row = width * (levels.next_multiple_of(LANES) + 2);
         let budget_rows = (self.config.max_volume_mib << 20) / bytes_per_row;
         let strips = plan_strips(height, budget_rows, self.config.strip_overlap_rows);
         tracing::debug!(
@@ -375,12 +377,55 @@ struct StripProblem<'a> {
 enum RowSlot {
     Empty,
     /// The first pass's partial sums, waiting for the second.
-    Partial(Vec<u16>),
+    Partial(ParkedRow),
     /// Refined: disparity and confidence.
     Done(Vec<f32>, Vec<f32>),
 }
 
 type RowResult = Option<(Vec<f32>, Vec<f32>)>;
+
+/// One pass's partial sums of a row, compressed to half the bytes: per pixel the minimum
+/// (`u16`) and every level's excess over it saturated at 255 (`u8`). Levels within 255 of
+/// the minimum, the only ones that can win, are exact.
+#[derive(Default)]
+struct ParkedRow {
+    minima: Vec<u16>,
+    excess: Vec<u8>,
+}
+
+impl ParkedRow {
+    #[inline(always)]
+    fn park(&mut self, sums: &[u16], stride: usize) {
+        self.minima.clear();
+        self.excess.clear();
+        self.excess.reserve(sums.len());
+        let out = &mut self.excess.spare_capacity_mut()[..sums.len()];
+        for (pixel, out) in sums.chunks_exact(stride).zip(out.chunks_exact_mut(stride)) {
+            let minimum = pixel.iter().copied().min().unwrap_or(0);
+            self.minima.push(minimum);
+            for (o, &s) in out.iter_mut().zip(pixel) {
+                o.write((s - minimum).min(255) as u8);
+            }
+        }
+        // SAFETY: the loop above wrote all sums.len() entries (chunks cover the whole row,
+        // whose length is a multiple of stride).
+        unsafe { self.excess.set_len(sums.len()) };
+    }
+
+    /// Adds the parked sums to `sums`.
+    #[inline(always)]
+    fn add_to(&self, sums: &mut [u16], stride: usize) {
+        for ((pixel, excess), &minimum) in sums
+            .chunks_exact_mut(stride)
+            .zip(self.excess.chunks_exact(stride))
+            .zip(&self.minima)
+        {
+            for (s, &e) in pixel.iter_mut().zip(excess) {
+                *s += e as u16 + minimum;
+            }
+        }
+    }
+}
 
 /// Matches the rows of one strip; the result per row of `problem.rows`.
 fn match_strip(problem: &StripProblem<'_>) -> Vec<RowResult> {
@@ -611,7 +656,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
 
     let mut cost = vec![0u8; width * stride];
     let mut sums = vec![0u16; width * stride];
-    let mut spare: Option<Vec<u16>> = None;
+    let mut spare: Option<ParkedRow> = None;
     let path_rows = |enabled: bool| {
         if enabled {
             padded_vectors(width, stride)
@@ -741,17 +786,16 @@ fn aggregate_pass_portable<const AVX2: bool>(
             match std::mem::replace(&mut *guard, RowSlot::Empty) {
                 RowSlot::Partial(other) => Some(other),
                 _ => {
-                    let fresh = spare.take().unwrap_or_else(|| vec![0u16; width * stride]);
-                    *guard = RowSlot::Partial(std::mem::replace(&mut sums, fresh));
+                    let mut parked = spare.take().unwrap_or_default();
+                    parked.park(&sums, stride);
+                    *guard = RowSlot::Partial(parked);
                     None
                 }
             }
         };
         if let Some(other) = parked {
             // This pass came second: the row is complete.
-            for (s, o) in sums.iter_mut().zip(&other) {
-                *s += *o;
-            }
+            other.add_to(&mut sums, stride);
             spare = Some(other);
             let params = RowRefineParams {
                 y,
