@@ -616,6 +616,69 @@ unsafe fn path_step_avx2<const FIRST: bool>(
     _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
 }
 
+/// All `N` paths of one pixel in one sweep over the levels (AVX2, 16 levels at a time):
+/// [`path_step`] for each path, the sum of the `N` new vectors stored into `sum`, the cost
+/// loaded once and the sum kept in a register. Returns each path's minimum.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn fused_step_avx2<const N: usize>(
+    cost: &[u8],
+    previous: [&[u16]; N],
+    previous_min: [u16; N],
+    p1: u16,
+    p2: [u16; N],
+    mut out: [&mut [u16]; N],
+    sum: &mut [u16],
+) -> [u16; N] {
+    use std::arch::x86_64::*;
+    let levels = cost.len();
+    assert!(
+        levels % LANES == 0
+            && sum.len() >= levels
+            && previous.iter().all(|p| p.len() >= levels + 2)
+            && out.iter().all(|o| o.len() >= levels + 2)
+    );
+    let p1 = _mm256_set1_epi16(p1 as i16);
+    let jump: [__m256i; N] =
+        std::array::from_fn(|i| _mm256_set1_epi16(previous_min[i].wrapping_add(p2[i]) as i16));
+    let subtract: [__m256i; N] = std::array::from_fn(|i| _mm256_set1_epi16(previous_min[i] as i16));
+    let mut minimum = [_mm256_set1_epi16(-1); N];
+    let pp: [*const u16; N] = std::array::from_fn(|i| previous[i].as_ptr());
+    let op: [*mut u16; N] = out.each_mut().map(|o| o.as_mut_ptr());
+    let (sp, cp) = (sum.as_mut_ptr(), cost.as_ptr());
+    let mut o = 0;
+    while o < levels {
+        // SAFETY: o + 16 ≤ levels and every slice was checked to hold levels (+ 2) entries.
+        unsafe {
+            let c = _mm256_cvtepu8_epi16(_mm_loadu_si128(cp.add(o) as *const __m128i));
+            let mut s = _mm256_setzero_si256();
+            for i in 0..N {
+                let below = _mm256_loadu_si256(pp[i].add(o) as *const __m256i);
+                let same = _mm256_loadu_si256(pp[i].add(o + 1) as *const __m256i);
+                let above = _mm256_loadu_si256(pp[i].add(o + 2) as *const __m256i);
+                let smooth = _mm256_min_epu16(
+                    _mm256_min_epu16(same, jump[i]),
+                    _mm256_min_epu16(_mm256_add_epi16(below, p1), _mm256_add_epi16(above, p1)),
+                );
+                let l = _mm256_sub_epi16(_mm256_add_epi16(c, smooth), subtract[i]);
+                _mm256_storeu_si256(op[i].add(o + 1) as *mut __m256i, l);
+                minimum[i] = _mm256_min_epu16(minimum[i], l);
+                s = _mm256_add_epi16(s, l);
+            }
+            _mm256_storeu_si256(sp.add(o) as *mut __m256i, s);
+        }
+        o += LANES;
+    }
+    minimum.map(|m| {
+        let halves = _mm_min_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+        _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
+    })
+}
+
 /// [`path_step`], through AVX2 intrinsics when `AVX2` (only set where the CPU has it).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
@@ -713,6 +776,68 @@ fn aggregate_pass_portable<const AVX2: bool>(
             };
             let c = &cost[x * stride..(x + 1) * stride];
             let sum = &mut sums[x * stride..(x + 1) * stride];
+            let here = x * padded..(x + 1) * padded;
+            #[cfg(target_arch = "x86_64")]
+            if AVX2 {
+                let p2_horizontal = p2_at(intensity[x], intensity[x_before]);
+                let p2_vertical = p2_at(intensity[x], intensity_previous[x]);
+                if diagonals {
+                    let (minus, minus_min, p2_minus) = if x > 0 {
+                        (
+                            &from_minus[here.start - padded..here.start],
+                            minima[x - 1][1],
+                            p2_at(intensity[x], intensity_previous[x - 1]),
+                        )
+                    } else {
+                        (&zero[..], 0, p1 + 1)
+                    };
+                    let (plus, plus_min, p2_plus) = if x + 1 < width {
+                        (
+                            &from_plus[here.end..here.end + padded],
+                            minima[x + 1][2],
+                            p2_at(intensity[x], intensity_previous[x + 1]),
+                        )
+                    } else {
+                        (&zero[..], 0, p1 + 1)
+                    };
+                    // SAFETY: AVX2 is only requested after detection.
+                    let [h, v, m, p] = unsafe {
+                        fused_step_avx2::<4>(
+                            c,
+                            [&horizontal, &vertical[here.clone()], minus, plus],
+                            [horizontal_min, minima[x][0], minus_min, plus_min],
+                            p1,
+                            [p2_horizontal, p2_vertical, p2_minus, p2_plus],
+                            [
+                                &mut horizontal_next,
+                                &mut vertical_next[here.clone()],
+                                &mut from_minus_next[here.clone()],
+                                &mut from_plus_next[here.clone()],
+                            ],
+                            sum,
+                        )
+                    };
+                    horizontal_min = h;
+                    minima_next[x] = [v, m, p];
+                } else {
+                    // SAFETY: as above.
+                    let [h, v] = unsafe {
+                        fused_step_avx2::<2>(
+                            c,
+                            [&horizontal, &vertical[here.clone()]],
+                            [horizontal_min, minima[x][0]],
+                            p1,
+                            [p2_horizontal, p2_vertical],
+                            [&mut horizontal_next, &mut vertical_next[here.clone()]],
+                            sum,
+                        )
+                    };
+                    horizontal_min = h;
+                    minima_next[x][0] = v;
+                }
+                std::mem::swap(&mut horizontal, &mut horizontal_next);
+                continue;
+            }
             let p2 = p2_at(intensity[x], intensity[x_before]);
             horizontal_min = path_step_dispatch::<true, AVX2>(
                 c,
@@ -725,7 +850,6 @@ fn aggregate_pass_portable<const AVX2: bool>(
             );
             std::mem::swap(&mut horizontal, &mut horizontal_next);
 
-            let here = x * padded..(x + 1) * padded;
             let p2 = p2_at(intensity[x], intensity_previous[x]);
             minima_next[x][0] = path_step_dispatch::<false, AVX2>(
                 c,
@@ -829,6 +953,93 @@ fn aggregate_pass_portable<const AVX2: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Runs both passes one after the other with the portable or the AVX2 kernels.
+    fn strip_rows(problem: &StripProblem<'_>, avx2: bool) -> Vec<RowResult> {
+        let slots: Vec<Mutex<RowSlot>> = problem
+            .rows
+            .clone()
+            .map(|_| Mutex::new(RowSlot::Empty))
+            .collect();
+        for backward in [false, true] {
+            if avx2 {
+                aggregate_pass_portable::<true>(problem, backward, &slots);
+            } else {
+                aggregate_pass_portable::<false>(problem, backward, &slots);
+            }
+        }
+        slots
+            .into_iter()
+            .map(|slot| match slot.into_inner().unwrap() {
+                RowSlot::Done(d, c) => Some((d, c)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn portable_and_avx2_kernels_agree_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                eprintln!("SKIP: no AVX2 on this CPU");
+                return;
+            }
+            let (w, h) = (61, 23);
+            let mut state = 7u32;
+            let mut noise = || {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (state >> 24) as f32
+            };
+            let reference: Vec<f32> = (0..w * h).map(|_| noise()).collect();
+            // target(u) = reference(u + 3): disparity +3 px; plus a masked band
+            let target: Vec<f32> = (0..w * h)
+                .map(|i| reference[(i / w) * w + ((i % w) + 3).min(w - 1)])
+                .collect();
+            let mut target_mask = Image::filled(w, h, true);
+            for y in 0..h {
+                *target_mask.get_mut(20, y) = false;
+            }
+            let pair = RectifiedPair {
+                reference: Image::from_vec(w, h, reference).unwrap(),
+                target: Image::from_vec(w, h, target).unwrap(),
+                reference_mask: Image::filled(w, h, true),
+                target_mask,
+            };
+            for paths in [SgmPaths::Eight, SgmPaths::Four] {
+                let config = SgmConfig {
+                    paths,
+                    ..SgmConfig::default()
+                };
+                let images = PreparedPair::new(&pair, &config);
+                // 21 levels: padded to 32, exercising the padding too
+                let problem = StripProblem {
+                    images: &images,
+                    config: &config,
+                    rows: 0..h,
+                    min_disparity: -10,
+                    levels: 21,
+                };
+                let portable = strip_rows(&problem, false);
+                let simd = strip_rows(&problem, true);
+                let bits = |rows: &[RowResult]| -> Vec<u32> {
+                    rows.iter()
+                        .flat_map(|r| {
+                            let (d, c) = r.as_ref().unwrap();
+                            d.iter().chain(c).map(|v| v.to_bits()).collect::<Vec<_>>()
+                        })
+                        .collect()
+                };
+                assert_eq!(bits(&portable), bits(&simd), "{paths:?}");
+                let found = portable
+                    .iter()
+                    .flat_map(|r| r.as_ref().unwrap().0.clone())
+                    .filter(|d| (d - 3.0).abs() < 0.5)
+                    .count();
+                assert!(found > w * h / 2, "{paths:?}: only {found} pixels at 3 px");
+            }
+        }
+    }
 
     #[test]
     fn strips_cover_every_row_once_with_overlap() {
