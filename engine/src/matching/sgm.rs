@@ -9,9 +9,13 @@
 //! The paths that come from above (left→right, top-left, top, top-right) are aggregated by
 //! a top-down pass, the others by the same code run bottom-up and right-to-left (the image
 //! turned by 180°). Both passes run at the same time (rayon::join). Each row's partial sum
-//! is parked in a per-row slot by whichever pass reaches the row first; the second pass
-//! adds its own, and refines the row at once (disparity, right-image winners for the
-//! left-right check, confidence), then frees the parked buffer.
+//! is parked in its slot (a row of one per-strip parking volume) by whichever pass reaches
+//! the row first; the second pass adds its own and refines the row at once (disparity,
+//! right-image winners for the left-right check, confidence).
+//!
+//! On x86-64 the passes are compiled twice more, for AVX2 and AVX-512 (runtime detection),
+//! with the path recurrences of a pixel fused in one AVX2 kernel; elsewhere the portable
+//! loops (auto-vectorised) run. Both give bit-identical results.
 //!
 //! ## Memory
 //! Per pass: a cost row (`W·D` bytes), a sum row (`2·W·D`), and the previous and current
@@ -374,12 +378,15 @@ struct StripProblem<'a> {
 }
 
 /// A row's state between the two passes.
-enum RowSlot {
-    Empty,
+enum RowSlot<'a> {
+    /// Reached by neither pass yet: the row's share of the strip's parking volume.
+    Free(&'a mut [u8]),
     /// The first pass's partial sums, waiting for the second.
-    Partial(ParkedRow),
+    Partial(ParkedRow<'a>),
     /// Refined: disparity and confidence.
     Done(Vec<f32>, Vec<f32>),
+    /// Momentarily taken out of the slot.
+    Taken,
 }
 
 type RowResult = Option<(Vec<f32>, Vec<f32>)>;
@@ -387,29 +394,26 @@ type RowResult = Option<(Vec<f32>, Vec<f32>)>;
 /// One pass's partial sums of a row, compressed to half the bytes: per pixel the minimum
 /// (`u16`) and every level's excess over it saturated at 255 (`u8`). Levels within 255 of
 /// the minimum, the only ones that can win, are exact.
-#[derive(Default)]
-struct ParkedRow {
+struct ParkedRow<'a> {
     minima: Vec<u16>,
-    excess: Vec<u8>,
+    excess: &'a mut [u8],
 }
 
-impl ParkedRow {
+impl<'a> ParkedRow<'a> {
     #[inline(always)]
-    fn park(&mut self, sums: &[u16], stride: usize) {
-        self.minima.clear();
-        self.excess.clear();
-        self.excess.reserve(sums.len());
-        let out = &mut self.excess.spare_capacity_mut()[..sums.len()];
-        for (pixel, out) in sums.chunks_exact(stride).zip(out.chunks_exact_mut(stride)) {
+    fn park(sums: &[u16], stride: usize, excess: &'a mut [u8]) -> Self {
+        let mut minima = Vec::with_capacity(sums.len() / stride);
+        for (pixel, out) in sums
+            .chunks_exact(stride)
+            .zip(excess.chunks_exact_mut(stride))
+        {
             let minimum = pixel.iter().copied().min().unwrap_or(0);
-            self.minima.push(minimum);
+            minima.push(minimum);
             for (o, &s) in out.iter_mut().zip(pixel) {
-                o.write((s - minimum).min(255) as u8);
+                *o = (s - minimum).min(255) as u8;
             }
         }
-        // SAFETY: the loop above wrote all sums.len() entries (chunks cover the whole row,
-        // whose length is a multiple of stride).
-        unsafe { self.excess.set_len(sums.len()) };
+        Self { minima, excess }
     }
 
     /// Adds the parked sums to `sums`.
@@ -427,12 +431,37 @@ impl ParkedRow {
     }
 }
 
+/// A zeroed buffer for the parked sums of a strip. Fresh zero pages, advised to be huge
+/// pages on Linux: the volume is touched once per match, and 4 KiB page faults on it cost
+/// more than the arithmetic.
+fn parking_volume(bytes: usize) -> Vec<u8> {
+    let volume = vec![0u8; bytes];
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE_PAGE: usize = 2 << 20;
+        let start = volume.as_ptr() as usize;
+        let aligned = start.next_multiple_of(HUGE_PAGE);
+        let end = start + volume.len();
+        if end >= aligned + HUGE_PAGE {
+            let len = (end - aligned) / HUGE_PAGE * HUGE_PAGE;
+            // SAFETY: advice about pages inside our own live allocation; it does not change
+            // their contents. Failure (e.g. no THP support) is harmless and ignored.
+            unsafe {
+                libc::madvise(aligned as *mut libc::c_void, len, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    volume
+}
+
 /// Matches the rows of one strip; the result per row of `problem.rows`.
 fn match_strip(problem: &StripProblem<'_>) -> Vec<RowResult> {
-    let slots: Vec<Mutex<RowSlot>> = problem
-        .rows
-        .clone()
-        .map(|_| Mutex::new(RowSlot::Empty))
+    let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
+    let mut volume = parking_volume(problem.rows.len() * row_bytes);
+    let slots: Vec<Mutex<RowSlot>> = volume
+        .chunks_exact_mut(row_bytes.max(1))
+        .take(problem.rows.len())
+        .map(|row| Mutex::new(RowSlot::Free(row)))
         .collect();
     rayon::join(
         || aggregate_pass(problem, false, &slots),
@@ -719,7 +748,6 @@ fn aggregate_pass_portable<const AVX2: bool>(
 
     let mut cost = vec![0u8; width * stride];
     let mut sums = vec![0u16; width * stride];
-    let mut spare: Option<ParkedRow> = None;
     let path_rows = |enabled: bool| {
         if enabled {
             padded_vectors(width, stride)
@@ -907,12 +935,15 @@ fn aggregate_pass_portable<const AVX2: bool>(
         let slot = &slots[y - rows.start];
         let parked = {
             let mut guard = slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            match std::mem::replace(&mut *guard, RowSlot::Empty) {
+            match std::mem::replace(&mut *guard, RowSlot::Taken) {
                 RowSlot::Partial(other) => Some(other),
-                _ => {
-                    let mut parked = spare.take().unwrap_or_default();
-                    parked.park(&sums, stride);
-                    *guard = RowSlot::Partial(parked);
+                RowSlot::Free(excess) => {
+                    *guard = RowSlot::Partial(ParkedRow::park(&sums, stride, excess));
+                    None
+                }
+                // Each pass visits a row once, so nothing else can be here.
+                other => {
+                    *guard = other;
                     None
                 }
             }
@@ -920,7 +951,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
         if let Some(other) = parked {
             // This pass came second: the row is complete.
             other.add_to(&mut sums, stride);
-            spare = Some(other);
+            drop(other);
             let params = RowRefineParams {
                 y,
                 reference: &images.reference,
@@ -956,10 +987,11 @@ mod tests {
 
     /// Runs both passes one after the other with the portable or the AVX2 kernels.
     fn strip_rows(problem: &StripProblem<'_>, avx2: bool) -> Vec<RowResult> {
-        let slots: Vec<Mutex<RowSlot>> = problem
-            .rows
-            .clone()
-            .map(|_| Mutex::new(RowSlot::Empty))
+        let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
+        let mut volume = vec![0u8; problem.rows.len() * row_bytes];
+        let slots: Vec<Mutex<RowSlot>> = volume
+            .chunks_exact_mut(row_bytes)
+            .map(|row| Mutex::new(RowSlot::Free(row)))
             .collect();
         for backward in [false, true] {
             if avx2 {
