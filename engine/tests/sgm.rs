@@ -577,3 +577,43 @@ fn strips_bound_memory_and_agree_with_one_volume() {
         .count();
     assert!(agree as f32 / (W * H) as f32 > 0.97, "{agree} agree");
 }
+
+#[test]
+fn degenerate_inputs_give_empty_maps_not_panics() {
+    let matcher = SgmMatcher::default();
+    let blank = |w: usize, h: usize, value: f32, valid: bool| RectifiedPair {
+        reference: Image::filled(w, h, value),
+        target: Image::filled(w, h, value),
+        reference_mask: Image::filled(w, h, valid),
+        target_mask: Image::filled(w, h, valid),
+    };
+    let wide = DisparityRange {
+        min_px: -40,
+        max_px: 40,
+    };
+    for (w, h) in [(0, 0), (1, 1), (3, 2), (2, 9)] {
+        let map = matcher.match_pair(&blank(w, h, 1.0, true), wide).unwrap();
+        assert_eq!((map.disparity_px.width, map.disparity_px.height), (w, h));
+    }
+    // Everything masked, or NaN: no disparity anywhere.
+    for pair in [blank(40, 30, 1.0, false), blank(40, 30, f32::NAN, true)] {
+        let map = matcher.match_pair(&pair, wide).unwrap();
+        assert!(map.disparity_px.data.iter().all(|d| d.is_nan()));
+        assert!(map.confidence.data.iter().all(|&c| c == 0.0));
+    }
+    // A range whose every match falls outside the target.
+    let scene = piecewise_scene(&layout(), 2);
+    let outside = DisparityRange {
+        min_px: 500,
+        max_px: 520,
+    };
+    let map = matcher.match_pair(&scene.pair, outside).unwrap();
+    assert!(map.disparity_px.data.iter().all(|d| d.is_nan()));
+    // Too many levels is refused by name.
+    let huge = DisparityRange {
+        min_px: 0,
+        max_px: 10_000,
+    };
+    let err = matcher.match_pair(&scene.pair, huge).unwrap_err();
+    assert!(err.to_string().contains("10001 levels"), "{err}");
+}
