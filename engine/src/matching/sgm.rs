@@ -579,75 +579,11 @@ fn path_step<const FIRST: bool>(
     minimum
 }
 
-/// [`path_step`] with AVX2 intrinsics, 16 levels at a time (the auto-vectorised loop
-/// carries alias checks and remainder loops that cost more than the arithmetic).
-///
-/// # Safety
-/// The CPU must support AVX2.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn path_step_avx2<const FIRST: bool>(
-    cost: &[u8],
-    previous: &[u16],
-    previous_min: u16,
-    p1: u16,
-    p2: u16,
-    out: &mut [u16],
-    sum: &mut [u16],
-) -> u16 {
-    use std::arch::x86_64::*;
-    let levels = cost.len();
-    assert!(
-        levels % LANES == 0
-            && previous.len() >= levels + 2
-            && out.len() >= levels + 2
-            && sum.len() >= levels
-    );
-    let p1 = _mm256_set1_epi16(p1 as i16);
-    let jump = _mm256_set1_epi16(previous_min.wrapping_add(p2) as i16);
-    let subtract = _mm256_set1_epi16(previous_min as i16);
-    let mut minimum = _mm256_set1_epi16(-1);
-    let (pp, op, sp, cp) = (
-        previous.as_ptr(),
-        out.as_mut_ptr(),
-        sum.as_mut_ptr(),
-        cost.as_ptr(),
-    );
-    let mut o = 0;
-    while o < levels {
-        // SAFETY: o + 16 ≤ levels and the slices were checked to hold levels + 2 entries.
-        unsafe {
-            let below = _mm256_loadu_si256(pp.add(o) as *const __m256i);
-            let same = _mm256_loadu_si256(pp.add(o + 1) as *const __m256i);
-            let above = _mm256_loadu_si256(pp.add(o + 2) as *const __m256i);
-            let c = _mm256_cvtepu8_epi16(_mm_loadu_si128(cp.add(o) as *const __m128i));
-            let smooth = _mm256_min_epu16(
-                _mm256_min_epu16(same, jump),
-                _mm256_min_epu16(_mm256_add_epi16(below, p1), _mm256_add_epi16(above, p1)),
-            );
-            let l = _mm256_sub_epi16(_mm256_add_epi16(c, smooth), subtract);
-            _mm256_storeu_si256(op.add(o + 1) as *mut __m256i, l);
-            let s = if FIRST {
-                l
-            } else {
-                _mm256_add_epi16(_mm256_loadu_si256(sp.add(o) as *const __m256i), l)
-            };
-            _mm256_storeu_si256(sp.add(o) as *mut __m256i, s);
-            minimum = _mm256_min_epu16(minimum, l);
-        }
-        o += LANES;
-    }
-    let halves = _mm_min_epu16(
-        _mm256_castsi256_si128(minimum),
-        _mm256_extracti128_si256::<1>(minimum),
-    );
-    _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
-}
-
 /// All `N` paths of one pixel in one sweep over the levels (AVX2, 16 levels at a time):
 /// [`path_step`] for each path, the sum of the `N` new vectors stored into `sum`, the cost
-/// loaded once and the sum kept in a register. Returns each path's minimum.
+/// loaded once and the sum kept in a register. Returns each path's minimum. (The
+/// auto-vectorised loops carry alias checks and remainder loops that cost more than the
+/// arithmetic.)
 ///
 /// # Safety
 /// The CPU must support AVX2.
@@ -706,26 +642,6 @@ unsafe fn fused_step_avx2<const N: usize>(
         let halves = _mm_min_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
         _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
     })
-}
-
-/// [`path_step`], through AVX2 intrinsics when `AVX2` (only set where the CPU has it).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn path_step_dispatch<const FIRST: bool, const AVX2: bool>(
-    cost: &[u8],
-    previous: &[u16],
-    previous_min: u16,
-    p1: u16,
-    p2: u16,
-    out: &mut [u16],
-    sum: &mut [u16],
-) -> u16 {
-    #[cfg(target_arch = "x86_64")]
-    if AVX2 {
-        // SAFETY: AVX2 is only requested by the passes compiled for it after detection.
-        return unsafe { path_step_avx2::<FIRST>(cost, previous, previous_min, p1, p2, out, sum) };
-    }
-    path_step::<FIRST>(cost, previous, previous_min, p1, p2, out, sum)
 }
 
 #[inline(always)]
@@ -867,7 +783,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
                 continue;
             }
             let p2 = p2_at(intensity[x], intensity[x_before]);
-            horizontal_min = path_step_dispatch::<true, AVX2>(
+            horizontal_min = path_step::<true>(
                 c,
                 &horizontal,
                 horizontal_min,
@@ -879,7 +795,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
             std::mem::swap(&mut horizontal, &mut horizontal_next);
 
             let p2 = p2_at(intensity[x], intensity_previous[x]);
-            minima_next[x][0] = path_step_dispatch::<false, AVX2>(
+            minima_next[x][0] = path_step::<false>(
                 c,
                 &vertical[here.clone()],
                 minima[x][0],
@@ -898,7 +814,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][1] = path_step_dispatch::<false, AVX2>(
+                minima_next[x][1] = path_step::<false>(
                     c,
                     previous,
                     previous_min,
@@ -916,7 +832,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][2] = path_step_dispatch::<false, AVX2>(
+                minima_next[x][2] = path_step::<false>(
                     c,
                     previous,
                     previous_min,
