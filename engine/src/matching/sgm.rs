@@ -9,18 +9,24 @@
 //! The paths that come from above (left→right, top-left, top, top-right) are aggregated by
 //! a top-down pass, the others by the same code run bottom-up and right-to-left (the image
 //! turned by 180°). Both passes run at the same time (rayon::join). Each row's partial sum
-//! is parked in a per-row slot by whichever pass reaches the row first; the second pass
-//! adds its own, and refines the row at once (disparity, right-image winners for the
-//! left-right check, confidence), then frees the parked buffer.
+//! is parked in its slot (a row of one per-strip parking volume) by whichever pass reaches
+//! the row first; the second pass adds its own and refines the row at once (disparity,
+//! right-image winners for the left-right check, confidence).
+//!
+//! On x86-64 the passes are compiled twice more, for AVX2 and AVX-512 (runtime detection),
+//! with the path recurrences of a pixel fused in one AVX2 kernel; elsewhere the portable
+//! loops (auto-vectorised) run. Both give bit-identical results.
 //!
 //! ## Memory
 //! Per pass: a cost row (`W·D` bytes), a sum row (`2·W·D`), and the previous and current
 //! rows of the vertical/diagonal paths (`6 × 2·W·(D+2)`): about 15·W·D bytes. The parked
-//! partial sums peak at `2·W·D` bytes per row of the strip being matched (both passes park
-//! rows until they meet in the middle), so a strip of `R` rows holds `2·W·R·D` bytes.
+//! partial sums, compressed to one byte per level (the excess over the pixel's minimum,
+//! saturated at 255) plus two bytes per pixel, peak at about `W·D` bytes per row of the strip
+//! being matched (both passes park rows until they meet in the middle), so a strip of `R`
+//! rows holds about `W·R·D` bytes.
 //! Images whose full volume exceeds [`SgmConfig::max_volume_mib`] are matched in horizontal
 //! strips with [`SgmConfig::strip_overlap_rows`] rows of overlap on each side, keeping the
-//! memory at `2·W·D·(strip + 2·overlap)` bytes plus the census signatures
+//! memory at `W·D·(strip + 2·overlap)` bytes plus the census signatures
 //! (16 bytes per pixel) and the output (8 bytes per pixel).
 
 use std::sync::Mutex;
@@ -68,7 +74,7 @@ pub struct SgmConfig {
     /// Largest disparity step between 4-neighbours of one speckle region.
     pub speckle_max_step_px: f32,
     pub subpixel: Subpixel,
-    /// Largest aggregation volume (`2·W·rows·D` bytes) held at once; taller images are
+    /// Largest aggregation volume (`W·rows·D` bytes) held at once; taller images are
     /// matched in overlapping strips.
     pub max_volume_mib: usize,
     /// Rows matched above and below each strip so paths enter it already settled.
@@ -203,7 +209,7 @@ impl Matcher for SgmMatcher {
             });
         }
         let images = PreparedPair::new(pair, &self.config);
-        let bytes_per_row = 2 * width * levels;
+        let bytes_per_row = width * (levels.next_multiple_of(LANES) + 2);
         let budget_rows = (self.config.max_volume_mib << 20) / bytes_per_row;
         let strips = plan_strips(height, budget_rows, self.config.strip_overlap_rows);
         tracing::debug!(
@@ -372,22 +378,90 @@ struct StripProblem<'a> {
 }
 
 /// A row's state between the two passes.
-enum RowSlot {
-    Empty,
+enum RowSlot<'a> {
+    /// Reached by neither pass yet: the row's share of the strip's parking volume.
+    Free(&'a mut [u8]),
     /// The first pass's partial sums, waiting for the second.
-    Partial(Vec<u16>),
+    Partial(ParkedRow<'a>),
     /// Refined: disparity and confidence.
     Done(Vec<f32>, Vec<f32>),
+    /// Momentarily taken out of the slot.
+    Taken,
 }
 
 type RowResult = Option<(Vec<f32>, Vec<f32>)>;
 
+/// One pass's partial sums of a row, compressed to half the bytes: per pixel the minimum
+/// (`u16`) and every level's excess over it saturated at 255 (`u8`). Levels within 255 of
+/// the minimum, the only ones that can win, are exact.
+struct ParkedRow<'a> {
+    minima: Vec<u16>,
+    excess: &'a mut [u8],
+}
+
+impl<'a> ParkedRow<'a> {
+    #[inline(always)]
+    fn park(sums: &[u16], stride: usize, excess: &'a mut [u8]) -> Self {
+        let mut minima = Vec::with_capacity(sums.len() / stride);
+        for (pixel, out) in sums
+            .chunks_exact(stride)
+            .zip(excess.chunks_exact_mut(stride))
+        {
+            let minimum = pixel.iter().copied().min().unwrap_or(0);
+            minima.push(minimum);
+            for (o, &s) in out.iter_mut().zip(pixel) {
+                *o = (s - minimum).min(255) as u8;
+            }
+        }
+        Self { minima, excess }
+    }
+
+    /// Adds the parked sums to `sums`.
+    #[inline(always)]
+    fn add_to(&self, sums: &mut [u16], stride: usize) {
+        for ((pixel, excess), &minimum) in sums
+            .chunks_exact_mut(stride)
+            .zip(self.excess.chunks_exact(stride))
+            .zip(&self.minima)
+        {
+            for (s, &e) in pixel.iter_mut().zip(excess) {
+                *s += e as u16 + minimum;
+            }
+        }
+    }
+}
+
+/// A zeroed buffer for the parked sums of a strip. Fresh zero pages, advised to be huge
+/// pages on Linux: the volume is touched once per match, and 4 KiB page faults on it cost
+/// more than the arithmetic.
+fn parking_volume(bytes: usize) -> Vec<u8> {
+    let volume = vec![0u8; bytes];
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE_PAGE: usize = 2 << 20;
+        let start = volume.as_ptr() as usize;
+        let aligned = start.next_multiple_of(HUGE_PAGE);
+        let end = start + volume.len();
+        if end >= aligned + HUGE_PAGE {
+            let len = (end - aligned) / HUGE_PAGE * HUGE_PAGE;
+            // SAFETY: advice about pages inside our own live allocation; it does not change
+            // their contents. Failure (e.g. no THP support) is harmless and ignored.
+            unsafe {
+                libc::madvise(aligned as *mut libc::c_void, len, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    volume
+}
+
 /// Matches the rows of one strip; the result per row of `problem.rows`.
 fn match_strip(problem: &StripProblem<'_>) -> Vec<RowResult> {
-    let slots: Vec<Mutex<RowSlot>> = problem
-        .rows
-        .clone()
-        .map(|_| Mutex::new(RowSlot::Empty))
+    let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
+    let mut volume = parking_volume(problem.rows.len() * row_bytes);
+    let slots: Vec<Mutex<RowSlot>> = volume
+        .chunks_exact_mut(row_bytes.max(1))
+        .take(problem.rows.len())
+        .map(|row| Mutex::new(RowSlot::Free(row)))
         .collect();
     rayon::join(
         || aggregate_pass(problem, false, &slots),
@@ -505,90 +579,69 @@ fn path_step<const FIRST: bool>(
     minimum
 }
 
-/// [`path_step`] with AVX2 intrinsics, 16 levels at a time (the auto-vectorised loop
-/// carries alias checks and remainder loops that cost more than the arithmetic).
+/// All `N` paths of one pixel in one sweep over the levels (AVX2, 16 levels at a time):
+/// [`path_step`] for each path, the sum of the `N` new vectors stored into `sum`, the cost
+/// loaded once and the sum kept in a register. Returns each path's minimum. (The
+/// auto-vectorised loops carry alias checks and remainder loops that cost more than the
+/// arithmetic.)
 ///
 /// # Safety
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn path_step_avx2<const FIRST: bool>(
+unsafe fn fused_step_avx2<const N: usize>(
     cost: &[u8],
-    previous: &[u16],
-    previous_min: u16,
+    previous: [&[u16]; N],
+    previous_min: [u16; N],
     p1: u16,
-    p2: u16,
-    out: &mut [u16],
+    p2: [u16; N],
+    mut out: [&mut [u16]; N],
     sum: &mut [u16],
-) -> u16 {
+) -> [u16; N] {
     use std::arch::x86_64::*;
     let levels = cost.len();
     assert!(
         levels % LANES == 0
-            && previous.len() >= levels + 2
-            && out.len() >= levels + 2
             && sum.len() >= levels
+            && previous.iter().all(|p| p.len() >= levels + 2)
+            && out.iter().all(|o| o.len() >= levels + 2)
     );
     let p1 = _mm256_set1_epi16(p1 as i16);
-    let jump = _mm256_set1_epi16(previous_min.wrapping_add(p2) as i16);
-    let subtract = _mm256_set1_epi16(previous_min as i16);
-    let mut minimum = _mm256_set1_epi16(-1);
-    let (pp, op, sp, cp) = (
-        previous.as_ptr(),
-        out.as_mut_ptr(),
-        sum.as_mut_ptr(),
-        cost.as_ptr(),
-    );
+    let jump: [__m256i; N] =
+        std::array::from_fn(|i| _mm256_set1_epi16(previous_min[i].wrapping_add(p2[i]) as i16));
+    let subtract: [__m256i; N] = std::array::from_fn(|i| _mm256_set1_epi16(previous_min[i] as i16));
+    let mut minimum = [_mm256_set1_epi16(-1); N];
+    let pp: [*const u16; N] = std::array::from_fn(|i| previous[i].as_ptr());
+    let op: [*mut u16; N] = out.each_mut().map(|o| o.as_mut_ptr());
+    let (sp, cp) = (sum.as_mut_ptr(), cost.as_ptr());
     let mut o = 0;
     while o < levels {
-        // SAFETY: o + 16 ≤ levels and the slices were checked to hold levels + 2 entries.
+        // SAFETY: o + 16 ≤ levels and every slice was checked to hold levels (+ 2) entries.
         unsafe {
-            let below = _mm256_loadu_si256(pp.add(o) as *const __m256i);
-            let same = _mm256_loadu_si256(pp.add(o + 1) as *const __m256i);
-            let above = _mm256_loadu_si256(pp.add(o + 2) as *const __m256i);
             let c = _mm256_cvtepu8_epi16(_mm_loadu_si128(cp.add(o) as *const __m128i));
-            let smooth = _mm256_min_epu16(
-                _mm256_min_epu16(same, jump),
-                _mm256_min_epu16(_mm256_add_epi16(below, p1), _mm256_add_epi16(above, p1)),
-            );
-            let l = _mm256_sub_epi16(_mm256_add_epi16(c, smooth), subtract);
-            _mm256_storeu_si256(op.add(o + 1) as *mut __m256i, l);
-            let s = if FIRST {
-                l
-            } else {
-                _mm256_add_epi16(_mm256_loadu_si256(sp.add(o) as *const __m256i), l)
-            };
+            let mut s = _mm256_setzero_si256();
+            for i in 0..N {
+                let below = _mm256_loadu_si256(pp[i].add(o) as *const __m256i);
+                let same = _mm256_loadu_si256(pp[i].add(o + 1) as *const __m256i);
+                let above = _mm256_loadu_si256(pp[i].add(o + 2) as *const __m256i);
+                let smooth = _mm256_min_epu16(
+                    _mm256_min_epu16(same, jump[i]),
+                    _mm256_min_epu16(_mm256_add_epi16(below, p1), _mm256_add_epi16(above, p1)),
+                );
+                let l = _mm256_sub_epi16(_mm256_add_epi16(c, smooth), subtract[i]);
+                _mm256_storeu_si256(op[i].add(o + 1) as *mut __m256i, l);
+                minimum[i] = _mm256_min_epu16(minimum[i], l);
+                s = _mm256_add_epi16(s, l);
+            }
             _mm256_storeu_si256(sp.add(o) as *mut __m256i, s);
-            minimum = _mm256_min_epu16(minimum, l);
         }
         o += LANES;
     }
-    let halves = _mm_min_epu16(
-        _mm256_castsi256_si128(minimum),
-        _mm256_extracti128_si256::<1>(minimum),
-    );
-    _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
-}
-
-/// [`path_step`], through AVX2 intrinsics when `AVX2` (only set where the CPU has it).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn path_step_dispatch<const FIRST: bool, const AVX2: bool>(
-    cost: &[u8],
-    previous: &[u16],
-    previous_min: u16,
-    p1: u16,
-    p2: u16,
-    out: &mut [u16],
-    sum: &mut [u16],
-) -> u16 {
-    #[cfg(target_arch = "x86_64")]
-    if AVX2 {
-        // SAFETY: AVX2 is only requested by the passes compiled for it after detection.
-        return unsafe { path_step_avx2::<FIRST>(cost, previous, previous_min, p1, p2, out, sum) };
-    }
-    path_step::<FIRST>(cost, previous, previous_min, p1, p2, out, sum)
+    minimum.map(|m| {
+        let halves = _mm_min_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+        _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
+    })
 }
 
 #[inline(always)]
@@ -611,7 +664,6 @@ fn aggregate_pass_portable<const AVX2: bool>(
 
     let mut cost = vec![0u8; width * stride];
     let mut sums = vec![0u16; width * stride];
-    let mut spare: Option<Vec<u16>> = None;
     let path_rows = |enabled: bool| {
         if enabled {
             padded_vectors(width, stride)
@@ -668,8 +720,70 @@ fn aggregate_pass_portable<const AVX2: bool>(
             };
             let c = &cost[x * stride..(x + 1) * stride];
             let sum = &mut sums[x * stride..(x + 1) * stride];
+            let here = x * padded..(x + 1) * padded;
+            #[cfg(target_arch = "x86_64")]
+            if AVX2 {
+                let p2_horizontal = p2_at(intensity[x], intensity[x_before]);
+                let p2_vertical = p2_at(intensity[x], intensity_previous[x]);
+                if diagonals {
+                    let (minus, minus_min, p2_minus) = if x > 0 {
+                        (
+                            &from_minus[here.start - padded..here.start],
+                            minima[x - 1][1],
+                            p2_at(intensity[x], intensity_previous[x - 1]),
+                        )
+                    } else {
+                        (&zero[..], 0, p1 + 1)
+                    };
+                    let (plus, plus_min, p2_plus) = if x + 1 < width {
+                        (
+                            &from_plus[here.end..here.end + padded],
+                            minima[x + 1][2],
+                            p2_at(intensity[x], intensity_previous[x + 1]),
+                        )
+                    } else {
+                        (&zero[..], 0, p1 + 1)
+                    };
+                    // SAFETY: AVX2 is only requested after detection.
+                    let [h, v, m, p] = unsafe {
+                        fused_step_avx2::<4>(
+                            c,
+                            [&horizontal, &vertical[here.clone()], minus, plus],
+                            [horizontal_min, minima[x][0], minus_min, plus_min],
+                            p1,
+                            [p2_horizontal, p2_vertical, p2_minus, p2_plus],
+                            [
+                                &mut horizontal_next,
+                                &mut vertical_next[here.clone()],
+                                &mut from_minus_next[here.clone()],
+                                &mut from_plus_next[here.clone()],
+                            ],
+                            sum,
+                        )
+                    };
+                    horizontal_min = h;
+                    minima_next[x] = [v, m, p];
+                } else {
+                    // SAFETY: as above.
+                    let [h, v] = unsafe {
+                        fused_step_avx2::<2>(
+                            c,
+                            [&horizontal, &vertical[here.clone()]],
+                            [horizontal_min, minima[x][0]],
+                            p1,
+                            [p2_horizontal, p2_vertical],
+                            [&mut horizontal_next, &mut vertical_next[here.clone()]],
+                            sum,
+                        )
+                    };
+                    horizontal_min = h;
+                    minima_next[x][0] = v;
+                }
+                std::mem::swap(&mut horizontal, &mut horizontal_next);
+                continue;
+            }
             let p2 = p2_at(intensity[x], intensity[x_before]);
-            horizontal_min = path_step_dispatch::<true, AVX2>(
+            horizontal_min = path_step::<true>(
                 c,
                 &horizontal,
                 horizontal_min,
@@ -680,9 +794,8 @@ fn aggregate_pass_portable<const AVX2: bool>(
             );
             std::mem::swap(&mut horizontal, &mut horizontal_next);
 
-            let here = x * padded..(x + 1) * padded;
             let p2 = p2_at(intensity[x], intensity_previous[x]);
-            minima_next[x][0] = path_step_dispatch::<false, AVX2>(
+            minima_next[x][0] = path_step::<false>(
                 c,
                 &vertical[here.clone()],
                 minima[x][0],
@@ -701,7 +814,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][1] = path_step_dispatch::<false, AVX2>(
+                minima_next[x][1] = path_step::<false>(
                     c,
                     previous,
                     previous_min,
@@ -719,7 +832,7 @@ fn aggregate_pass_portable<const AVX2: bool>(
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][2] = path_step_dispatch::<false, AVX2>(
+                minima_next[x][2] = path_step::<false>(
                     c,
                     previous,
                     previous_min,
@@ -738,21 +851,23 @@ fn aggregate_pass_portable<const AVX2: bool>(
         let slot = &slots[y - rows.start];
         let parked = {
             let mut guard = slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            match std::mem::replace(&mut *guard, RowSlot::Empty) {
+            match std::mem::replace(&mut *guard, RowSlot::Taken) {
                 RowSlot::Partial(other) => Some(other),
-                _ => {
-                    let fresh = spare.take().unwrap_or_else(|| vec![0u16; width * stride]);
-                    *guard = RowSlot::Partial(std::mem::replace(&mut sums, fresh));
+                RowSlot::Free(excess) => {
+                    *guard = RowSlot::Partial(ParkedRow::park(&sums, stride, excess));
+                    None
+                }
+                // Each pass visits a row once, so nothing else can be here.
+                other => {
+                    *guard = other;
                     None
                 }
             }
         };
         if let Some(other) = parked {
             // This pass came second: the row is complete.
-            for (s, o) in sums.iter_mut().zip(&other) {
-                *s += *o;
-            }
-            spare = Some(other);
+            other.add_to(&mut sums, stride);
+            drop(other);
             let params = RowRefineParams {
                 y,
                 reference: &images.reference,
@@ -785,6 +900,94 @@ fn aggregate_pass_portable<const AVX2: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Runs both passes one after the other with the portable or the AVX2 kernels.
+    fn strip_rows(problem: &StripProblem<'_>, avx2: bool) -> Vec<RowResult> {
+        let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
+        let mut volume = vec![0u8; problem.rows.len() * row_bytes];
+        let slots: Vec<Mutex<RowSlot>> = volume
+            .chunks_exact_mut(row_bytes)
+            .map(|row| Mutex::new(RowSlot::Free(row)))
+            .collect();
+        for backward in [false, true] {
+            if avx2 {
+                aggregate_pass_portable::<true>(problem, backward, &slots);
+            } else {
+                aggregate_pass_portable::<false>(problem, backward, &slots);
+            }
+        }
+        slots
+            .into_iter()
+            .map(|slot| match slot.into_inner().unwrap() {
+                RowSlot::Done(d, c) => Some((d, c)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn portable_and_avx2_kernels_agree_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                eprintln!("SKIP: no AVX2 on this CPU");
+                return;
+            }
+            let (w, h) = (61, 23);
+            let mut state = 7u32;
+            let mut noise = || {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (state >> 24) as f32
+            };
+            let reference: Vec<f32> = (0..w * h).map(|_| noise()).collect();
+            // target(u) = reference(u + 3): disparity +3 px; plus a masked band
+            let target: Vec<f32> = (0..w * h)
+                .map(|i| reference[(i / w) * w + ((i % w) + 3).min(w - 1)])
+                .collect();
+            let mut target_mask = Image::filled(w, h, true);
+            for y in 0..h {
+                *target_mask.get_mut(20, y) = false;
+            }
+            let pair = RectifiedPair {
+                reference: Image::from_vec(w, h, reference).unwrap(),
+                target: Image::from_vec(w, h, target).unwrap(),
+                reference_mask: Image::filled(w, h, true),
+                target_mask,
+            };
+            for paths in [SgmPaths::Eight, SgmPaths::Four] {
+                let config = SgmConfig {
+                    paths,
+                    ..SgmConfig::default()
+                };
+                let images = PreparedPair::new(&pair, &config);
+                // 21 levels: padded to 32, exercising the padding too
+                let problem = StripProblem {
+                    images: &images,
+                    config: &config,
+                    rows: 0..h,
+                    min_disparity: -10,
+                    levels: 21,
+                };
+                let portable = strip_rows(&problem, false);
+                let simd = strip_rows(&problem, true);
+                let bits = |rows: &[RowResult]| -> Vec<u32> {
+                    rows.iter()
+                        .flat_map(|r| {
+                            let (d, c) = r.as_ref().unwrap();
+                            d.iter().chain(c).map(|v| v.to_bits()).collect::<Vec<_>>()
+                        })
+                        .collect()
+                };
+                assert_eq!(bits(&portable), bits(&simd), "{paths:?}");
+                let found = portable
+                    .iter()
+                    .flat_map(|r| r.as_ref().unwrap().0.clone())
+                    .filter(|d| (d - 3.0).abs() < 0.5)
+                    .count();
+                assert!(found > w * h / 2, "{paths:?}: only {found} pixels at 3 px");
+            }
+        }
+    }
 
     #[test]
     fn strips_cover_every_row_once_with_overlap() {
