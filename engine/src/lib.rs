@@ -13,3 +13,9 @@ pub mod gis;
 
 #[cfg(feature = "net")]
 pub mod net;
+
+pub mod fusion;
+pub mod ground_camera;
+pub mod rasterize;
+pub mod rectify;
+pub mod triangulate;
