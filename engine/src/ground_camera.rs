@@ -8,24 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A lon/lat/height box (degrees, metres). Same fields as the camera module's box.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct GroundBox {
-    pub lon_min_deg: f64,
-    pub lon_max_deg: f64,
-    pub lat_min_deg: f64,
-    pub lat_max_deg: f64,
-    pub h_min_m: f64,
-    pub h_max_m: f64,
-}
-
-impl GroundBox {
-    pub fn contains(&self, lon_deg: f64, lat_deg: f64, h_m: f64) -> bool {
-        (self.lon_min_deg..=self.lon_max_deg).contains(&lon_deg)
-            && (self.lat_min_deg..=self.lat_max_deg).contains(&lat_deg)
-            && (self.h_min_m..=self.h_max_m).contains(&h_m)
-    }
-}
+pub use crate::camera::GroundBox;
 
 /// Mean Earth radius used for local metric offsets (m).
 pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
@@ -36,6 +19,16 @@ pub trait GroundCamera: Send + Sync {
     fn project(&self, lon_deg: f64, lat_deg: f64, h_m: f64) -> (f64, f64);
     /// (col, row) pixels at height `h_m` → (lon°, lat°); `None` when it does not converge.
     fn localize(&self, col_px: f64, row_px: f64, h_m: f64) -> Option<(f64, f64)>;
+}
+
+impl GroundCamera for crate::camera::Rpc {
+    fn project(&self, lon_deg: f64, lat_deg: f64, h_m: f64) -> (f64, f64) {
+        crate::camera::Rpc::project(self, lon_deg, lat_deg, h_m)
+    }
+
+    fn localize(&self, col_px: f64, row_px: f64, h_m: f64) -> Option<(f64, f64)> {
+        crate::camera::Rpc::localize(self, col_px, row_px, h_m).ok()
+    }
 }
 
 /// Metres per degree of longitude and latitude at `lat_deg` (spherical, for local offsets).

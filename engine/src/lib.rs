@@ -21,3 +21,4 @@ pub mod ground_camera;
 pub mod rasterize;
 pub mod rectify;
 pub mod triangulate;
+pub mod pairs;
