@@ -16,9 +16,11 @@ pub mod gis;
 #[cfg(feature = "net")]
 pub mod net;
 
+#[cfg(feature = "gis")]
+pub mod dsm;
 pub mod fusion;
 pub mod ground_camera;
+pub mod pairs;
 pub mod rasterize;
 pub mod rectify;
 pub mod triangulate;
-pub mod pairs;

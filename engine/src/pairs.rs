@@ -125,9 +125,11 @@ fn direction_from_angles(azimuth_deg: f64, elevation_deg: f64) -> [f64; 3] {
 fn convergence_term(deg: f64, cfg: &PairSelectionConfig) -> f64 {
     let (lo, hi) = cfg.preferred_convergence_deg;
     if deg < lo {
-        0.5 + 0.5 * ((deg - cfg.min_convergence_deg) / (lo - cfg.min_convergence_deg)).clamp(0.0, 1.0)
+        0.5 + 0.5
+            * ((deg - cfg.min_convergence_deg) / (lo - cfg.min_convergence_deg)).clamp(0.0, 1.0)
     } else if deg > hi {
-        0.5 + 0.5 * ((cfg.max_convergence_deg - deg) / (cfg.max_convergence_deg - hi)).clamp(0.0, 1.0)
+        0.5 + 0.5
+            * ((cfg.max_convergence_deg - deg) / (cfg.max_convergence_deg - hi)).clamp(0.0, 1.0)
     } else {
         1.0
     }
@@ -141,7 +143,11 @@ pub fn select_pairs(views: &[ImageView], cfg: &PairSelectionConfig) -> PairRepor
             pairs.push(assess(views, i, j, cfg));
         }
     }
-    pairs.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.reference.cmp(&b.reference)));
+    pairs.sort_by(|a, b| {
+        b.score
+            .total_cmp(&a.score)
+            .then(a.reference.cmp(&b.reference))
+    });
     let mut kept = 0;
     for p in &mut pairs {
         if p.score <= 0.0 {
@@ -175,9 +181,7 @@ fn assess(views: &[ImageView], i: usize, j: usize, cfg: &PairSelectionConfig) ->
             .zip(v.sun_elevation_deg)
             .map(|(az, el)| direction_from_angles(az, el))
     };
-    let sun_difference_deg = sun(a)
-        .zip(sun(b))
-        .map(|(x, y)| angle_between_deg(x, y));
+    let sun_difference_deg = sun(a).zip(sun(b)).map(|(x, y)| angle_between_deg(x, y));
     let samples = a.covers.len().min(b.covers.len());
     let overlap = if samples == 0 {
         0.0
@@ -186,7 +190,12 @@ fn assess(views: &[ImageView], i: usize, j: usize, cfg: &PairSelectionConfig) ->
     };
     let terms = ScoreTerms {
         convergence: convergence_term(convergence_deg, cfg),
-        incidence: a.incidence_deg.max(b.incidence_deg).to_radians().cos().max(0.0),
+        incidence: a
+            .incidence_deg
+            .max(b.incidence_deg)
+            .to_radians()
+            .cos()
+            .max(0.0),
         time: time_difference_days.map_or(1.0, |d| 0.5 + 0.5 * (-d / 30.0).exp()),
         sun: sun_difference_deg.map_or(1.0, |d| 0.5 + 0.5 * (-d / 15.0).exp()),
         overlap,
@@ -338,10 +347,10 @@ mod tests {
     fn best_k_prefers_moderate_angles_close_dates_and_full_overlap() {
         let mut views = vec![
             view("ref", 0.0, 0.0),
-            view("ideal", 90.0, 20.0),     // 20°, same day
-            view("narrow", 90.0, 6.0),     // 6°
-            view("late", 270.0, 20.0),     // 20°, a year later
-            view("partial", 180.0, 20.0),  // 20°, sees 60 % of the area
+            view("ideal", 90.0, 20.0),    // 20°, same day
+            view("narrow", 90.0, 6.0),    // 6°
+            view("late", 270.0, 20.0),    // 20°, a year later
+            view("partial", 180.0, 20.0), // 20°, sees 60 % of the area
         ];
         let t0 = parse_datetime_unix_s("2013-06-29T06:43:00Z").unwrap();
         for v in &mut views {
@@ -359,7 +368,10 @@ mod tests {
         let chosen: Vec<_> = report.chosen().collect();
         assert_eq!(chosen.len(), 1);
         assert_eq!(
-            (chosen[0].reference_name.as_str(), chosen[0].target_name.as_str()),
+            (
+                chosen[0].reference_name.as_str(),
+                chosen[0].target_name.as_str()
+            ),
             ("ref", "ideal")
         );
         let score = |name: &str| {
@@ -373,7 +385,10 @@ mod tests {
         assert!(score("ideal") > score("narrow"));
         assert!(score("ideal") > score("late"));
         assert!(score("ideal") > score("partial"));
-        assert!(report.pairs.iter().any(|p| p.reason.contains("only 1 pair")));
+        assert!(report
+            .pairs
+            .iter()
+            .any(|p| p.reason.contains("only 1 pair")));
     }
 
     #[test]

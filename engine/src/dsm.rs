@@ -1,0 +1,1218 @@
+//! The stereo pipeline end to end: images with RPCs and an area of interest in, a fused DSM
+//! out, tile by tile (memory bounded by the tile size, not the area).
+//!
+//! Planning: the area (a ROI in the first image, or a lon/lat box), the scene's height range
+//! (given, or from a coarse pass: sparse matches over the RPC validity heights, triangulated),
+//! the output grid, the pairs (stage 1) and the tiles. Per tile and chosen pair: rectify
+//! (stage 2), match (stage 3), triangulate (4), rasterise on the tile grid with its overlap
+//! (5); then fuse the pairs (6) and hand the tile's core to the caller, which writes it.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::camera::{self, Acquisition, CameraError, GroundBox, Rpc};
+use crate::fusion::{fuse, FusionError, FusionOptions};
+use crate::gis::{CrsTransform, GisError};
+use crate::image::{GrayImage, Image};
+use crate::matching::{DisparityMap, MatchError, Matcher};
+use crate::pairs::{
+    parse_datetime_unix_s, select_pairs, ImageView, PairReport, PairSelectionConfig,
+};
+use crate::rasterize::{
+    rasterize, GridSpec, MapPoint, RasterDsm, RasterizeError, RasterizeOptions,
+};
+use crate::rectify::{
+    rectify_with, rectifying_transforms, source_window, sparse_matches, PointingCorrection,
+    RectifyConfig, RectifyError, SourceImage,
+};
+use crate::triangulate::{intersect, triangulate, TriangulateConfig, TriangulationStats};
+
+/// The area of interest.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Area {
+    /// A pixel rectangle of the first image.
+    Roi {
+        x: usize,
+        y: usize,
+        w: usize,
+        h: usize,
+    },
+    /// A WGS84 box (degrees).
+    Bbox {
+        lon0: f64,
+        lat0: f64,
+        lon1: f64,
+        lat1: f64,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DsmOptions {
+    pub resolution_m: f64,
+    /// Output CRS, e.g. `EPSG:32740`; the UTM zone of the area when `None`.
+    pub crs: Option<String>,
+    /// Scene heights (m, ellipsoidal); estimated by a coarse pass when `None`.
+    pub height_range_m: Option<(f64, f64)>,
+    /// Output tile side (cells) and the overlap matched around each tile (cells).
+    pub tile_cells: usize,
+    pub tile_overlap_cells: usize,
+    pub pair_selection: PairSelectionConfig,
+    pub rectify: RectifyConfig,
+    pub triangulate: TriangulateConfig,
+    pub rasterize: RasterizeOptions,
+    pub fusion: FusionOptions,
+}
+
+impl Default for DsmOptions {
+    fn default() -> Self {
+        Self {
+            resolution_m: 0.5,
+            crs: None,
+            height_range_m: None,
+            tile_cells: 1024,
+            tile_overlap_cells: 24,
+            pair_selection: PairSelectionConfig::default(),
+            rectify: RectifyConfig::default(),
+            triangulate: TriangulateConfig::default(),
+            rasterize: RasterizeOptions::default(),
+            fusion: FusionOptions::default(),
+        }
+    }
+}
+
+#[derive(Debug, Error)]
+pub enum DsmError {
+    #[error("need at least two images for stereo, got {0}")]
+    TooFewImages(usize),
+    #[error("{0}")]
+    Camera(#[from] CameraError),
+    #[error("cannot read '{path}': {message}")]
+    Read { path: String, message: String },
+    #[error("ROI x={x} y={y} w={w} h={h} is not inside '{path}' ({width}×{height} pixels)")]
+    RoiOutside {
+        path: String,
+        x: usize,
+        y: usize,
+        w: usize,
+        h: usize,
+        width: usize,
+        height: usize,
+    },
+    #[error("bounding box lon [{lon0}, {lon1}] lat [{lat0}, {lat1}] is invalid: need finite degrees with lon0 < lon1, lat0 < lat1, lat within ±85°")]
+    BadBbox {
+        lon0: f64,
+        lat0: f64,
+        lon1: f64,
+        lat1: f64,
+    },
+    #[error("the area of interest is outside the footprint of {0}")]
+    AreaOutside(String),
+    #[error("no usable stereo pair for this area:\n{0}")]
+    NoPairs(String),
+    #[error("height range [{0}, {1}] m is invalid: need finite h_min < h_max")]
+    BadHeightRange(f64, f64),
+    #[error("could not estimate the scene's heights from {pair}: {problem} (give the height range explicitly)")]
+    HeightEstimate { pair: String, problem: String },
+    #[error("{0}")]
+    Gis(#[from] GisError),
+    #[error("{0}")]
+    Rasterize(#[from] RasterizeError),
+    #[error("rectifying {pair}: {source}")]
+    Rectify {
+        pair: String,
+        #[source]
+        source: RectifyError,
+    },
+    #[error("matching {pair}: {source}")]
+    Match {
+        pair: String,
+        #[source]
+        source: MatchError,
+    },
+    #[error("triangulating {pair}: {message}")]
+    Triangulate { pair: String, message: String },
+    #[error("{0}")]
+    Fusion(#[from] FusionError),
+    #[error("map projection to {crs} is not smooth enough over a tile (residual {residual_m} m)")]
+    Projection { crs: String, residual_m: f64 },
+    #[error("writing tile: {0}")]
+    Sink(String),
+}
+
+/// One input image: its file, RPC, size and acquisition metadata.
+#[derive(Debug, Clone)]
+pub struct InputImage {
+    pub path: PathBuf,
+    pub name: String,
+    pub rpc: Rpc,
+    pub width: usize,
+    pub height: usize,
+    pub acquisition: Acquisition,
+}
+
+/// Opens every image: its RPC and size; errors name the file.
+pub fn open_images(paths: &[PathBuf]) -> Result<Vec<InputImage>, DsmError> {
+    if paths.len() < 2 {
+        return Err(DsmError::TooFewImages(paths.len()));
+    }
+    paths
+        .iter()
+        .map(|path| {
+            let dataset = gdal::Dataset::open(path).map_err(|e| DsmError::Read {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            let (width, height) = dataset.raster_size();
+            if dataset.raster_count() == 0 || width == 0 || height == 0 {
+                return Err(DsmError::Read {
+                    path: path.display().to_string(),
+                    message: "no raster band".into(),
+                });
+            }
+            let file = camera::read_camera(path)?;
+            Ok(InputImage {
+                name: path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| path.display().to_string()),
+                path: path.clone(),
+                rpc: file.rpc,
+                width,
+                height,
+                acquisition: file.acquisition,
+            })
+        })
+        .collect()
+}
+
+/// Reads array window `(col0, row0, w, h)` of band 1 as f32.
+pub fn read_window(
+    path: &Path,
+    window: (usize, usize, usize, usize),
+) -> Result<GrayImage, DsmError> {
+    let err = |message: String| DsmError::Read {
+        path: path.display().to_string(),
+        message,
+    };
+    let dataset = gdal::Dataset::open(path).map_err(|e| err(e.to_string()))?;
+    let band = dataset.rasterband(1).map_err(|e| err(e.to_string()))?;
+    let (c0, r0, w, h) = window;
+    let buffer = band
+        .read_as::<f32>((c0 as isize, r0 as isize), (w, h), (w, h), None)
+        .map_err(|e| err(format!("window {c0},{r0} {w}×{h}: {e}")))?;
+    let (_, data) = buffer.into_shape_and_vec();
+    Image::from_vec(w, h, data).ok_or_else(|| err("short read".into()))
+}
+
+fn read_source(
+    image: &InputImage,
+    to_rect: &crate::rectify::Affine2,
+    width: usize,
+    height: usize,
+) -> Result<Option<SourceImage>, DsmError> {
+    let Some(window) = source_window(to_rect, width, height, image.width, image.height) else {
+        return Ok(None);
+    };
+    let pixels = read_window(&image.path, window)?;
+    Ok(Some(SourceImage {
+        pixels,
+        col0_px: window.0,
+        row0_px: window.1,
+        full_width: image.width,
+        full_height: image.height,
+    }))
+}
+
+/// One output tile: the core it writes and the grid it is computed on (core + overlap).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TileSpec {
+    pub index: usize,
+    /// Core cells in the output grid.
+    pub col0: usize,
+    pub row0: usize,
+    pub width: usize,
+    pub height: usize,
+    /// The grid matched and rasterised: core plus overlap.
+    pub work_grid: GridSpec,
+    pub overlap_cells: usize,
+}
+
+/// Everything decided before any dense matching.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DsmPlan {
+    pub grid: GridSpec,
+    /// The area of interest as a lon/lat polygon.
+    pub aoi_lonlat: Vec<(f64, f64)>,
+    pub height_range_m: (f64, f64),
+    /// How the height range was obtained.
+    pub height_source: String,
+    pub pairs: PairReport,
+    pub tiles: Vec<TileSpec>,
+}
+
+impl DsmPlan {
+    pub fn chosen_pairs(&self) -> Vec<(usize, usize)> {
+        self.pairs
+            .chosen()
+            .map(|p| (p.reference, p.target))
+            .collect()
+    }
+}
+
+/// Samples per side of the AOI used for coverage and overlap.
+const AOI_SAMPLES: usize = 12;
+
+fn polygon_samples(poly: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    // Bilinear samples of a quadrilateral AOI (corners in order).
+    let (a, b, c, d) = (poly[0], poly[1], poly[2], poly[3]);
+    let mut out = Vec::with_capacity(AOI_SAMPLES * AOI_SAMPLES);
+    for i in 0..AOI_SAMPLES {
+        let v = (i as f64 + 0.5) / AOI_SAMPLES as f64;
+        for j in 0..AOI_SAMPLES {
+            let u = (j as f64 + 0.5) / AOI_SAMPLES as f64;
+            let top = (a.0 + (b.0 - a.0) * u, a.1 + (b.1 - a.1) * u);
+            let bottom = (d.0 + (c.0 - d.0) * u, d.1 + (c.1 - d.1) * u);
+            out.push((
+                top.0 + (bottom.0 - top.0) * v,
+                top.1 + (bottom.1 - top.1) * v,
+            ));
+        }
+    }
+    out
+}
+
+fn common_validity(images: &[InputImage]) -> (f64, f64) {
+    images.iter().fold((f64::MIN, f64::MAX), |(lo, hi), im| {
+        let v = im.rpc.validity();
+        (lo.max(v.h_min_m), hi.min(v.h_max_m))
+    })
+}
+
+fn image_views(
+    images: &[InputImage],
+    aoi: &[(f64, f64)],
+    heights: (f64, f64),
+) -> Result<Vec<ImageView>, DsmError> {
+    let samples = polygon_samples(aoi);
+    let (clon, clat) = (
+        samples.iter().map(|p| p.0).sum::<f64>() / samples.len() as f64,
+        samples.iter().map(|p| p.1).sum::<f64>() / samples.len() as f64,
+    );
+    let hmid = 0.5 * (heights.0 + heights.1);
+    // A ground point is seen when it projects inside the image at every height of the range.
+    let coverage: Vec<Vec<bool>> = images
+        .iter()
+        .map(|im| {
+            samples
+                .iter()
+                .map(|&p| {
+                    [heights.0, heights.1].iter().all(|&h| {
+                        im.rpc.project_checked(p.0, p.1, h).is_ok_and(|(c, r)| {
+                            c >= 0.0 && r >= 0.0 && c <= im.width as f64 && r <= im.height as f64
+                        })
+                    })
+                })
+                .collect()
+        })
+        .collect();
+    if coverage.iter().all(|c| !c.contains(&true)) {
+        let names: Vec<&str> = images.iter().map(|im| im.name.as_str()).collect();
+        return Err(DsmError::AreaOutside(format!(
+            "every image ({})",
+            names.join(", ")
+        )));
+    }
+    images
+        .iter()
+        .zip(coverage)
+        .map(|(im, covers)| {
+            // An image that sees none of the area may not even have valid angles there.
+            let angles = camera::view::view_angles(&im.rpc, clon, clat, hmid);
+            let angles = match angles {
+                Ok(a) => a,
+                Err(_) if !covers.contains(&true) => camera::view::ViewAngles {
+                    incidence_deg: f64::NAN,
+                    elevation_deg: f64::NAN,
+                    azimuth_deg: f64::NAN,
+                    direction_enu: [0.0, 0.0, 1.0],
+                },
+                Err(e) => return Err(e.in_file(&im.path).into()),
+            };
+            let acq = &im.acquisition;
+            Ok(ImageView {
+                name: im.name.clone(),
+                incidence_deg: angles.incidence_deg,
+                azimuth_deg: angles.azimuth_deg,
+                direction_enu: angles.direction_enu,
+                covers,
+                time_unix_s: acq.datetime.as_deref().and_then(parse_datetime_unix_s),
+                sun_azimuth_deg: acq.sun_azimuth_deg,
+                sun_elevation_deg: acq.sun_elevation_deg,
+            })
+        })
+        .collect()
+}
+
+fn lonlat_box(poly: &[(f64, f64)], heights: (f64, f64)) -> GroundBox {
+    let lon_min = poly.iter().map(|p| p.0).fold(f64::MAX, f64::min);
+    let lon_max = poly.iter().map(|p| p.0).fold(f64::MIN, f64::max);
+    let lat_min = poly.iter().map(|p| p.1).fold(f64::MAX, f64::min);
+    let lat_max = poly.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+    GroundBox {
+        lon_min_deg: lon_min,
+        lon_max_deg: lon_max,
+        lat_min_deg: lat_min,
+        lat_max_deg: lat_max,
+        h_min_m: heights.0,
+        h_max_m: heights.1,
+    }
+}
+
+fn roi_polygon(
+    image: &InputImage,
+    roi: (usize, usize, usize, usize),
+    h_m: f64,
+) -> Result<Vec<(f64, f64)>, DsmError> {
+    let (x, y, w, h) = roi;
+    let corners = [
+        (x as f64, y as f64),
+        ((x + w) as f64, y as f64),
+        ((x + w) as f64, (y + h) as f64),
+        (x as f64, (y + h) as f64),
+    ];
+    corners
+        .iter()
+        .map(|&(c, r)| {
+            image
+                .rpc
+                .localize(c, r, h_m)
+                .map_err(|e| e.in_file(&image.path).into())
+        })
+        .collect()
+}
+
+/// Makes the polygon counter-clockwise in (lon, lat).
+fn counter_clockwise(mut poly: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
+    let n = poly.len();
+    let twice: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            a.0 * b.1 - b.0 * a.1
+        })
+        .sum();
+    if twice < 0.0 {
+        poly.reverse();
+    }
+    poly
+}
+
+/// The area's lon/lat polygon, the height range and how it was found, and the pair report.
+pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<DsmPlan, DsmError> {
+    if images.len() < 2 {
+        return Err(DsmError::TooFewImages(images.len()));
+    }
+    if let Some((lo, hi)) = options.height_range_m {
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(DsmError::BadHeightRange(lo, hi));
+        }
+    }
+    let validity = common_validity(images);
+    let first = &images[0];
+    let mut aoi = match area {
+        Area::Roi { x, y, w, h } => {
+            if w == 0 || h == 0 || x + w > first.width || y + h > first.height {
+                return Err(DsmError::RoiOutside {
+                    path: first.path.display().to_string(),
+                    x,
+                    y,
+                    w,
+                    h,
+                    width: first.width,
+                    height: first.height,
+                });
+            }
+            let h0 = options
+                .height_range_m
+                .map_or(first.rpc.height_off, |(lo, hi)| 0.5 * (lo + hi));
+            counter_clockwise(roi_polygon(first, (x, y, w, h), h0)?)
+        }
+        Area::Bbox {
+            lon0,
+            lat0,
+            lon1,
+            lat1,
+        } => {
+            let ok = [lon0, lat0, lon1, lat1].iter().all(|v| v.is_finite())
+                && lon0 < lon1
+                && lat0 < lat1
+                && lat0 > -85.0
+                && lat1 < 85.0;
+            if !ok {
+                return Err(DsmError::BadBbox {
+                    lon0,
+                    lat0,
+                    lon1,
+                    lat1,
+                });
+            }
+            vec![(lon0, lat0), (lon1, lat0), (lon1, lat1), (lon0, lat1)]
+        }
+    };
+    let (height_range_m, height_source) = match options.height_range_m {
+        Some(range) => (range, "given".to_string()),
+        None => {
+            // Coarse pass on the best pair, searching the whole validity height range.
+            let h0 = first.rpc.height_off;
+            let views = image_views(images, &aoi, (h0, h0))?;
+            let report = select_pairs(&views, &options.pair_selection);
+            let best = report
+                .chosen()
+                .next()
+                .ok_or_else(|| no_pairs(&report, images))?;
+            let (i, j) = (best.reference, best.target);
+            let (lo, med, hi) = estimate_heights(
+                &images[i],
+                &images[j],
+                &lonlat_box(&aoi, validity),
+                &options.rectify,
+            )?;
+            if let Area::Roi { x, y, w, h } = area {
+                // The ROI's ground footprint depends on the height it is localised at.
+                aoi = counter_clockwise(roi_polygon(first, (x, y, w, h), med)?);
+            }
+            let margin = (0.25 * (hi - lo)).max(20.0);
+            (
+                (lo - margin, hi + margin),
+                format!(
+                    "coarse pass on {} / {}: sparse heights 2% {lo:.1} m, median {med:.1} m, 98% {hi:.1} m, ±{margin:.0} m margin",
+                    images[i].name, images[j].name
+                ),
+            )
+        }
+    };
+    let views = image_views(images, &aoi, height_range_m)?;
+    let pairs = select_pairs(&views, &options.pair_selection);
+    if pairs.chosen().next().is_none() {
+        return Err(no_pairs(&pairs, images));
+    }
+    let (clon, clat) = (
+        aoi.iter().map(|p| p.0).sum::<f64>() / aoi.len() as f64,
+        aoi.iter().map(|p| p.1).sum::<f64>() / aoi.len() as f64,
+    );
+    let crs = options
+        .crs
+        .clone()
+        .unwrap_or_else(|| format!("EPSG:{}", crate::geodesy::utm_epsg(clon, clat)));
+    let to_map = CrsTransform::new("EPSG:4326", &crs)?;
+    let mut xs = Vec::new();
+    let mut ys = Vec::new();
+    for k in 0..aoi.len() {
+        let (a, b) = (aoi[k], aoi[(k + 1) % aoi.len()]);
+        for s in 0..8 {
+            let t = s as f64 / 8.0;
+            let (x, y) = to_map.apply(a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t)?;
+            xs.push(x);
+            ys.push(y);
+        }
+    }
+    let fold = |v: &[f64], f: fn(f64, f64) -> f64, init: f64| v.iter().copied().fold(init, f);
+    let grid = GridSpec::covering(
+        &crs,
+        fold(&xs, f64::min, f64::MAX),
+        fold(&ys, f64::min, f64::MAX),
+        fold(&xs, f64::max, f64::MIN),
+        fold(&ys, f64::max, f64::MIN),
+        options.resolution_m,
+    )?;
+    let tiles = plan_tiles(
+        &grid,
+        options.tile_cells.max(64),
+        options.tile_overlap_cells,
+    );
+    Ok(DsmPlan {
+        grid,
+        aoi_lonlat: aoi,
+        height_range_m,
+        height_source,
+        pairs,
+        tiles,
+    })
+}
+
+fn no_pairs(report: &PairReport, images: &[InputImage]) -> DsmError {
+    if report.pairs.is_empty() {
+        return DsmError::TooFewImages(images.len());
+    }
+    DsmError::NoPairs(
+        report
+            .pairs
+            .iter()
+            .map(|p| format!("  {} / {}: {}", p.reference_name, p.target_name, p.reason))
+            .collect::<Vec<_>>()
+            .join("\n"),
+    )
+}
+
+fn plan_tiles(grid: &GridSpec, tile: usize, overlap: usize) -> Vec<TileSpec> {
+    let mut tiles = Vec::new();
+    for row0 in (0..grid.height).step_by(tile) {
+        for col0 in (0..grid.width).step_by(tile) {
+            let (w, h) = (tile.min(grid.width - col0), tile.min(grid.height - row0));
+            tiles.push(TileSpec {
+                index: tiles.len(),
+                col0,
+                row0,
+                width: w,
+                height: h,
+                work_grid: grid.window(
+                    col0 as i64 - overlap as i64,
+                    row0 as i64 - overlap as i64,
+                    w + 2 * overlap,
+                    h + 2 * overlap,
+                ),
+                overlap_cells: overlap,
+            });
+        }
+    }
+    tiles
+}
+
+/// Heights (2nd percentile, median, 98th percentile) of sparse matches between two images
+/// over `gbox` (its height range is the search range).
+pub fn estimate_heights(
+    reference: &InputImage,
+    target: &InputImage,
+    gbox: &GroundBox,
+    cfg: &RectifyConfig,
+) -> Result<(f64, f64, f64), DsmError> {
+    let pair = format!("{} / {}", reference.name, target.name);
+    let fail = |problem: String| DsmError::HeightEstimate {
+        pair: pair.clone(),
+        problem,
+    };
+    let mut coarse = *cfg;
+    coarse.pointing_correction = false;
+    coarse.vertical_search_px = cfg.vertical_search_px.max(10);
+    coarse.disparity_margin_px = cfg.disparity_margin_px.max(10);
+    let mut t = rectifying_transforms(&reference.rpc, &target.rpc, gbox, &coarse).map_err(|e| {
+        DsmError::Rectify {
+            pair: pair.clone(),
+            source: e,
+        }
+    })?;
+    let src_ref = read_source(reference, &t.reference, t.width, t.height)?
+        .ok_or_else(|| fail("the area is outside the reference image".into()))?;
+    let src_tgt = read_source(target, &t.target, t.width, t.height)?
+        .ok_or_else(|| fail("the area is outside the target image".into()))?;
+    let (rect, _, _) =
+        rectify_with(&src_ref, &src_tgt, &mut t, &coarse).map_err(|e| DsmError::Rectify {
+            pair: pair.clone(),
+            source: e,
+        })?;
+    let matches = sparse_matches(&rect, t.disparity, &coarse);
+    let (Some(inv_ref), Some(inv_tgt)) = (t.reference.inverse(), t.target.inverse()) else {
+        return Err(fail("singular rectification".into()));
+    };
+    let tri = TriangulateConfig {
+        start_height_m: 0.5 * (gbox.h_min_m + gbox.h_max_m),
+        max_error_m: 5.0,
+        ..Default::default()
+    };
+    let mut heights: Vec<f64> = matches
+        .iter()
+        .filter_map(|m| {
+            let p1 = inv_ref.apply(m.x_ref, m.y_ref);
+            let p2 = inv_tgt.apply(m.x_tgt, m.y_tgt);
+            intersect(&reference.rpc, &target.rpc, p1, p2, &tri)
+        })
+        .filter(|g| g.error_m <= 5.0 && g.h_m >= gbox.h_min_m && g.h_m <= gbox.h_max_m)
+        .map(|g| g.h_m)
+        .collect();
+    if heights.len() < 10 {
+        return Err(fail(format!(
+            "only {} reliable sparse matches (need 10)",
+            heights.len()
+        )));
+    }
+    heights.sort_by(f64::total_cmp);
+    let q = |f: f64| heights[((heights.len() - 1) as f64 * f).round() as usize];
+    tracing::debug!(matches = heights.len(), "coarse height pass");
+    Ok((q(0.02), q(0.5), q(0.98)))
+}
+
+/// The pipeline's stages, for progress and timings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    Rectify,
+    Match,
+    Triangulate,
+    Rasterize,
+    Fuse,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 5] = [
+        Stage::Rectify,
+        Stage::Match,
+        Stage::Triangulate,
+        Stage::Rasterize,
+        Stage::Fuse,
+    ];
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Stage::Rectify => "rectify",
+            Stage::Match => "match",
+            Stage::Triangulate => "triangulate",
+            Stage::Rasterize => "rasterize",
+            Stage::Fuse => "fuse",
+        }
+    }
+}
+
+/// Per-pair figures of one tile.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PairTileReport {
+    pub reference: String,
+    pub target: String,
+    pub rectified_width: usize,
+    pub rectified_height: usize,
+    pub disparity_min_px: i32,
+    pub disparity_max_px: i32,
+    pub epipolar_residual_px: f64,
+    pub pointing: Option<PointingCorrection>,
+    pub sparse_matches: usize,
+    pub triangulation: TriangulationStats,
+    pub valid_cells: usize,
+}
+
+/// A finished tile: its core, ready to be written at `(spec.col0, spec.row0)`.
+#[derive(Debug, Clone)]
+pub struct TileResult {
+    pub spec: TileSpec,
+    pub elevation_m: Image<f32>,
+    pub confidence: Image<f32>,
+    pub pairs: Vec<PairTileReport>,
+    pub timings: Vec<(Stage, Duration)>,
+}
+
+/// Runs one tile: every chosen pair through rectify → match → triangulate → rasterise,
+/// then fusion. `on_stage` is called as each stage of each pair finishes.
+pub fn process_tile(
+    images: &[InputImage],
+    plan: &DsmPlan,
+    tile: &TileSpec,
+    matcher: &dyn Matcher,
+    options: &DsmOptions,
+    on_stage: &(dyn Fn(Stage) + Sync),
+) -> Result<TileResult, DsmError> {
+    let grid = &tile.work_grid;
+    let to_lonlat = CrsTransform::new(&grid.crs, "EPSG:4326")?;
+    let mut corners = Vec::new();
+    for (fx, fy) in [
+        (0.0, 0.0),
+        (1.0, 0.0),
+        (1.0, 1.0),
+        (0.0, 1.0),
+        (0.5, 0.0),
+        (1.0, 0.5),
+        (0.5, 1.0),
+        (0.0, 0.5),
+    ] {
+        let x = grid.origin_x + fx * grid.width as f64 * grid.pixel_size_m;
+        let y = grid.origin_y - fy * grid.height as f64 * grid.pixel_size_m;
+        corners.push(to_lonlat.apply(x, y)?);
+    }
+    let gbox = lonlat_box(&corners, plan.height_range_m);
+    let local_map = LocalProjection::fit(
+        &CrsTransform::new("EPSG:4326", &grid.crs)?,
+        &grid.crs,
+        &gbox,
+    )?;
+    let mut timings: Vec<(Stage, Duration)> =
+        Stage::ALL.iter().map(|&s| (s, Duration::ZERO)).collect();
+    let mut add = |stage: Stage, since: Instant| {
+        timings[Stage::ALL.iter().position(|&s| s == stage).unwrap_or(0)].1 += since.elapsed();
+        on_stage(stage);
+    };
+    let mut dsms: Vec<RasterDsm> = Vec::new();
+    let mut reports = Vec::new();
+    let mut tri_cfg = options.triangulate;
+    tri_cfg.start_height_m = 0.5 * (plan.height_range_m.0 + plan.height_range_m.1);
+    for (i, j) in plan.chosen_pairs() {
+        let (reference, target) = (&images[i], &images[j]);
+        let pair = format!("{} / {}", reference.name, target.name);
+        let t0 = Instant::now();
+        let mut t = rectifying_transforms(&reference.rpc, &target.rpc, &gbox, &options.rectify)
+            .map_err(|source| DsmError::Rectify {
+                pair: pair.clone(),
+                source,
+            })?;
+        let sources = (
+            read_source(reference, &t.reference, t.width, t.height)?,
+            read_source(target, &t.target, t.width, t.height)?,
+        );
+        let (Some(src_ref), Some(src_tgt)) = sources else {
+            // This pair does not see this tile: the others may.
+            for s in [
+                Stage::Rectify,
+                Stage::Match,
+                Stage::Triangulate,
+                Stage::Rasterize,
+            ] {
+                add(s, Instant::now());
+            }
+            continue;
+        };
+        let (rect, pointing, sparse) = rectify_with(&src_ref, &src_tgt, &mut t, &options.rectify)
+            .map_err(|source| DsmError::Rectify {
+            pair: pair.clone(),
+            source,
+        })?;
+        drop((src_ref, src_tgt));
+        add(Stage::Rectify, t0);
+
+        let t0 = Instant::now();
+        let mut disparity =
+            matcher
+                .match_pair(&rect, t.disparity)
+                .map_err(|source| DsmError::Match {
+                    pair: pair.clone(),
+                    source,
+                })?;
+        mask_disparities(&mut disparity, &rect);
+        drop(rect);
+        add(Stage::Match, t0);
+
+        let t0 = Instant::now();
+        let (points, stats) = triangulate(&reference.rpc, &target.rpc, &t, &disparity, &tri_cfg)
+            .map_err(|e| DsmError::Triangulate {
+                pair: pair.clone(),
+                message: e.to_string(),
+            })?;
+        drop(disparity);
+        add(Stage::Triangulate, t0);
+
+        let t0 = Instant::now();
+        let map_points: Vec<MapPoint> = points
+            .iter()
+            .map(|p| {
+                let (x, y) = local_map.apply(p.lon_deg, p.lat_deg);
+                MapPoint {
+                    x,
+                    y,
+                    z: p.h_m,
+                    weight: 1.0,
+                }
+            })
+            .collect();
+        drop(points);
+        let dsm = rasterize(&map_points, grid, &options.rasterize)?;
+        add(Stage::Rasterize, t0);
+        reports.push(PairTileReport {
+            reference: reference.name.clone(),
+            target: target.name.clone(),
+            rectified_width: t.width,
+            rectified_height: t.height,
+            disparity_min_px: t.disparity.min_px,
+            disparity_max_px: t.disparity.max_px,
+            epipolar_residual_px: t.epipolar_residual_px,
+            pointing,
+            sparse_matches: sparse.len(),
+            triangulation: stats,
+            valid_cells: dsm.valid_cells(),
+        });
+        dsms.push(dsm);
+    }
+    let t0 = Instant::now();
+    let (elevation_m, confidence) = if dsms.is_empty() {
+        (
+            Image::filled(tile.width, tile.height, f32::NAN),
+            Image::filled(tile.width, tile.height, 0.0),
+        )
+    } else {
+        let fused = fuse(&dsms, &options.fusion)?;
+        let confidence = fused.confidence(dsms.len());
+        (crop(&fused.elevation_m, tile), crop(&confidence, tile))
+    };
+    add(Stage::Fuse, t0);
+    Ok(TileResult {
+        spec: tile.clone(),
+        elevation_m,
+        confidence,
+        pairs: reports,
+        timings,
+    })
+}
+
+fn crop<T: Copy>(img: &Image<T>, tile: &TileSpec) -> Image<T> {
+    let o = tile.overlap_cells;
+    let mut data = Vec::with_capacity(tile.width * tile.height);
+    for r in 0..tile.height {
+        data.extend_from_slice(&img.row(r + o)[o..o + tile.width]);
+    }
+    Image {
+        width: tile.width,
+        height: tile.height,
+        data,
+    }
+}
+
+/// Disparities whose reference pixel or matched target pixel lies outside its image → NaN.
+fn mask_disparities(map: &mut DisparityMap, pair: &crate::matching::RectifiedPair) {
+    let w = map.disparity_px.width;
+    for y in 0..map.disparity_px.height {
+        for x in 0..w {
+            let i = y * w + x;
+            let d = map.disparity_px.data[i];
+            if !d.is_finite() {
+                continue;
+            }
+            let xt = (x as f32 - d).round();
+            let ok = pair.reference_mask.data[i]
+                && xt >= 0.0
+                && (xt as usize) < w
+                && pair.target_mask.data[y * w + xt as usize];
+            if !ok {
+                map.disparity_px.data[i] = f32::NAN;
+                map.confidence.data[i] = 0.0;
+            }
+        }
+    }
+}
+
+/// A map projection over a tile replaced by a quadratic in (lon, lat), fitted to PROJ on a
+/// 7×7 lattice: millions of points transform in microseconds, to well under a millimetre.
+struct LocalProjection {
+    lon0: f64,
+    lat0: f64,
+    cx: [f64; 6],
+    cy: [f64; 6],
+}
+
+impl LocalProjection {
+    /// Largest accepted lattice residual (m).
+    const MAX_RESIDUAL_M: f64 = 1e-3;
+
+    fn basis(u: f64, v: f64) -> [f64; 6] {
+        [1.0, u, v, u * u, u * v, v * v]
+    }
+
+    fn fit(transform: &CrsTransform, crs: &str, gbox: &GroundBox) -> Result<Self, DsmError> {
+        let (lon0, lat0) = (
+            0.5 * (gbox.lon_min_deg + gbox.lon_max_deg),
+            0.5 * (gbox.lat_min_deg + gbox.lat_max_deg),
+        );
+        // A small margin: triangulated points may fall slightly outside the box.
+        let (hw, hh) = (
+            0.6 * (gbox.lon_max_deg - gbox.lon_min_deg),
+            0.6 * (gbox.lat_max_deg - gbox.lat_min_deg),
+        );
+        let mut samples = Vec::new();
+        for i in 0..7 {
+            for j in 0..7 {
+                let u = hw * (j as f64 / 3.0 - 1.0);
+                let v = hh * (i as f64 / 3.0 - 1.0);
+                let (x, y) = transform.apply(lon0 + u, lat0 + v)?;
+                samples.push((u, v, x, y));
+            }
+        }
+        let solve = |pick: fn(&(f64, f64, f64, f64)) -> f64| {
+            let mut ata = [[0.0; 6]; 6];
+            let mut atb = [0.0; 6];
+            for s in &samples {
+                let b = Self::basis(s.0 / hw, s.1 / hh);
+                for r in 0..6 {
+                    for c in 0..6 {
+                        ata[r][c] += b[r] * b[c];
+                    }
+                    atb[r] += b[r] * pick(s);
+                }
+            }
+            solve_dense(ata, atb)
+        };
+        let (Some(cx), Some(cy)) = (solve(|s| s.2), solve(|s| s.3)) else {
+            return Err(DsmError::Projection {
+                crs: crs.to_string(),
+                residual_m: f64::NAN,
+            });
+        };
+        // Fitted on normalised (u/hw, v/hh); rewritten for (u, v).
+        let lp = LocalProjection {
+            lon0,
+            lat0,
+            cx: scale_coeffs(cx, hw, hh),
+            cy: scale_coeffs(cy, hw, hh),
+        };
+        let residual = samples
+            .iter()
+            .map(|s| {
+                let (x, y) = lp.apply(lon0 + s.0, lat0 + s.1);
+                (x - s.2).hypot(y - s.3)
+            })
+            .fold(0.0, f64::max);
+        if residual.is_nan() || residual > Self::MAX_RESIDUAL_M {
+            return Err(DsmError::Projection {
+                crs: crs.to_string(),
+                residual_m: residual,
+            });
+        }
+        Ok(lp)
+    }
+
+    #[inline]
+    fn apply(&self, lon: f64, lat: f64) -> (f64, f64) {
+        let b = Self::basis(lon - self.lon0, lat - self.lat0);
+        let dot = |c: &[f64; 6]| c.iter().zip(&b).map(|(a, b)| a * b).sum::<f64>();
+        (dot(&self.cx), dot(&self.cy))
+    }
+}
+
+/// Coefficients fitted on (u/hw, v/hh) rewritten for (u, v).
+fn scale_coeffs(c: [f64; 6], hw: f64, hh: f64) -> [f64; 6] {
+    [
+        c[0],
+        c[1] / hw,
+        c[2] / hh,
+        c[3] / (hw * hw),
+        c[4] / (hw * hh),
+        c[5] / (hh * hh),
+    ]
+}
+
+/// Gaussian elimination with partial pivoting for a small dense system.
+fn solve_dense<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
+    for col in 0..N {
+        let pivot = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-300 {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for row in (col + 1)..N {
+            let f = a[row][col] / a[col][col];
+            let pivot_row = a[col];
+            for (k, v) in a[row].iter_mut().enumerate().skip(col) {
+                *v -= f * pivot_row[k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; N];
+    for row in (0..N).rev() {
+        let s: f64 = ((row + 1)..N).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
+}
+
+/// Per-stage timings and counts of a whole run, for the report.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct RunTotals {
+    pub timings_s: Vec<(Stage, f64)>,
+    pub disparities: usize,
+    pub points: usize,
+    pub dropped_error: usize,
+    pub valid_cells: usize,
+    pub cells: usize,
+}
+
+impl RunTotals {
+    pub fn add_tile(&mut self, tile: &TileResult) {
+        if self.timings_s.is_empty() {
+            self.timings_s = Stage::ALL.iter().map(|&s| (s, 0.0)).collect();
+        }
+        for (stage, d) in &tile.timings {
+            if let Some(e) = self.timings_s.iter_mut().find(|e| e.0 == *stage) {
+                e.1 += d.as_secs_f64();
+            }
+        }
+        for p in &tile.pairs {
+            self.disparities += p.triangulation.disparities;
+            self.points += p.triangulation.points;
+            self.dropped_error += p.triangulation.dropped_error;
+        }
+        self.valid_cells += tile
+            .elevation_m
+            .data
+            .iter()
+            .filter(|v| v.is_finite())
+            .count();
+        self.cells += tile.elevation_m.len();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn pleiades_dir() -> Option<PathBuf> {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pleiades-s2p");
+        let alt = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/pleiades-s2p");
+        [dir, alt, PathBuf::from("/work/shared/data/pleiades-s2p")]
+            .into_iter()
+            .find(|d| d.join("pair/img_01.tif").exists())
+    }
+
+    #[test]
+    fn local_projection_matches_proj_to_a_millimetre() {
+        let gbox = GroundBox {
+            lon_min_deg: 55.645,
+            lon_max_deg: 55.655,
+            lat_min_deg: -21.235,
+            lat_max_deg: -21.225,
+            h_min_m: 0.0,
+            h_max_m: 1.0,
+        };
+        for crs in ["EPSG:32740", "EPSG:3857"] {
+            let t = CrsTransform::new("EPSG:4326", crs).unwrap();
+            let lp = LocalProjection::fit(&t, crs, &gbox).unwrap();
+            for (lon, lat) in [(55.6461, -21.2312), (55.6543, -21.2268)] {
+                let (x, y) = t.apply(lon, lat).unwrap();
+                let (u, v) = lp.apply(lon, lat);
+                assert!((x - u).hypot(y - v) < 1e-3, "{crs}: {x} {y} vs {u} {v}");
+            }
+        }
+    }
+
+    #[test]
+    fn rectified_pleiades_pair_has_equal_rows_for_ground_points() {
+        let Some(dir) = pleiades_dir() else {
+            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+            return;
+        };
+        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
+        let images = open_images(&paths).unwrap();
+        let poly = roi_polygon(&images[0], (150, 150, 700, 700), 2320.0).unwrap();
+        let gbox = lonlat_box(&poly, (2250.0, 2400.0));
+        let t = rectifying_transforms(
+            &images[0].rpc,
+            &images[1].rpc,
+            &gbox,
+            &RectifyConfig::default(),
+        )
+        .unwrap();
+        let mut worst: f64 = 0.0;
+        for k in 0..300 {
+            let f = |s: f64| (s * 0.618_033_988_7 * (k as f64 + 1.0)).fract();
+            let lon = gbox.lon_min_deg + f(1.0) * (gbox.lon_max_deg - gbox.lon_min_deg);
+            let lat = gbox.lat_min_deg + f(1.3) * (gbox.lat_max_deg - gbox.lat_min_deg);
+            let h = gbox.h_min_m + f(1.7) * (gbox.h_max_m - gbox.h_min_m);
+            let (q1, q2) = crate::rectify::predicted_disparity(
+                &images[0].rpc,
+                &images[1].rpc,
+                &t,
+                lon,
+                lat,
+                h,
+            );
+            worst = worst.max((q1.1 - q2.1).abs());
+        }
+        eprintln!(
+            "Pléiades pair: worst row difference {worst:.4} px, disparity {:?}",
+            t.disparity
+        );
+        assert!(worst < 0.05, "row difference {worst} px");
+    }
+
+    #[test]
+    fn coarse_pass_finds_the_pleiades_heights() {
+        let Some(dir) = pleiades_dir() else {
+            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+            return;
+        };
+        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
+        let images = open_images(&paths).unwrap();
+        let p = plan(
+            &images,
+            Area::Roi {
+                x: 150,
+                y: 150,
+                w: 700,
+                h: 700,
+            },
+            &DsmOptions::default(),
+        )
+        .unwrap();
+        eprintln!("{}", p.height_source);
+        // s2p's DSM of this ROI spans ≈ 2270–2377 m (README of the data).
+        assert!(
+            p.height_range_m.0 < 2275.0 && p.height_range_m.1 > 2370.0,
+            "{:?}",
+            p.height_range_m
+        );
+        assert!(
+            p.height_range_m.1 - p.height_range_m.0 < 400.0,
+            "{:?}",
+            p.height_range_m
+        );
+        assert_eq!(p.grid.crs, "EPSG:32740");
+        assert_eq!(p.chosen_pairs(), vec![(0, 1)]);
+    }
+
+    #[test]
+    fn bad_inputs_are_named() {
+        let e = open_images(&[PathBuf::from("/nonexistent/a.tif")]).unwrap_err();
+        assert!(matches!(e, DsmError::TooFewImages(1)));
+        let e = open_images(&[
+            PathBuf::from("/nonexistent/a.tif"),
+            PathBuf::from("/nonexistent/b.tif"),
+        ])
+        .unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/a.tif"), "{e}");
+        let Some(dir) = pleiades_dir() else {
+            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+            return;
+        };
+        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
+        let images = open_images(&paths).unwrap();
+        let e = plan(
+            &images,
+            Area::Roi {
+                x: 900,
+                y: 0,
+                w: 700,
+                h: 10,
+            },
+            &DsmOptions::default(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("not inside"), "{e}");
+        let far = Area::Bbox {
+            lon0: 10.0,
+            lat0: 10.0,
+            lon1: 10.01,
+            lat1: 10.01,
+        };
+        let opts = DsmOptions {
+            height_range_m: Some((2250.0, 2400.0)),
+            ..Default::default()
+        };
+        let e = plan(&images, far, &opts).unwrap_err();
+        assert!(
+            e.to_string().contains("outside") || e.to_string().contains("no usable"),
+            "{e}"
+        );
+        let opts = DsmOptions {
+            resolution_m: 0.0,
+            height_range_m: Some((2250.0, 2400.0)),
+            ..Default::default()
+        };
+        let e = plan(
+            &images,
+            Area::Roi {
+                x: 150,
+                y: 150,
+                w: 700,
+                h: 700,
+            },
+            &opts,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("absurd"), "{e}");
+    }
+}
