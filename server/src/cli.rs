@@ -25,6 +25,8 @@ pub enum Command {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+    /// Compute a fused DSM from overlapping images with RPCs (COG + confidence + report).
+    Dsm(crate::cmd_dsm::DsmArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

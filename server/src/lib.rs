@@ -2,6 +2,7 @@
 
 pub mod api;
 pub mod cli;
+pub mod cmd_dsm;
 
 use std::path::Path;
 

@@ -1,0 +1,374 @@
+//! `dsmtiles dsm`: a fused DSM from overlapping images with RPCs, written as a Cloud
+//! Optimized GeoTIFF with a confidence raster beside it and a JSON report.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
+use engine::matching::sgm::{SgmConfig, SgmMatcher};
+use engine::matching::Matcher;
+
+/// Compute a Digital Surface Model from two or more overlapping satellite images with RPCs.
+///
+/// Pairs are chosen by their viewing geometry (see the report), each pair is rectified,
+/// matched and triangulated, the pairwise DSMs are fused, and the result is written as a
+/// Cloud Optimized GeoTIFF (Float32, NaN nodata, deflate, overviews) with
+/// `<output stem>_confidence.tif` beside it.
+///
+/// Example: `dsmtiles dsm img_01.tif img_02.tif --roi 150,150,700,700 --resolution 0.5 -o dsm.tif`
+#[derive(Debug, Args)]
+pub struct DsmArgs {
+    /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML).
+    /// `--roi` is in the first image's pixels.
+    #[arg(required = true, num_args = 1..)]
+    pub images: Vec<PathBuf>,
+
+    /// Area of interest as a pixel rectangle `x,y,w,h` of the first image.
+    #[arg(long, value_parser = parse_roi, conflicts_with = "bbox", required_unless_present = "bbox")]
+    pub roi: Option<[usize; 4]>,
+
+    /// Area of interest as a WGS84 box `lon0,lat0,lon1,lat1` (degrees).
+    #[arg(long, value_parser = parse_bbox, allow_hyphen_values = true)]
+    pub bbox: Option<[f64; 4]>,
+
+    /// Output cell size in metres.
+    #[arg(long, default_value_t = 0.5)]
+    pub resolution: f64,
+
+    /// Output CRS, e.g. EPSG:32740 or EPSG:3857 (default: the area's UTM zone).
+    #[arg(long)]
+    pub crs: Option<String>,
+
+    /// Number of stereo pairs to fuse (the best by viewing geometry).
+    #[arg(long, default_value_t = 3)]
+    pub pairs: usize,
+
+    /// Dense matcher.
+    #[arg(long, default_value = "sgm", value_parser = ["sgm"])]
+    pub matcher: String,
+
+    /// Scene heights `min,max` (m above the ellipsoid); estimated by a coarse pass if absent.
+    #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
+    pub height_range: Option<[f64; 2]>,
+
+    /// Output tiles are processed this many cells a side at a time (bounds memory).
+    #[arg(long, default_value_t = 1024)]
+    pub tile_size: usize,
+
+    /// Fill nodata holes of at most this many cells (0: off; large voids are never filled).
+    #[arg(long, default_value_t = 0)]
+    pub fill_holes: usize,
+
+    /// JSON report: pairs considered and chosen, timings per stage, counts.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+
+    /// Output DSM (Cloud Optimized GeoTIFF).
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+fn parse_numbers<T: std::str::FromStr, const N: usize>(s: &str, what: &str) -> Result<[T; N], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(format!("{what}: expected {N} comma-separated numbers, got '{s}'"));
+    }
+    let values: Result<Vec<T>, _> = parts.iter().map(|p| p.parse::<T>()).collect();
+    let values = values.map_err(|_| format!("{what}: '{s}' has a value that is not a number"))?;
+    values
+        .try_into()
+        .map_err(|_| format!("{what}: expected {N} numbers"))
+}
+
+fn parse_roi(s: &str) -> Result<[usize; 4], String> {
+    parse_numbers(s, "--roi x,y,w,h (non-negative pixels)")
+}
+
+fn parse_bbox(s: &str) -> Result<[f64; 4], String> {
+    parse_numbers(s, "--bbox lon0,lat0,lon1,lat1")
+}
+
+fn parse_range(s: &str) -> Result<[f64; 2], String> {
+    parse_numbers(s, "--height-range min,max")
+}
+
+#[derive(Debug, Serialize)]
+struct Report<'a> {
+    images: Vec<String>,
+    area: Area,
+    plan: &'a DsmPlan,
+    tiles: Vec<TileReport>,
+    totals: &'a RunTotals,
+    timings_s: Vec<(String, f64)>,
+    outputs: Outputs,
+}
+
+#[derive(Debug, Serialize)]
+struct TileReport {
+    index: usize,
+    col0: usize,
+    row0: usize,
+    width: usize,
+    height: usize,
+    pairs: Vec<dsm::PairTileReport>,
+}
+
+#[derive(Debug, Serialize)]
+struct Outputs {
+    dsm: String,
+    confidence: String,
+}
+
+/// `dsm.tif` → `dsm_confidence.tif`.
+pub fn confidence_path(output: &Path) -> PathBuf {
+    let stem = output
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "dsm".into());
+    output.with_file_name(format!("{stem}_confidence.tif"))
+}
+
+pub fn run(args: DsmArgs) -> Result<()> {
+    let started = Instant::now();
+    if args.pairs == 0 {
+        bail!("--pairs must be at least 1");
+    }
+    if args.tile_size < 64 {
+        bail!("--tile-size {} is too small (at least 64 cells)", args.tile_size);
+    }
+    let area = match (args.roi, args.bbox) {
+        (Some([x, y, w, h]), _) => Area::Roi { x, y, w, h },
+        (None, Some([lon0, lat0, lon1, lat1])) => Area::Bbox {
+            lon0,
+            lat0,
+            lon1,
+            lat1,
+        },
+        (None, None) => bail!("give the area of interest with --roi or --bbox"),
+    };
+    let out_dir = args
+        .output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    if !out_dir.is_dir() {
+        bail!("output folder '{}' does not exist", out_dir.display());
+    }
+    let mut options = DsmOptions {
+        resolution_m: args.resolution,
+        crs: args.crs.clone(),
+        height_range_m: args.height_range.map(|[a, b]| (a, b)),
+        tile_cells: args.tile_size,
+        ..Default::default()
+    };
+    options.pair_selection.max_pairs = args.pairs;
+    options.fusion.max_hole_cells = args.fill_holes;
+    let matcher: Box<dyn Matcher> = match args.matcher.as_str() {
+        "sgm" => Box::new(SgmMatcher::new(SgmConfig {
+            max_volume_mib: 128,
+            ..Default::default()
+        })),
+        other => bail!("unknown matcher '{other}' (available: sgm)"),
+    };
+
+    let images = dsm::open_images(&args.images)?;
+    let t_plan = Instant::now();
+    let plan = dsm::plan(&images, area, &options).context("planning the DSM")?;
+    let plan_s = t_plan.elapsed().as_secs_f64();
+    tracing::info!(
+        grid = format!("{}×{} cells at {} m in {}", plan.grid.width, plan.grid.height, plan.grid.pixel_size_m, plan.grid.crs),
+        tiles = plan.tiles.len(),
+        heights = format!("{:.1}–{:.1} m", plan.height_range_m.0, plan.height_range_m.1),
+        "planned"
+    );
+    for p in plan.pairs.chosen() {
+        tracing::info!(
+            "pair {} / {}: convergence {:.1}°, score {:.3}",
+            p.reference_name,
+            p.target_name,
+            p.convergence_deg,
+            p.score
+        );
+    }
+
+    // Everything is written in a temporary folder beside the output and renamed at the end:
+    // an error leaves no partial file.
+    let tmp = tempfile::Builder::new()
+        .prefix(".dsmtiles-dsm-")
+        .tempdir_in(&out_dir)
+        .with_context(|| format!("creating a temporary folder in {}", out_dir.display()))?;
+    let work_dsm = tmp.path().join("dsm_work.tif");
+    let work_conf = tmp.path().join("confidence_work.tif");
+    let mut dsm_ds = create_work_raster(&work_dsm, &plan, true)?;
+    let mut conf_ds = create_work_raster(&work_conf, &plan, false)?;
+
+    let bars = StageBars::new(&plan);
+    let mut totals = RunTotals::default();
+    let mut tile_reports = Vec::new();
+    for tile in &plan.tiles {
+        let result = dsm::process_tile(&images, &plan, tile, matcher.as_ref(), &options, &|s| {
+            bars.inc(s)
+        })
+        .with_context(|| format!("tile {} of {}", tile.index + 1, plan.tiles.len()))?;
+        write_tile(&mut dsm_ds, &result, true)?;
+        write_tile(&mut conf_ds, &result, false)?;
+        totals.add_tile(&result);
+        tile_reports.push(TileReport {
+            index: tile.index,
+            col0: tile.col0,
+            row0: tile.row0,
+            width: tile.width,
+            height: tile.height,
+            pairs: result.pairs,
+        });
+    }
+    bars.finish();
+    let t_write = Instant::now();
+    drop(dsm_ds);
+    drop(conf_ds);
+    let cog_dsm = tmp.path().join("dsm.tif");
+    let cog_conf = tmp.path().join("confidence.tif");
+    write_cog(&work_dsm, &cog_dsm)?;
+    write_cog(&work_conf, &cog_conf)?;
+    let write_s = t_write.elapsed().as_secs_f64();
+
+    let conf_path = confidence_path(&args.output);
+    let mut timings_s = vec![("plan".to_string(), plan_s)];
+    timings_s.extend(totals.timings_s.iter().map(|(s, t)| (s.name().to_string(), *t)));
+    timings_s.push(("write".to_string(), write_s));
+    timings_s.push(("total".to_string(), started.elapsed().as_secs_f64()));
+    let report = Report {
+        images: args.images.iter().map(|p| p.display().to_string()).collect(),
+        area,
+        plan: &plan,
+        tiles: tile_reports,
+        totals: &totals,
+        timings_s,
+        outputs: Outputs {
+            dsm: args.output.display().to_string(),
+            confidence: conf_path.display().to_string(),
+        },
+    };
+    let report_json = serde_json::to_vec_pretty(&report).context("serialising the report")?;
+    std::fs::rename(&cog_conf, &conf_path)
+        .with_context(|| format!("moving the confidence raster to {}", conf_path.display()))?;
+    std::fs::rename(&cog_dsm, &args.output)
+        .with_context(|| format!("moving the DSM to {}", args.output.display()))?;
+    if let Some(path) = &args.report {
+        crate::write_atomically(path, &report_json)
+            .with_context(|| format!("writing the report {}", path.display()))?;
+    }
+    tracing::info!(
+        valid = format!(
+            "{:.1}% of {} cells",
+            100.0 * totals.valid_cells as f64 / totals.cells.max(1) as f64,
+            totals.cells
+        ),
+        seconds = format!("{:.2}", started.elapsed().as_secs_f64()),
+        "wrote {}",
+        args.output.display()
+    );
+    Ok(())
+}
+
+struct StageBars {
+    _multi: MultiProgress,
+    bars: Vec<(Stage, ProgressBar)>,
+}
+
+impl StageBars {
+    fn new(plan: &DsmPlan) -> Self {
+        let multi = MultiProgress::new();
+        let style = ProgressStyle::with_template("{prefix:>12} [{bar:32}] {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
+        let pairs = plan.chosen_pairs().len() as u64;
+        let tiles = plan.tiles.len() as u64;
+        let bars = Stage::ALL
+            .iter()
+            .map(|&s| {
+                let len = if s == Stage::Fuse { tiles } else { tiles * pairs };
+                let bar = multi.add(ProgressBar::new(len));
+                bar.set_style(style.clone());
+                bar.set_prefix(s.name());
+                (s, bar)
+            })
+            .collect();
+        Self {
+            _multi: multi,
+            bars,
+        }
+    }
+
+    fn inc(&self, stage: Stage) {
+        if let Some((_, bar)) = self.bars.iter().find(|(s, _)| *s == stage) {
+            bar.inc(1);
+        }
+    }
+
+    fn finish(&self) {
+        for (_, bar) in &self.bars {
+            bar.finish();
+        }
+    }
+}
+
+fn create_work_raster(path: &Path, plan: &DsmPlan, nodata_nan: bool) -> Result<gdal::Dataset> {
+    let driver = gdal::DriverManager::get_driver_by_name("GTiff").context("GDAL GTiff driver")?;
+    let options = gdal::cpl::CslStringList::from_iter(["TILED=YES", "BIGTIFF=IF_SAFER"]);
+    let g = &plan.grid;
+    let mut ds = driver
+        .create_with_band_type_with_options::<f32, _>(path, g.width, g.height, 1, &options)
+        .with_context(|| format!("creating {}", path.display()))?;
+    ds.set_geo_transform(&g.geotransform())
+        .context("setting the geotransform")?;
+    let srs = gdal::spatial_ref::SpatialRef::from_definition(&g.crs)
+        .with_context(|| format!("CRS '{}'", g.crs))?;
+    ds.set_spatial_ref(&srs).context("setting the CRS")?;
+    let mut band = ds.rasterband(1)?;
+    if nodata_nan {
+        band.set_no_data_value(Some(f64::NAN))?;
+        band.fill(f64::NAN, None)?;
+    }
+    drop(band);
+    Ok(ds)
+}
+
+fn write_tile(ds: &mut gdal::Dataset, tile: &TileResult, elevation: bool) -> Result<()> {
+    let img = if elevation {
+        &tile.elevation_m
+    } else {
+        &tile.confidence
+    };
+    let mut buffer = gdal::raster::Buffer::new((img.width, img.height), img.data.clone());
+    ds.rasterband(1)?
+        .write(
+            (tile.spec.col0 as isize, tile.spec.row0 as isize),
+            (img.width, img.height),
+            &mut buffer,
+        )
+        .context("writing a tile")?;
+    Ok(())
+}
+
+fn write_cog(src: &Path, dst: &Path) -> Result<()> {
+    let ds = gdal::Dataset::open(src).with_context(|| format!("reopening {}", src.display()))?;
+    let driver = gdal::DriverManager::get_driver_by_name("COG").context("GDAL COG driver")?;
+    let options = gdal::cpl::CslStringList::from_iter([
+        "COMPRESS=DEFLATE",
+        "PREDICTOR=YES",
+        "BLOCKSIZE=256",
+        "OVERVIEWS=AUTO",
+        "RESAMPLING=AVERAGE",
+        "NUM_THREADS=ALL_CPUS",
+    ]);
+    ds.create_copy(&driver, dst, &options)
+        .with_context(|| format!("writing the Cloud Optimized GeoTIFF {}", dst.display()))?;
+    Ok(())
+}
