@@ -77,7 +77,11 @@ impl Default for DsmOptions {
             pair_selection: PairSelectionConfig::default(),
             rectify: RectifyConfig::default(),
             triangulate: TriangulateConfig::default(),
-            rasterize: RasterizeOptions::default(),
+            // A 1 m Gaussian footprint at 0.5 m cells: closes sampling gaps, averages noise.
+            rasterize: RasterizeOptions {
+                radius_px: 2.0,
+                sigma_px: Some(1.0),
+            },
             fusion: FusionOptions::default(),
         }
     }

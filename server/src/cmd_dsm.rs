@@ -60,6 +60,15 @@ pub struct DsmArgs {
     #[arg(long, default_value_t = 1024)]
     pub tile_size: usize,
 
+    /// Rasterisation: each point also reaches the cells within this radius (cells; 0: its own
+    /// cell only), Gaussian-weighted with --sigma. Closes sampling gaps, smooths matching noise.
+    #[arg(long, default_value_t = 2.0)]
+    pub radius: f64,
+
+    /// Rasterisation: σ of the Gaussian weights within --radius (cells).
+    #[arg(long, default_value_t = 1.0)]
+    pub sigma: f64,
+
     /// Fill nodata holes of at most this many cells (0: off; large voids are never filled).
     #[arg(long, default_value_t = 0)]
     pub fill_holes: usize,
@@ -73,10 +82,15 @@ pub struct DsmArgs {
     pub output: PathBuf,
 }
 
-fn parse_numbers<T: std::str::FromStr, const N: usize>(s: &str, what: &str) -> Result<[T; N], String> {
+fn parse_numbers<T: std::str::FromStr, const N: usize>(
+    s: &str,
+    what: &str,
+) -> Result<[T; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != N {
-        return Err(format!("{what}: expected {N} comma-separated numbers, got '{s}'"));
+        return Err(format!(
+            "{what}: expected {N} comma-separated numbers, got '{s}'"
+        ));
     }
     let values: Result<Vec<T>, _> = parts.iter().map(|p| p.parse::<T>()).collect();
     let values = values.map_err(|_| format!("{what}: '{s}' has a value that is not a number"))?;
@@ -139,7 +153,10 @@ pub fn run(args: DsmArgs) -> Result<()> {
         bail!("--pairs must be at least 1");
     }
     if args.tile_size < 64 {
-        bail!("--tile-size {} is too small (at least 64 cells)", args.tile_size);
+        bail!(
+            "--tile-size {} is too small (at least 64 cells)",
+            args.tile_size
+        );
     }
     let area = match (args.roi, args.bbox) {
         (Some([x, y, w, h]), _) => Area::Roi { x, y, w, h },
@@ -169,6 +186,8 @@ pub fn run(args: DsmArgs) -> Result<()> {
     };
     options.pair_selection.max_pairs = args.pairs;
     options.fusion.max_hole_cells = args.fill_holes;
+    options.rasterize.radius_px = args.radius;
+    options.rasterize.sigma_px = Some(args.sigma);
     let matcher: Box<dyn Matcher> = match args.matcher.as_str() {
         "sgm" => Box::new(SgmMatcher::new(SgmConfig {
             max_volume_mib: 128,
@@ -182,9 +201,15 @@ pub fn run(args: DsmArgs) -> Result<()> {
     let plan = dsm::plan(&images, area, &options).context("planning the DSM")?;
     let plan_s = t_plan.elapsed().as_secs_f64();
     tracing::info!(
-        grid = format!("{}×{} cells at {} m in {}", plan.grid.width, plan.grid.height, plan.grid.pixel_size_m, plan.grid.crs),
+        grid = format!(
+            "{}×{} cells at {} m in {}",
+            plan.grid.width, plan.grid.height, plan.grid.pixel_size_m, plan.grid.crs
+        ),
         tiles = plan.tiles.len(),
-        heights = format!("{:.1}–{:.1} m", plan.height_range_m.0, plan.height_range_m.1),
+        heights = format!(
+            "{:.1}–{:.1} m",
+            plan.height_range_m.0, plan.height_range_m.1
+        ),
         "planned"
     );
     for p in plan.pairs.chosen() {
@@ -240,11 +265,20 @@ pub fn run(args: DsmArgs) -> Result<()> {
 
     let conf_path = confidence_path(&args.output);
     let mut timings_s = vec![("plan".to_string(), plan_s)];
-    timings_s.extend(totals.timings_s.iter().map(|(s, t)| (s.name().to_string(), *t)));
+    timings_s.extend(
+        totals
+            .timings_s
+            .iter()
+            .map(|(s, t)| (s.name().to_string(), *t)),
+    );
     timings_s.push(("write".to_string(), write_s));
     timings_s.push(("total".to_string(), started.elapsed().as_secs_f64()));
     let report = Report {
-        images: args.images.iter().map(|p| p.display().to_string()).collect(),
+        images: args
+            .images
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect(),
         area,
         plan: &plan,
         tiles: tile_reports,
@@ -293,7 +327,11 @@ impl StageBars {
         let bars = Stage::ALL
             .iter()
             .map(|&s| {
-                let len = if s == Stage::Fuse { tiles } else { tiles * pairs };
+                let len = if s == Stage::Fuse {
+                    tiles
+                } else {
+                    tiles * pairs
+                };
                 let bar = multi.add(ProgressBar::new(len));
                 bar.set_style(style.clone());
                 bar.set_prefix(s.name());

@@ -1,0 +1,230 @@
+//! `dsmtiles dsm` as a user runs it: the real binary, real GDAL files.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn pleiades() -> Option<PathBuf> {
+    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
+    [
+        here.join("../../shared/data/pleiades-s2p"),
+        here.join("../../../shared/data/pleiades-s2p"),
+    ]
+    .into_iter()
+    .find(|d| d.join("pair/img_01.tif").exists())
+}
+
+fn dsmtiles(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_dsmtiles"))
+        .args(["--log", "warn", "dsm"])
+        .args(args)
+        .output()
+        .expect("running dsmtiles")
+}
+
+/// Runs a failing command and checks: exit ≠ 0, the message, nothing left in `dir`.
+fn assert_fails_cleanly(dir: &Path, args: &[&str], message: &str) {
+    let out = dsmtiles(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    assert!(
+        stderr.contains(message),
+        "{args:?}: expected '{message}' in: {stderr}"
+    );
+    let left: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert!(left.is_empty(), "{args:?} left {left:?}");
+}
+
+#[test]
+fn bad_input_fails_with_a_clear_message_and_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("dsm.tif");
+    let out = out.to_str().unwrap();
+    let missing = dir.path().join("missing.tif");
+    let missing = missing.to_str().unwrap();
+    assert_fails_cleanly(
+        dir.path(),
+        &[missing, missing, "--roi", "0,0,10,10", "-o", out],
+        "missing.tif",
+    );
+    let Some(data) = pleiades() else {
+        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        return;
+    };
+    let a = data.join("pair/img_01.tif");
+    let b = data.join("pair/img_02.tif");
+    let (a, b) = (a.to_str().unwrap(), b.to_str().unwrap());
+    assert_fails_cleanly(
+        dir.path(),
+        &[a, "--roi", "150,150,700,700", "-o", out],
+        "at least two images",
+    );
+    assert_fails_cleanly(
+        dir.path(),
+        &[a, b, "--roi", "900,900,700,700", "-o", out],
+        "not inside",
+    );
+    assert_fails_cleanly(
+        dir.path(),
+        &[
+            a,
+            b,
+            "--bbox",
+            "10,10,10.01,10.01",
+            "--height-range",
+            "2250,2400",
+            "-o",
+            out,
+        ],
+        "outside",
+    );
+    assert_fails_cleanly(
+        dir.path(),
+        &[
+            a,
+            b,
+            "--roi",
+            "150,150,700,700",
+            "--resolution",
+            "0",
+            "--height-range",
+            "2250,2400",
+            "-o",
+            out,
+        ],
+        "absurd",
+    );
+    assert_fails_cleanly(
+        dir.path(),
+        &[
+            a,
+            b,
+            "--roi",
+            "150,150,700,700",
+            "--resolution",
+            "abc",
+            "-o",
+            out,
+        ],
+        "--resolution",
+    );
+    // A file that is not an image.
+    let junk = dir.path().join("junk.tif");
+    std::fs::write(&junk, b"not a tiff").unwrap();
+    let out2 = dsmtiles(&[
+        a,
+        junk.to_str().unwrap(),
+        "--roi",
+        "150,150,700,700",
+        "-o",
+        out,
+    ]);
+    assert!(!out2.status.success());
+    assert!(String::from_utf8_lossy(&out2.stderr).contains("junk.tif"));
+    assert!(!Path::new(out).exists());
+}
+
+fn read_band(path: &Path) -> (Vec<f32>, usize, usize, [f64; 6]) {
+    let ds = gdal::Dataset::open(path).unwrap();
+    let (w, h) = ds.raster_size();
+    let band = ds.rasterband(1).unwrap();
+    let data = band.read_as::<f32>((0, 0), (w, h), (w, h), None).unwrap();
+    (
+        data.into_shape_and_vec().1,
+        w,
+        h,
+        ds.geo_transform().unwrap(),
+    )
+}
+
+fn percentile(sorted: &[f32], q: f64) -> f32 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The real Pléiades pair against s2p's DSM of the same ROI (another pipeline, not truth).
+#[test]
+fn pleiades_pair_dsm_agrees_with_s2p() {
+    let Some(data) = pleiades() else {
+        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("dsm.tif");
+    let report = dir.path().join("report.json");
+    let a = data.join("pair/img_01.tif");
+    let b = data.join("pair/img_02.tif");
+    let run = dsmtiles(&[
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--roi",
+        "150,150,700,700",
+        "--resolution",
+        "0.5",
+        "--report",
+        report.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+
+    // A COG: Float32, NaN nodata, deflate, overviews; the confidence raster beside it.
+    let ds = gdal::Dataset::open(&out).unwrap();
+    use gdal::Metadata;
+    assert_eq!(
+        ds.metadata_item("LAYOUT", "IMAGE_STRUCTURE").as_deref(),
+        Some("COG")
+    );
+    assert_eq!(
+        ds.metadata_item("COMPRESSION", "IMAGE_STRUCTURE")
+            .as_deref(),
+        Some("DEFLATE")
+    );
+    let band = ds.rasterband(1).unwrap();
+    assert_eq!(band.band_type(), gdal::raster::GdalDataType::Float32);
+    assert!(band.no_data_value().unwrap().is_nan());
+    assert!(band.overview_count().unwrap() >= 1);
+    assert!(dir.path().join("dsm_confidence.tif").exists());
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let pairs = report["plan"]["pairs"]["pairs"].as_array().unwrap();
+    assert!(pairs[0]["chosen"].as_bool().unwrap());
+    assert!(report["timings_s"].as_array().unwrap().len() >= 7);
+
+    // Compare on the common cells (both grids are aligned on multiples of 0.5 m).
+    let (ours, w, h, gt) = read_band(&out);
+    let (theirs, rw, rh, rgt) = read_band(&data.join("pair/s2p_dsm.tif"));
+    let dc = ((gt[0] - rgt[0]) / 0.5).round() as i64;
+    let dr = ((rgt[3] - gt[3]) / 0.5).round() as i64;
+    let mut diffs = Vec::new();
+    let mut ours_valid_on_ref = 0usize;
+    for r in 0..rh as i64 {
+        for c in 0..rw as i64 {
+            let (oc, or) = (c - dc, r - dr);
+            if oc < 0 || or < 0 || oc >= w as i64 || or >= h as i64 {
+                continue;
+            }
+            let o = ours[or as usize * w + oc as usize];
+            let t = theirs[r as usize * rw + c as usize];
+            if o.is_finite() {
+                ours_valid_on_ref += 1;
+                if t.is_finite() {
+                    diffs.push((o - t).abs());
+                }
+            }
+        }
+    }
+    let theirs_valid = theirs.iter().filter(|v| v.is_finite()).count();
+    diffs.sort_by(f32::total_cmp);
+    let (median, p90) = (percentile(&diffs, 0.5), percentile(&diffs, 0.9));
+    let ratio = ours_valid_on_ref as f64 / theirs_valid as f64;
+    eprintln!("pair vs s2p: median |diff| {median:.3} m, p90 {p90:.3} m, valid ratio {ratio:.3}");
+    assert!(median <= 0.3, "median |diff| {median} m");
+    assert!(p90 <= 1.5, "p90 |diff| {p90} m");
+    assert!(ratio >= 0.98, "valid cells {ratio} of s2p's");
+}
