@@ -26,7 +26,7 @@ pub enum Command {
         output: Option<PathBuf>,
     },
     /// Compute a fused DSM from overlapping images with RPCs (COG + confidence + report).
-    Dsm(crate::cmd_dsm::DsmArgs),
+    Dsm(Box<crate::cmd_dsm::DsmArgs>),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

@@ -369,12 +369,11 @@ fn create_work_raster(path: &Path, plan: &DsmPlan, nodata_nan: bool) -> Result<g
     let srs = gdal::spatial_ref::SpatialRef::from_definition(&g.crs)
         .with_context(|| format!("CRS '{}'", g.crs))?;
     ds.set_spatial_ref(&srs).context("setting the CRS")?;
-    let mut band = ds.rasterband(1)?;
     if nodata_nan {
+        let mut band = ds.rasterband(1)?;
         band.set_no_data_value(Some(f64::NAN))?;
         band.fill(f64::NAN, None)?;
     }
-    drop(band);
     Ok(ds)
 }
 

@@ -36,7 +36,7 @@ fn run(command: Command) -> Result<()> {
                 None => print!("{yaml}"),
             }
         }
-        Command::Dsm(args) => server::cmd_dsm::run(args)?,
+        Command::Dsm(args) => server::cmd_dsm::run(*args)?,
     }
     Ok(())
 }
