@@ -91,7 +91,7 @@ impl Default for DsmOptions {
 pub enum DsmError {
     #[error("need at least two images for stereo, got {0}")]
     TooFewImages(usize),
-    #[error("{0}")]
+    #[error(transparent)]
     Camera(#[from] CameraError),
     #[error("cannot read '{path}': {message}")]
     Read { path: String, message: String },
@@ -120,25 +120,17 @@ pub enum DsmError {
     BadHeightRange(f64, f64),
     #[error("could not estimate the scene's heights from {pair}: {problem} (give the height range explicitly)")]
     HeightEstimate { pair: String, problem: String },
-    #[error("{0}")]
+    #[error(transparent)]
     Gis(#[from] GisError),
-    #[error("{0}")]
+    #[error(transparent)]
     Rasterize(#[from] RasterizeError),
-    #[error("rectifying {pair}: {source}")]
-    Rectify {
-        pair: String,
-        #[source]
-        source: RectifyError,
-    },
-    #[error("matching {pair}: {source}")]
-    Match {
-        pair: String,
-        #[source]
-        source: MatchError,
-    },
+    #[error("rectifying {pair}: {error}")]
+    Rectify { pair: String, error: RectifyError },
+    #[error("matching {pair}: {error}")]
+    Match { pair: String, error: MatchError },
     #[error("triangulating {pair}: {message}")]
     Triangulate { pair: String, message: String },
-    #[error("{0}")]
+    #[error(transparent)]
     Fusion(#[from] FusionError),
     #[error("map projection to {crs} is not smooth enough over a tile (residual {residual_m} m)")]
     Projection { crs: String, residual_m: f64 },
@@ -604,7 +596,7 @@ pub fn estimate_heights(
     let mut t = rectifying_transforms(&reference.rpc, &target.rpc, gbox, &coarse).map_err(|e| {
         DsmError::Rectify {
             pair: pair.clone(),
-            source: e,
+            error: e,
         }
     })?;
     let src_ref = read_source(reference, &t.reference, t.width, t.height)?
@@ -614,7 +606,7 @@ pub fn estimate_heights(
     let (rect, _, _) =
         rectify_with(&src_ref, &src_tgt, &mut t, &coarse).map_err(|e| DsmError::Rectify {
             pair: pair.clone(),
-            source: e,
+            error: e,
         })?;
     let matches = sparse_matches(&rect, t.disparity, &coarse);
     let (Some(inv_ref), Some(inv_tgt)) = (t.reference.inverse(), t.target.inverse()) else {
@@ -752,9 +744,9 @@ pub fn process_tile(
         let pair = format!("{} / {}", reference.name, target.name);
         let t0 = Instant::now();
         let mut t = rectifying_transforms(&reference.rpc, &target.rpc, &gbox, &options.rectify)
-            .map_err(|source| DsmError::Rectify {
+            .map_err(|error| DsmError::Rectify {
                 pair: pair.clone(),
-                source,
+                error,
             })?;
         let sources = (
             read_source(reference, &t.reference, t.width, t.height)?,
@@ -773,9 +765,9 @@ pub fn process_tile(
             continue;
         };
         let (rect, pointing, sparse) = rectify_with(&src_ref, &src_tgt, &mut t, &options.rectify)
-            .map_err(|source| DsmError::Rectify {
+            .map_err(|error| DsmError::Rectify {
             pair: pair.clone(),
-            source,
+            error,
         })?;
         drop((src_ref, src_tgt));
         add(Stage::Rectify, t0);
@@ -784,9 +776,9 @@ pub fn process_tile(
         let mut disparity =
             matcher
                 .match_pair(&rect, t.disparity)
-                .map_err(|source| DsmError::Match {
+                .map_err(|error| DsmError::Match {
                     pair: pair.clone(),
-                    source,
+                    error,
                 })?;
         mask_disparities(&mut disparity, &rect);
         drop(rect);
@@ -1060,6 +1052,38 @@ mod tests {
         [dir, alt, PathBuf::from("/work/shared/data/pleiades-s2p")]
             .into_iter()
             .find(|d| d.join("pair/img_01.tif").exists())
+    }
+
+    #[test]
+    fn tiles_cover_the_grid_once_and_overlap_their_neighbours() {
+        let grid = GridSpec {
+            crs: "EPSG:32740".into(),
+            origin_x: 1000.0,
+            origin_y: 2000.0,
+            pixel_size_m: 0.5,
+            width: 700,
+            height: 300,
+        };
+        let tiles = plan_tiles(&grid, 256, 16);
+        assert_eq!(tiles.len(), 3 * 2);
+        let mut hits = vec![0u8; grid.width * grid.height];
+        for t in &tiles {
+            for r in t.row0..t.row0 + t.height {
+                for c in t.col0..t.col0 + t.width {
+                    hits[r * grid.width + c] += 1;
+                }
+            }
+            // The work grid is the core widened by the overlap, on the same cell lattice.
+            assert_eq!(t.work_grid.width, t.width + 32);
+            let (x, y) = t.work_grid.cell_center(16, 16);
+            assert_eq!((x, y), grid.cell_center(t.col0, t.row0));
+            let core = crop(
+                &Image::filled(t.work_grid.width, t.work_grid.height, 1u8),
+                t,
+            );
+            assert_eq!((core.width, core.height), (t.width, t.height));
+        }
+        assert!(hits.iter().all(|&h| h == 1));
     }
 
     #[test]

@@ -17,6 +17,8 @@ pub struct GridSpec {
     pub crs: String,
     pub origin_x: f64,
     pub origin_y: f64,
+    /// Cell size in CRS units: metres on the ground for UTM; Web Mercator "metres" are
+    /// ground metres × 1/cos(latitude), as web map tiles are.
     pub pixel_size_m: f64,
     pub width: usize,
     pub height: usize,
