@@ -24,3 +24,4 @@ pub mod pairs;
 pub mod rasterize;
 pub mod rectify;
 pub mod triangulate;
+pub mod sim;

@@ -29,6 +29,8 @@ pub enum Command {
     },
     /// Compute a fused DSM from overlapping images with RPCs (COG + confidence + report).
     Dsm(Box<crate::cmd_dsm::DsmArgs>),
+    /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
+    Sim(crate::cmd_sim::SimArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

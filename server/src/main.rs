@@ -38,6 +38,7 @@ fn run(command: Command) -> Result<()> {
             }
         }
         Command::Dsm(args) => server::cmd_dsm::run(*args)?,
+        Command::Sim(args) => server::cmd_sim::run(args)?,
     }
     Ok(())
 }

@@ -16,11 +16,13 @@
 //! ## Memory
 //! Per pass: a cost row (`W·D` bytes), a sum row (`2·W·D`), and the previous and current
 //! rows of the vertical/diagonal paths (`6 × 2·W·(D+2)`): about 15·W·D bytes. The parked
-//! partial sums peak at `2·W·D` bytes per row of the strip being matched (both passes park
-//! rows until they meet in the middle), so a strip of `R` rows holds `2·W·R·D` bytes.
+//! partial sums, compressed to one byte per level (the excess over the pixel's minimum,
+//! saturated at 255) plus two bytes per pixel, peak at about `W·D` bytes per row of the strip
+//! being matched (both passes park rows until they meet in the middle), so a strip of `R`
+//! rows holds about `W·R·D` bytes.
 //! Images whose full volume exceeds [`SgmConfig::max_volume_mib`] are matched in horizontal
 //! strips with [`SgmConfig::strip_overlap_rows`] rows of overlap on each side, keeping the
-//! memory at `2·W·D·(strip + 2·overlap)` bytes plus the census signatures
+//! memory at `W·D·(strip + 2·overlap)` bytes plus the census signatures
 //! (16 bytes per pixel) and the output (8 bytes per pixel).
 
 use std::sync::Mutex;
@@ -68,7 +70,7 @@ pub struct SgmConfig {
     /// Largest disparity step between 4-neighbours of one speckle region.
     pub speckle_max_step_px: f32,
     pub subpixel: Subpixel,
-    /// Largest aggregation volume (`2·W·rows·D` bytes) held at once; taller images are
+    /// Largest aggregation volume (`W·rows·D` bytes) held at once; taller images are
     /// matched in overlapping strips.
     pub max_volume_mib: usize,
     /// Rows matched above and below each strip so paths enter it already settled.
@@ -203,7 +205,7 @@ impl Matcher for SgmMatcher {
             });
         }
         let images = PreparedPair::new(pair, &self.config);
-        let bytes_per_row = 2 * width * levels;
+        let bytes_per_row = width * (levels.next_multiple_of(LANES) + 2);
         let budget_rows = (self.config.max_volume_mib << 20) / bytes_per_row;
         let strips = plan_strips(height, budget_rows, self.config.strip_overlap_rows);
         tracing::debug!(
@@ -375,12 +377,55 @@ struct StripProblem<'a> {
 enum RowSlot {
     Empty,
     /// The first pass's partial sums, waiting for the second.
-    Partial(Vec<u16>),
+    Partial(ParkedRow),
     /// Refined: disparity and confidence.
     Done(Vec<f32>, Vec<f32>),
 }
 
 type RowResult = Option<(Vec<f32>, Vec<f32>)>;
+
+/// One pass's partial sums of a row, compressed to half the bytes: per pixel the minimum
+/// (`u16`) and every level's excess over it saturated at 255 (`u8`). Levels within 255 of
+/// the minimum, the only ones that can win, are exact.
+#[derive(Default)]
+struct ParkedRow {
+    minima: Vec<u16>,
+    excess: Vec<u8>,
+}
+
+impl ParkedRow {
+    #[inline(always)]
+    fn park(&mut self, sums: &[u16], stride: usize) {
+        self.minima.clear();
+        self.excess.clear();
+        self.excess.reserve(sums.len());
+        let out = &mut self.excess.spare_capacity_mut()[..sums.len()];
+        for (pixel, out) in sums.chunks_exact(stride).zip(out.chunks_exact_mut(stride)) {
+            let minimum = pixel.iter().copied().min().unwrap_or(0);
+            self.minima.push(minimum);
+            for (o, &s) in out.iter_mut().zip(pixel) {
+                o.write((s - minimum).min(255) as u8);
+            }
+        }
+        // SAFETY: the loop above wrote all sums.len() entries (chunks cover the whole row,
+        // whose length is a multiple of stride).
+        unsafe { self.excess.set_len(sums.len()) };
+    }
+
+    /// Adds the parked sums to `sums`.
+    #[inline(always)]
+    fn add_to(&self, sums: &mut [u16], stride: usize) {
+        for ((pixel, excess), &minimum) in sums
+            .chunks_exact_mut(stride)
+            .zip(self.excess.chunks_exact(stride))
+            .zip(&self.minima)
+        {
+            for (s, &e) in pixel.iter_mut().zip(excess) {
+                *s += e as u16 + minimum;
+            }
+        }
+    }
+}
 
 /// Matches the rows of one strip; the result per row of `problem.rows`.
 fn match_strip(problem: &StripProblem<'_>) -> Vec<RowResult> {
@@ -425,7 +470,7 @@ fn aggregate_pass(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Row
             return;
         }
     }
-    aggregate_pass_portable(problem, backward, slots);
+    aggregate_pass_portable::<false>(problem, backward, slots);
 }
 
 /// The portable code compiled for AVX-512 (32 `u16` lanes, vector popcount).
@@ -436,7 +481,7 @@ unsafe fn aggregate_pass_avx512(
     backward: bool,
     slots: &[Mutex<RowSlot>],
 ) {
-    aggregate_pass_portable(problem, backward, slots)
+    aggregate_pass_portable::<true>(problem, backward, slots)
 }
 
 /// The portable code compiled for AVX2 (16 `u16` lanes).
@@ -447,7 +492,7 @@ unsafe fn aggregate_pass_avx2(
     backward: bool,
     slots: &[Mutex<RowSlot>],
 ) {
-    aggregate_pass_portable(problem, backward, slots)
+    aggregate_pass_portable::<true>(problem, backward, slots)
 }
 
 /// Padding value around each path vector: larger than any aggregated cost, small enough
@@ -464,9 +509,15 @@ fn padded_vectors(count: usize, levels: usize) -> Vec<u16> {
     v
 }
 
+/// Levels processed together by the aggregation (one 256-bit vector of `u16`); the level
+/// count is rounded up to a multiple (extra levels get the invalid cost and are never
+/// chosen) so every loop runs on whole vectors without remainders or alias checks.
+pub(crate) const LANES: usize = 16;
+
 /// One step of one path at one pixel: `L(p, d) = C(p, d) + min(L(p−r, d), L(p−r, d±1) + P1,
 /// min L(p−r) + P2) − min L(p−r)`; adds `L` to `sum` (or stores it when `FIRST`).
-/// `previous` and `out` are padded vectors. Returns `min_d L(p, d)`.
+/// `previous` and `out` are padded vectors; `cost.len()` is a multiple of [`LANES`].
+/// Returns `min_d L(p, d)`.
 #[inline(always)]
 fn path_step<const FIRST: bool>(
     cost: &[u8],
@@ -499,25 +550,116 @@ fn path_step<const FIRST: bool>(
     minimum
 }
 
+/// [`path_step`] with AVX2 intrinsics, 16 levels at a time (the auto-vectorised loop
+/// carries alias checks and remainder loops that cost more than the arithmetic).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn path_step_avx2<const FIRST: bool>(
+    cost: &[u8],
+    previous: &[u16],
+    previous_min: u16,
+    p1: u16,
+    p2: u16,
+    out: &mut [u16],
+    sum: &mut [u16],
+) -> u16 {
+    use std::arch::x86_64::*;
+    let levels = cost.len();
+    assert!(
+        levels % LANES == 0
+            && previous.len() >= levels + 2
+            && out.len() >= levels + 2
+            && sum.len() >= levels
+    );
+    let p1 = _mm256_set1_epi16(p1 as i16);
+    let jump = _mm256_set1_epi16(previous_min.wrapping_add(p2) as i16);
+    let subtract = _mm256_set1_epi16(previous_min as i16);
+    let mut minimum = _mm256_set1_epi16(-1);
+    let (pp, op, sp, cp) = (
+        previous.as_ptr(),
+        out.as_mut_ptr(),
+        sum.as_mut_ptr(),
+        cost.as_ptr(),
+    );
+    let mut o = 0;
+    while o < levels {
+        // SAFETY: o + 16 ≤ levels and the slices were checked to hold levels + 2 entries.
+        unsafe {
+            let below = _mm256_loadu_si256(pp.add(o) as *const __m256i);
+            let same = _mm256_loadu_si256(pp.add(o + 1) as *const __m256i);
+            let above = _mm256_loadu_si256(pp.add(o + 2) as *const __m256i);
+            let c = _mm256_cvtepu8_epi16(_mm_loadu_si128(cp.add(o) as *const __m128i));
+            let smooth = _mm256_min_epu16(
+                _mm256_min_epu16(same, jump),
+                _mm256_min_epu16(_mm256_add_epi16(below, p1), _mm256_add_epi16(above, p1)),
+            );
+            let l = _mm256_sub_epi16(_mm256_add_epi16(c, smooth), subtract);
+            _mm256_storeu_si256(op.add(o + 1) as *mut __m256i, l);
+            let s = if FIRST {
+                l
+            } else {
+                _mm256_add_epi16(_mm256_loadu_si256(sp.add(o) as *const __m256i), l)
+            };
+            _mm256_storeu_si256(sp.add(o) as *mut __m256i, s);
+            minimum = _mm256_min_epu16(minimum, l);
+        }
+        o += LANES;
+    }
+    let halves = _mm_min_epu16(
+        _mm256_castsi256_si128(minimum),
+        _mm256_extracti128_si256::<1>(minimum),
+    );
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
+}
+
+/// [`path_step`], through AVX2 intrinsics when `AVX2` (only set where the CPU has it).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<RowSlot>]) {
+fn path_step_dispatch<const FIRST: bool, const AVX2: bool>(
+    cost: &[u8],
+    previous: &[u16],
+    previous_min: u16,
+    p1: u16,
+    p2: u16,
+    out: &mut [u16],
+    sum: &mut [u16],
+) -> u16 {
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 {
+        // SAFETY: AVX2 is only requested by the passes compiled for it after detection.
+        return unsafe { path_step_avx2::<FIRST>(cost, previous, previous_min, p1, p2, out, sum) };
+    }
+    path_step::<FIRST>(cost, previous, previous_min, p1, p2, out, sum)
+}
+
+#[inline(always)]
+fn aggregate_pass_portable<const AVX2: bool>(
+    problem: &StripProblem<'_>,
+    backward: bool,
+    slots: &[Mutex<RowSlot>],
+) {
     let images = problem.images;
     let config = problem.config;
     let width = images.width;
     let levels = problem.levels;
-    let padded = levels + 2;
+    let stride = levels.next_multiple_of(LANES);
+    let padded = stride + 2;
     let diagonals = config.paths == SgmPaths::Eight;
     let p1 = config.p1;
     let p2_lut = config.p2_by_intensity_step();
     let p2_at = |a: u8, b: u8| p2_lut[a.abs_diff(b) as usize];
     let invalid_cost = config.census_window.bits() as u8;
 
-    let mut cost = vec![0u8; width * levels];
-    let mut sums = vec![0u16; width * levels];
-    let mut spare: Option<Vec<u16>> = None;
+    let mut cost = vec![0u8; width * stride];
+    let mut sums = vec![0u16; width * stride];
+    let mut spare: Option<ParkedRow> = None;
     let path_rows = |enabled: bool| {
         if enabled {
-            padded_vectors(width, levels)
+            padded_vectors(width, stride)
         } else {
             Vec::new()
         }
@@ -529,8 +671,8 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
     let mut minima = vec![[0u16; 3]; width];
     let mut minima_next = vec![[0u16; 3]; width];
     let (mut horizontal, mut horizontal_next) =
-        (padded_vectors(1, levels), padded_vectors(1, levels));
-    let zero = padded_vectors(1, levels);
+        (padded_vectors(1, stride), padded_vectors(1, stride));
+    let zero = padded_vectors(1, stride);
     let mut scratch = RowScratch::default();
 
     let rows = problem.rows.clone();
@@ -550,6 +692,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
             &images.target_valid[row.clone()],
             problem.min_disparity,
             levels,
+            stride,
             invalid_cost,
             &mut cost,
         );
@@ -568,10 +711,10 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
             } else {
                 x - 1
             };
-            let c = &cost[x * levels..(x + 1) * levels];
-            let sum = &mut sums[x * levels..(x + 1) * levels];
+            let c = &cost[x * stride..(x + 1) * stride];
+            let sum = &mut sums[x * stride..(x + 1) * stride];
             let p2 = p2_at(intensity[x], intensity[x_before]);
-            horizontal_min = path_step::<true>(
+            horizontal_min = path_step_dispatch::<true, AVX2>(
                 c,
                 &horizontal,
                 horizontal_min,
@@ -584,7 +727,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
 
             let here = x * padded..(x + 1) * padded;
             let p2 = p2_at(intensity[x], intensity_previous[x]);
-            minima_next[x][0] = path_step::<false>(
+            minima_next[x][0] = path_step_dispatch::<false, AVX2>(
                 c,
                 &vertical[here.clone()],
                 minima[x][0],
@@ -603,7 +746,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][1] = path_step::<false>(
+                minima_next[x][1] = path_step_dispatch::<false, AVX2>(
                     c,
                     previous,
                     previous_min,
@@ -621,7 +764,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
                 } else {
                     (&zero[..], 0, p1 + 1)
                 };
-                minima_next[x][2] = path_step::<false>(
+                minima_next[x][2] = path_step_dispatch::<false, AVX2>(
                     c,
                     previous,
                     previous_min,
@@ -643,17 +786,16 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
             match std::mem::replace(&mut *guard, RowSlot::Empty) {
                 RowSlot::Partial(other) => Some(other),
                 _ => {
-                    let fresh = spare.take().unwrap_or_else(|| vec![0u16; width * levels]);
-                    *guard = RowSlot::Partial(std::mem::replace(&mut sums, fresh));
+                    let mut parked = spare.take().unwrap_or_default();
+                    parked.park(&sums, stride);
+                    *guard = RowSlot::Partial(parked);
                     None
                 }
             }
         };
         if let Some(other) = parked {
             // This pass came second: the row is complete.
-            for (s, o) in sums.iter_mut().zip(&other) {
-                *s += *o;
-            }
+            other.add_to(&mut sums, stride);
             spare = Some(other);
             let params = RowRefineParams {
                 y,
@@ -661,6 +803,7 @@ fn aggregate_pass_portable(problem: &StripProblem<'_>, backward: bool, slots: &[
                 target: &images.target,
                 height: images.height,
                 levels,
+                stride,
                 min_disparity: problem.min_disparity,
                 reference_valid: &images.reference_valid[row.clone()],
                 target_valid: &images.target_valid[row.clone()],
@@ -724,13 +867,28 @@ mod tests {
         let cost = [3u8, 0, 5, 7];
         let mut previous = padded_vectors(1, 4);
         previous[1..5].copy_from_slice(&[10, 4, 20, 30]);
-        let (mut out, mut sum) = (padded_vectors(1, 4), [100u16; 4]);
-        let min = path_step::<false>(&cost, &previous, 4, 2, 9, &mut out, &mut sum);
+        // padded to LANES levels, the extra ones at the invalid cost
+        let mut cost_lanes = [24u8; LANES];
+        cost_lanes[..4].copy_from_slice(&cost);
+        let mut previous_lanes = padded_vectors(1, LANES);
+        previous_lanes[1..5].copy_from_slice(&previous[1..5]);
+        previous_lanes[5..LANES + 1].fill(40);
+        let (mut out_lanes, mut sum) = (padded_vectors(1, LANES), [100u16; LANES]);
+        let min = path_step::<false>(
+            &cost_lanes,
+            &previous_lanes,
+            4,
+            2,
+            9,
+            &mut out_lanes,
+            &mut sum,
+        );
+        let out = &out_lanes[..6];
         // k0: min(10, 4+2, 13) = 6 → 3+6−4 = 5; k1: min(4, …) = 4 → 0; k2: min(20, 6, 13) = 6
         // → 5+6−4 = 7; k3: min(30, 22, 13) = 13 → 7+13−4 = 16
         assert_eq!(&out[1..5], &[5, 0, 7, 16]);
-        assert_eq!(sum, [105, 100, 107, 116]);
+        assert_eq!(&sum[..4], &[105, 100, 107, 116]);
         assert_eq!(min, 0);
-        assert_eq!((out[0], out[5]), (PAD, PAD));
+        assert_eq!((out_lanes[0], out_lanes[LANES + 1]), (PAD, PAD));
     }
 }
