@@ -326,7 +326,7 @@ fn image_views(
         .zip(coverage)
         .map(|(im, covers)| {
             // An image that sees none of the area may not even have valid angles there.
-            let angles = camera::view::view_angles(&im.rpc, clon, clat, hmid);
+            let angles = view_angles_within(&im.rpc, clon, clat, hmid, common_validity(images));
             let angles = match angles {
                 Ok(a) => a,
                 Err(_) if !covers.contains(&true) => camera::view::ViewAngles {
@@ -350,6 +350,37 @@ fn image_views(
             })
         })
         .collect()
+}
+
+/// The viewing angles at a ground point from the image ray's points at two heights inside
+/// the RPC's validity range (a fixed ±500 m step leaves the range of RPCs fitted on a flat
+/// scene).
+fn view_angles_within(
+    rpc: &Rpc,
+    lon_deg: f64,
+    lat_deg: f64,
+    h_m: f64,
+    validity: (f64, f64),
+) -> Result<camera::view::ViewAngles, CameraError> {
+    use crate::geodesy::{geodetic_to_ecef, EnuFrame};
+    let (col, row) = rpc.project_checked(lon_deg, lat_deg, h_m)?;
+    let (h0, h1) = validity;
+    let (lon0, lat0) = rpc.localize(col, row, h0)?;
+    let (lon1, lat1) = rpc.localize(col, row, h1)?;
+    let (a, b) = (
+        geodetic_to_ecef(lon0, lat0, h0),
+        geodetic_to_ecef(lon1, lat1, h1),
+    );
+    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let enu = EnuFrame::new(lon_deg, lat_deg, h_m).ecef_direction_to_enu(d.map(|v| v / n));
+    let incidence_deg = enu[2].clamp(-1.0, 1.0).acos().to_degrees();
+    Ok(camera::view::ViewAngles {
+        incidence_deg,
+        elevation_deg: 90.0 - incidence_deg,
+        azimuth_deg: enu[0].atan2(enu[1]).to_degrees().rem_euclid(360.0),
+        direction_enu: enu,
+    })
 }
 
 fn lonlat_box(poly: &[(f64, f64)], heights: (f64, f64)) -> GroundBox {
