@@ -228,3 +228,50 @@ fn pleiades_pair_dsm_agrees_with_s2p() {
     assert!(p90 <= 1.5, "p90 |diff| {p90} m");
     assert!(ratio >= 0.98, "valid cells {ratio} of s2p's");
 }
+
+/// A lon/lat box and a Web Mercator grid, as the tile server asks for.
+#[test]
+fn bbox_in_web_mercator() {
+    let Some(data) = pleiades() else {
+        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("dsm3857.tif");
+    let a = data.join("pair/img_01.tif");
+    let b = data.join("pair/img_02.tif");
+    let run = dsmtiles(&[
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--bbox",
+        "55.649,-21.232,55.652,-21.229",
+        "--crs",
+        "EPSG:3857",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let ds = gdal::Dataset::open(&out).unwrap();
+    assert_eq!(ds.spatial_ref().unwrap().auth_code().unwrap(), 3857);
+    let (values, w, h, gt) = read_band(&out);
+    // 0.003° of longitude is ≈ 334 Web Mercator metres: ≈ 668 cells of 0.5.
+    assert!((w as i64 - 668).abs() <= 2, "width {w}");
+    assert!(h > 600, "height {h}");
+    assert_eq!(gt[1], 0.5);
+    let valid: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    assert!(
+        valid.len() as f64 > 0.9 * (w * h) as f64,
+        "{} of {}",
+        valid.len(),
+        w * h
+    );
+    // Heights of the area (s2p's DSM of the ROI spans ≈ 2270–2377 m).
+    let mut sorted = valid;
+    sorted.sort_by(f32::total_cmp);
+    let (lo, hi) = (percentile(&sorted, 0.01), percentile(&sorted, 0.99));
+    assert!(lo > 2250.0 && hi < 2400.0, "{lo} … {hi}");
+}
