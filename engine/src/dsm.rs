@@ -500,11 +500,12 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
                 .next()
                 .ok_or_else(|| no_pairs(&report, images))?;
             let (i, j) = (best.reference, best.target);
-            let (lo, med, hi) = estimate_heights(
+            let (lo, med, hi) = estimate_heights_over(
                 &images[i],
                 &images[j],
                 &lonlat_box(&aoi, validity),
                 &options.rectify,
+                COARSE_WINDOW_M,
             )?;
             if let Area::Roi { x, y, w, h } = area {
                 // The ROI's ground footprint depends on the height it is localised at.
@@ -607,14 +608,79 @@ fn plan_tiles(grid: &GridSpec, tile: usize, overlap: usize) -> Vec<TileSpec> {
     tiles
 }
 
+/// Largest side (m) of one coarse-pass window; larger areas are sampled by up to 4×4 windows,
+/// so the coarse pass costs a bounded amount of memory whatever the area.
+pub const COARSE_WINDOW_M: f64 = 600.0;
+
 /// Heights (2nd percentile, median, 98th percentile) of sparse matches between two images
-/// over `gbox` (its height range is the search range).
-pub fn estimate_heights(
+/// over `gbox` (its height range is the search range), pooled over windows of at most
+/// `window_m` (e.g. [`COARSE_WINDOW_M`]) spread over the box.
+pub fn estimate_heights_over(
     reference: &InputImage,
     target: &InputImage,
     gbox: &GroundBox,
     cfg: &RectifyConfig,
+    window_m: f64,
 ) -> Result<(f64, f64, f64), DsmError> {
+    let (mx, my) =
+        crate::ground_camera::metres_per_degree(0.5 * (gbox.lat_min_deg + gbox.lat_max_deg));
+    let (wx, wy) = (
+        (gbox.lon_max_deg - gbox.lon_min_deg) * mx,
+        (gbox.lat_max_deg - gbox.lat_min_deg) * my,
+    );
+    let (nx, ny) = (
+        ((wx / window_m).ceil() as usize).clamp(1, 4),
+        ((wy / window_m).ceil() as usize).clamp(1, 4),
+    );
+    let (dlon, dlat) = (
+        (gbox.lon_max_deg - gbox.lon_min_deg) / nx as f64,
+        (gbox.lat_max_deg - gbox.lat_min_deg) / ny as f64,
+    );
+    let (hlon, hlat) = (0.5 * dlon.min(window_m / mx), 0.5 * dlat.min(window_m / my));
+    let mut heights = Vec::new();
+    let mut last_error = None;
+    for iy in 0..ny {
+        for ix in 0..nx {
+            let (clon, clat) = (
+                gbox.lon_min_deg + (ix as f64 + 0.5) * dlon,
+                gbox.lat_min_deg + (iy as f64 + 0.5) * dlat,
+            );
+            let window = GroundBox {
+                lon_min_deg: clon - hlon,
+                lon_max_deg: clon + hlon,
+                lat_min_deg: clat - hlat,
+                lat_max_deg: clat + hlat,
+                ..*gbox
+            };
+            match sparse_heights(reference, target, &window, cfg) {
+                Ok(h) => heights.extend(h),
+                Err(e) => last_error = Some(e),
+            }
+        }
+    }
+    if heights.len() < 10 {
+        return Err(last_error.unwrap_or_else(|| DsmError::HeightEstimate {
+            pair: format!("{} / {}", reference.name, target.name),
+            problem: format!("only {} reliable sparse matches (need 10)", heights.len()),
+        }));
+    }
+    heights.sort_by(f64::total_cmp);
+    let q = |f: f64| heights[((heights.len() - 1) as f64 * f).round() as usize];
+    tracing::debug!(
+        matches = heights.len(),
+        windows = nx * ny,
+        "coarse height pass"
+    );
+    Ok((q(0.02), q(0.5), q(0.98)))
+}
+
+/// Triangulated heights of the sparse matches between two images over one window.
+fn sparse_heights(
+    reference: &InputImage,
+    target: &InputImage,
+    gbox: &GroundBox,
+    cfg: &RectifyConfig,
+) -> Result<Vec<f64>, DsmError> {
     let pair = format!("{} / {}", reference.name, target.name);
     let fail = |problem: String| DsmError::HeightEstimate {
         pair: pair.clone(),
@@ -648,7 +714,7 @@ pub fn estimate_heights(
         max_error_m: 5.0,
         ..Default::default()
     };
-    let mut heights: Vec<f64> = matches
+    let heights: Vec<f64> = matches
         .iter()
         .filter_map(|m| {
             let p1 = inv_ref.apply(m.x_ref, m.y_ref);
@@ -658,16 +724,7 @@ pub fn estimate_heights(
         .filter(|g| g.error_m <= 5.0 && g.h_m >= gbox.h_min_m && g.h_m <= gbox.h_max_m)
         .map(|g| g.h_m)
         .collect();
-    if heights.len() < 10 {
-        return Err(fail(format!(
-            "only {} reliable sparse matches (need 10)",
-            heights.len()
-        )));
-    }
-    heights.sort_by(f64::total_cmp);
-    let q = |f: f64| heights[((heights.len() - 1) as f64 * f).round() as usize];
-    tracing::debug!(matches = heights.len(), "coarse height pass");
-    Ok((q(0.02), q(0.5), q(0.98)))
+    Ok(heights)
 }
 
 /// The pipeline's stages, for progress and timings.
@@ -1211,6 +1268,28 @@ mod tests {
         );
         assert_eq!(p.grid.crs, "EPSG:32740");
         assert_eq!(p.chosen_pairs(), vec![(0, 1)]);
+    }
+
+    #[test]
+    fn coarse_pass_in_windows_pools_the_same_heights() {
+        let Some(dir) = pleiades_dir() else {
+            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+            return;
+        };
+        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
+        let images = open_images(&paths).unwrap();
+        let poly = roi_polygon(&images[0], (150, 150, 700, 700), 2320.0).unwrap();
+        let gbox = lonlat_box(&poly, common_validity(&images));
+        let cfg = RectifyConfig::default();
+        let one = estimate_heights_over(&images[0], &images[1], &gbox, &cfg, 1000.0).unwrap();
+        // ≈ 350 m box in 150 m windows: 3×3 windows of 150 m.
+        let many = estimate_heights_over(&images[0], &images[1], &gbox, &cfg, 150.0).unwrap();
+        eprintln!("one window {one:?}, 3×3 windows {many:?}");
+        // The range ends are what the disparity range is built from; the median moves with
+        // how matches distribute over the windows.
+        assert!((one.0 - many.0).abs() < 10.0, "{one:?} vs {many:?}");
+        assert!((one.2 - many.2).abs() < 10.0, "{one:?} vs {many:?}");
+        assert!(many.0 < many.1 && many.1 < many.2, "{many:?}");
     }
 
     #[test]

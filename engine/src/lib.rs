@@ -23,5 +23,5 @@ pub mod ground_camera;
 pub mod pairs;
 pub mod rasterize;
 pub mod rectify;
-pub mod triangulate;
 pub mod sim;
+pub mod triangulate;
