@@ -27,6 +27,8 @@ pub enum Command {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+    /// Compute a fused DSM from overlapping images with RPCs (COG + confidence + report).
+    Dsm(Box<crate::cmd_dsm::DsmArgs>),
     /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
     Sim(crate::cmd_sim::SimArgs),
 }
