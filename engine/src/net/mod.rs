@@ -1,3 +1,60 @@
-//! The paper's network (PSMNet-derived) through tch.
+//! The paper's network (PSMNet-derived satellite stereo matcher) through tch.
+//!
+//! Stages, one module each, following the paper's Table 1 and the reference PSMNet code:
+//! [`features`] (shared-weight FeX with SPP / ResNeXt / Crosshair context), [`cost_volume`]
+//! (concatenation volume at 1/4 resolution), [`hourglass`] (3-D aggregation), [`regression`]
+//! (trilinear upsampling and soft-argmin), assembled in [`model::PsmNet`].
 
+pub mod config;
+pub mod cost_volume;
 pub mod device;
+pub mod features;
+pub mod hourglass;
+pub mod layers;
+pub mod model;
+pub mod regression;
+
+pub use config::{FexVariant, NetConfig, Upsampling};
+pub use model::{parameter_count, PsmNet};
+pub use regression::Regression;
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum NetError {
+    #[error("invalid network configuration: {0}")]
+    InvalidConfig(String),
+    #[error("invalid network input: {0}")]
+    InvalidInput(String),
+    #[error("{context}: {source}")]
+    Torch {
+        context: String,
+        #[source]
+        source: tch::TchError,
+    },
+    #[error("{path}: {message}")]
+    Data { path: String, message: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl NetError {
+    pub(crate) fn torch(context: impl Into<String>) -> impl FnOnce(tch::TchError) -> NetError {
+        let context = context.into();
+        move |source| NetError::Torch { context, source }
+    }
+
+    pub(crate) fn data(path: impl std::fmt::Display, message: impl Into<String>) -> NetError {
+        NetError::Data {
+            path: path.to_string(),
+            message: message.into(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
