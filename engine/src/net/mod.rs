@@ -7,14 +7,18 @@
 
 pub mod config;
 pub mod cost_volume;
+pub mod data;
 pub mod device;
 pub mod features;
 pub mod hourglass;
 pub mod layers;
+pub mod matcher;
 pub mod model;
 pub mod regression;
+pub mod train;
 
 pub use config::{FexVariant, NetConfig, Upsampling};
+pub use matcher::{NetMatcher, Precision, WindowOptions};
 pub use model::{parameter_count, PsmNet};
 pub use regression::Regression;
 
@@ -58,3 +62,6 @@ impl NetError {
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod matcher_tests;
