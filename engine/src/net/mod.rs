@@ -65,3 +65,9 @@ mod tests;
 
 #[cfg(test)]
 mod matcher_tests;
+
+#[cfg(test)]
+mod data_tests;
+
+#[cfg(test)]
+mod train_tests;
