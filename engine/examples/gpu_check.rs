@@ -18,9 +18,11 @@ use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 /// Device memory in use via NVML (`libnvidia-ml.so.1`), bytes; `None` without NVML.
+type GetMemoryInfo = unsafe extern "C" fn(*mut libc::c_void, *mut [u64; 3]) -> i32;
+
 struct Nvml {
     handle: *mut libc::c_void,
-    get_memory: unsafe extern "C" fn(*mut libc::c_void, *mut [u64; 3]) -> i32,
+    get_memory: GetMemoryInfo,
 }
 
 impl Nvml {
@@ -38,9 +40,12 @@ impl Nvml {
             if init.is_null() || by_index.is_null() || memory.is_null() {
                 return None;
             }
-            let init: unsafe extern "C" fn() -> i32 = std::mem::transmute(init);
-            let by_index: unsafe extern "C" fn(u32, *mut *mut libc::c_void) -> i32 =
-                std::mem::transmute(by_index);
+            let init =
+                std::mem::transmute::<*mut libc::c_void, unsafe extern "C" fn() -> i32>(init);
+            let by_index = std::mem::transmute::<
+                *mut libc::c_void,
+                unsafe extern "C" fn(u32, *mut *mut libc::c_void) -> i32,
+            >(by_index);
             if init() != 0 {
                 return None;
             }
@@ -50,14 +55,14 @@ impl Nvml {
             }
             Some(Self {
                 handle,
-                get_memory: std::mem::transmute::<*mut libc::c_void, _>(memory),
+                get_memory: std::mem::transmute::<*mut libc::c_void, GetMemoryInfo>(memory),
             })
         }
     }
 
     fn used_bytes(&self) -> Option<u64> {
         let mut m = [0u64; 3]; // total, free, used
-        // SAFETY: a valid device handle from NVML and a buffer of nvmlMemory_t's layout.
+                               // SAFETY: a valid device handle from NVML and a buffer of nvmlMemory_t's layout.
         (unsafe { (self.get_memory)(self.handle, &mut m) } == 0).then_some(m[2])
     }
 }
@@ -88,7 +93,10 @@ fn parse_args() -> Result<Args, String> {
         let [flag, value] = pair else {
             return Err(format!("{} needs a value", pair[0]));
         };
-        let num = |v: &str| v.parse::<i64>().map_err(|_| format!("{flag}: bad number {v:?}"));
+        let num = |v: &str| {
+            v.parse::<i64>()
+                .map_err(|_| format!("{flag}: bad number {v:?}"))
+        };
         match flag.as_str() {
             "--device" => {
                 a.device = match value.as_str() {

@@ -25,6 +25,10 @@ pub enum Command {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+    /// Train the stereo network (config file: stages of dataset sources, crops, output folder).
+    Train(crate::cmd_train::TrainArgs),
+    /// Evaluate network weights on a dataset source (smooth L1 ×3, EPE, D1, bad-1/2).
+    Eval(crate::cmd_eval::EvalArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

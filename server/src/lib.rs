@@ -2,6 +2,8 @@
 
 pub mod api;
 pub mod cli;
+pub mod cmd_eval;
+pub mod cmd_train;
 
 use std::path::Path;
 

@@ -36,6 +36,8 @@ fn run(command: Command) -> Result<()> {
                 None => print!("{yaml}"),
             }
         }
+        Command::Train(args) => server::cmd_train::run(args)?,
+        Command::Eval(args) => server::cmd_eval::run(args)?,
     }
     Ok(())
 }
