@@ -269,7 +269,8 @@ type WindowResult = (usize, Vec<f32>, Vec<f32>);
 struct Replica {
     device: Device,
     net: PsmNet,
-    vs: nn::VarStore,
+    /// One store, or two for the model-parallel split (features, aggregation).
+    stores: Vec<nn::VarStore>,
 }
 
 /// The network as a [`Matcher`].
@@ -361,7 +362,7 @@ impl NetMatcher {
                     let first = first.lock().map_err(|_| {
                         NetError::InvalidInput("a model replica was poisoned".into())
                     })?;
-                    vs.copy(&first.vs)
+                    vs.copy(&first.stores[0])
                         .map_err(NetError::torch("copying weights to another device"))?;
                 }
                 (None, Init::Load(path)) => {
@@ -372,10 +373,14 @@ impl NetMatcher {
                 }
                 (None, Init::Seed(_)) => {}
             }
-            if options.precision == Precision::Bf16 && replicas.is_empty() {
+            if options.precision == Precision::Bf16 {
                 vs.bfloat16();
             }
-            replicas.push(Mutex::new(Replica { device, net, vs }));
+            replicas.push(Mutex::new(Replica {
+                device,
+                net,
+                stores: vec![vs],
+            }));
         }
         Ok(Self {
             config,
@@ -388,15 +393,61 @@ impl NetMatcher {
         &self.config
     }
 
-    /// Saves the weights (safetensors when the path ends in `.safetensors`).
+    /// Saves the weights as safetensors (all stores of the first replica in one file).
     pub fn save_weights(&self, path: &Path) -> Result<(), NetError> {
         let first = self.replicas[0]
             .lock()
             .map_err(|_| NetError::InvalidInput("a model replica was poisoned".into()))?;
-        first.vs.save(path).map_err(NetError::torch(format!(
+        let mut named: Vec<(String, Tensor)> = first
+            .stores
+            .iter()
+            .flat_map(|vs| vs.variables().into_iter())
+            .collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        Tensor::write_safetensors(&named, path).map_err(NetError::torch(format!(
             "saving weights to {}",
             path.display()
         )))
+    }
+
+    /// The paper's model-parallel split on two devices: feature extraction on
+    /// `features_device`, cost volume and 3-D aggregation on `aggregation_device` (one
+    /// replica; windows run one after the other).
+    pub fn from_weights_split(
+        path: &Path,
+        config: NetConfig,
+        features_device: Device,
+        aggregation_device: Device,
+        options: WindowOptions,
+    ) -> Result<Self, NetError> {
+        if !path.is_file() {
+            return Err(NetError::data(path.display(), "weights file not found"));
+        }
+        config.validate()?;
+        check_devices(&[features_device, aggregation_device], options.precision)?;
+        let mut stores = vec![
+            nn::VarStore::new(features_device),
+            nn::VarStore::new(aggregation_device),
+        ];
+        let net = PsmNet::new_split(&stores[0].root(), &stores[1].root(), &config)?;
+        for vs in &mut stores {
+            vs.load(path).map_err(NetError::torch(format!(
+                "loading weights {} (trained for another configuration?)",
+                path.display()
+            )))?;
+            if options.precision == Precision::Bf16 {
+                vs.bfloat16();
+            }
+        }
+        Ok(Self {
+            config,
+            options,
+            replicas: vec![Mutex::new(Replica {
+                device: features_device,
+                net,
+                stores,
+            })],
+        })
     }
 
     pub fn options(&self) -> &WindowOptions {

@@ -285,6 +285,17 @@ fn bf16_runs_on_cpu_and_f16_autocast_needs_cuda() {
     let a = bf16.match_pair(&pair, range).unwrap();
     let b = f32.match_pair(&pair, range).unwrap();
     let (median, _) = disparity_difference(&a.disparity_px.data, &b.disparity_px.data);
+    // Replicas beyond the first are bf16 too.
+    let two = tiny_matcher(
+        WindowOptions {
+            precision: Precision::Bf16,
+            window_px: 32,
+            overlap_px: 0,
+            ..WindowOptions::default()
+        },
+        &[Device::Cpu, Device::Cpu],
+    );
+    assert!(two.match_pair(&pair, range).is_ok());
     // Random weights give no meaningful accuracy comparison; the bf16 path must run and give
     // disparities inside the range.
     eprintln!("bf16 vs f32 (random tiny weights): median |Δd| = {median} px");
@@ -343,6 +354,18 @@ fn from_weights_loads_what_was_saved_and_names_missing_files() {
     assert!(max < 1e-5, "{max}");
     let (_, max_other) = disparity_difference(&a.disparity_px.data, &c.disparity_px.data);
     assert!(max_other > 1e-3, "other weights give the same output");
+    // The model-parallel split (two stores; both CPU here) gives the same result.
+    let split = NetMatcher::from_weights_split(
+        &path,
+        NetConfig::tiny(),
+        Device::Cpu,
+        Device::Cpu,
+        WindowOptions::default(),
+    )
+    .unwrap();
+    let s = split.match_pair(&pair, range).unwrap();
+    let (_, max_split) = disparity_difference(&a.disparity_px.data, &s.disparity_px.data);
+    assert!(max_split < 1e-5, "split differs by {max_split}");
     let err = NetMatcher::from_weights(
         &dir.path().join("nope.safetensors"),
         NetConfig::tiny(),

@@ -1,7 +1,7 @@
 //! The whole network: FeX on both images, cost volume, aggregation, regression.
 
 use tch::nn::{self, ModuleT};
-use tch::Tensor;
+use tch::{Device, Tensor};
 
 use super::config::NetConfig;
 use super::cost_volume::concat_volume;
@@ -18,21 +18,38 @@ pub struct PsmNet {
     pre: PreHourglass,
     hourglasses: [Hourglass; 3],
     heads: [CostHead; 3],
+    /// Where the cost volume and the 3-D stages run (the features' device unless split).
+    aggregation_device: Device,
 }
 
 impl PsmNet {
     /// Builds the network's variables under `p` (use `vs.root()`).
     pub fn new(p: &nn::Path, config: &NetConfig) -> Result<Self, NetError> {
+        Self::new_split(p, p, config)
+    }
+
+    /// The paper's model-parallel split: feature extraction with its variables under
+    /// `features` (e.g. `vs_gpu0.root()`), cost volume and 3-D aggregation under
+    /// `aggregation` (e.g. `vs_gpu1.root()`); the features cross devices once per image.
+    /// Variable names are those of [`PsmNet::new`], so one weights file loads into both
+    /// stores (`VarStore::load` reads the variables each store holds).
+    pub fn new_split(
+        features: &nn::Path,
+        aggregation: &nn::Path,
+        config: &NetConfig,
+    ) -> Result<Self, NetError> {
         config.validate()?;
         let c = config.width(32);
+        let p = aggregation;
         let hg = |i: usize| Hourglass::new(p / "hourglass" / i, c);
         let head = |i: usize| CostHead::new(p / "head" / i, c);
         Ok(Self {
             config: config.clone(),
-            features: FeatureExtraction::new(p / "features", config),
+            features: FeatureExtraction::new(features / "features", config),
             pre: PreHourglass::new(p / "pre_hourglass", 2 * c, c),
             hourglasses: [hg(0), hg(1), hg(2)],
             heads: [head(0), head(1), head(2)],
+            aggregation_device: aggregation.device(),
         })
     }
 
@@ -64,8 +81,9 @@ impl PsmNet {
 
     /// The three low-resolution cost volumes `(B, 1, D/4, H/4, W/4)`, each refining the last.
     fn costs(&self, left: &Tensor, right: &Tensor, train: bool) -> [Tensor; 3] {
-        let fl = self.features.forward_t(left, train);
-        let fr = self.features.forward_t(right, train);
+        let to_agg = |t: Tensor| t.to_device(self.aggregation_device);
+        let fl = to_agg(self.features.forward_t(left, train));
+        let fr = to_agg(self.features.forward_t(right, train));
         let volume = concat_volume(&fl, &fr, self.config.levels_quarter());
         let cost0 = self.pre.forward_t(&volume, train);
         let [h1, h2, h3] = &self.hourglasses;

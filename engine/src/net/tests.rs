@@ -252,3 +252,31 @@ fn weights_save_load_round_trip_through_safetensors() {
     assert_eq!(diff, 0.0);
     assert_eq!(vs_a.len(), vs_b.len());
 }
+
+#[test]
+fn model_parallel_split_matches_the_single_store_model() {
+    // Two stores (two devices on a GPU machine; both CPU here) loaded from one file.
+    let config = NetConfig::tiny();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    let (vs, net) = build(&config);
+    vs.save(&path).unwrap();
+    let mut vs_features = nn::VarStore::new(Device::Cpu);
+    let mut vs_aggregation = nn::VarStore::new(Device::Cpu);
+    let split = PsmNet::new_split(&vs_features.root(), &vs_aggregation.root(), &config).unwrap();
+    vs_features.load(&path).unwrap();
+    vs_aggregation.load(&path).unwrap();
+    assert_eq!(
+        parameter_count(&vs_features) + parameter_count(&vs_aggregation),
+        parameter_count(&vs)
+    );
+    assert!(parameter_count(&vs_features) > 0 && parameter_count(&vs_aggregation) > 0);
+    let (l, r) = random_pair(64, 64, 8);
+    let a = tch::no_grad(|| net.forward_infer(&l, &r, false))
+        .unwrap()
+        .disparity;
+    let b = tch::no_grad(|| split.forward_infer(&l, &r, false))
+        .unwrap()
+        .disparity;
+    assert_eq!((&a - &b).abs().max().double_value(&[]), 0.0);
+}
