@@ -483,6 +483,9 @@ pub struct EvalMetrics {
     /// Shares with error > 1 px and > 2 px.
     pub bad1: f64,
     pub bad2: f64,
+    /// EPE of a trivial baseline that knows each sample's mean true disparity and predicts it
+    /// everywhere (a network worth using must beat it clearly).
+    pub baseline_epe: f64,
 }
 
 /// Accumulates per-pixel errors of the three regressions.
@@ -496,6 +499,7 @@ pub struct MetricAccumulator {
     d1: usize,
     bad1: usize,
     bad2: usize,
+    sum_baseline: f64,
 }
 
 fn smooth_l1(e: f64) -> f64 {
@@ -510,12 +514,19 @@ impl MetricAccumulator {
     /// Adds one sample: predictions of the three regressions and the ground truth, same size.
     pub fn add(&mut self, predictions: [&[f32]; 3], truth: &[f32], max_disparity: f32) {
         self.samples += 1;
+        let valid = |gt: f32| gt.is_finite() && gt > 0.0 && gt < max_disparity;
+        let (count, sum) = truth
+            .iter()
+            .filter(|&&g| valid(g))
+            .fold((0usize, 0f64), |(c, s), &g| (c + 1, s + g as f64));
+        let mean_truth = sum / count.max(1) as f64;
         let mut sample_l1s = [0f64; 3];
         let mut n = 0usize;
         for (i, &gt) in truth.iter().enumerate() {
-            if !(gt.is_finite() && gt > 0.0 && gt < max_disparity) {
+            if !valid(gt) {
                 continue;
             }
+            self.sum_baseline += (mean_truth - gt as f64).abs();
             n += 1;
             for k in 0..3 {
                 sample_l1s[k] += smooth_l1((predictions[k][i] - gt).abs() as f64);
@@ -553,6 +564,7 @@ impl MetricAccumulator {
             d1: self.d1 as f64 / p,
             bad1: self.bad1 as f64 / p,
             bad2: self.bad2 as f64 / p,
+            baseline_epe: self.sum_baseline / p,
         }
     }
 }

@@ -47,6 +47,8 @@ fn metrics_of_a_hand_made_prediction() {
     assert!((m.epe - 8.5 / 3.0).abs() < 1e-9);
     assert!((m.d1 - 1.0 / 3.0).abs() < 1e-9);
     assert!((m.bad1 - 2.0 / 3.0).abs() < 1e-9 && (m.bad2 - 2.0 / 3.0).abs() < 1e-9);
+    // Baseline: mean truth (10 + 100 + 4) / 3 = 38 → errors 28, 62, 34.
+    assert!((m.baseline_epe - 124.0 / 3.0).abs() < 1e-9);
     let l1s = (0.125 + 3.5 + 3.5) / 3.0;
     assert!((m.smooth_l1[2] - l1s).abs() < 1e-9);
     assert!((m.weighted - 2.2 * l1s).abs() < 1e-9);
