@@ -262,6 +262,19 @@ enum Init<'a> {
     Seed(i64),
 }
 
+/// The network config saved beside a weights file (`net.json` in its folder).
+pub fn config_beside(weights: &Path) -> Result<NetConfig, NetError> {
+    let path = weights.with_file_name("net.json");
+    let text = std::fs::read_to_string(&path).map_err(|source| NetError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let config: NetConfig = serde_json::from_str(&text)
+        .map_err(|e| NetError::data(path.display(), format!("not a network config: {e}")))?;
+    config.validate()?;
+    Ok(config)
+}
+
 /// One window's output: its index, disparity and peak probability on the window grid.
 type WindowResult = (usize, Vec<f32>, Vec<f32>);
 
@@ -328,6 +341,17 @@ impl NetMatcher {
             return Err(NetError::data(path.display(), "weights file not found"));
         }
         Self::build(config, devices, options, Init::Load(path))
+    }
+
+    /// Loads weights with the network config stored beside them (`net.json` in the same
+    /// folder, as `dsmtiles train` writes it): what `--weights FILE` needs.
+    pub fn from_weights_dir(
+        weights: &Path,
+        devices: &[Device],
+        options: WindowOptions,
+    ) -> Result<Self, NetError> {
+        let config = config_beside(weights)?;
+        Self::from_weights(weights, config, devices, options)
     }
 
     /// Randomly initialised weights (seeded, identical on every device): for tests and

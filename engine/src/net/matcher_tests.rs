@@ -206,15 +206,24 @@ fn windows_stitch_like_one_big_window() {
         min_px: 0,
         max_px: 31,
     };
-    let whole = tiny_matcher(WindowOptions::default(), &[Device::Cpu])
-        .match_pair(&pair, range)
-        .unwrap();
+    let whole_matcher = tiny_matcher(WindowOptions::default(), &[Device::Cpu]);
+    let whole = whole_matcher.match_pair(&pair, range).unwrap();
+    // The same weights through a file (seeding is process-global and tests run in parallel).
+    let dir = tempfile::tempdir().unwrap();
+    let weights = dir.path().join("w.safetensors");
+    whole_matcher.save_weights(&weights).unwrap();
     let windowed_options = WindowOptions {
         window_px: 192,
         overlap_px: 48,
         ..WindowOptions::default()
     };
-    let windowed = tiny_matcher(windowed_options, &[Device::Cpu]);
+    let windowed = NetMatcher::from_weights(
+        &weights,
+        NetConfig::tiny(),
+        &[Device::Cpu],
+        windowed_options,
+    )
+    .unwrap();
     assert!(windowed.window_size(w, h).unwrap().0 < w);
     let parts = windowed.match_pair(&pair, range).unwrap();
     // Windows see less context than the whole image (pooling and the 3-D receptive field
@@ -378,6 +387,24 @@ fn from_weights_loads_what_was_saved_and_names_missing_files() {
         err.contains("nope.safetensors") && err.contains("not found"),
         "{err}"
     );
+    // With the config beside the weights, as `dsmtiles train` leaves them.
+    std::fs::write(
+        dir.path().join("net.json"),
+        serde_json::to_string(&NetConfig::tiny()).unwrap(),
+    )
+    .unwrap();
+    let beside =
+        NetMatcher::from_weights_dir(&path, &[Device::Cpu], WindowOptions::default()).unwrap();
+    let (_, max_beside) = disparity_difference(
+        &a.disparity_px.data,
+        &beside.match_pair(&pair, range).unwrap().disparity_px.data,
+    );
+    assert!(max_beside < 1e-5);
+    std::fs::write(dir.path().join("net.json"), "{\"max_disparity\": 20}").unwrap();
+    let err = NetMatcher::from_weights_dir(&path, &[Device::Cpu], WindowOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("max_disparity = 20"), "{err}");
     let wrong = NetConfig {
         width_multiplier: 0.5,
         ..NetConfig::tiny()
