@@ -308,15 +308,17 @@ fn bf16_runs_on_cpu_and_f16_autocast_needs_cuda() {
     // Random weights give no meaningful accuracy comparison; the bf16 path must run and give
     // disparities inside the range.
     eprintln!("bf16 vs f32 (random tiny weights): median |Δd| = {median} px");
-    let finite: Vec<f32> = a
-        .disparity_px
-        .data
+    assert_eq!(a.disparity_px.data.len(), 64 * 32);
+    let in_range = |d: &f32| !d.is_finite() || (-0.5..=15.5).contains(d);
+    assert!(a.disparity_px.data.iter().all(in_range));
+    // Before the range check, every pixel of the bf16 network output is finite.
+    let mapping = RangeMapping::new(range, 32).unwrap();
+    let prepared = super::matcher::prepare_pair(&pair, &mapping);
+    let (raw, peak) = bf16.infer_prepared(&prepared, mapping.levels).unwrap();
+    assert!(raw
         .iter()
-        .copied()
-        .filter(|d| d.is_finite())
-        .collect();
-    assert!(finite.len() > 64 * 32 / 2);
-    assert!(finite.iter().all(|d| (-0.5..=15.5).contains(d)));
+        .all(|d| d.is_finite() && (-0.01..=31.01).contains(d)));
+    assert!(peak.iter().all(|p| (0.0..=1.0).contains(p)));
     let err = NetMatcher::with_random_weights(
         NetConfig::tiny(),
         &[Device::Cpu],
