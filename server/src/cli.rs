@@ -31,6 +31,10 @@ pub enum Command {
     Dsm(Box<crate::cmd_dsm::DsmArgs>),
     /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
     Sim(crate::cmd_sim::SimArgs),
+    /// Train the stereo network (config file: stages of dataset sources, crops, output folder).
+    Train(crate::cmd_train::TrainArgs),
+    /// Evaluate network weights on a dataset source (smooth L1 ×3, EPE, D1, bad-1/2).
+    Eval(crate::cmd_eval::EvalArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

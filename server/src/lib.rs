@@ -4,7 +4,9 @@ pub mod api;
 pub mod cli;
 pub mod cmd_camera;
 pub mod cmd_dsm;
+pub mod cmd_eval;
 pub mod cmd_sim;
+pub mod cmd_train;
 
 use std::path::Path;
 
