@@ -6,6 +6,7 @@
 
 pub mod image;
 pub mod matching;
+pub mod tiles;
 pub mod versions;
 
 #[cfg(feature = "gis")]

@@ -1,0 +1,10 @@
+//! Web map tiles of heights: the WebMercatorQuad grid, GeoTIFF and RGB-PNG encodings,
+//! and resampling existing DSM rasters into tile grids.
+
+pub mod geotiff;
+pub mod grid;
+#[cfg(feature = "gis")]
+pub mod resample;
+pub mod terrain_rgb;
+
+pub use grid::{LonLatBounds, PixelGrid, TileError, TileId, TileSize};
