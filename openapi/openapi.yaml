@@ -1,7 +1,7 @@
 openapi: 3.1.0
 info:
   title: dsmtiles
-  description: Digital Surface Models from satellite stereo, computed lazily per tile.
+  description: Digital Surface Models from satellite stereo, computed lazily per tile. Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 9457 problem+json.
   license:
     name: MIT OR Apache-2.0
     identifier: MIT OR Apache-2.0
@@ -19,8 +19,775 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Health'
+  /jobs:
+    post:
+      tags:
+      - jobs
+      summary: 'Start computing the DSM of an area: bbox or GeoJSON polygon, resolution, CRS.'
+      operationId: create_job
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/JobRequest'
+        required: true
+      responses:
+        '202':
+          description: Job accepted
+          headers:
+            Location:
+              schema:
+                type: string
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobInfo'
+        '400':
+          description: Malformed JSON
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: AOI area or output pixels over the server's limits
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: Body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid AOI, resolution, CRS or fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /jobs/{id}:
+    get:
+      tags:
+      - jobs
+      summary: State and progress of a job.
+      operationId: get_job
+      parameters:
+      - name: id
+        in: path
+        description: Job id
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: Job state
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobInfo'
+        '404':
+          description: Unknown job
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+    delete:
+      tags:
+      - jobs
+      summary: Cancel a job that is still running, or forget a finished one and delete its result.
+      operationId: delete_job
+      parameters:
+      - name: id
+        in: path
+        description: Job id
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: Job cancelled or removed; its last state
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobInfo'
+        '404':
+          description: Unknown job
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /jobs/{id}/dsm.tif:
+    get:
+      tags:
+      - jobs
+      summary: The job's DSM as a Cloud-Optimised GeoTIFF (Float32, NaN nodata), once it succeeded.
+      operationId: job_dsm
+      parameters:
+      - name: id
+        in: path
+        description: Job id
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: Cloud-Optimised GeoTIFF
+          content:
+            image/tiff; application=geotiff; profile=cloud-optimized:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '404':
+          description: Unknown job
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: The job has not succeeded (yet)
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers:
+    get:
+      tags: []
+      summary: The layers this server serves.
+      operationId: list_layers
+      responses:
+        '200':
+          description: Served layers
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/LayerInfo'
+  /layers/{layer}/point:
+    get:
+      tags: []
+      summary: Bilinear elevation and confidence at a longitude/latitude.
+      operationId: point
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: lon
+        in: query
+        description: Longitude (degrees, WGS 84), −180 to 180.
+        required: true
+        schema:
+          type: number
+          format: double
+      - name: lat
+        in: query
+        description: Latitude (degrees, WGS 84), −85.05 to 85.05.
+        required: true
+        schema:
+          type: number
+          format: double
+      responses:
+        '200':
+          description: Elevation
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/PointElevation'
+        '400':
+          description: Missing or invalid lon/lat
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or no data at this position
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tilejson.json:
+    get:
+      tags: []
+      summary: TileJSON 3.0.0 for a layer, for MapLibre/Mapbox terrain sources and QGIS.
+      operationId: tilejson
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: format
+        in: query
+        description: Tile encoding the `tiles` URLs use (default png = Terrain-RGB).
+        required: false
+        schema:
+          $ref: '#/components/schemas/TileJsonFormat'
+      responses:
+        '200':
+          description: TileJSON
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TileJson'
+        '400':
+          description: Bad query
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.png:
+    get:
+      tags: []
+      summary: 'Mapbox Terrain-RGB PNG tile, 256 px: h = −10000 + (R·65536 + G·256 + B)·0.1.'
+      operationId: tile_png
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      responses:
+        '200':
+          description: 'Mapbox Terrain-RGB PNG tile, 256 px: h = −10000 + (R·65536 + G·256 + B)·0.1.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.terrarium.png:
+    get:
+      tags: []
+      summary: 'Terrarium PNG tile, 256 px: h = R·256 + G + B/256 − 32768.'
+      operationId: tile_terrarium
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      responses:
+        '200':
+          description: 'Terrarium PNG tile, 256 px: h = R·256 + G + B/256 − 32768.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.tif:
+    get:
+      tags: []
+      summary: Float32 GeoTIFF tile, 256 px, EPSG:3857, NaN nodata, single band.
+      operationId: tile_tif
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      responses:
+        '200':
+          description: Float32 GeoTIFF tile, 256 px, EPSG:3857, NaN nodata, single band.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.png:
+    get:
+      tags: []
+      summary: Mapbox Terrain-RGB PNG tile, 512 px.
+      operationId: tile_png_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      responses:
+        '200':
+          description: Mapbox Terrain-RGB PNG tile, 512 px.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.terrarium.png:
+    get:
+      tags: []
+      summary: Terrarium PNG tile, 512 px.
+      operationId: tile_terrarium_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      responses:
+        '200':
+          description: Terrarium PNG tile, 512 px.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.tif:
+    get:
+      tags: []
+      summary: Float32 GeoTIFF tile, 512 px, EPSG:3857, NaN nodata, single band.
+      operationId: tile_tif_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      responses:
+        '200':
+          description: Float32 GeoTIFF tile, 512 px, EPSG:3857, NaN nodata, single band.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /metrics:
+    get:
+      tags: []
+      summary: |-
+        Prometheus metrics: requests by status, tile cache hits/misses per zoom, computations,
+        time per stage, compute queue depth.
+      operationId: metrics
+      responses:
+        '200':
+          description: Prometheus text exposition format
+          content:
+            text/plain:
+              schema:
+                type: string
 components:
   schemas:
+    GeoJsonPolygon:
+      type: object
+      description: 'A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes.'
+      required:
+      - type
+      - coordinates
+      properties:
+        coordinates:
+          type: array
+          items:
+            type: array
+            items:
+              type: array
+              items:
+                type: number
+                format: double
+        type:
+          type: string
+          description: Must be "Polygon".
     Health:
       type: object
       required:
@@ -46,3 +813,254 @@ components:
         version:
           type: string
           description: dsmtiles version.
+    JobFormat:
+      type: string
+      description: Output format of a job. Only Cloud-Optimised GeoTIFF for now.
+      enum:
+      - cog
+    JobInfo:
+      type: object
+      description: A job's state and progress.
+      required:
+      - id
+      - state
+      - layer
+      - crs
+      - resolution_m
+      - width
+      - height
+      - tiles_done
+      - tiles_total
+      properties:
+        crs:
+          type: string
+        dsm_url:
+          type:
+          - string
+          - 'null'
+          description: Where the result is, once succeeded.
+        error:
+          type:
+          - string
+          - 'null'
+          description: Why the job failed.
+        eta_s:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Estimated seconds until done, once some tiles are done.
+        height:
+          type: integer
+          format: int64
+          minimum: 0
+        id:
+          type: string
+        layer:
+          type: string
+        resolution_m:
+          type: number
+          format: double
+        state:
+          $ref: '#/components/schemas/JobState'
+        tiles_done:
+          type: integer
+          format: int64
+          minimum: 0
+        tiles_total:
+          type: integer
+          format: int64
+          minimum: 0
+        width:
+          type: integer
+          format: int64
+          minimum: 0
+    JobRequest:
+      type: object
+      description: A request for the DSM of an area.
+      required:
+      - layer
+      properties:
+        bbox:
+          type:
+          - array
+          - 'null'
+          items:
+            type: number
+            format: double
+          description: West, south, east, north (degrees). Exactly one of `bbox` and `geometry`.
+        crs:
+          type:
+          - string
+          - 'null'
+          description: Output CRS, e.g. "EPSG:32740"; default the UTM zone of the AOI's centre.
+        format:
+          $ref: '#/components/schemas/JobFormat'
+        geometry:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/GeoJsonPolygon'
+            description: A GeoJSON Polygon; pixels outside it are nodata.
+        layer:
+          type: string
+          description: Layer to take heights from.
+        resolution_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Output pixel size (m); default the layer's native GSD.
+      additionalProperties: false
+    JobState:
+      type: string
+      enum:
+      - queued
+      - running
+      - succeeded
+      - failed
+      - cancelled
+    LayerInfo:
+      type: object
+      description: One served layer.
+      required:
+      - name
+      - description
+      - bounds
+      - minzoom
+      - maxzoom
+      - native_gsd_m
+      - tilejson
+      properties:
+        bounds:
+          type: array
+          items:
+            type: number
+            format: double
+          description: West, south, east, north (degrees, WGS 84).
+        description:
+          type: string
+        height_max_m:
+          type:
+          - number
+          - 'null'
+          format: float
+        height_min_m:
+          type:
+          - number
+          - 'null'
+          format: float
+        maxzoom:
+          type: integer
+          format: int32
+          description: Zoom where 256 px tiles reach the source's ground sample distance.
+          minimum: 0
+        minzoom:
+          type: integer
+          format: int32
+          minimum: 0
+        name:
+          type: string
+        native_gsd_m:
+          type: number
+          format: double
+        tilejson:
+          type: string
+          description: URL path of the layer's TileJSON.
+    PointElevation:
+      type: object
+      description: Elevation at one position.
+      required:
+      - lon
+      - lat
+      - height_m
+      - confidence
+      properties:
+        confidence:
+          type: number
+          format: float
+          description: Confidence in [0, 1].
+        height_m:
+          type: number
+          format: float
+          description: Height above the ellipsoid as in the source DSM (m), bilinear.
+        lat:
+          type: number
+          format: double
+        lon:
+          type: number
+          format: double
+    Problem:
+      type: object
+      description: An RFC 9457 problem document.
+      required:
+      - type
+      - title
+      - status
+      - detail
+      properties:
+        detail:
+          type: string
+          description: What went wrong with this request, naming the offending value.
+        status:
+          type: integer
+          format: int32
+          description: The HTTP status code.
+          minimum: 0
+        title:
+          type: string
+          description: Short summary of the problem type (the HTTP reason phrase for `about:blank`).
+        type:
+          type: string
+          description: A URI naming the problem type; `about:blank` when the status says it all.
+    TileJson:
+      type: object
+      description: TileJSON 3.0.0 document of a layer.
+      required:
+      - tilejson
+      - name
+      - description
+      - scheme
+      - tiles
+      - minzoom
+      - maxzoom
+      - bounds
+      - center
+      properties:
+        bounds:
+          type: array
+          items:
+            type: number
+            format: double
+          description: West, south, east, north (degrees).
+        center:
+          type: array
+          items:
+            type: number
+            format: double
+          description: Longitude, latitude, zoom.
+        description:
+          type: string
+        encoding:
+          type:
+          - string
+          - 'null'
+          description: '"mapbox" (Terrain-RGB) or "terrarium" for PNG tiles; absent for GeoTIFF.'
+        maxzoom:
+          type: integer
+          format: int32
+          minimum: 0
+        minzoom:
+          type: integer
+          format: int32
+          minimum: 0
+        name:
+          type: string
+        scheme:
+          type: string
+        tilejson:
+          type: string
+          description: Always "3.0.0".
+        tiles:
+          type: array
+          items:
+            type: string

@@ -1,18 +1,63 @@
 //! HTTP API: routes, handlers and the OpenAPI document generated from them.
 
+use std::sync::Arc;
+
+use axum::body::Body;
+use axum::extract::{Path, Query, State};
+use axum::http::{header, HeaderMap, HeaderValue, Response, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::IntoResponse;
 use axum::{routing::get, Json, Router};
-use serde::Serialize;
-use utoipa::{OpenApi, ToSchema};
+use engine::tiles::grid::zoom_for_gsd;
+use engine::tiles::TileId;
+use serde::{Deserialize, Serialize};
+use tower_http::catch_panic::CatchPanicLayer;
+use utoipa::{IntoParams, OpenApi, ToSchema};
+
+use crate::compute::Priority;
+use crate::jobs::{self, JobStore};
+use crate::problem::{ensure_problem_json, panic_response, ApiError, Problem};
+use crate::tile_cache::{TileFormat, TileService, TileServiceError};
 
 #[derive(OpenApi)]
 #[openapi(
     info(
         title = "dsmtiles",
-        description = "Digital Surface Models from satellite stereo, computed lazily per tile."
+        description = "Digital Surface Models from satellite stereo, computed lazily per tile. \
+Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 9457 problem+json."
     ),
-    paths(health)
+    paths(
+        health,
+        metrics,
+        list_layers,
+        tilejson,
+        point,
+        tile_tif,
+        tile_tif_2x,
+        tile_png,
+        tile_png_2x,
+        tile_terrarium,
+        tile_terrarium_2x,
+        jobs::create_job,
+        jobs::get_job,
+        jobs::delete_job,
+        jobs::job_dsm
+    ),
+    components(schemas(Problem))
 )]
 pub struct ApiDoc;
+
+/// Everything the handlers share.
+pub struct AppState {
+    pub tiles: Arc<TileService>,
+    pub jobs: JobStore,
+    /// Base URL written into TileJSON (`https://maps.example.org`); from `Host` when absent.
+    pub public_url: Option<String>,
+    /// `Cache-Control: max-age` of tiles (s).
+    pub tile_max_age_s: u32,
+}
+
+pub type SharedState = Arc<AppState>;
 
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Health {
@@ -39,14 +84,421 @@ pub async fn health() -> Json<Health> {
     })
 }
 
+/// Prometheus metrics: requests by status, tile cache hits/misses per zoom, computations,
+/// time per stage, compute queue depth.
+#[utoipa::path(get, path = "/metrics", responses((status = 200, description = "Prometheus text exposition format", content_type = "text/plain", body = String)))]
+pub async fn metrics(State(state): State<SharedState>) -> impl IntoResponse {
+    let tiles = &state.tiles;
+    let text = tiles.metrics.render(
+        tiles.pool.queued(),
+        tiles.pool.running(),
+        tiles.memory_bytes(),
+    );
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
+}
+
+/// One served layer.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct LayerInfo {
+    pub name: String,
+    pub description: String,
+    /// West, south, east, north (degrees, WGS 84).
+    pub bounds: [f64; 4],
+    pub minzoom: u8,
+    /// Zoom where 256 px tiles reach the source's ground sample distance.
+    pub maxzoom: u8,
+    pub native_gsd_m: f64,
+    pub height_min_m: Option<f32>,
+    pub height_max_m: Option<f32>,
+    /// URL path of the layer's TileJSON.
+    pub tilejson: String,
+}
+
+fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
+    let meta = layer.source.metadata();
+    LayerInfo {
+        name: layer.name.clone(),
+        description: meta.description.clone(),
+        bounds: meta.bounds.as_array(),
+        minzoom: 0,
+        maxzoom: layer_maxzoom(layer),
+        native_gsd_m: meta.native_gsd_m,
+        height_min_m: meta.height_range_m.map(|r| r.0),
+        height_max_m: meta.height_range_m.map(|r| r.1),
+        tilejson: format!("/layers/{}/tilejson.json", layer.name),
+    }
+}
+
+fn layer_maxzoom(layer: &crate::layer::Layer) -> u8 {
+    let meta = layer.source.metadata();
+    let lat = (meta.bounds.south_deg + meta.bounds.north_deg) / 2.0;
+    zoom_for_gsd(meta.native_gsd_m, lat, 256).unwrap_or(18)
+}
+
+/// The layers this server serves.
+#[utoipa::path(get, path = "/layers", responses((status = 200, description = "Served layers", body = Vec<LayerInfo>)))]
+pub async fn list_layers(State(state): State<SharedState>) -> Json<Vec<LayerInfo>> {
+    Json(state.tiles.layers.iter().map(|l| layer_info(l)).collect())
+}
+
+/// TileJSON 3.0.0 document of a layer.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TileJson {
+    /// Always "3.0.0".
+    pub tilejson: String,
+    pub name: String,
+    pub description: String,
+    pub scheme: String,
+    pub tiles: Vec<String>,
+    pub minzoom: u8,
+    pub maxzoom: u8,
+    /// West, south, east, north (degrees).
+    pub bounds: [f64; 4],
+    /// Longitude, latitude, zoom.
+    pub center: [f64; 3],
+    /// "mapbox" (Terrain-RGB) or "terrarium" for PNG tiles; absent for GeoTIFF.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub encoding: Option<String>,
+}
+
+/// Tile encoding a TileJSON points at.
+#[derive(Debug, Clone, Copy, Default, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TileJsonFormat {
+    /// Mapbox Terrain-RGB PNG.
+    #[default]
+    Png,
+    /// Terrarium PNG.
+    Terrarium,
+    /// Float32 GeoTIFF.
+    Tif,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct TileJsonQuery {
+    /// Tile encoding the `tiles` URLs use (default png = Terrain-RGB).
+    pub format: Option<TileJsonFormat>,
+}
+
+fn base_url(state: &AppState, headers: &HeaderMap) -> String {
+    if let Some(url) = &state.public_url {
+        return url.trim_end_matches('/').to_string();
+    }
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .filter(|h| {
+            h.chars()
+                .all(|c| c.is_ascii_alphanumeric() || ".-:[]".contains(c))
+        })
+        .unwrap_or("localhost");
+    format!("http://{host}")
+}
+
+fn find_layer(state: &AppState, name: &str) -> Result<usize, ApiError> {
+    state.tiles.layer_index(name).ok_or_else(|| {
+        let known: Vec<&str> = state.tiles.layers.iter().map(|l| l.name.as_str()).collect();
+        ApiError::not_found(format!(
+            "unknown layer '{name}'; layers: {}",
+            known.join(", ")
+        ))
+    })
+}
+
+/// TileJSON 3.0.0 for a layer, for MapLibre/Mapbox terrain sources and QGIS.
+#[utoipa::path(
+    get,
+    path = "/layers/{layer}/tilejson.json",
+    params(("layer" = String, Path, description = "Layer name"), TileJsonQuery),
+    responses(
+        (status = 200, description = "TileJSON", body = TileJson),
+        (status = 400, description = "Bad query", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn tilejson(
+    State(state): State<SharedState>,
+    Path(layer): Path<String>,
+    Query(query): Query<TileJsonQuery>,
+    headers: HeaderMap,
+) -> Result<Json<TileJson>, ApiError> {
+    let index = find_layer(&state, &layer)?;
+    let layer = &state.tiles.layers[index];
+    let meta = layer.source.metadata();
+    let format = query.format.unwrap_or_default();
+    let (suffix, encoding) = match format {
+        TileJsonFormat::Png => ("png", Some("mapbox")),
+        TileJsonFormat::Terrarium => ("terrarium.png", Some("terrarium")),
+        TileJsonFormat::Tif => ("tif", None),
+    };
+    let maxzoom = layer_maxzoom(layer);
+    let b = meta.bounds;
+    Ok(Json(TileJson {
+        tilejson: "3.0.0".into(),
+        name: layer.name.clone(),
+        description: meta.description.clone(),
+        scheme: "xyz".into(),
+        tiles: vec![format!(
+            "{}/layers/{}/tiles/{{z}}/{{x}}/{{y}}.{suffix}",
+            base_url(&state, &headers),
+            layer.name
+        )],
+        minzoom: 0,
+        maxzoom,
+        bounds: b.as_array(),
+        center: [
+            (b.west_deg + b.east_deg) / 2.0,
+            (b.south_deg + b.north_deg) / 2.0,
+            maxzoom.saturating_sub(2) as f64,
+        ],
+        encoding: encoding.map(String::from),
+    }))
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct PointQuery {
+    /// Longitude (degrees, WGS 84), −180 to 180.
+    pub lon: f64,
+    /// Latitude (degrees, WGS 84), −85.05 to 85.05.
+    pub lat: f64,
+}
+
+/// Elevation at one position.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct PointElevation {
+    pub lon: f64,
+    pub lat: f64,
+    /// Height above the ellipsoid as in the source DSM (m), bilinear.
+    pub height_m: f32,
+    /// Confidence in [0, 1].
+    pub confidence: f32,
+}
+
+/// Bilinear elevation and confidence at a longitude/latitude.
+#[utoipa::path(
+    get,
+    path = "/layers/{layer}/point",
+    params(("layer" = String, Path, description = "Layer name"), PointQuery),
+    responses(
+        (status = 200, description = "Elevation", body = PointElevation),
+        (status = 400, description = "Missing or invalid lon/lat", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown layer, or no data at this position", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Compute queue full", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn point(
+    State(state): State<SharedState>,
+    Path(layer): Path<String>,
+    Query(query): Query<PointQuery>,
+) -> Result<Json<PointElevation>, ApiError> {
+    let index = find_layer(&state, &layer)?;
+    let (lon, lat) = (query.lon, query.lat);
+    engine::tiles::grid::lonlat_to_mercator(lon, lat)
+        .map_err(|e| ApiError::bad_request(e.to_string()))?;
+    let source = state.tiles.layers[index].source.clone();
+    let sample = state
+        .tiles
+        .pool
+        .run(Priority::Interactive, move |_| source.point(lon, lat))
+        .await
+        .map_err(|e| tile_error(e.into()))?
+        .map_err(|e| ApiError::internal(e.to_string()))?;
+    match sample {
+        Some(s) => Ok(Json(PointElevation {
+            lon,
+            lat,
+            height_m: s.height_m,
+            confidence: s.confidence,
+        })),
+        None => Err(ApiError::not_found(format!(
+            "layer '{layer}' has no elevation at lon {lon}, lat {lat}"
+        ))),
+    }
+}
+
+fn tile_error(e: TileServiceError) -> ApiError {
+    match e {
+        TileServiceError::Busy(m) => ApiError::busy(m),
+        TileServiceError::Failed(m) => ApiError::internal(m),
+    }
+}
+
+fn parse_coordinate(name: &str, text: &str) -> Result<u32, ApiError> {
+    text.parse::<u32>().map_err(|_| {
+        ApiError::bad_request(format!(
+            "tile {name} '{text}' is not a non-negative integer"
+        ))
+    })
+}
+
+/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png}`.
+async fn tile(
+    State(state): State<SharedState>,
+    Path((layer, z, x, file)): Path<(String, String, String, String)>,
+    headers: HeaderMap,
+) -> Result<Response<Body>, ApiError> {
+    let index = find_layer(&state, &layer)?;
+    let (y, size, format) = TileFormat::parse_segment(&file).ok_or_else(|| {
+        ApiError::not_found(format!(
+            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png or {{y}}.terrarium.png, optionally with @2x before the extension"
+        ))
+    })?;
+    let (z, x, y) = (
+        parse_coordinate("z", &z)?,
+        parse_coordinate("x", &x)?,
+        parse_coordinate("y", y)?,
+    );
+    let tile = TileId::new(z, x, y).map_err(|e| ApiError::not_found(e.to_string()))?;
+    let body = state
+        .tiles
+        .tile(index, tile, size, format, Priority::Interactive)
+        .await
+        .map_err(tile_error)?;
+    let cache_control = format!("public, max-age={}", state.tile_max_age_s);
+    let not_modified = headers
+        .get(header::IF_NONE_MATCH)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| {
+            v.split(',')
+                .any(|tag| tag.trim() == body.etag || tag.trim() == "*")
+        });
+    let mut response = if not_modified {
+        let mut r = Response::new(Body::empty());
+        *r.status_mut() = StatusCode::NOT_MODIFIED;
+        r
+    } else {
+        match &body.bytes {
+            Some(bytes) => {
+                let mut r = Response::new(Body::from(bytes.clone()));
+                r.headers_mut().insert(
+                    header::CONTENT_TYPE,
+                    HeaderValue::from_static(format.content_type()),
+                );
+                r
+            }
+            None => {
+                let mut r = Response::new(Body::empty());
+                *r.status_mut() = StatusCode::NO_CONTENT;
+                r
+            }
+        }
+    };
+    let h = response.headers_mut();
+    if let Ok(v) = HeaderValue::from_str(&body.etag) {
+        h.insert(header::ETAG, v);
+    }
+    if let Ok(v) = HeaderValue::from_str(&cache_control) {
+        h.insert(header::CACHE_CONTROL, v);
+    }
+    Ok(response)
+}
+
+/// Documents one tile URL form; all are served by [`tile`] through one route, since the
+/// router matches whole path segments and `{y}.tif` is one segment.
+macro_rules! tile_doc {
+    ($fn_name:ident, $path:literal, $content_type:literal, $what:literal) => {
+        #[doc = $what]
+        #[utoipa::path(
+            get,
+            path = $path,
+            params(
+                ("layer" = String, Path, description = "Layer name"),
+                ("z" = u32, Path, description = "Zoom level, 0–30"),
+                ("x" = u32, Path, description = "Column, 0 to 2^z − 1, west to east"),
+                ("y" = u32, Path, description = "Row, 0 to 2^z − 1, north to south")
+            ),
+            responses(
+                (status = 200, description = $what, content_type = $content_type, body = Vec<u8>,
+                 headers(("ETag" = String), ("Cache-Control" = String))),
+                (status = 204, description = "The tile is wholly outside the layer's coverage"),
+                (status = 304, description = "Not modified (If-None-Match matched the ETag)"),
+                (status = 400, description = "z, x or y is not an integer", body = Problem, content_type = "application/problem+json"),
+                (status = 404, description = "Unknown layer, or z/x/y outside the tile matrix", body = Problem, content_type = "application/problem+json"),
+                (status = 503, description = "Compute queue full; retry after Retry-After seconds", body = Problem, content_type = "application/problem+json",
+                 headers(("Retry-After" = u32)))
+            )
+        )]
+        #[allow(dead_code)]
+        fn $fn_name() {}
+    };
+}
+
+tile_doc!(
+    tile_tif,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.tif",
+    "image/tiff; application=geotiff",
+    "Float32 GeoTIFF tile, 256 px, EPSG:3857, NaN nodata, single band."
+);
+tile_doc!(
+    tile_tif_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.tif",
+    "image/tiff; application=geotiff",
+    "Float32 GeoTIFF tile, 512 px, EPSG:3857, NaN nodata, single band."
+);
+tile_doc!(
+    tile_png,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.png",
+    "image/png",
+    "Mapbox Terrain-RGB PNG tile, 256 px: h = −10000 + (R·65536 + G·256 + B)·0.1."
+);
+tile_doc!(
+    tile_png_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.png",
+    "image/png",
+    "Mapbox Terrain-RGB PNG tile, 512 px."
+);
+tile_doc!(
+    tile_terrarium,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.terrarium.png",
+    "image/png",
+    "Terrarium PNG tile, 256 px: h = R·256 + G + B/256 − 32768."
+);
+tile_doc!(
+    tile_terrarium_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.terrarium.png",
+    "image/png",
+    "Terrarium PNG tile, 512 px."
+);
+
 async fn openapi_json() -> Json<utoipa::openapi::OpenApi> {
     Json(ApiDoc::openapi())
 }
 
-pub fn router() -> Router {
+async fn count_requests(
+    State(state): State<SharedState>,
+    request: axum::extract::Request,
+    next: Next,
+) -> axum::response::Response {
+    let response = next.run(request).await;
+    state.tiles.metrics.request(response.status().as_u16());
+    response
+}
+
+async fn fallback() -> ApiError {
+    ApiError::not_found("no such resource; see /openapi.json for the routes")
+}
+
+/// The service's routes with problem+json errors, panic catching and request counting.
+pub fn router(state: SharedState) -> Router {
     Router::new()
         .route("/health", get(health))
+        .route("/metrics", get(metrics))
         .route("/openapi.json", get(openapi_json))
+        .route("/layers", get(list_layers))
+        .route("/layers/{layer}/tilejson.json", get(tilejson))
+        .route("/layers/{layer}/point", get(point))
+        .route("/layers/{layer}/tiles/{z}/{x}/{file}", get(tile))
+        .merge(jobs::routes())
+        .fallback(fallback)
+        .layer(CatchPanicLayer::custom(panic_response))
+        .layer(middleware::map_response(ensure_problem_json))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            count_requests,
+        ))
+        .with_state(state)
 }
 
 /// The OpenAPI document as YAML, exactly as committed at `openapi/openapi.yaml`.

@@ -25,6 +25,8 @@ pub enum Command {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+    /// Serve DSM layers over HTTP: tiles, TileJSON, point queries, area jobs.
+    Serve(crate::cmd_serve::ServeArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

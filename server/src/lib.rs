@@ -2,6 +2,15 @@
 
 pub mod api;
 pub mod cli;
+pub mod cmd_serve;
+pub mod compute;
+pub mod jobs;
+pub mod layer;
+pub mod metrics;
+pub mod problem;
+pub mod raster_source;
+pub mod source;
+pub mod tile_cache;
 
 use std::path::Path;
 

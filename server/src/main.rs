@@ -36,6 +36,7 @@ fn run(command: Command) -> Result<()> {
                 None => print!("{yaml}"),
             }
         }
+        Command::Serve(args) => server::cmd_serve::run(args)?,
     }
     Ok(())
 }

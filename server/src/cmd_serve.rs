@@ -1,0 +1,197 @@
+//! `dsmtiles serve`: the HTTP tile service.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+
+use crate::api::{router, AppState};
+use crate::compute::ComputePool;
+use crate::jobs::{JobLimits, JobStore};
+use crate::layer::{parse_layer_flag, ConfigFile, Layer, LayerConfig};
+use crate::metrics::Metrics;
+use crate::tile_cache::{CacheSettings, TileService};
+
+/// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium), point queries and
+/// area jobs over HTTP.
+///
+/// Examples:
+///   dsmtiles serve --layer reunion=dsm.tif
+///   dsmtiles serve --config dsmtiles.toml --listen 0.0.0.0:8080 --cache-dir /var/cache/dsmtiles
+///
+/// Then open http://127.0.0.1:8080/layers and /openapi.json.
+#[derive(Debug, Args)]
+#[command(verbatim_doc_comment)]
+pub struct ServeArgs {
+    /// TOML configuration: `listen`, `cache_dir`, `memory_cache_mb`, `workers`,
+    /// `queue_capacity`, `max_job_area_km2`, `max_job_pixels` and `[[layer]]` tables
+    /// (`name`, `path`, `kind`, `nodata_height_m`). Flags override it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+
+    /// A layer from a DSM raster (any CRS): NAME=PATH. Repeat for more layers.
+    #[arg(long = "layer", value_name = "NAME=PATH", value_parser = parse_layer_flag)]
+    pub layers: Vec<LayerConfig>,
+
+    /// Address to listen on [default: 127.0.0.1:8080].
+    #[arg(long, value_name = "ADDR")]
+    pub listen: Option<String>,
+
+    /// Disk cache of encoded tiles (kept across restarts; keyed by layer version and
+    /// settings). No disk cache when absent.
+    #[arg(long, value_name = "DIR")]
+    pub cache_dir: Option<PathBuf>,
+
+    /// In-memory tile cache size (MiB) [default: 512].
+    #[arg(long, value_name = "N")]
+    pub memory_cache_mb: Option<u64>,
+
+    /// CPU compute workers [default: number of CPUs].
+    #[arg(long, value_name = "N")]
+    pub workers: Option<usize>,
+
+    /// Compute tasks that may wait before requests get 503 + Retry-After [default: 64].
+    #[arg(long, value_name = "N")]
+    pub queue_capacity: Option<usize>,
+
+    /// Base URL written into TileJSON (e.g. https://maps.example.org); the request's Host when absent.
+    #[arg(long, value_name = "URL")]
+    pub public_url: Option<String>,
+
+    /// `Cache-Control: max-age` of tiles, seconds.
+    #[arg(long, value_name = "S", default_value_t = 3600)]
+    pub tile_max_age_s: u32,
+
+    /// Largest AOI a job may ask for (km²) [default: 25].
+    #[arg(long, value_name = "KM2")]
+    pub max_job_area_km2: Option<f64>,
+
+    /// Most output pixels a job may ask for [default: 50000000].
+    #[arg(long, value_name = "N")]
+    pub max_job_pixels: Option<u64>,
+}
+
+pub fn run(args: ServeArgs) -> Result<()> {
+    let config = match &args.config {
+        Some(path) => ConfigFile::read(path)?,
+        None => ConfigFile::default(),
+    };
+    let mut layer_configs = config.layers.clone();
+    layer_configs.extend(args.layers.iter().cloned());
+    if layer_configs.is_empty() {
+        bail!(
+            "no layers to serve: give --layer NAME=PATH or a --config file with [[layer]] tables"
+        );
+    }
+    let mut layers = Vec::new();
+    for lc in &layer_configs {
+        if layers.iter().any(|l: &Layer| l.name == lc.name) {
+            bail!("layer '{}' is configured twice", lc.name);
+        }
+        let layer = Layer::open(lc)?;
+        tracing::info!(
+            "layer '{}': {}",
+            layer.name,
+            layer.source.metadata().description
+        );
+        layers.push(layer);
+    }
+
+    let listen = args
+        .listen
+        .or(config.listen)
+        .unwrap_or_else(|| "127.0.0.1:8080".to_string());
+    let cache_dir = args.cache_dir.or(config.cache_dir);
+    let memory_mb = args
+        .memory_cache_mb
+        .or(config.memory_cache_mb)
+        .unwrap_or(512);
+    let workers = args.workers.or(config.workers).unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let queue_capacity = args.queue_capacity.or(config.queue_capacity).unwrap_or(64);
+    let defaults = JobLimits::default();
+    let limits = JobLimits {
+        max_area_km2: args
+            .max_job_area_km2
+            .or(config.max_job_area_km2)
+            .unwrap_or(defaults.max_area_km2),
+        max_pixels: args
+            .max_job_pixels
+            .or(config.max_job_pixels)
+            .unwrap_or(defaults.max_pixels),
+    };
+
+    // Job results live in the cache dir, or in a temporary directory removed at exit.
+    let scratch = tempfile::tempdir().context("creating a temporary directory for job results")?;
+    let jobs_dir = cache_dir
+        .as_ref()
+        .map(|d| d.join("jobs"))
+        .unwrap_or_else(|| scratch.path().to_path_buf());
+    let jobs = JobStore::new(jobs_dir.clone(), limits)
+        .with_context(|| format!("creating {}", jobs_dir.display()))?;
+    if let Some(dir) = &cache_dir {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating cache dir {}", dir.display()))?;
+    }
+
+    let pool = ComputePool::new(workers, queue_capacity);
+    let tiles = Arc::new(TileService::new(
+        layers,
+        pool.clone(),
+        Arc::new(Metrics::default()),
+        CacheSettings {
+            memory_bytes: memory_mb * 1024 * 1024,
+            disk_dir: cache_dir,
+        },
+    ));
+    let state = Arc::new(AppState {
+        tiles,
+        jobs,
+        public_url: args.public_url,
+        tile_max_age_s: args.tile_max_age_s,
+    });
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("dsmtiles-http")
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&listen)
+            .await
+            .with_context(|| format!("listening on {listen}"))?;
+        let addr = listener.local_addr().context("local address")?;
+        tracing::info!("dsmtiles serving on http://{addr} ({workers} compute workers, {memory_mb} MiB memory cache)");
+        axum::serve(listener, router(state))
+            .with_graceful_shutdown(shutdown_signal())
+            .await
+            .context("serving HTTP")
+    })?;
+    pool.shutdown();
+    drop(scratch);
+    tracing::info!("dsmtiles stopped");
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = terminate => {},
+    }
+    tracing::info!("shutting down: finishing requests in flight");
+}

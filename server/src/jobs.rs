@@ -1,0 +1,673 @@
+//! Background jobs: a DSM of an area of interest, assembled from the layer's tiles at the
+//! asked resolution (computed at background priority through the same caches as tile
+//! requests), resampled into the asked CRS (default: the AOI's UTM zone) and written as a
+//! Cloud-Optimised GeoTIFF.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{Path, State};
+use axum::http::{header, HeaderValue, Response, StatusCode};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use engine::image::Image;
+use engine::tiles::grid::{lonlat_to_mercator, tile_range, zoom_for_gsd, LonLatBounds};
+use engine::tiles::resample::{apply_many, with_transform, GeoRaster};
+use engine::tiles::{TileId, TileSize};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::api::SharedState;
+use crate::compute::Priority;
+use crate::problem::{ApiError, Problem};
+use crate::tile_cache::{TileService, TileServiceError};
+
+/// Limits on what one job may ask for.
+#[derive(Debug, Clone, Copy)]
+pub struct JobLimits {
+    pub max_area_km2: f64,
+    pub max_pixels: u64,
+}
+
+impl Default for JobLimits {
+    fn default() -> Self {
+        Self {
+            max_area_km2: 25.0,
+            max_pixels: 50_000_000,
+        }
+    }
+}
+
+/// A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes.
+#[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
+pub struct GeoJsonPolygon {
+    /// Must be "Polygon".
+    #[serde(rename = "type")]
+    pub kind: String,
+    pub coordinates: Vec<Vec<[f64; 2]>>,
+}
+
+/// Output format of a job. Only Cloud-Optimised GeoTIFF for now.
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum JobFormat {
+    #[default]
+    Cog,
+}
+
+/// A request for the DSM of an area.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JobRequest {
+    /// Layer to take heights from.
+    pub layer: String,
+    /// West, south, east, north (degrees). Exactly one of `bbox` and `geometry`.
+    pub bbox: Option<[f64; 4]>,
+    /// A GeoJSON Polygon; pixels outside it are nodata.
+    pub geometry: Option<GeoJsonPolygon>,
+    /// Output pixel size (m); default the layer's native GSD.
+    pub resolution_m: Option<f64>,
+    /// Output CRS, e.g. "EPSG:32740"; default the UTM zone of the AOI's centre.
+    pub crs: Option<String>,
+    #[serde(default)]
+    pub format: JobFormat,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+/// A job's state and progress.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct JobInfo {
+    pub id: String,
+    pub state: JobState,
+    pub layer: String,
+    pub crs: String,
+    pub resolution_m: f64,
+    pub width: u64,
+    pub height: u64,
+    pub tiles_done: u64,
+    pub tiles_total: u64,
+    /// Estimated seconds until done, once some tiles are done.
+    pub eta_s: Option<f64>,
+    /// Why the job failed.
+    pub error: Option<String>,
+    /// Where the result is, once succeeded.
+    pub dsm_url: Option<String>,
+}
+
+/// The output raster: a north-up grid in `crs`.
+#[derive(Debug, Clone)]
+struct OutputGrid {
+    crs: String,
+    geo_transform: [f64; 6],
+    width: usize,
+    height: usize,
+}
+
+struct Job {
+    id: String,
+    layer_index: usize,
+    layer: String,
+    aoi: LonLatBounds,
+    polygon: Option<GeoJsonPolygon>,
+    zoom: u8,
+    resolution_m: f64,
+    grid: OutputGrid,
+    output: PathBuf,
+    state: Mutex<(JobState, Option<String>)>,
+    cancel: AtomicBool,
+    done: AtomicUsize,
+    total: AtomicUsize,
+    started: Instant,
+}
+
+impl Job {
+    fn info(&self) -> JobInfo {
+        let (state, error) = self
+            .state
+            .lock()
+            .map(|s| s.clone())
+            .unwrap_or((JobState::Failed, None));
+        let done = self.done.load(Ordering::Relaxed) as u64;
+        let total = self.total.load(Ordering::Relaxed) as u64;
+        let eta_s = (state == JobState::Running && done > 0).then(|| {
+            self.started.elapsed().as_secs_f64() / done as f64 * (total - done.min(total)) as f64
+        });
+        JobInfo {
+            id: self.id.clone(),
+            state,
+            layer: self.layer.clone(),
+            crs: self.grid.crs.clone(),
+            resolution_m: self.resolution_m,
+            width: self.grid.width as u64,
+            height: self.grid.height as u64,
+            tiles_done: done,
+            tiles_total: total,
+            eta_s,
+            error,
+            dsm_url: (state == JobState::Succeeded).then(|| format!("/jobs/{}/dsm.tif", self.id)),
+        }
+    }
+
+    fn set_state(&self, state: JobState, error: Option<String>) {
+        if let Ok(mut s) = self.state.lock() {
+            // A cancelled job stays cancelled.
+            if s.0 != JobState::Cancelled {
+                *s = (state, error);
+            }
+        }
+    }
+}
+
+/// All jobs of this server process.
+pub struct JobStore {
+    jobs: Mutex<HashMap<String, Arc<Job>>>,
+    dir: PathBuf,
+    limits: JobLimits,
+    next_id: AtomicUsize,
+}
+
+impl JobStore {
+    /// Results are written under `dir`.
+    pub fn new(dir: PathBuf, limits: JobLimits) -> std::io::Result<Self> {
+        std::fs::create_dir_all(&dir)?;
+        Ok(Self {
+            jobs: Mutex::new(HashMap::new()),
+            dir,
+            limits,
+            next_id: AtomicUsize::new(1),
+        })
+    }
+
+    fn get(&self, id: &str) -> Result<Arc<Job>, ApiError> {
+        self.jobs
+            .lock()
+            .ok()
+            .and_then(|j| j.get(id).cloned())
+            .ok_or_else(|| ApiError::not_found(format!("no job '{id}'")))
+    }
+}
+
+pub fn routes() -> Router<SharedState> {
+    Router::new()
+        .route("/jobs", post(create_job))
+        .route("/jobs/{id}", get(get_job).delete(delete_job))
+        .route("/jobs/{id}/dsm.tif", get(job_dsm))
+}
+
+fn unprocessable(detail: impl Into<String>) -> ApiError {
+    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, detail)
+}
+
+fn too_large(detail: impl Into<String>) -> ApiError {
+    ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, detail)
+}
+
+/// The AOI's lon/lat box, validating bbox or polygon.
+fn aoi_bounds(request: &JobRequest) -> Result<LonLatBounds, ApiError> {
+    let check_position = |lon: f64, lat: f64| {
+        lonlat_to_mercator(lon, lat)
+            .map(|_| ())
+            .map_err(|e| unprocessable(format!("AOI: {e}")))
+    };
+    match (&request.bbox, &request.geometry) {
+        (Some(_), Some(_)) => Err(unprocessable("give either `bbox` or `geometry`, not both")),
+        (None, None) => Err(unprocessable("the AOI is missing: give `bbox` [west, south, east, north] or a GeoJSON Polygon `geometry`")),
+        (Some([w, s, e, n]), None) => {
+            check_position(*w, *s)?;
+            check_position(*e, *n)?;
+            LonLatBounds::new(*w, *s, *e, *n).map_err(|e| unprocessable(format!("bbox: {e}")))
+        }
+        (None, Some(polygon)) => {
+            if polygon.kind != "Polygon" {
+                return Err(unprocessable(format!("geometry type '{}' is not supported; use Polygon", polygon.kind)));
+            }
+            let outer = polygon
+                .coordinates
+                .first()
+                .ok_or_else(|| unprocessable("geometry: the polygon has no rings"))?;
+            if outer.len() < 4 || outer.first() != outer.last() {
+                return Err(unprocessable("geometry: the outer ring needs at least 4 positions and must be closed"));
+            }
+            for &[lon, lat] in polygon.coordinates.iter().flatten() {
+                check_position(lon, lat)?;
+            }
+            let (mut w, mut s, mut e, mut n) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+            for &[lon, lat] in outer {
+                w = w.min(lon);
+                e = e.max(lon);
+                s = s.min(lat);
+                n = n.max(lat);
+            }
+            LonLatBounds::new(w, s, e, n).map_err(|e| unprocessable(format!("geometry: {e}")))
+        }
+    }
+}
+
+/// Approximate area of a lon/lat box (km²) on the sphere.
+fn area_km2(b: &LonLatBounds) -> f64 {
+    let r_km = 6_371.0088;
+    let lat = |d: f64| d.to_radians().sin();
+    r_km * r_km
+        * (b.east_deg - b.west_deg).to_radians()
+        * (lat(b.north_deg) - lat(b.south_deg)).abs()
+}
+
+/// EPSG code of the UTM zone holding a position (WGS 84).
+pub fn utm_epsg(lon_deg: f64, lat_deg: f64) -> String {
+    let zone = (((lon_deg + 180.0) / 6.0).floor() as i32).clamp(0, 59) + 1;
+    let base = if lat_deg >= 0.0 { 32_600 } else { 32_700 };
+    format!("EPSG:{}", base + zone)
+}
+
+/// The output grid covering the AOI in `crs`, snapped to multiples of the resolution.
+fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<OutputGrid, String> {
+    let mut edge = Vec::new();
+    const STEPS: usize = 16;
+    for i in 0..=STEPS {
+        let f = i as f64 / STEPS as f64;
+        let lon = aoi.west_deg + f * (aoi.east_deg - aoi.west_deg);
+        let lat = aoi.south_deg + f * (aoi.north_deg - aoi.south_deg);
+        edge.extend([
+            (lon, aoi.south_deg),
+            (lon, aoi.north_deg),
+            (aoi.west_deg, lat),
+            (aoi.east_deg, lat),
+        ]);
+    }
+    with_transform("EPSG:4326", crs, |t| {
+        apply_many(t, &mut edge);
+        Ok(())
+    })
+    .map_err(|e| format!("CRS '{crs}': {e}"))?;
+    let finite: Vec<_> = edge
+        .iter()
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .collect();
+    if finite.len() < edge.len() {
+        return Err(format!("the AOI cannot be expressed in CRS '{crs}'"));
+    }
+    let min_x = finite.iter().map(|p| p.0).fold(f64::MAX, f64::min);
+    let max_x = finite.iter().map(|p| p.0).fold(f64::MIN, f64::max);
+    let min_y = finite.iter().map(|p| p.1).fold(f64::MAX, f64::min);
+    let max_y = finite.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+    let x0 = (min_x / resolution_m).floor() * resolution_m;
+    let y1 = (max_y / resolution_m).ceil() * resolution_m;
+    let width = ((max_x - x0) / resolution_m).ceil().max(1.0) as usize;
+    let height = ((y1 - min_y) / resolution_m).ceil().max(1.0) as usize;
+    Ok(OutputGrid {
+        crs: crs.to_string(),
+        geo_transform: [x0, resolution_m, 0.0, y1, 0.0, -resolution_m],
+        width,
+        height,
+    })
+}
+
+/// Start computing the DSM of an area: bbox or GeoJSON polygon, resolution, CRS.
+#[utoipa::path(
+    post,
+    path = "/jobs",
+    request_body = JobRequest,
+    responses(
+        (status = 202, description = "Job accepted", body = JobInfo, headers(("Location" = String))),
+        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "AOI area or output pixels over the server's limits", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid AOI, resolution, CRS or fields", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn create_job(
+    State(state): State<SharedState>,
+    body: Result<Json<JobRequest>, JsonRejection>,
+) -> Result<Response<Body>, ApiError> {
+    let Json(request) = body.map_err(|e| ApiError::new(e.status(), e.body_text()))?;
+    let layer_index = state
+        .tiles
+        .layer_index(&request.layer)
+        .ok_or_else(|| ApiError::not_found(format!("unknown layer '{}'", request.layer)))?;
+    let aoi = aoi_bounds(&request)?;
+    let layer = &state.tiles.layers[layer_index];
+    let meta = layer.source.metadata();
+    if !aoi.intersects(&meta.bounds) {
+        return Err(unprocessable(format!(
+            "the AOI {:?} does not overlap layer '{}' ({:?})",
+            aoi.as_array(),
+            layer.name,
+            meta.bounds.as_array()
+        )));
+    }
+    let limits = state.jobs.limits;
+    let area = area_km2(&aoi);
+    if area > limits.max_area_km2 {
+        return Err(too_large(format!(
+            "the AOI covers {area:.1} km², over this server's limit of {} km²",
+            limits.max_area_km2
+        )));
+    }
+    let resolution_m = request.resolution_m.unwrap_or(meta.native_gsd_m);
+    if !(resolution_m.is_finite() && resolution_m >= 0.05 && resolution_m <= 10_000.0) {
+        return Err(unprocessable(format!(
+            "resolution_m {resolution_m} must be between 0.05 and 10000 m"
+        )));
+    }
+    let (lon_c, lat_c) = (
+        (aoi.west_deg + aoi.east_deg) / 2.0,
+        (aoi.south_deg + aoi.north_deg) / 2.0,
+    );
+    let crs = request
+        .crs
+        .clone()
+        .unwrap_or_else(|| utm_epsg(lon_c, lat_c));
+    if crs.len() > 2_000 {
+        return Err(unprocessable("crs is too long"));
+    }
+    let grid = {
+        let (crs, aoi) = (crs.clone(), aoi);
+        tokio::task::spawn_blocking(move || output_grid(&aoi, &crs, resolution_m))
+            .await
+            .map_err(|e| ApiError::internal(e.to_string()))?
+            .map_err(unprocessable)?
+    };
+    let pixels = grid.width as u64 * grid.height as u64;
+    if pixels > limits.max_pixels {
+        return Err(too_large(format!(
+            "the output would be {}×{} = {pixels} pixels, over this server's limit of {}",
+            grid.width, grid.height, limits.max_pixels
+        )));
+    }
+    // Tiles no finer than the source, nor than the output needs.
+    let zoom = zoom_for_gsd(resolution_m.max(meta.native_gsd_m), lat_c, 256)
+        .map_err(|e| unprocessable(e.to_string()))?;
+    let (xs, ys) = tile_range(&aoi, zoom).map_err(|e| unprocessable(e.to_string()))?;
+    let tiles_total = (xs.end() - xs.start() + 1) as u64 * (ys.end() - ys.start() + 1) as u64;
+    if tiles_total * 256 * 256 > limits.max_pixels * 4 {
+        return Err(too_large(format!(
+            "the AOI needs {tiles_total} tiles at zoom {zoom}, over this server's limit"
+        )));
+    }
+    let n = state.jobs.next_id.fetch_add(1, Ordering::Relaxed);
+    let id = format!("{:08x}{:04x}", std::process::id(), n);
+    let job = Arc::new(Job {
+        id: id.clone(),
+        layer_index,
+        layer: layer.name.clone(),
+        aoi,
+        polygon: request.geometry.clone(),
+        zoom,
+        resolution_m,
+        output: state.jobs.dir.join(format!("{id}.tif")),
+        grid,
+        state: Mutex::new((JobState::Queued, None)),
+        cancel: AtomicBool::new(false),
+        done: AtomicUsize::new(0),
+        total: AtomicUsize::new(tiles_total as usize),
+        started: Instant::now(),
+    });
+    if let Ok(mut jobs) = state.jobs.jobs.lock() {
+        jobs.insert(id.clone(), job.clone());
+    }
+    let tiles = state.tiles.clone();
+    let running = job.clone();
+    tokio::spawn(async move {
+        running.set_state(JobState::Running, None);
+        match run_job(&tiles, &running).await {
+            Ok(()) if running.cancel.load(Ordering::Relaxed) => {}
+            Ok(()) => running.set_state(JobState::Succeeded, None),
+            Err(e) => {
+                tracing::warn!("job {} failed: {e}", running.id);
+                running.set_state(JobState::Failed, Some(e));
+            }
+        }
+    });
+    let mut response = Response::new(Body::from(
+        serde_json::to_vec(&job.info()).unwrap_or_default(),
+    ));
+    *response.status_mut() = StatusCode::ACCEPTED;
+    let h = response.headers_mut();
+    h.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    if let Ok(v) = HeaderValue::from_str(&format!("/jobs/{id}")) {
+        h.insert(header::LOCATION, v);
+    }
+    Ok(response)
+}
+
+async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
+    let (xs, ys) = tile_range(&job.aoi, job.zoom).map_err(|e| e.to_string())?;
+    let (nx, ny) = (
+        (xs.end() - xs.start() + 1) as usize,
+        (ys.end() - ys.start() + 1) as usize,
+    );
+    let mut mosaic = Image::filled(nx * 256, ny * 256, f32::NAN);
+    for (j, y) in ys.clone().enumerate() {
+        for (i, x) in xs.clone().enumerate() {
+            if job.cancel.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let tile = TileId { z: job.zoom, x, y };
+            let data = loop {
+                match tiles
+                    .data(
+                        job.layer_index,
+                        tile,
+                        TileSize::Standard,
+                        Priority::Background,
+                    )
+                    .await
+                {
+                    Err(TileServiceError::Busy(_)) => {
+                        tokio::time::sleep(Duration::from_millis(50)).await
+                    }
+                    other => break other.map_err(|e| e.to_string())?,
+                }
+            };
+            if let Some(data) = data.as_ref() {
+                for row in 0..256 {
+                    let dst = mosaic.index(i * 256, j * 256 + row);
+                    mosaic.data[dst..dst + 256].copy_from_slice(data.heights.row(row));
+                }
+            }
+            job.done.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    let origin = TileId {
+        z: job.zoom,
+        x: *xs.start(),
+        y: *ys.start(),
+    }
+    .pixel_grid(TileSize::Standard);
+    let raster = GeoRaster {
+        heights: mosaic,
+        geo_transform: origin.geo_transform(),
+        crs: "EPSG:3857".into(),
+        crs_is_geographic: false,
+    };
+    let grid = job.grid.clone();
+    let polygon = job.polygon.clone();
+    let output = job.output.clone();
+    tokio::task::spawn_blocking(move || -> Result<(), String> {
+        let mut heights = raster
+            .resample(&grid.crs, &grid.geo_transform, grid.width, grid.height)
+            .map_err(|e| e.to_string())?;
+        if let Some(polygon) = &polygon {
+            clip_to_polygon(&mut heights, &grid, polygon)?;
+        }
+        engine::tiles::resample::write_cog(&heights, &grid.crs, &grid.geo_transform, &output)
+            .map_err(|e| e.to_string())
+    })
+    .await
+    .map_err(|e| e.to_string())?
+}
+
+/// Sets pixels whose centres fall outside the polygon (or in a hole) to NaN.
+fn clip_to_polygon(
+    heights: &mut Image<f32>,
+    grid: &OutputGrid,
+    polygon: &GeoJsonPolygon,
+) -> Result<(), String> {
+    let gt = grid.geo_transform;
+    let mut centres: Vec<(f64, f64)> = (0..grid.height)
+        .flat_map(|r| {
+            (0..grid.width).map(move |c| {
+                (
+                    gt[0] + (c as f64 + 0.5) * gt[1],
+                    gt[3] + (r as f64 + 0.5) * gt[5],
+                )
+            })
+        })
+        .collect();
+    with_transform(&grid.crs, "EPSG:4326", |t| {
+        apply_many(t, &mut centres);
+        Ok(())
+    })
+    .map_err(|e| e.to_string())?;
+    for (h, &(lon, lat)) in heights.data.iter_mut().zip(&centres) {
+        let mut rings = polygon.coordinates.iter();
+        let inside_outer = rings
+            .next()
+            .is_some_and(|ring| ring_contains(ring, lon, lat));
+        let in_hole = rings.any(|ring| ring_contains(ring, lon, lat));
+        if !inside_outer || in_hole {
+            *h = f32::NAN;
+        }
+    }
+    Ok(())
+}
+
+/// Even-odd ray casting.
+fn ring_contains(ring: &[[f64; 2]], x: f64, y: f64) -> bool {
+    let mut inside = false;
+    for w in ring.windows(2) {
+        let ([x0, y0], [x1, y1]) = (w[0], w[1]);
+        if (y0 > y) != (y1 > y) && x < x0 + (y - y0) / (y1 - y0) * (x1 - x0) {
+            inside = !inside;
+        }
+    }
+    inside
+}
+
+/// State and progress of a job.
+#[utoipa::path(
+    get,
+    path = "/jobs/{id}",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Job state", body = JobInfo),
+        (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn get_job(
+    State(state): State<SharedState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobInfo>, ApiError> {
+    Ok(Json(state.jobs.get(&id)?.info()))
+}
+
+/// Cancel a job that is still running, or forget a finished one and delete its result.
+#[utoipa::path(
+    delete,
+    path = "/jobs/{id}",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Job cancelled or removed; its last state", body = JobInfo),
+        (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn delete_job(
+    State(state): State<SharedState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobInfo>, ApiError> {
+    let job = state.jobs.get(&id)?;
+    let finished = matches!(
+        job.info().state,
+        JobState::Succeeded | JobState::Failed | JobState::Cancelled
+    );
+    if finished {
+        if let Ok(mut jobs) = state.jobs.jobs.lock() {
+            jobs.remove(&id);
+        }
+        let _ = tokio::fs::remove_file(&job.output).await;
+    } else {
+        job.cancel.store(true, Ordering::Relaxed);
+        if let Ok(mut s) = job.state.lock() {
+            *s = (JobState::Cancelled, None);
+        }
+    }
+    Ok(Json(job.info()))
+}
+
+/// The job's DSM as a Cloud-Optimised GeoTIFF (Float32, NaN nodata), once it succeeded.
+#[utoipa::path(
+    get,
+    path = "/jobs/{id}/dsm.tif",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Cloud-Optimised GeoTIFF", content_type = "image/tiff; application=geotiff; profile=cloud-optimized", body = Vec<u8>),
+        (status = 404, description = "Unknown job", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The job has not succeeded (yet)", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn job_dsm(
+    State(state): State<SharedState>,
+    Path(id): Path<String>,
+) -> Result<Response<Body>, ApiError> {
+    let job = state.jobs.get(&id)?;
+    let info = job.info();
+    if info.state != JobState::Succeeded {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            format!("job '{id}' is {:?}, not succeeded", info.state).to_lowercase(),
+        ));
+    }
+    let bytes = tokio::fs::read(&job.output)
+        .await
+        .map_err(|e| ApiError::internal(format!("reading the result of job '{id}': {e}")))?;
+    let mut response = Response::new(Body::from(bytes));
+    response.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("image/tiff; application=geotiff; profile=cloud-optimized"),
+    );
+    Ok(response)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utm_zones_follow_longitude_and_hemisphere() {
+        assert_eq!(utm_epsg(55.45, -20.9), "EPSG:32740");
+        assert_eq!(utm_epsg(5.37, 43.3), "EPSG:32631");
+        assert_eq!(utm_epsg(180.0, 10.0), "EPSG:32660");
+    }
+
+    #[test]
+    fn ring_contains_is_even_odd() {
+        let square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]];
+        assert!(ring_contains(&square, 0.5, 0.5));
+        assert!(!ring_contains(&square, 1.5, 0.5));
+    }
+
+    #[test]
+    fn area_of_a_degree_box_at_the_equator() {
+        let b = LonLatBounds::new(0.0, 0.0, 1.0, 1.0).unwrap();
+        // 111.2 km × 111.2 km, within 1 %.
+        assert!((area_km2(&b) - 12_364.0).abs() < 124.0, "{}", area_km2(&b));
+    }
+}

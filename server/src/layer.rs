@@ -1,0 +1,196 @@
+//! Layers: named tile sources with their encoding settings, configured from a TOML file
+//! (`--config dsmtiles.toml`) and/or `--layer NAME=PATH` flags.
+//!
+//! ```toml
+//! listen = "127.0.0.1:8080"
+//! cache_dir = "/var/cache/dsmtiles"
+//! memory_cache_mb = 512
+//!
+//! [[layer]]
+//! name = "reunion"
+//! path = "dsm.tif"          # relative to this file
+//! kind = "raster"           # an existing DSM raster (default for .tif files)
+//! nodata_height_m = 0.0     # height PNG tiles show where there is no data
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+
+use crate::raster_source::{fnv1a64, RasterSource};
+use crate::source::TileSource;
+
+/// The whole configuration file.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConfigFile {
+    pub listen: Option<String>,
+    pub cache_dir: Option<PathBuf>,
+    pub memory_cache_mb: Option<u64>,
+    pub workers: Option<usize>,
+    pub queue_capacity: Option<usize>,
+    pub max_job_area_km2: Option<f64>,
+    pub max_job_pixels: Option<u64>,
+    #[serde(default, rename = "layer")]
+    pub layers: Vec<LayerConfig>,
+}
+
+/// Kinds of layer data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LayerKind {
+    /// An existing DSM raster (GeoTIFF or anything GDAL reads), in any CRS.
+    Raster,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LayerConfig {
+    pub name: String,
+    pub path: PathBuf,
+    pub kind: Option<LayerKind>,
+    /// Height written into PNG tiles where there is no data (m). Default 0.
+    pub nodata_height_m: Option<f32>,
+}
+
+impl ConfigFile {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading config {}", path.display()))?;
+        let mut config: ConfigFile =
+            toml::from_str(&text).with_context(|| format!("parsing config {}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for layer in &mut config.layers {
+            if layer.path.is_relative() {
+                layer.path = base.join(&layer.path);
+            }
+        }
+        Ok(config)
+    }
+}
+
+/// Parses a `--layer NAME=PATH` flag.
+pub fn parse_layer_flag(flag: &str) -> Result<LayerConfig, String> {
+    let (name, path) = flag
+        .split_once('=')
+        .ok_or_else(|| format!("'{flag}' is not NAME=PATH"))?;
+    validate_name(name)?;
+    if path.is_empty() {
+        return Err(format!("layer '{name}' has an empty path"));
+    }
+    Ok(LayerConfig {
+        name: name.to_string(),
+        path: PathBuf::from(path),
+        kind: None,
+        nodata_height_m: None,
+    })
+}
+
+/// Layer names appear in URLs: letters, digits, '-', '_' and '.', not starting with '.'.
+pub fn validate_name(name: &str) -> Result<(), String> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "layer name '{name}' must be 1–64 letters, digits, '-', '_' or '.' (not starting with '.')"
+        ))
+    }
+}
+
+/// A layer ready to serve.
+pub struct Layer {
+    pub name: String,
+    pub source: Arc<dyn TileSource>,
+    /// Height PNG encodings give nodata pixels (m).
+    pub nodata_height_m: f32,
+    /// Source version + encoding settings: the cache key prefix of this layer's tiles.
+    pub cache_version: String,
+}
+
+impl Layer {
+    pub fn open(config: &LayerConfig) -> Result<Self> {
+        validate_name(&config.name).map_err(anyhow::Error::msg)?;
+        let kind = match config.kind {
+            Some(kind) => kind,
+            None => infer_kind(&config.path)?,
+        };
+        let source: Arc<dyn TileSource> = match kind {
+            LayerKind::Raster => Arc::new(RasterSource::open(&config.path).with_context(|| {
+                format!("layer '{}': opening {}", config.name, config.path.display())
+            })?),
+        };
+        let nodata_height_m = config.nodata_height_m.unwrap_or(0.0);
+        if !nodata_height_m.is_finite() {
+            bail!("layer '{}': nodata_height_m must be finite", config.name);
+        }
+        let settings = format!(
+            "{}|nodata={nodata_height_m}|tiff=deflate",
+            source.metadata().version
+        );
+        Ok(Self {
+            name: config.name.clone(),
+            cache_version: format!("{:016x}", fnv1a64(settings.as_bytes())),
+            source,
+            nodata_height_m,
+        })
+    }
+}
+
+fn infer_kind(path: &Path) -> Result<LayerKind> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    if path.is_file() && matches!(ext.as_str(), "tif" | "tiff" | "vrt" | "img") {
+        return Ok(LayerKind::Raster);
+    }
+    if !path.exists() {
+        bail!("{} does not exist", path.display());
+    }
+    bail!(
+        "{}: cannot tell the layer kind; give a DSM raster (.tif) or set `kind` in the config",
+        path.display()
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layer_flags_parse_and_reject_bad_names() {
+        let l = parse_layer_flag("demo=/data/dsm.tif").unwrap();
+        assert_eq!(l.name, "demo");
+        assert_eq!(l.path, PathBuf::from("/data/dsm.tif"));
+        assert!(parse_layer_flag("nopath")
+            .unwrap_err()
+            .contains("NAME=PATH"));
+        assert!(parse_layer_flag("a/b=x.tif").unwrap_err().contains("a/b"));
+        assert!(parse_layer_flag("x=").is_err());
+    }
+
+    #[test]
+    fn config_paths_are_relative_to_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("dsmtiles.toml");
+        std::fs::write(
+            &path,
+            "memory_cache_mb = 64\n[[layer]]\nname = \"a\"\npath = \"dsm.tif\"\n",
+        )
+        .unwrap();
+        let c = ConfigFile::read(&path).unwrap();
+        assert_eq!(c.memory_cache_mb, Some(64));
+        assert_eq!(c.layers[0].path, dir.path().join("dsm.tif"));
+        std::fs::write(&path, "bogus = 1\n").unwrap();
+        let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
+        assert!(e.contains("bogus"), "{e}");
+    }
+}

@@ -1,0 +1,120 @@
+//! Where a layer's heights come from. The server asks a [`TileSource`] for one tile at a
+//! time, on a compute worker, and caches what it returns; sources know nothing about HTTP.
+//!
+//! Implementations: [`crate::raster_source::RasterSource`] (an existing DSM raster) and,
+//! through the same trait, the stereo pipeline over a set of images.
+
+use engine::image::Image;
+use engine::tiles::{LonLatBounds, TileId, TileSize};
+use thiserror::Error;
+
+/// Heights of one tile on its EPSG:3857 pixel grid (row-major, NaN = no data), and a
+/// per-pixel confidence in [0, 1] (NaN where there is no height).
+#[derive(Debug, Clone)]
+pub struct TileData {
+    pub heights: Image<f32>,
+    pub confidence: Image<f32>,
+}
+
+impl TileData {
+    /// Bytes held in memory, for cache weighting.
+    pub fn size_bytes(&self) -> usize {
+        (self.heights.len() + self.confidence.len()) * std::mem::size_of::<f32>()
+    }
+}
+
+/// What a layer covers, at which detail, and which version of its data is served.
+#[derive(Debug, Clone)]
+pub struct SourceMetadata {
+    pub bounds: LonLatBounds,
+    /// Ground sample distance of the source data (m).
+    pub native_gsd_m: f64,
+    /// Lowest and highest height (m), when known.
+    pub height_range_m: Option<(f32, f32)>,
+    /// Changes whenever the source data or its processing settings change; part of every
+    /// cache key, so a change never serves stale tiles.
+    pub version: String,
+    /// One line for `GET /layers`, e.g. "DSM raster dsm.tif (EPSG:32740, 0.50 m)".
+    pub description: String,
+}
+
+/// A height sample at one position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointSample {
+    pub height_m: f32,
+    pub confidence: f32,
+}
+
+#[derive(Debug, Error)]
+pub enum SourceError {
+    #[error("{0}")]
+    Input(String),
+    #[error("computing tile {tile}: {message}")]
+    Compute { tile: TileId, message: String },
+}
+
+/// A layer's data. Called from compute workers (never the async runtime), possibly from
+/// several threads at once.
+pub trait TileSource: Send + Sync {
+    fn metadata(&self) -> &SourceMetadata;
+
+    /// Heights for `tile` at `size`; `Ok(None)` when the tile holds no data at all
+    /// (served as 204 No Content).
+    fn compute_tile(&self, tile: TileId, size: TileSize) -> Result<Option<TileData>, SourceError>;
+
+    /// Height and confidence at a position; `Ok(None)` where there is no data.
+    ///
+    /// The default computes the 256 px tile containing the point at the zoom matching the
+    /// native GSD and interpolates bilinearly in it.
+    fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
+        let meta = self.metadata();
+        let z = engine::tiles::grid::zoom_for_gsd(meta.native_gsd_m, lat_deg, 256)
+            .map_err(|e| SourceError::Input(e.to_string()))?;
+        let tile = TileId::containing(lon_deg, lat_deg, z)
+            .map_err(|e| SourceError::Input(e.to_string()))?;
+        let Some(data) = self.compute_tile(tile, TileSize::Standard)? else {
+            return Ok(None);
+        };
+        let grid = tile.pixel_grid(TileSize::Standard);
+        let (x_m, y_m) = engine::tiles::grid::lonlat_to_mercator(lon_deg, lat_deg)
+            .map_err(|e| SourceError::Input(e.to_string()))?;
+        let col = (x_m - grid.origin_x_m) / grid.pixel_size_m - 0.5;
+        let row = (grid.origin_y_m - y_m) / grid.pixel_size_m - 0.5;
+        let height_m = bilinear(&data.heights, col, row);
+        let confidence = bilinear(&data.confidence, col, row);
+        Ok(height_m.map(|height_m| PointSample {
+            height_m,
+            confidence: confidence.unwrap_or(f32::NAN),
+        }))
+    }
+}
+
+/// Bilinear value at fractional pixel-centre coordinates, skipping NaN neighbours.
+pub fn bilinear(image: &Image<f32>, col: f64, row: f64) -> Option<f32> {
+    if image.is_empty() {
+        return None;
+    }
+    let fc = col.clamp(0.0, (image.width - 1) as f64);
+    let fr = row.clamp(0.0, (image.height - 1) as f64);
+    let (c0, r0) = (fc.floor() as usize, fr.floor() as usize);
+    let (c1, r1) = (
+        (c0 + 1).min(image.width - 1),
+        (r0 + 1).min(image.height - 1),
+    );
+    let (tx, ty) = (fc - c0 as f64, fr - r0 as f64);
+    let mut sum = 0.0;
+    let mut weight = 0.0;
+    for (c, r, w) in [
+        (c0, r0, (1.0 - tx) * (1.0 - ty)),
+        (c1, r0, tx * (1.0 - ty)),
+        (c0, r1, (1.0 - tx) * ty),
+        (c1, r1, tx * ty),
+    ] {
+        let v = *image.get(c, r);
+        if w > 0.0 && v.is_finite() {
+            sum += v as f64 * w;
+            weight += w;
+        }
+    }
+    (weight > 1e-9).then(|| (sum / weight) as f32)
+}

@@ -1,0 +1,374 @@
+//! Tiles on demand: an in-memory cache of encoded tiles (moka, weighted by bytes) over a
+//! disk cache, over the layer's source computing on the compute pool. Concurrent requests
+//! for the same missing tile share one computation (moka runs one initialiser per key and
+//! the others wait for it); heights are cached apart from encodings so a `.png` and a `.tif`
+//! of the same tile cost one computation.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::body::Bytes;
+use engine::tiles::geotiff::{encode_geotiff, TiffCompression};
+use engine::tiles::terrain_rgb::{encode_png, RgbEncoding};
+use engine::tiles::{TileId, TileSize};
+use moka::future::Cache;
+use thiserror::Error;
+
+use crate::compute::{ComputeError, ComputePool, Priority};
+use crate::layer::Layer;
+use crate::metrics::{Metrics, TileOutcome};
+use crate::source::TileData;
+
+/// Encodings a tile is served in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum TileFormat {
+    GeoTiff,
+    TerrainRgb,
+    Terrarium,
+}
+
+impl TileFormat {
+    /// File suffix in URLs and the disk cache.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Self::GeoTiff => "tif",
+            Self::TerrainRgb => "png",
+            Self::Terrarium => "terrarium.png",
+        }
+    }
+
+    pub fn content_type(self) -> &'static str {
+        match self {
+            Self::GeoTiff => "image/tiff; application=geotiff",
+            Self::TerrainRgb | Self::Terrarium => "image/png",
+        }
+    }
+
+    /// Splits the last URL segment, e.g. `"12@2x.terrarium.png"` → (`"12"`, Retina, Terrarium).
+    pub fn parse_segment(segment: &str) -> Option<(&str, TileSize, TileFormat)> {
+        let (stem, format) = if let Some(s) = segment.strip_suffix(".terrarium.png") {
+            (s, Self::Terrarium)
+        } else if let Some(s) = segment.strip_suffix(".png") {
+            (s, Self::TerrainRgb)
+        } else if let Some(s) = segment.strip_suffix(".tif") {
+            (s, Self::GeoTiff)
+        } else {
+            return None;
+        };
+        match stem.strip_suffix("@2x") {
+            Some(y) => Some((y, TileSize::Retina, format)),
+            None => Some((stem, TileSize::Standard, format)),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Error)]
+pub enum TileServiceError {
+    #[error("the server is busy: {0}")]
+    Busy(String),
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl From<ComputeError> for TileServiceError {
+    fn from(e: ComputeError) -> Self {
+        match e {
+            ComputeError::QueueFull { .. } | ComputeError::ShuttingDown => {
+                Self::Busy(e.to_string())
+            }
+            ComputeError::Panicked(_) => Self::Failed(e.to_string()),
+        }
+    }
+}
+
+fn unwrap_shared(e: Arc<TileServiceError>) -> TileServiceError {
+    Arc::try_unwrap(e).unwrap_or_else(|shared| (*shared).clone())
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+struct DataKey {
+    layer: usize,
+    tile: TileId,
+    size: TileSize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+struct TileKey {
+    data: DataKey,
+    format: TileFormat,
+}
+
+/// An encoded tile (None: no data there) and its entity tag.
+#[derive(Debug)]
+pub struct TileBody {
+    pub bytes: Option<Bytes>,
+    pub etag: String,
+}
+
+pub struct CacheSettings {
+    pub memory_bytes: u64,
+    pub disk_dir: Option<PathBuf>,
+}
+
+pub struct TileService {
+    pub layers: Vec<Arc<Layer>>,
+    pub pool: ComputePool,
+    pub metrics: Arc<Metrics>,
+    encoded: Cache<TileKey, Arc<TileBody>>,
+    data: Cache<DataKey, Arc<Option<TileData>>>,
+    disk_dir: Option<PathBuf>,
+}
+
+impl TileService {
+    pub fn new(
+        layers: Vec<Layer>,
+        pool: ComputePool,
+        metrics: Arc<Metrics>,
+        settings: CacheSettings,
+    ) -> Self {
+        // Encoded tiles are what most requests need; heights are kept for re-encoding.
+        let encoded_bytes = settings.memory_bytes / 4 * 3;
+        let data_bytes = settings.memory_bytes - encoded_bytes;
+        let encoded = Cache::builder()
+            .max_capacity(encoded_bytes.max(1))
+            .weigher(|_k, v: &Arc<TileBody>| {
+                (v.bytes.as_ref().map_or(0, |b| b.len()) + v.etag.len() + 96).min(u32::MAX as usize)
+                    as u32
+            })
+            .build();
+        let data = Cache::builder()
+            .max_capacity(data_bytes.max(1))
+            .weigher(|_k, v: &Arc<Option<TileData>>| {
+                (v.as_ref().as_ref().map_or(0, TileData::size_bytes) + 96).min(u32::MAX as usize)
+                    as u32
+            })
+            .build();
+        Self {
+            layers: layers.into_iter().map(Arc::new).collect(),
+            pool,
+            metrics,
+            encoded,
+            data,
+            disk_dir: settings.disk_dir,
+        }
+    }
+
+    pub fn layer_index(&self, name: &str) -> Option<usize> {
+        self.layers.iter().position(|l| l.name == name)
+    }
+
+    /// Bytes held by both in-memory caches.
+    pub fn memory_bytes(&self) -> u64 {
+        self.encoded.weighted_size() + self.data.weighted_size()
+    }
+
+    fn etag(layer: &Layer, key: &TileKey) -> String {
+        let t = key.data.tile;
+        format!(
+            "\"{}-{}-{}-{}-{}-{}\"",
+            layer.cache_version,
+            t.z,
+            t.x,
+            t.y,
+            key.data.size.px(),
+            key.format.suffix()
+        )
+    }
+
+    fn disk_path(&self, layer: &Layer, key: &TileKey) -> Option<PathBuf> {
+        let t = key.data.tile;
+        let retina = if key.data.size == TileSize::Retina {
+            "@2x"
+        } else {
+            ""
+        };
+        self.disk_dir.as_ref().map(|dir| {
+            dir.join(&layer.name)
+                .join(&layer.cache_version)
+                .join(t.z.to_string())
+                .join(t.x.to_string())
+                .join(format!("{}{retina}.{}", t.y, key.format.suffix()))
+        })
+    }
+
+    /// The encoded tile, from memory, disk, or computed now.
+    pub async fn tile(
+        &self,
+        layer_index: usize,
+        tile: TileId,
+        size: TileSize,
+        format: TileFormat,
+        priority: Priority,
+    ) -> Result<Arc<TileBody>, TileServiceError> {
+        let key = TileKey {
+            data: DataKey {
+                layer: layer_index,
+                tile,
+                size,
+            },
+            format,
+        };
+        let entry = self
+            .encoded
+            .entry(key)
+            .or_try_insert_with(self.load_or_compute(key, priority))
+            .await
+            .map_err(unwrap_shared)?;
+        if !entry.is_fresh() {
+            self.metrics.tile(tile.z, TileOutcome::MemoryHit);
+        }
+        Ok(entry.into_value())
+    }
+
+    async fn load_or_compute(
+        &self,
+        key: TileKey,
+        priority: Priority,
+    ) -> Result<Arc<TileBody>, TileServiceError> {
+        let layer = self.layers[key.data.layer].clone();
+        let etag = Self::etag(&layer, &key);
+        let path = self.disk_path(&layer, &key);
+        if let Some(path) = &path {
+            if let Ok(bytes) = tokio::fs::read(path).await {
+                self.metrics.tile(key.data.tile.z, TileOutcome::DiskHit);
+                let bytes = (!bytes.is_empty()).then(|| Bytes::from(bytes));
+                return Ok(Arc::new(TileBody { bytes, etag }));
+            }
+        }
+        self.metrics.tile(key.data.tile.z, TileOutcome::Miss);
+        let data = self.tile_data(key.data, priority).await?;
+        let bytes = match data.as_ref() {
+            None => None,
+            Some(_) => {
+                let started = Instant::now();
+                let tile = key.data.tile;
+                let size = key.data.size;
+                let nodata = layer.nodata_height_m;
+                let format = key.format;
+                let data = data.clone();
+                let encoded = tokio::task::spawn_blocking(move || {
+                    encode(data.as_ref().as_ref(), tile, size, format, nodata)
+                })
+                .await
+                .map_err(|e| TileServiceError::Failed(format!("encoding tile {tile}: {e}")))??;
+                self.metrics.encoded(started.elapsed().as_micros() as u64);
+                Some(Bytes::from(encoded))
+            }
+        };
+        if let Some(path) = path {
+            let contents = bytes.clone().unwrap_or_default();
+            let written = tokio::task::spawn_blocking(move || {
+                if let Some(dir) = path.parent() {
+                    std::fs::create_dir_all(dir)?;
+                }
+                crate::write_atomically(&path, &contents)
+            })
+            .await;
+            if let Ok(Err(e)) | Err(e) = written.map_err(std::io::Error::other) {
+                tracing::warn!("disk cache write failed: {e}");
+            }
+        }
+        Ok(Arc::new(TileBody { bytes, etag }))
+    }
+
+    /// Heights of a tile (None: no data), computed at most once at a time per tile.
+    pub async fn data(
+        &self,
+        layer_index: usize,
+        tile: TileId,
+        size: TileSize,
+        priority: Priority,
+    ) -> Result<Arc<Option<TileData>>, TileServiceError> {
+        self.tile_data(
+            DataKey {
+                layer: layer_index,
+                tile,
+                size,
+            },
+            priority,
+        )
+        .await
+    }
+
+    async fn tile_data(
+        &self,
+        key: DataKey,
+        priority: Priority,
+    ) -> Result<Arc<Option<TileData>>, TileServiceError> {
+        self.data
+            .try_get_with(key, async {
+                let source = self.layers[key.layer].source.clone();
+                let started = Instant::now();
+                let result = self
+                    .pool
+                    .run(priority, move |_device| {
+                        source.compute_tile(key.tile, key.size)
+                    })
+                    .await?;
+                let data = result.map_err(|e| TileServiceError::Failed(e.to_string()))?;
+                self.metrics.computed(
+                    key.tile.z,
+                    started.elapsed().as_micros() as u64,
+                    data.is_none(),
+                );
+                Ok::<_, TileServiceError>(Arc::new(data))
+            })
+            .await
+            .map_err(|e| {
+                if matches!(*e, TileServiceError::Busy(_)) {
+                    self.metrics.rejected_busy();
+                }
+                unwrap_shared(e)
+            })
+    }
+}
+
+fn encode(
+    data: Option<&TileData>,
+    tile: TileId,
+    size: TileSize,
+    format: TileFormat,
+    nodata_height_m: f32,
+) -> Result<Vec<u8>, TileServiceError> {
+    let Some(data) = data else {
+        return Ok(Vec::new());
+    };
+    let failed = |e: String| TileServiceError::Failed(format!("encoding tile {tile}: {e}"));
+    match format {
+        TileFormat::GeoTiff => encode_geotiff(
+            &data.heights,
+            &tile.pixel_grid(size),
+            TiffCompression::Deflate,
+        )
+        .map_err(|e| failed(e.to_string())),
+        TileFormat::TerrainRgb => {
+            encode_png(&data.heights, RgbEncoding::TerrainRgb, nodata_height_m)
+                .map_err(|e| failed(e.to_string()))
+        }
+        TileFormat::Terrarium => encode_png(&data.heights, RgbEncoding::Terrarium, nodata_height_m)
+            .map_err(|e| failed(e.to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn url_segments_parse_into_row_size_and_format() {
+        assert_eq!(
+            TileFormat::parse_segment("12.tif"),
+            Some(("12", TileSize::Standard, TileFormat::GeoTiff))
+        );
+        assert_eq!(
+            TileFormat::parse_segment("12@2x.png"),
+            Some(("12", TileSize::Retina, TileFormat::TerrainRgb))
+        );
+        assert_eq!(
+            TileFormat::parse_segment("7@2x.terrarium.png"),
+            Some(("7", TileSize::Retina, TileFormat::Terrarium))
+        );
+        assert_eq!(TileFormat::parse_segment("7.jpg"), None);
+    }
+}
