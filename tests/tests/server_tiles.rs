@@ -557,19 +557,31 @@ fn layers_and_tilejson_describe_the_coverage() {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
+    // The bounds enclose the UTM square: the envelope of its corners in lon/lat.
     let corners = gdal_transform(
-        &[(E0, N_TOP), (E0 + 200.0, N_TOP - 200.0)],
+        &[
+            (E0, N_TOP),
+            (E0 + 200.0, N_TOP),
+            (E0, N_TOP - 200.0),
+            (E0 + 200.0, N_TOP - 200.0),
+        ],
         UTM,
         "EPSG:4326",
     );
-    assert!(
-        (b[0] - corners[0].0).abs() < 1e-5 && (b[3] - corners[0].1).abs() < 1e-5,
-        "{b:?} vs {corners:?}"
-    );
-    assert!(
-        (b[2] - corners[1].0).abs() < 1e-5 && (b[1] - corners[1].1).abs() < 1e-5,
-        "{b:?} vs {corners:?}"
-    );
+    let lons = corners.iter().map(|c| c.0);
+    let lats = corners.iter().map(|c| c.1);
+    let envelope = [
+        lons.clone().fold(f64::MAX, f64::min),
+        lats.clone().fold(f64::MAX, f64::min),
+        lons.fold(f64::MIN, f64::max),
+        lats.fold(f64::MIN, f64::max),
+    ];
+    for i in 0..4 {
+        assert!(
+            (b[i] - envelope[i]).abs() < 1e-6,
+            "bounds {b:?} vs corner envelope {envelope:?}"
+        );
+    }
     // maxzoom: the first zoom whose ground pixel (at this latitude) is ≤ 0.5 m.
     let lat = (b[1] + b[3]) / 2.0;
     let ground = |z: i32| 2.0 * ORIGIN_SHIFT / 256.0 / 2f64.powi(z) * lat.to_radians().cos();
