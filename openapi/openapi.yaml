@@ -192,13 +192,17 @@ paths:
         schema:
           type: number
           format: double
+          maximum: 180
+          minimum: -180
       - name: lat
         in: query
-        description: Latitude (degrees, WGS 84), −85.05 to 85.05.
+        description: Latitude (degrees, WGS 84), within Web Mercator's ±85.0511°.
         required: true
         schema:
           type: number
           format: double
+          maximum: 85.0511
+          minimum: -85.0511
       responses:
         '200':
           description: Elevation
@@ -771,7 +775,9 @@ components:
   schemas:
     GeoJsonPolygon:
       type: object
-      description: 'A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes.'
+      description: |-
+        A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes; each position is
+        [longitude, latitude] (an altitude, if given, is ignored).
       required:
       - type
       - coordinates
@@ -786,8 +792,12 @@ components:
                 type: number
                 format: double
         type:
-          type: string
-          description: Must be "Polygon".
+          $ref: '#/components/schemas/GeometryType'
+    GeometryType:
+      type: string
+      description: GeoJSON geometry types accepted as an AOI.
+      enum:
+      - Polygon
     Health:
       type: object
       required:
@@ -889,6 +899,8 @@ components:
             type: number
             format: double
           description: West, south, east, north (degrees). Exactly one of `bbox` and `geometry`.
+          maxItems: 4
+          minItems: 4
         crs:
           type:
           - string
@@ -1064,3 +1076,10 @@ components:
           type: array
           items:
             type: string
+    TileJsonFormat:
+      type: string
+      description: Tile encoding a TileJSON points at.
+      enum:
+      - png
+      - terrarium
+      - tif

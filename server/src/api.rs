@@ -43,7 +43,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         jobs::delete_job,
         jobs::job_dsm
     ),
-    components(schemas(Problem))
+    components(schemas(Problem, TileJsonFormat))
 )]
 pub struct ApiDoc;
 
@@ -260,8 +260,10 @@ pub async fn tilejson(
 #[into_params(parameter_in = Query)]
 pub struct PointQuery {
     /// Longitude (degrees, WGS 84), −180 to 180.
+    #[param(minimum = -180.0, maximum = 180.0)]
     pub lon: f64,
-    /// Latitude (degrees, WGS 84), −85.05 to 85.05.
+    /// Latitude (degrees, WGS 84), within Web Mercator's ±85.0511°.
+    #[param(minimum = -85.0511, maximum = 85.0511)]
     pub lat: f64,
 }
 

@@ -43,13 +43,19 @@ impl Default for JobLimits {
     }
 }
 
-/// A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes.
+/// GeoJSON geometry types accepted as an AOI.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
+pub enum GeometryType {
+    Polygon,
+}
+
+/// A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes; each position is
+/// [longitude, latitude] (an altitude, if given, is ignored).
 #[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
 pub struct GeoJsonPolygon {
-    /// Must be "Polygon".
     #[serde(rename = "type")]
-    pub kind: String,
-    pub coordinates: Vec<Vec<[f64; 2]>>,
+    pub kind: GeometryType,
+    pub coordinates: Vec<Vec<Vec<f64>>>,
 }
 
 /// Output format of a job. Only Cloud-Optimised GeoTIFF for now.
@@ -67,7 +73,8 @@ pub struct JobRequest {
     /// Layer to take heights from.
     pub layer: String,
     /// West, south, east, north (degrees). Exactly one of `bbox` and `geometry`.
-    pub bbox: Option<[f64; 4]>,
+    #[schema(min_items = 4, max_items = 4)]
+    pub bbox: Option<Vec<f64>>,
     /// A GeoJSON Polygon; pixels outside it are nodata.
     pub geometry: Option<GeoJsonPolygon>,
     /// Output pixel size (m); default the layer's native GSD.
@@ -226,14 +233,22 @@ fn aoi_bounds(request: &JobRequest) -> Result<LonLatBounds, ApiError> {
     match (&request.bbox, &request.geometry) {
         (Some(_), Some(_)) => Err(unprocessable("give either `bbox` or `geometry`, not both")),
         (None, None) => Err(unprocessable("the AOI is missing: give `bbox` [west, south, east, north] or a GeoJSON Polygon `geometry`")),
-        (Some([w, s, e, n]), None) => {
-            check_position(*w, *s)?;
-            check_position(*e, *n)?;
-            LonLatBounds::new(*w, *s, *e, *n).map_err(|e| unprocessable(format!("bbox: {e}")))
+        (Some(bbox), None) => {
+            let &[w, s, e, n] = bbox.as_slice() else {
+                return Err(unprocessable(format!(
+                    "bbox has {} numbers; give 4: [west, south, east, north]",
+                    bbox.len()
+                )));
+            };
+            check_position(w, s)?;
+            check_position(e, n)?;
+            LonLatBounds::new(w, s, e, n).map_err(|e| unprocessable(format!("bbox: {e}")))
         }
         (None, Some(polygon)) => {
-            if polygon.kind != "Polygon" {
-                return Err(unprocessable(format!("geometry type '{}' is not supported; use Polygon", polygon.kind)));
+            if let Some(p) = polygon.coordinates.iter().flatten().find(|p| !(2..=3).contains(&p.len())) {
+                return Err(unprocessable(format!(
+                    "geometry: position {p:?} must be [longitude, latitude] (optionally with altitude)"
+                )));
             }
             let outer = polygon
                 .coordinates
@@ -242,11 +257,12 @@ fn aoi_bounds(request: &JobRequest) -> Result<LonLatBounds, ApiError> {
             if outer.len() < 4 || outer.first() != outer.last() {
                 return Err(unprocessable("geometry: the outer ring needs at least 4 positions and must be closed"));
             }
-            for &[lon, lat] in polygon.coordinates.iter().flatten() {
-                check_position(lon, lat)?;
+            for p in polygon.coordinates.iter().flatten() {
+                check_position(p[0], p[1])?;
             }
             let (mut w, mut s, mut e, mut n) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-            for &[lon, lat] in outer {
+            for p in outer {
+                let (lon, lat) = (p[0], p[1]);
                 w = w.min(lon);
                 e = e.max(lon);
                 s = s.min(lat);
@@ -551,10 +567,10 @@ fn clip_to_polygon(
 }
 
 /// Even-odd ray casting.
-fn ring_contains(ring: &[[f64; 2]], x: f64, y: f64) -> bool {
+fn ring_contains(ring: &[Vec<f64>], x: f64, y: f64) -> bool {
     let mut inside = false;
     for w in ring.windows(2) {
-        let ([x0, y0], [x1, y1]) = (w[0], w[1]);
+        let ((x0, y0), (x1, y1)) = ((w[0][0], w[0][1]), (w[1][0], w[1][1]));
         if (y0 > y) != (y1 > y) && x < x0 + (y - y0) / (y1 - y0) * (x1 - x0) {
             inside = !inside;
         }
@@ -659,7 +675,10 @@ mod tests {
 
     #[test]
     fn ring_contains_is_even_odd() {
-        let square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]];
+        let square: Vec<Vec<f64>> = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]]
+            .iter()
+            .map(|p| p.to_vec())
+            .collect();
         assert!(ring_contains(&square, 0.5, 0.5));
         assert!(!ring_contains(&square, 1.5, 0.5));
     }

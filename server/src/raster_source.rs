@@ -107,10 +107,11 @@ impl TileSource for RasterSource {
     }
 
     fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
-        let h = self
-            .raster
-            .sample_lonlat(lon_deg, lat_deg)
-            .map_err(|e| SourceError::Input(e.to_string()))?;
+        if !self.metadata.bounds.contains(lon_deg, lat_deg) {
+            return Ok(None);
+        }
+        // A position the raster's CRS cannot express holds no data either.
+        let h = self.raster.sample_lonlat(lon_deg, lat_deg).unwrap_or(None);
         Ok(h.map(|height_m| PointSample {
             height_m,
             confidence: 1.0,
