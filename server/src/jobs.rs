@@ -275,7 +275,7 @@ fn aoi_bounds(request: &JobRequest) -> Result<LonLatBounds, ApiError> {
 
 /// Approximate area of a lon/lat box (km²) on the sphere.
 fn area_km2(b: &LonLatBounds) -> f64 {
-    let r_km = 6_371.0088;
+    let r_km = 6_371.008_8;
     let lat = |d: f64| d.to_radians().sin();
     r_km * r_km
         * (b.east_deg - b.west_deg).to_radians()
@@ -375,7 +375,7 @@ pub async fn create_job(
         )));
     }
     let resolution_m = request.resolution_m.unwrap_or(meta.native_gsd_m);
-    if !(resolution_m.is_finite() && resolution_m >= 0.05 && resolution_m <= 10_000.0) {
+    if !(resolution_m.is_finite() && (0.05..=10_000.0).contains(&resolution_m)) {
         return Err(unprocessable(format!(
             "resolution_m {resolution_m} must be between 0.05 and 10000 m"
         )));

@@ -295,9 +295,8 @@ fn png_tiles_decode_to_the_geotiff_heights_within_their_precision() {
                 if heights[i].is_finite() {
                     worst = worst.max((h - heights[i]).abs());
                 } else {
-                    assert_eq!(
+                    assert!(
                         h.abs() < step,
-                        true,
                         "nodata should encode the default nodata height 0, got {h}"
                     );
                 }
