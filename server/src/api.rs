@@ -53,8 +53,8 @@ pub struct AppState {
     pub jobs: JobStore,
     /// Base URL written into TileJSON (`https://maps.example.org`); from `Host` when absent.
     pub public_url: Option<String>,
-    /// `Cache-Control: max-age` of tiles (s).
-    pub tile_max_age_s: u32,
+    /// `Cache-Control` of tiles, e.g. `public, max-age=3600`.
+    pub tile_cache_control: HeaderValue,
 }
 
 pub type SharedState = Arc<AppState>;
@@ -358,7 +358,6 @@ async fn tile(
         .tile(index, tile, size, format, Priority::Interactive)
         .await
         .map_err(tile_error)?;
-    let cache_control = format!("public, max-age={}", state.tile_max_age_s);
     let not_modified = headers
         .get(header::IF_NONE_MATCH)
         .and_then(|v| v.to_str().ok())
@@ -388,12 +387,10 @@ async fn tile(
         }
     };
     let h = response.headers_mut();
-    if let Ok(v) = HeaderValue::from_str(&body.etag) {
-        h.insert(header::ETAG, v);
+    if let Some(v) = &body.etag_header {
+        h.insert(header::ETAG, v.clone());
     }
-    if let Ok(v) = HeaderValue::from_str(&cache_control) {
-        h.insert(header::CACHE_CONTROL, v);
-    }
+    h.insert(header::CACHE_CONTROL, state.tile_cache_control.clone());
     Ok(response)
 }
 

@@ -152,7 +152,11 @@ pub fn run(args: ServeArgs) -> Result<()> {
         tiles,
         jobs,
         public_url: args.public_url,
-        tile_max_age_s: args.tile_max_age_s,
+        tile_cache_control: axum::http::HeaderValue::from_str(&format!(
+            "public, max-age={}",
+            args.tile_max_age_s
+        ))
+        .context("Cache-Control value")?,
     });
 
     let runtime = tokio::runtime::Builder::new_multi_thread()

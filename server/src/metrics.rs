@@ -1,9 +1,7 @@
 //! Counters behind `GET /metrics`, in the Prometheus text exposition format.
 
-use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
 
 use engine::tiles::grid::MAX_ZOOM;
 
@@ -33,7 +31,8 @@ pub struct Metrics {
     encode_micros: AtomicU64,
     empty_tiles: AtomicU64,
     rejected_busy: AtomicU64,
-    requests: Mutex<BTreeMap<u16, u64>>,
+    /// Indexed by status code (100–599).
+    requests: Vec<AtomicU64>,
 }
 
 impl Default for Metrics {
@@ -47,7 +46,7 @@ impl Default for Metrics {
             encode_micros: AtomicU64::new(0),
             empty_tiles: AtomicU64::new(0),
             rejected_busy: AtomicU64::new(0),
-            requests: Mutex::new(BTreeMap::new()),
+            requests: (0..600).map(|_| AtomicU64::new(0)).collect(),
         }
     }
 }
@@ -79,8 +78,8 @@ impl Metrics {
     }
 
     pub fn request(&self, status: u16) {
-        if let Ok(mut map) = self.requests.lock() {
-            *map.entry(status).or_insert(0) += 1;
+        if let Some(c) = self.requests.get(status as usize) {
+            c.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -93,8 +92,9 @@ impl Metrics {
             "# HELP dsmtiles_http_requests_total HTTP requests answered, by status code."
         );
         let _ = writeln!(out, "# TYPE dsmtiles_http_requests_total counter");
-        if let Ok(map) = self.requests.lock() {
-            for (status, n) in map.iter() {
+        for (status, c) in self.requests.iter().enumerate() {
+            let n = load(c);
+            if n > 0 {
                 let _ = writeln!(
                     out,
                     "dsmtiles_http_requests_total{{status=\"{status}\"}} {n}"

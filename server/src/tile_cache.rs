@@ -104,6 +104,19 @@ struct TileKey {
 pub struct TileBody {
     pub bytes: Option<Bytes>,
     pub etag: String,
+    /// `etag` as a header value, built once.
+    pub etag_header: Option<axum::http::HeaderValue>,
+}
+
+impl TileBody {
+    fn new(bytes: Option<Bytes>, etag: String) -> Self {
+        let etag_header = axum::http::HeaderValue::from_str(&etag).ok();
+        Self {
+            bytes,
+            etag,
+            etag_header,
+        }
+    }
 }
 
 pub struct CacheSettings {
@@ -209,6 +222,11 @@ impl TileService {
             },
             format,
         };
+        // Fast path for cached tiles: a plain lookup, no initialiser future.
+        if let Some(body) = self.encoded.get(&key).await {
+            self.metrics.tile(tile.z, TileOutcome::MemoryHit);
+            return Ok(body);
+        }
         let entry = self
             .encoded
             .entry(key)
@@ -233,7 +251,7 @@ impl TileService {
             if let Ok(bytes) = tokio::fs::read(path).await {
                 self.metrics.tile(key.data.tile.z, TileOutcome::DiskHit);
                 let bytes = (!bytes.is_empty()).then(|| Bytes::from(bytes));
-                return Ok(Arc::new(TileBody { bytes, etag }));
+                return Ok(Arc::new(TileBody::new(bytes, etag)));
             }
         }
         self.metrics.tile(key.data.tile.z, TileOutcome::Miss);
@@ -269,7 +287,7 @@ impl TileService {
                 tracing::warn!("disk cache write failed: {e}");
             }
         }
-        Ok(Arc::new(TileBody { bytes, etag }))
+        Ok(Arc::new(TileBody::new(bytes, etag)))
     }
 
     /// Heights of a tile (None: no data), computed at most once at a time per tile.
