@@ -301,6 +301,12 @@ paths:
           type: integer
           format: int32
           minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
       responses:
         '200':
           description: 'Mapbox Terrain-RGB PNG tile, 256 px: h = −10000 + (R·65536 + G·256 + B)·0.1.'
@@ -324,7 +330,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer
+          description: z, x or y is not an integer, or a bad `empty` value
           content:
             application/problem+json:
               schema:
@@ -383,6 +389,12 @@ paths:
           type: integer
           format: int32
           minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
       responses:
         '200':
           description: 'Terrarium PNG tile, 256 px: h = R·256 + G + B/256 − 32768.'
@@ -406,7 +418,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer
+          description: z, x or y is not an integer, or a bad `empty` value
           content:
             application/problem+json:
               schema:
@@ -465,6 +477,12 @@ paths:
           type: integer
           format: int32
           minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
       responses:
         '200':
           description: Float32 GeoTIFF tile, 256 px, EPSG:3857, NaN nodata, single band.
@@ -488,7 +506,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer
+          description: z, x or y is not an integer, or a bad `empty` value
           content:
             application/problem+json:
               schema:
@@ -547,6 +565,12 @@ paths:
           type: integer
           format: int32
           minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
       responses:
         '200':
           description: Mapbox Terrain-RGB PNG tile, 512 px.
@@ -570,7 +594,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer
+          description: z, x or y is not an integer, or a bad `empty` value
           content:
             application/problem+json:
               schema:
@@ -629,6 +653,12 @@ paths:
           type: integer
           format: int32
           minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
       responses:
         '200':
           description: Terrarium PNG tile, 512 px.
@@ -652,7 +682,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer
+          description: z, x or y is not an integer, or a bad `empty` value
           content:
             application/problem+json:
               schema:
@@ -711,6 +741,12 @@ paths:
           type: integer
           format: int32
           minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
       responses:
         '200':
           description: Float32 GeoTIFF tile, 512 px, EPSG:3857, NaN nodata, single band.
@@ -734,7 +770,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer
+          description: z, x or y is not an integer, or a bad `empty` value
           content:
             application/problem+json:
               schema:
@@ -773,6 +809,12 @@ paths:
                 type: string
 components:
   schemas:
+    EmptyTile:
+      type: string
+      description: What to answer for a tile with no data.
+      enum:
+      - '204'
+      - tile
     GeoJsonPolygon:
       type: object
       description: |-

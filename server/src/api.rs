@@ -43,7 +43,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         jobs::delete_job,
         jobs::job_dsm
     ),
-    components(schemas(Problem, TileJsonFormat))
+    components(schemas(Problem, TileJsonFormat, EmptyTile))
 )]
 pub struct ApiDoc;
 
@@ -335,10 +335,28 @@ fn parse_coordinate(name: &str, text: &str) -> Result<u32, ApiError> {
     })
 }
 
+/// What to answer for a tile with no data.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum EmptyTile {
+    /// 204 No Content.
+    #[default]
+    #[serde(rename = "204")]
+    NoContent,
+    /// 200 with a tile of nodata (NaN in GeoTIFF, the layer's nodata height in PNG).
+    Tile,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct TileQuery {
+    pub empty: Option<EmptyTile>,
+}
+
 /// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png}`.
 async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
+    Query(query): Query<TileQuery>,
     headers: HeaderMap,
 ) -> Result<Response<Body>, ApiError> {
     let index = find_layer(&state, &layer)?;
@@ -379,6 +397,21 @@ async fn tile(
                 );
                 r
             }
+            None if query.empty == Some(EmptyTile::Tile) => {
+                let nodata = state.tiles.layers[index].nodata_height_m;
+                let bytes = tokio::task::spawn_blocking(move || {
+                    crate::tile_cache::encode_empty(tile, size, format, nodata)
+                })
+                .await
+                .map_err(|e| ApiError::internal(e.to_string()))?
+                .map_err(tile_error)?;
+                let mut r = Response::new(Body::from(bytes));
+                r.headers_mut().insert(
+                    header::CONTENT_TYPE,
+                    HeaderValue::from_static(format.content_type()),
+                );
+                r
+            }
             None => {
                 let mut r = Response::new(Body::empty());
                 *r.status_mut() = StatusCode::NO_CONTENT;
@@ -406,14 +439,15 @@ macro_rules! tile_doc {
                 ("layer" = String, Path, description = "Layer name"),
                 ("z" = u32, Path, description = "Zoom level, 0–30"),
                 ("x" = u32, Path, description = "Column, 0 to 2^z − 1, west to east"),
-                ("y" = u32, Path, description = "Row, 0 to 2^z − 1, north to south")
+                ("y" = u32, Path, description = "Row, 0 to 2^z − 1, north to south"),
+                ("empty" = Option<EmptyTile>, Query, description = "Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata")
             ),
             responses(
                 (status = 200, description = $what, content_type = $content_type, body = Vec<u8>,
                  headers(("ETag" = String), ("Cache-Control" = String))),
                 (status = 204, description = "The tile is wholly outside the layer's coverage"),
                 (status = 304, description = "Not modified (If-None-Match matched the ETag)"),
-                (status = 400, description = "z, x or y is not an integer", body = Problem, content_type = "application/problem+json"),
+                (status = 400, description = "z, x or y is not an integer, or a bad `empty` value", body = Problem, content_type = "application/problem+json"),
                 (status = 404, description = "Unknown layer, or z/x/y outside the tile matrix", body = Problem, content_type = "application/problem+json"),
                 (status = 503, description = "Compute queue full; retry after Retry-After seconds", body = Problem, content_type = "application/problem+json",
                  headers(("Retry-After" = u32)))

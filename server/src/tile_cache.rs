@@ -342,6 +342,22 @@ impl TileService {
     }
 }
 
+/// A tile with no data at all, for clients that want a body instead of 204: NaN in GeoTIFF,
+/// the nodata height in PNG encodings.
+pub fn encode_empty(
+    tile: TileId,
+    size: TileSize,
+    format: TileFormat,
+    nodata_height_m: f32,
+) -> Result<Vec<u8>, TileServiceError> {
+    let n = size.px();
+    let empty = TileData {
+        heights: engine::image::Image::filled(n, n, f32::NAN),
+        confidence: engine::image::Image::filled(n, n, f32::NAN),
+    };
+    encode(Some(&empty), tile, size, format, nodata_height_m)
+}
+
 fn encode(
     data: Option<&TileData>,
     tile: TileId,

@@ -489,6 +489,32 @@ fn tiles_outside_coverage_are_204_and_bad_requests_are_problems() {
     let r = http_get(&fx.server.url("/layers/test/tiles/10/0/0.png"));
     assert_eq!(r.status, 204);
     assert!(r.body.is_empty());
+    // Asked for, an explicit empty tile: NaN GeoTIFF, nodata-height PNG.
+    let r = http_get(&fx.server.url("/layers/test/tiles/10/0/0.tif?empty=tile"));
+    assert_eq!(r.status, 200);
+    let dir = tempfile::tempdir().unwrap();
+    let values = gdal_xyz(&save(dir.path(), "empty.tif", &r));
+    assert_eq!(values.len(), 256 * 256);
+    assert!(
+        values.iter().all(|p| p.2.is_nan()),
+        "empty GeoTIFF tile is all NaN"
+    );
+    let r = http_get(&fx.server.url("/layers/test/tiles/10/0/0@2x.png?empty=tile"));
+    assert_eq!(r.status, 200);
+    let mut reader = png::Decoder::new(std::io::Cursor::new(&r.body))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.width, 512);
+    // Every pixel is the default nodata height 0 m: Terrain-RGB (1, 134, 160).
+    assert!(buf[..info.buffer_size()]
+        .chunks_exact(3)
+        .all(|p| p == [1, 134, 160]));
+    assert_eq!(
+        http_get(&fx.server.url("/layers/test/tiles/10/0/0.png?empty=maybe")).status,
+        400
+    );
 
     let problem = |path: &str, status: u16, needle: &str| {
         let r = http_get(&fx.server.url(path));
