@@ -35,6 +35,8 @@ pub enum Command {
     Train(crate::cmd_train::TrainArgs),
     /// Evaluate network weights on a dataset source (smooth L1 ×3, EPE, D1, bad-1/2).
     Eval(crate::cmd_eval::EvalArgs),
+    /// Serve DSM layers over HTTP: tiles, TileJSON, point queries, area jobs.
+    Serve(crate::cmd_serve::ServeArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

@@ -5,8 +5,17 @@ pub mod cli;
 pub mod cmd_camera;
 pub mod cmd_dsm;
 pub mod cmd_eval;
+pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod cmd_train;
+pub mod compute;
+pub mod jobs;
+pub mod layer;
+pub mod metrics;
+pub mod problem;
+pub mod raster_source;
+pub mod source;
+pub mod tile_cache;
 
 use std::path::Path;
 

@@ -41,6 +41,7 @@ fn run(command: Command) -> Result<()> {
         Command::Sim(args) => server::cmd_sim::run(args)?,
         Command::Train(args) => server::cmd_train::run(args)?,
         Command::Eval(args) => server::cmd_eval::run(args)?,
+        Command::Serve(args) => server::cmd_serve::run(args)?,
     }
     Ok(())
 }
