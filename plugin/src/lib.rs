@@ -1,43 +1,24 @@
 //! The Rust side of the GDAL driver `DSMTILES`, called from the C++ shim in `cpp/`.
+//!
+//! A dataset is a dsmtiles layer: `DSMTILES:http://HOST:PORT/layers/LAYER`. Its full
+//! resolution is the layer's max zoom of the WebMercatorQuad grid; each lower zoom down to
+//! the one where the layer fits in a few tiles is an overview. Blocks are the server's
+//! 256×256 Float32 GeoTIFF tiles, one HTTP request each.
 
-use std::ffi::{c_char, c_int, CStr};
+mod connection;
+mod ffi;
+mod mercator;
+
+pub use connection::{Connection, OpenOptions, TileRead};
+pub use mercator::{DatasetLayout, TileRange};
 
 /// Connection strings look like `DSMTILES:http://HOST:PORT/layers/LAYER`.
-pub const CONNECTION_PREFIX: &CStr = c"DSMTILES:";
+pub const CONNECTION_PREFIX: &str = "DSMTILES:";
 
 /// Whether a dataset name is a DSMTILES connection string.
 pub fn is_connection_string(name: &str) -> bool {
-    name.len() >= CONNECTION_PREFIX.count_bytes()
-        && name[..CONNECTION_PREFIX.count_bytes()].eq_ignore_ascii_case("DSMTILES:")
-}
-
-extern "C" {
-    fn dsmtiles_register_driver();
-}
-
-/// GDAL's plugin entry point: registers the `DSMTILES` driver.
-#[no_mangle]
-#[allow(non_snake_case)]
-pub extern "C" fn GDALRegister_DSMTILES() {
-    // SAFETY: the C++ registration takes no arguments and is idempotent.
-    unsafe { dsmtiles_register_driver() }
-}
-
-#[no_mangle]
-pub extern "C" fn dsmtiles_connection_prefix() -> *const c_char {
-    CONNECTION_PREFIX.as_ptr()
-}
-
-/// # Safety
-/// `filename` is NULL or a NUL-terminated string (GDAL's `GDALOpenInfo::pszFilename`).
-#[no_mangle]
-pub unsafe extern "C" fn dsmtiles_identify(filename: *const c_char) -> c_int {
-    if filename.is_null() {
-        return 0;
-    }
-    // SAFETY: non-null and NUL-terminated per the contract above.
-    let name = unsafe { CStr::from_ptr(filename) };
-    c_int::from(name.to_str().is_ok_and(is_connection_string))
+    name.get(..CONNECTION_PREFIX.len())
+        .is_some_and(|prefix| prefix.eq_ignore_ascii_case(CONNECTION_PREFIX))
 }
 
 #[cfg(test)]
