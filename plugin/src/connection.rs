@@ -126,6 +126,7 @@ impl Connection {
         };
         let tilejson = connection.get_json("tilejson.json")?;
         connection.layer = parse_tilejson(&tilejson)?;
+        connection.layer.height_range_m = connection.height_range_from_layer_list();
         let max_zoom = connection
             .options
             .max_zoom
@@ -147,6 +148,20 @@ impl Connection {
             Some(value) => request.set("Authorization", value),
             None => request,
         }
+    }
+
+    /// The server lists each layer's height range in `GET /layers`, beside this layer's URL.
+    fn height_range_from_layer_list(&self) -> Option<(f64, f64)> {
+        let (layers_url, name) = self.base_url.rsplit_once('/')?;
+        let response = self.agent.get(layers_url).call().ok()?;
+        let list: serde_json::Value =
+            serde_json::from_reader(response.into_reader().take(16 << 20)).ok()?;
+        let layer = list
+            .as_array()?
+            .iter()
+            .find(|l| l.get("name").and_then(|n| n.as_str()) == Some(name))?;
+        let number = |key: &str| layer.get(key).and_then(serde_json::Value::as_f64);
+        Some((number("height_min_m")?, number("height_max_m")?))
     }
 
     fn get_json(&self, path: &str) -> Result<serde_json::Value, String> {
@@ -308,10 +323,6 @@ fn parse_tilejson(value: &serde_json::Value) -> Result<LayerInfo, String> {
         "the layer's TileJSON has no valid 'bounds' [west, south, east, north]".to_string()
     })?;
     let max_zoom = number("maxzoom").ok_or("the layer's TileJSON has no 'maxzoom'")?;
-    let height_range_m = value
-        .get("height_range_m")
-        .and_then(|r| r.as_array())
-        .and_then(|r| Some((r.first()?.as_f64()?, r.get(1)?.as_f64()?)));
     Ok(LayerInfo {
         name: value
             .get("name")
@@ -321,7 +332,7 @@ fn parse_tilejson(value: &serde_json::Value) -> Result<LayerInfo, String> {
         bounds,
         min_zoom: number("minzoom").unwrap_or(0.0).clamp(0.0, 30.0) as u32,
         max_zoom: max_zoom.clamp(0.0, 30.0) as u32,
-        height_range_m,
+        height_range_m: None,
     })
 }
 
