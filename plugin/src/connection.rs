@@ -399,11 +399,11 @@ mod tests {
 
     #[test]
     fn tilejson_needs_bounds_and_maxzoom() {
-        let ok = serde_json::json!({"name": "demo", "bounds": [1.0, 2.0, 3.0, 4.0], "minzoom": 10, "maxzoom": 18, "height_range_m": [5.0, 150.0]});
+        let ok = serde_json::json!({"name": "demo", "bounds": [1.0, 2.0, 3.0, 4.0], "minzoom": 10, "maxzoom": 18});
         let info = parse_tilejson(&ok).unwrap();
         assert_eq!(
-            (info.min_zoom, info.max_zoom, info.height_range_m),
-            (10, 18, Some((5.0, 150.0)))
+            (info.min_zoom, info.max_zoom, info.bounds),
+            (10, 18, [1.0, 2.0, 3.0, 4.0])
         );
         assert!(parse_tilejson(&serde_json::json!({"maxzoom": 3}))
             .unwrap_err()
