@@ -1,0 +1,437 @@
+//! The GDAL driver DSMTILES end to end: real GDAL tools and real QGIS against a running
+//! `dsmtiles serve` on a synthetic scene's DSM.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use dsmtiles_tests::{
+    dsmtiles, gdal_plugin_dir, http_get, stderr, stdout, workspace_root, ServerProcess,
+};
+
+/// A small synthetic scene, generated once per test process.
+fn scene_dir() -> &'static PathBuf {
+    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &SCENE
+        .get_or_init(|| {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let out = dir.path().join("scene");
+            let run = dsmtiles(&[
+                "sim",
+                "--out",
+                out.to_str().unwrap(),
+                "--size",
+                "320",
+                "--views",
+                "2",
+                "--seed",
+                "3",
+            ]);
+            assert!(
+                run.status.success(),
+                "dsmtiles sim failed: {}",
+                stderr(&run)
+            );
+            (dir, out)
+        })
+        .1
+}
+
+fn start_server() -> ServerProcess {
+    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
+    ServerProcess::start(&["--layer", &layer])
+}
+
+fn connection(server: &ServerProcess) -> String {
+    format!("DSMTILES:{}", server.url("/layers/demo"))
+}
+
+/// A GDAL command with the plugin on GDAL_DRIVER_PATH, bounded in time.
+fn gdal(tool: &str, args: &[&str]) -> Output {
+    Command::new("timeout")
+        .arg("120")
+        .arg(tool)
+        .args(args)
+        .env("GDAL_DRIVER_PATH", gdal_plugin_dir())
+        .output()
+        .unwrap_or_else(|e| panic!("{tool}: {e} (gdal-bin installed?)"))
+}
+
+fn gdal_ok(tool: &str, args: &[&str]) -> String {
+    let out = gdal(tool, args);
+    assert!(
+        out.status.success(),
+        "{tool} {args:?} failed:\n{}{}",
+        stdout(&out),
+        stderr(&out)
+    );
+    stdout(&out)
+}
+
+/// Single-band Float32 raster: (width, height, values, geotransform) through GDAL's own reader.
+fn read_float_raster(path: &Path) -> (usize, usize, Vec<f32>, [f64; 6]) {
+    let xyz = path.with_extension("xyz");
+    gdal_ok(
+        "gdal_translate",
+        &[
+            "-q",
+            "-of",
+            "XYZ",
+            path.to_str().unwrap(),
+            xyz.to_str().unwrap(),
+        ],
+    );
+    let info: serde_json::Value =
+        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", path.to_str().unwrap()]))
+            .expect("gdalinfo -json");
+    let size = info["size"].as_array().expect("size");
+    let (w, h) = (
+        size[0].as_u64().unwrap() as usize,
+        size[1].as_u64().unwrap() as usize,
+    );
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let text = std::fs::read_to_string(&xyz).expect("xyz output");
+    let values: Vec<f32> = text
+        .lines()
+        .map(|l| {
+            l.split_whitespace()
+                .nth(2)
+                .unwrap_or("nan")
+                .parse::<f32>()
+                .unwrap_or(f32::NAN)
+        })
+        .collect();
+    assert_eq!(
+        values.len(),
+        w * h,
+        "XYZ of {} has the wrong count",
+        path.display()
+    );
+    (w, h, values, gt.try_into().unwrap())
+}
+
+/// A server tile's values, read by GDAL from the bytes the server sent.
+fn decode_tile(bytes: &[u8]) -> Vec<f32> {
+    let file = tempfile::Builder::new().suffix(".tif").tempfile().unwrap();
+    std::fs::write(file.path(), bytes).unwrap();
+    let (w, h, values, _) = read_float_raster(file.path());
+    assert_eq!((w, h), (256, 256), "server tile size");
+    values
+}
+
+#[test]
+fn gdalinfo_shows_driver_size_srs_blocks_overviews_and_nodata() {
+    let server = start_server();
+    let info = gdal_ok("gdalinfo", &[&connection(&server)]);
+    assert!(
+        info.contains("Driver: DSMTILES/dsmtiles DSM tile server"),
+        "{info}"
+    );
+    assert!(
+        info.contains("Pseudo-Mercator") || info.contains("3857"),
+        "SRS missing:\n{info}"
+    );
+    assert!(info.contains("Block=256x256 Type=Float32"), "{info}");
+    assert!(info.contains("Overviews:"), "no overviews:\n{info}");
+    assert!(
+        info.to_ascii_lowercase().contains("nodata value=nan"),
+        "{info}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", &connection(&server)])).unwrap();
+    let size = json["size"].as_array().unwrap();
+    assert_eq!(size[0].as_u64().unwrap() % 256, 0, "width is whole tiles");
+    let overviews = json["bands"][0]["overviews"].as_array().unwrap();
+    // Each overview halves the size exactly: every level is tile-aligned.
+    let mut expected = size[0].as_u64().unwrap();
+    for ov in overviews {
+        expected /= 2;
+        assert_eq!(ov["size"][0].as_u64().unwrap(), expected, "{ov}");
+    }
+}
+
+#[test]
+fn translate_window_equals_the_servers_tiles_pixel_for_pixel() {
+    let server = start_server();
+    let conn = connection(&server);
+    let json: serde_json::Value =
+        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", &conn])).unwrap();
+    let zoom: u32 = json["metadata"][""]["ZOOM"]
+        .as_str()
+        .expect("ZOOM metadata")
+        .parse()
+        .unwrap();
+    let gt: Vec<f64> = json["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (w, h) = (
+        json["size"][0].as_u64().unwrap() as usize,
+        json["size"][1].as_u64().unwrap() as usize,
+    );
+
+    // A 300×300 window around the centre crosses tile edges both ways.
+    let (x_off, y_off) = ((w / 2 - 150) as i64, (h / 2 - 150) as i64);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("window.tif");
+    let srcwin = [
+        x_off.to_string(),
+        y_off.to_string(),
+        "300".into(),
+        "300".into(),
+    ];
+    gdal_ok(
+        "gdal_translate",
+        &[
+            "-q",
+            "-srcwin",
+            &srcwin[0],
+            &srcwin[1],
+            &srcwin[2],
+            &srcwin[3],
+            &conn,
+            out.to_str().unwrap(),
+        ],
+    );
+    let (_, _, window, _) = read_float_raster(&out);
+
+    let tile_x0 = ((gt[0] + 20_037_508.342_789_244) / (gt[1] * 256.0)).round() as i64;
+    let tile_y0 = ((20_037_508.342_789_244 - gt[3]) / (gt[1] * 256.0)).round() as i64;
+    let mut tiles = std::collections::HashMap::new();
+    let mut compared = 0;
+    for (i, &value) in window.iter().enumerate() {
+        let (col, row) = (x_off + (i % 300) as i64, y_off + (i / 300) as i64);
+        let (tx, ty) = (tile_x0 + col / 256, tile_y0 + row / 256);
+        let tile = tiles.entry((tx, ty)).or_insert_with(|| {
+            let r = http_get(&server.url(&format!("/layers/demo/tiles/{zoom}/{tx}/{ty}.tif")));
+            match r.status {
+                200 => decode_tile(&r.body),
+                204 => vec![f32::NAN; 256 * 256],
+                s => panic!("tile {zoom}/{tx}/{ty}: HTTP {s}: {}", r.text()),
+            }
+        });
+        let expected = tile[((row % 256) * 256 + col % 256) as usize];
+        assert!(
+            value.to_bits() == expected.to_bits() || (value.is_nan() && expected.is_nan()),
+            "pixel ({col}, {row}): GDAL {value} vs tile {expected}"
+        );
+        compared += usize::from(!value.is_nan());
+    }
+    assert!(tiles.len() >= 2, "window should span several tiles");
+    assert!(
+        compared > 300 * 300 / 2,
+        "only {compared} valid pixels compared"
+    );
+}
+
+#[test]
+fn gdalwarp_to_utm_matches_the_truth_within_interpolation_error() {
+    let server = start_server();
+    let truth = scene_dir().join("truth_dsm.tif");
+    let (tw, th, truth_values, tgt) = read_float_raster(&truth);
+    let info: serde_json::Value =
+        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", truth.to_str().unwrap()])).unwrap();
+    let epsg = info["stac"]["proj:epsg"]
+        .as_u64()
+        .expect("truth has an EPSG code");
+    let te = [
+        tgt[0],
+        tgt[3] + tgt[5] * th as f64,
+        tgt[0] + tgt[1] * tw as f64,
+        tgt[3],
+    ]
+    .map(|v| v.to_string());
+    let (tr, srs) = (tgt[1].to_string(), format!("EPSG:{epsg}"));
+    let dir = tempfile::tempdir().unwrap();
+    let warped = dir.path().join("utm.tif");
+    gdal_ok(
+        "gdalwarp",
+        &[
+            "-q", "-t_srs", &srs, "-tr", &tr, &tr, "-te", &te[0], &te[1], &te[2], &te[3], "-r",
+            "bilinear",
+        ]
+        .into_iter()
+        .chain([connection(&server).as_str(), warped.to_str().unwrap()])
+        .collect::<Vec<_>>(),
+    );
+    let (ww, wh, warped_values, _) = read_float_raster(&warped);
+    assert_eq!((ww, wh), (tw, th));
+    let mut errors: Vec<f32> = truth_values
+        .iter()
+        .zip(&warped_values)
+        .filter(|(t, w)| !t.is_nan() && !w.is_nan())
+        .map(|(t, w)| (t - w).abs())
+        .collect();
+    let valid_share =
+        errors.len() as f64 / truth_values.iter().filter(|v| !v.is_nan()).count() as f64;
+    errors.sort_by(f32::total_cmp);
+    let (median, p90) = (errors[errors.len() / 2], errors[errors.len() * 9 / 10]);
+    eprintln!("gdalwarp of DSMTILES to {srs} vs truth: median |diff| {median:.3} m, p90 {p90:.3} m, valid {:.1} %", valid_share * 100.0);
+    // Two bilinear resamplings (UTM -> 3857 tiles -> UTM) blur only building edges.
+    assert!(median < 0.05, "median |diff| {median} m");
+    assert!(p90 < 2.0, "p90 |diff| {p90} m");
+    assert!(
+        valid_share > 0.95,
+        "only {:.1} % of the truth covered",
+        valid_share * 100.0
+    );
+}
+
+/// Lon/lat of the centre of a full-resolution pixel where the surface is locally flat, and its value.
+fn flat_pixel(conn: &str) -> (f64, f64, f32) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("full.tif");
+    let json: serde_json::Value =
+        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", conn])).unwrap();
+    let (w, h) = (
+        json["size"][0].as_u64().unwrap() as i64,
+        json["size"][1].as_u64().unwrap() as i64,
+    );
+    let (x_off, y_off) = (w / 2 - 64, h / 2 - 64);
+    gdal_ok(
+        "gdal_translate",
+        &[
+            "-q",
+            "-srcwin",
+            &x_off.to_string(),
+            &y_off.to_string(),
+            "128",
+            "128",
+            conn,
+            out.to_str().unwrap(),
+        ],
+    );
+    let (_, _, v, gt) = read_float_raster(&out);
+    let v = &v;
+    for row in 3..125usize {
+        for col in 3..125usize {
+            let window =
+                (row - 3..=row + 3).flat_map(|r| (col - 3..=col + 3).map(move |c| v[r * 128 + c]));
+            let (lo, hi) = window.fold((f32::MAX, f32::MIN), |(lo, hi), x| (lo.min(x), hi.max(x)));
+            if !lo.is_nan() && hi - lo < 0.005 {
+                let x = gt[0] + (col as f64 + 0.5) * gt[1];
+                let y = gt[3] + (row as f64 + 0.5) * gt[5];
+                let lon = x / 20_037_508.342_789_244 * 180.0;
+                let lat = (2.0 * (y / 6_378_137.0).exp().atan() - std::f64::consts::FRAC_PI_2)
+                    .to_degrees();
+                return (lon, lat, v[row * 128 + col]);
+            }
+        }
+    }
+    panic!("no flat 7×7 patch near the centre of the layer");
+}
+
+#[test]
+fn gdallocationinfo_agrees_with_the_servers_point() {
+    let server = start_server();
+    let conn = connection(&server);
+    let (lon, lat, _) = flat_pixel(&conn);
+    let value: f64 = gdal_ok(
+        "gdallocationinfo",
+        &[
+            "-valonly",
+            "-wgs84",
+            &conn,
+            &lon.to_string(),
+            &lat.to_string(),
+        ],
+    )
+    .trim()
+    .parse()
+    .expect("gdallocationinfo prints a number");
+    let point = http_get(&server.url(&format!("/layers/demo/point?lon={lon}&lat={lat}"))).json();
+    let served = point["height_m"].as_f64().expect("height_m");
+    assert!(
+        (value - served).abs() < 0.01,
+        "gdallocationinfo {value} vs /point {served}"
+    );
+}
+
+#[test]
+fn a_server_that_goes_away_mid_read_gives_a_gdal_error_not_a_hang() {
+    let server = start_server();
+    let conn = connection(&server);
+    let pid = server.pid();
+    // Open (TileJSON answered), then the server dies before any block is read.
+    let script = format!(
+        "import os, signal, sys\nfrom osgeo import gdal\ngdal.UseExceptions()\nds = gdal.Open({conn:?})\nos.kill({pid}, signal.SIGKILL)\n\
+         try:\n    ds.GetRasterBand(1).ReadAsArray(0, 0, 512, 512)\n    print('READ-SUCCEEDED')\nexcept RuntimeError as e:\n    print('GDAL-ERROR', e)\n"
+    );
+    let out = Command::new("timeout")
+        .args(["60", "/usr/bin/python3", "-c", &script])
+        .env("GDAL_DRIVER_PATH", gdal_plugin_dir())
+        .output()
+        .expect("python3 with osgeo (python3-gdal)");
+    let text = stdout(&out);
+    assert!(
+        out.status.code() != Some(124),
+        "GDAL hung after the server went away"
+    );
+    assert!(
+        text.contains("GDAL-ERROR") && text.contains("DSMTILES"),
+        "{text}{}",
+        stderr(&out)
+    );
+    drop(server);
+}
+
+#[test]
+fn qgis_renders_the_layer_and_samples_the_servers_value() {
+    let qgis_ok = Command::new("/usr/bin/python3")
+        .args(["-c", "import qgis.core"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(qgis_ok, "python3-qgis is not installed: run scripts/setup");
+    let server = start_server();
+    let conn = connection(&server);
+    let (lon, lat, _) = flat_pixel(&conn);
+    let png = workspace_root().join("target/qgis-dsmtiles.png");
+    let out = Command::new("timeout")
+        .args(["180", "/usr/bin/python3"])
+        .arg(workspace_root().join("tests/qgis/render_layer.py"))
+        .args([
+            conn.as_str(),
+            png.to_str().unwrap(),
+            &lon.to_string(),
+            &lat.to_string(),
+        ])
+        .env("GDAL_DRIVER_PATH", gdal_plugin_dir())
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .expect("run QGIS script");
+    let text = stdout(&out);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no result:\n{text}{}", stderr(&out)));
+    let result: serde_json::Value = serde_json::from_str(line).unwrap();
+    assert_eq!(result["valid"], true, "{result}");
+    assert_eq!(result["crs"], "EPSG:3857", "{result}");
+    assert!(
+        result["nonempty_pixels"].as_u64().unwrap() > 1000,
+        "rendered PNG is empty: {result}"
+    );
+    let sampled = result["value"].as_f64().expect("QGIS sampled a value");
+    let served = http_get(&server.url(&format!("/layers/demo/point?lon={lon}&lat={lat}"))).json()
+        ["height_m"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (sampled - served).abs() < 0.01,
+        "QGIS {sampled} vs /point {served}"
+    );
+    eprintln!(
+        "QGIS rendered {} ({} non-empty samples)",
+        png.display(),
+        result["nonempty_pixels"]
+    );
+}
