@@ -19,6 +19,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// RPC camera geometry of an image: project/localise points (stdin → stdout), info.
+    Camera(crate::cmd_camera::CameraArgs),
     /// Write the service's OpenAPI document (YAML), as committed at openapi/openapi.yaml.
     Openapi {
         /// Output file; standard output when absent.
@@ -27,6 +29,8 @@ pub enum Command {
     },
     /// Serve DSM layers over HTTP: tiles, TileJSON, point queries, area jobs.
     Serve(crate::cmd_serve::ServeArgs),
+    /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
+    Sim(crate::cmd_sim::SimArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

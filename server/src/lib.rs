@@ -2,7 +2,9 @@
 
 pub mod api;
 pub mod cli;
+pub mod cmd_camera;
 pub mod cmd_serve;
+pub mod cmd_sim;
 pub mod compute;
 pub mod jobs;
 pub mod layer;

@@ -28,6 +28,7 @@ fn init_logging(filter: &str) {
 
 fn run(command: Command) -> Result<()> {
     match command {
+        Command::Camera(args) => server::cmd_camera::run(args)?,
         Command::Openapi { output } => {
             let yaml = server::api::openapi_yaml().context("serialising the OpenAPI document")?;
             match output {
@@ -37,6 +38,7 @@ fn run(command: Command) -> Result<()> {
             }
         }
         Command::Serve(args) => server::cmd_serve::run(args)?,
+        Command::Sim(args) => server::cmd_sim::run(args)?,
     }
     Ok(())
 }
