@@ -8,8 +8,9 @@ use std::f64::consts::PI;
 pub const TILE_SIZE_PX: usize = 256;
 /// Half the width of the WebMercator square, metres.
 pub const ORIGIN_SHIFT_M: f64 = 20_037_508.342_789_244;
-/// The fewest tiles across the lowest overview is allowed to have.
-const MIN_OVERVIEW_TILES: u32 = 1;
+/// The coarsest overview is the first zoom where the layer spans at most this many tiles
+/// each way (a small layer straddling a tile corner needs 2 at every zoom).
+const COARSEST_OVERVIEW_TILES: u32 = 2;
 
 /// Inclusive range of tile columns and rows at one zoom.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,14 +82,16 @@ pub struct DatasetLayout {
 }
 
 impl DatasetLayout {
-    /// Overviews go down from `max_zoom` until the layer fits in a single tile, but not below
-    /// `min_zoom`.
+    /// Overviews go down from `max_zoom` until the layer spans at most 2×2 tiles, but not
+    /// below `min_zoom`.
     pub fn new(bounds: [f64; 4], min_zoom: u32, max_zoom: u32) -> Self {
         let mut coarsest = min_zoom.min(max_zoom);
         for zoom in (min_zoom..=max_zoom).rev() {
             let range = covering_range(bounds, zoom);
             coarsest = zoom;
-            if range.tiles_x() <= MIN_OVERVIEW_TILES && range.tiles_y() <= MIN_OVERVIEW_TILES {
+            if range.tiles_x() <= COARSEST_OVERVIEW_TILES
+                && range.tiles_y() <= COARSEST_OVERVIEW_TILES
+            {
                 break;
             }
         }

@@ -46,6 +46,40 @@ fn connection(server: &ServerProcess) -> String {
     format!("DSMTILES:{}", server.url("/layers/demo"))
 }
 
+const ORIGIN_SHIFT_M: f64 = 20_037_508.342_789_244;
+
+/// Full-resolution pixel (col, row) of the DSMTILES dataset at the layer's centre.
+fn layer_centre_px(server: &ServerProcess, geotransform: &[f64]) -> (i64, i64) {
+    let tilejson = http_get(&server.url("/layers/demo/tilejson.json")).json();
+    let b: Vec<f64> = tilejson["bounds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (lon, lat) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let x = lon / 180.0 * ORIGIN_SHIFT_M;
+    let y = (std::f64::consts::FRAC_PI_4 + lat.to_radians() / 2.0)
+        .tan()
+        .ln()
+        * 6_378_137.0;
+    (
+        ((x - geotransform[0]) / geotransform[1]) as i64,
+        ((y - geotransform[3]) / geotransform[5]) as i64,
+    )
+}
+
+fn geotransform_of(conn: &str) -> Vec<f64> {
+    let json: serde_json::Value =
+        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", conn])).unwrap();
+    json["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
 /// A GDAL command with the plugin on GDAL_DRIVER_PATH, bounded in time.
 fn gdal(tool: &str, args: &[&str]) -> Output {
     Command::new("timeout")
@@ -172,13 +206,10 @@ fn translate_window_equals_the_servers_tiles_pixel_for_pixel() {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    let (w, h) = (
-        json["size"][0].as_u64().unwrap() as usize,
-        json["size"][1].as_u64().unwrap() as usize,
-    );
 
-    // A 300×300 window around the centre crosses tile edges both ways.
-    let (x_off, y_off) = ((w / 2 - 150) as i64, (h / 2 - 150) as i64);
+    // A 300×300 window around the layer's centre.
+    let (cx, cy) = layer_centre_px(&server, &gt);
+    let (x_off, y_off) = (cx - 150, cy - 150);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("window.tif");
     let srcwin = [
@@ -202,8 +233,8 @@ fn translate_window_equals_the_servers_tiles_pixel_for_pixel() {
     );
     let (_, _, window, _) = read_float_raster(&out);
 
-    let tile_x0 = ((gt[0] + 20_037_508.342_789_244) / (gt[1] * 256.0)).round() as i64;
-    let tile_y0 = ((20_037_508.342_789_244 - gt[3]) / (gt[1] * 256.0)).round() as i64;
+    let tile_x0 = ((gt[0] + ORIGIN_SHIFT_M) / (gt[1] * 256.0)).round() as i64;
+    let tile_y0 = ((ORIGIN_SHIFT_M - gt[3]) / (gt[1] * 256.0)).round() as i64;
     let mut tiles = std::collections::HashMap::new();
     let mut compared = 0;
     for (i, &value) in window.iter().enumerate() {
@@ -285,54 +316,60 @@ fn gdalwarp_to_utm_matches_the_truth_within_interpolation_error() {
 }
 
 /// Lon/lat of the centre of a full-resolution pixel where the surface is locally flat, and its value.
-fn flat_pixel(conn: &str) -> (f64, f64, f32) {
+fn flat_pixel(server: &ServerProcess, conn: &str) -> (f64, f64, f32) {
+    const N: usize = 256;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("full.tif");
-    let json: serde_json::Value =
-        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", conn])).unwrap();
-    let (w, h) = (
-        json["size"][0].as_u64().unwrap() as i64,
-        json["size"][1].as_u64().unwrap() as i64,
-    );
-    let (x_off, y_off) = (w / 2 - 64, h / 2 - 64);
+    let (cx, cy) = layer_centre_px(server, &geotransform_of(conn));
+    let (x_off, y_off) = (cx - N as i64 / 2, cy - N as i64 / 2);
+    let (x_off, y_off, n) = (x_off.to_string(), y_off.to_string(), N.to_string());
     gdal_ok(
         "gdal_translate",
         &[
             "-q",
             "-srcwin",
-            &x_off.to_string(),
-            &y_off.to_string(),
-            "128",
-            "128",
+            &x_off,
+            &y_off,
+            &n,
+            &n,
             conn,
             out.to_str().unwrap(),
         ],
     );
     let (_, _, v, gt) = read_float_raster(&out);
-    let v = &v;
-    for row in 3..125usize {
-        for col in 3..125usize {
-            let window =
-                (row - 3..=row + 3).flat_map(|r| (col - 3..=col + 3).map(move |c| v[r * 128 + c]));
-            let (lo, hi) = window.fold((f32::MAX, f32::MIN), |(lo, hi), x| (lo.min(x), hi.max(x)));
-            if !lo.is_nan() && hi - lo < 0.005 {
-                let x = gt[0] + (col as f64 + 0.5) * gt[1];
-                let y = gt[3] + (row as f64 + 0.5) * gt[5];
-                let lon = x / 20_037_508.342_789_244 * 180.0;
-                let lat = (2.0 * (y / 6_378_137.0).exp().atan() - std::f64::consts::FRAC_PI_2)
-                    .to_degrees();
-                return (lon, lat, v[row * 128 + col]);
-            }
-        }
-    }
-    panic!("no flat 7×7 patch near the centre of the layer");
+    // Bilinear interpolation reproduces a plane exactly, so at the centre of a locally planar
+    // patch every resampling of the surface agrees.
+    let planar = |col: usize, row: usize| {
+        (row - 3..=row + 3).all(|r| {
+            (col - 3..=col + 3).all(|c| {
+                let at = |dc: isize, dr: isize| {
+                    v[(r as isize + dr) as usize * N + (c as isize + dc) as usize]
+                };
+                let curvature = |a: f32, b: f32, c: f32| (a + c - 2.0 * b).abs();
+                let edge = r == row - 3 || r == row + 3 || c == col - 3 || c == col + 3;
+                at(0, 0).is_finite()
+                    && (edge
+                        || (curvature(at(-1, 0), at(0, 0), at(1, 0)) < 0.002
+                            && curvature(at(0, -1), at(0, 0), at(0, 1)) < 0.002))
+            })
+        })
+    };
+    let (col, row) = (4..N - 4)
+        .flat_map(|row| (4..N - 4).map(move |col| (col, row)))
+        .find(|&(col, row)| planar(col, row))
+        .expect("no planar 7×7 patch near the centre of the layer");
+    let x = gt[0] + (col as f64 + 0.5) * gt[1];
+    let y = gt[3] + (row as f64 + 0.5) * gt[5];
+    let lon = x / ORIGIN_SHIFT_M * 180.0;
+    let lat = (2.0 * (y / 6_378_137.0).exp().atan() - std::f64::consts::FRAC_PI_2).to_degrees();
+    (lon, lat, v[row * N + col])
 }
 
 #[test]
 fn gdallocationinfo_agrees_with_the_servers_point() {
     let server = start_server();
     let conn = connection(&server);
-    let (lon, lat, _) = flat_pixel(&conn);
+    let (lon, lat, _) = flat_pixel(&server, &conn);
     let value: f64 = gdal_ok(
         "gdallocationinfo",
         &[
@@ -391,8 +428,8 @@ fn qgis_renders_the_layer_and_samples_the_servers_value() {
     assert!(qgis_ok, "python3-qgis is not installed: run scripts/setup");
     let server = start_server();
     let conn = connection(&server);
-    let (lon, lat, _) = flat_pixel(&conn);
-    let png = workspace_root().join("target/qgis-dsmtiles.png");
+    let (lon, lat, _) = flat_pixel(&server, &conn);
+    let png = std::env::temp_dir().join("dsmtiles-qgis-render.png");
     let out = Command::new("timeout")
         .args(["180", "/usr/bin/python3"])
         .arg(workspace_root().join("tests/qgis/render_layer.py"))
