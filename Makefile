@@ -7,7 +7,7 @@ BIN := target/$(PROFILE)/dsmtiles
 PLUGIN_DIR := target/$(PROFILE)/gdalplugins
 GDAL_PLUGIN_INSTALL_DIR ?= $(shell gdal-config --plugindir 2>/dev/null || echo /usr/lib/x86_64-linux-gnu/gdalplugins)
 
-.PHONY: all setup build plugin demo test fmt clippy unit bench openapi install-plugin clean
+.PHONY: all setup build plugin demo test fmt clippy unit api-conformance bench openapi install-plugin clean
 
 all: build
 
@@ -38,7 +38,11 @@ clippy:
 unit:
 	$(CARGO) test --profile $(PROFILE) --workspace
 
-test: setup fmt clippy build unit
+# Schemathesis against a running server and the committed OpenAPI document.
+api-conformance: build
+	DSMTILES_BIN=$(BIN) scripts/schemathesis-check
+
+test: setup fmt clippy build unit api-conformance
 
 bench: build
 	$(CARGO) bench --workspace
