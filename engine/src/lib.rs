@@ -20,8 +20,10 @@ pub mod net;
 pub mod dsm;
 pub mod fusion;
 pub mod ground_camera;
+#[cfg(feature = "gis")]
+pub mod gt;
 pub mod pairs;
 pub mod rasterize;
 pub mod rectify;
-pub mod triangulate;
 pub mod sim;
+pub mod triangulate;
