@@ -822,7 +822,9 @@ pub fn cut_window(
     options: &GtOptions,
 ) -> (WindowAction, f64, Option<WindowCrops>) {
     let (w, h) = (options.window_width_px, options.window_height_px);
+    // The dense values interpolate sparse ones beyond the window too: both bound the shift.
     let (density, min) = density_and_min(&gt.sparse, x0, y0, w, h);
+    let min = min.min(density_and_min(&gt.dense, x0, y0, w, h).1);
     if density < options.min_density {
         return (WindowAction::DiscardedDensity, density, None);
     }
@@ -866,6 +868,7 @@ pub fn cut_window(
         return (action, density, Some(crops));
     }
     let (density_f, min_f) = density_and_min(&gt.sparse_flipped, x0, y0, w, h);
+    let min_f = min_f.min(density_and_min(&gt.dense_flipped, x0, y0, w, h).1);
     if density_f >= options.min_density {
         if let Some((s, crops)) = attempt(
             &gt.pair.target,

@@ -31,6 +31,8 @@ pub enum Command {
     Dsm(Box<crate::cmd_dsm::DsmArgs>),
     /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
     Sim(crate::cmd_sim::SimArgs),
+    /// Rectified stereo windows with ground-truth disparity from a LiDAR DSM (training data).
+    Gt(Box<crate::cmd_gt::GtArgs>),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

@@ -4,6 +4,7 @@ pub mod api;
 pub mod cli;
 pub mod cmd_camera;
 pub mod cmd_dsm;
+pub mod cmd_gt;
 pub mod cmd_sim;
 
 use std::path::Path;

@@ -39,6 +39,7 @@ fn run(command: Command) -> Result<()> {
         }
         Command::Dsm(args) => server::cmd_dsm::run(*args)?,
         Command::Sim(args) => server::cmd_sim::run(args)?,
+        Command::Gt(args) => server::cmd_gt::run(*args)?,
     }
     Ok(())
 }
