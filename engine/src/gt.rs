@@ -32,7 +32,7 @@ use crate::image::{GrayImage, Image};
 use crate::matching::RectifiedPair;
 use crate::pairs::PairAssessment;
 use crate::rectify::{
-    rectify_with, rectifying_transforms, source_window, RectifyConfig, RectifyError,
+    rectify_with, rectifying_transforms, source_window, Affine2, RectifyConfig, RectifyError,
     RectifyingTransforms, SourceImage,
 };
 
@@ -268,6 +268,10 @@ pub struct GtOptions {
     pub max_negative_px: f64,
     /// Gaps of at most this many pixels are filled in the dense disparity.
     pub dense_max_gap_px: usize,
+    /// Shift the rectified target so that the pair's smallest LiDAR disparity is 0 (plus
+    /// the rectification's margin) instead of the box's mid height: most windows are then
+    /// canonical. Off: the pipeline's registration, and the sign rules do all the work.
+    pub register_min_disparity: bool,
     /// Number of pairs (best by viewing geometry).
     pub max_pairs: usize,
     /// Pairs whose common view covers less than this share of the LiDAR region seen by two
@@ -287,6 +291,7 @@ impl Default for GtOptions {
             dilation_px: 1,
             max_negative_px: 10.0,
             dense_max_gap_px: 8,
+            register_min_disparity: true,
             max_pairs: 10,
             min_pair_overlap: 0.1,
             rectify: RectifyConfig::default(),
@@ -576,7 +581,7 @@ pub struct PairStats {
 
 fn read_source(
     image: &InputImage,
-    t: &crate::rectify::Affine2,
+    t: &Affine2,
     w: usize,
     h: usize,
 ) -> Result<SourceImage, GtError> {
@@ -630,6 +635,14 @@ pub fn pair_ground_truth(
     };
     let mut transforms =
         rectifying_transforms(&aff_ref, &aff_tgt, &gbox, &options.rectify).map_err(rect_err)?;
+    if options.register_min_disparity {
+        let points = project_points(lidar, &reference.rpc, &target.rpc, &transforms);
+        register_min_disparity(
+            &mut transforms,
+            &points,
+            options.rectify.disparity_margin_px,
+        );
+    }
     let (w, h) = (transforms.width, transforms.height);
     let src_ref = read_source(reference, &transforms.reference, w, h)?;
     let src_tgt = read_source(target, &transforms.target, w, h)?;
@@ -678,6 +691,36 @@ pub fn pair_ground_truth(
             pointing_shift_px: pointing.map(|p| p.vertical_shift_px),
         },
     })
+}
+
+/// Shifts the target map by `s` columns so that the points' disparities become
+/// `d − s ≥ margin`, and widens the grid on the left so that every reference pixel's match
+/// `x − d` stays inside it.
+pub fn register_min_disparity(
+    transforms: &mut RectifyingTransforms,
+    points: &[ProjectedPoint],
+    margin_px: i32,
+) {
+    let (lo, hi) = points
+        .iter()
+        .map(|p| p.x_ref - p.x_tgt)
+        .fold((f64::MAX, f64::MIN), |(a, b), d| (a.min(d), b.max(d)));
+    if !(lo.is_finite() && hi.is_finite()) {
+        return;
+    }
+    let s = lo.floor() - margin_px.max(0) as f64;
+    let span = (hi - s).ceil() + margin_px.max(0) as f64;
+    let widen = (span - transforms.disparity.max_px.max(0) as f64)
+        .max(0.0)
+        .ceil();
+    let left = Affine2::translation(widen, 0.0);
+    transforms.reference = left.after(&transforms.reference);
+    transforms.target = Affine2::translation(widen + s, 0.0).after(&transforms.target);
+    transforms.width += widen as usize;
+    transforms.disparity = crate::matching::DisparityRange {
+        min_px: 0,
+        max_px: span as i32,
+    };
 }
 
 /// What can hide a LiDAR point: every LiDAR point (also those outside one of the images: a

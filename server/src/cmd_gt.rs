@@ -63,6 +63,11 @@ pub struct GtArgs {
     /// Number of pairs (the best by viewing geometry).
     #[arg(long, default_value_t = 10)]
     pub pairs: usize,
+    /// Keep the rectification's registration (zero disparity at the LiDAR box's mid height)
+    /// instead of shifting the target so that the pair's smallest disparity is about 0; the
+    /// sign rules then shift, flip or drop many more windows.
+    #[arg(long)]
+    pub keep_rectification_offset: bool,
 }
 
 fn parse_window(text: &str) -> Result<(usize, usize), String> {
@@ -140,6 +145,7 @@ pub fn run(args: GtArgs) -> Result<()> {
         dilation_px: args.dilation,
         max_negative_px: args.max_negative,
         max_pairs: args.pairs,
+        register_min_disparity: !args.keep_rectification_offset,
         ..GtOptions::default()
     };
     options.validate()?;
