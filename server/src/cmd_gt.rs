@@ -101,6 +101,7 @@ struct Summary<'a> {
     images: Vec<String>,
     options: &'a GtOptions,
     pairs: Vec<PairSummary>,
+    skipped_pairs: Vec<String>,
     windows: &'a [WindowRecord],
 }
 
@@ -177,17 +178,34 @@ pub fn run(args: GtArgs) -> Result<()> {
     );
     let mut records = Vec::new();
     let mut summaries = Vec::new();
+    let mut skipped: Vec<String> = Vec::new();
     for (k, pair) in pairs.iter().enumerate() {
         bar.set_message(format!(
             "{} / {}: rectify, project, filter",
             pair.reference_name, pair.target_name
         ));
-        let truth = gt::pair_ground_truth(
+        let truth = match gt::pair_ground_truth(
             &lidar,
             &images[pair.reference],
             &images[pair.target],
             &options,
-        )?;
+        ) {
+            Ok(truth) => truth,
+            Err(e) => {
+                // One unusable pair (e.g. no common LiDAR point) does not spoil the others.
+                tracing::warn!(
+                    "skipping pair {} / {}: {e}",
+                    pair.reference_name,
+                    pair.target_name
+                );
+                skipped.push(format!(
+                    "{} / {}: {e}",
+                    pair.reference_name, pair.target_name
+                ));
+                bar.inc(1);
+                continue;
+            }
+        };
         let dir = gt::pair_dir_name(k);
         std::fs::create_dir_all(staging_dir.join(&dir))
             .with_context(|| format!("creating '{}'", staging_dir.join(&dir).display()))?;
@@ -217,6 +235,9 @@ pub fn run(args: GtArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if summaries.is_empty() {
+        bail!("no pair gave ground truth:\n  {}", skipped.join("\n  "));
+    }
 
     let write_json = |name: &str, value: &serde_json::Value| -> Result<()> {
         let path = staging_dir.join(name);
@@ -226,6 +247,7 @@ pub fn run(args: GtArgs) -> Result<()> {
     };
     write_json("manifest.json", &gt::loader_manifest(&records, false))?;
     write_json("manifest_dense.json", &gt::loader_manifest(&records, true))?;
+    let used_pairs = summaries.len();
     let summary = Summary {
         lidar: args.lidar.display().to_string(),
         images: args
@@ -235,6 +257,7 @@ pub fn run(args: GtArgs) -> Result<()> {
             .collect(),
         options: &options,
         pairs: summaries,
+        skipped_pairs: skipped,
         windows: &records,
     };
     write_json("windows.json", &serde_json::to_value(&summary)?)?;
@@ -258,7 +281,7 @@ pub fn run(args: GtArgs) -> Result<()> {
     let count = |f: fn(&WindowAction) -> bool| records.iter().filter(|r| f(&r.action)).count();
     println!(
         "{} pair(s), {} windows: {} canonical, {} shifted, {} flipped, {} too sparse, {} too negative → {}",
-        pairs.len(),
+        used_pairs,
         records.len(),
         count(|a| matches!(a, WindowAction::Canonical)),
         count(|a| matches!(a, WindowAction::Shifted { .. })),
