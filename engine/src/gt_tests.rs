@@ -499,3 +499,32 @@ fn pleiades_windows_agree_with_sgm_on_the_same_rectified_pair() {
     assert!(med.abs() < 0.5, "median GT − SGM {med} px");
     assert!(within1 > 0.6, "{:.1} % within 1 px", 100.0 * within1);
 }
+
+#[test]
+fn written_rasters_decode_with_the_tiff_crate_as_the_training_loader_reads_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("disp.tif");
+    let image = Image {
+        width: 5,
+        height: 3,
+        data: (0..15)
+            .map(|i| {
+                if i % 4 == 0 {
+                    f32::NAN
+                } else {
+                    i as f32 * 0.25
+                }
+            })
+            .collect(),
+    };
+    write_f32_tiff(&path, &image).expect("write");
+    let file = std::fs::File::open(&path).expect("open");
+    let mut decoder = tiff::decoder::Decoder::new(std::io::BufReader::new(file)).expect("tiff");
+    assert_eq!(decoder.dimensions().expect("dims"), (5, 3));
+    let tiff::decoder::DecodingResult::F32(values) = decoder.read_image().expect("read") else {
+        panic!("not float32");
+    };
+    for (a, b) in values.iter().zip(&image.data) {
+        assert!(a == b || (a.is_nan() && b.is_nan()), "{a} vs {b}");
+    }
+}
