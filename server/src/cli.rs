@@ -37,6 +37,8 @@ pub enum Command {
     Eval(crate::cmd_eval::EvalArgs),
     /// Serve DSM layers over HTTP: tiles, TileJSON, point queries, area jobs.
     Serve(crate::cmd_serve::ServeArgs),
+    /// Rectified stereo windows with ground-truth disparity from a LiDAR DSM (training data).
+    Gt(Box<crate::cmd_gt::GtArgs>),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

@@ -5,6 +5,7 @@ pub mod cli;
 pub mod cmd_camera;
 pub mod cmd_dsm;
 pub mod cmd_eval;
+pub mod cmd_gt;
 pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod cmd_train;

@@ -42,6 +42,7 @@ fn run(command: Command) -> Result<()> {
         Command::Train(args) => server::cmd_train::run(args)?,
         Command::Eval(args) => server::cmd_eval::run(args)?,
         Command::Serve(args) => server::cmd_serve::run(args)?,
+        Command::Gt(args) => server::cmd_gt::run(*args)?,
     }
     Ok(())
 }
