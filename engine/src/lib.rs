@@ -8,6 +8,7 @@ pub mod camera;
 pub mod geodesy;
 pub mod image;
 pub mod matching;
+pub mod tiles;
 pub mod versions;
 
 #[cfg(feature = "gis")]

@@ -29,6 +29,8 @@ pub enum Command {
     },
     /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
     Sim(crate::cmd_sim::SimArgs),
+    /// Serve DSM layers over HTTP: tiles, TileJSON, point queries, area jobs.
+    Serve(crate::cmd_serve::ServeArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

@@ -38,6 +38,7 @@ fn run(command: Command) -> Result<()> {
             }
         }
         Command::Sim(args) => server::cmd_sim::run(args)?,
+        Command::Serve(args) => server::cmd_serve::run(args)?,
     }
     Ok(())
 }
