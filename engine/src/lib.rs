@@ -18,4 +18,11 @@ pub mod gis;
 pub mod net;
 
 #[cfg(feature = "gis")]
+pub mod dsm;
+pub mod fusion;
+pub mod ground_camera;
+pub mod pairs;
+pub mod rasterize;
+pub mod rectify;
 pub mod sim;
+pub mod triangulate;

@@ -3,6 +3,7 @@
 pub mod api;
 pub mod cli;
 pub mod cmd_camera;
+pub mod cmd_dsm;
 pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod compute;

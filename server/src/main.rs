@@ -37,6 +37,7 @@ fn run(command: Command) -> Result<()> {
                 None => print!("{yaml}"),
             }
         }
+        Command::Dsm(args) => server::cmd_dsm::run(*args)?,
         Command::Sim(args) => server::cmd_sim::run(args)?,
         Command::Serve(args) => server::cmd_serve::run(args)?,
     }
