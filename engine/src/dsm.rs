@@ -147,6 +147,24 @@ pub struct InputImage {
     pub width: usize,
     pub height: usize,
     pub acquisition: Acquisition,
+    /// Pyramid level of this view of the file: 1 = full resolution, 2 = every pixel is 2×2
+    /// of the file's, …; `rpc`, `width` and `height` are those of the level.
+    pub pyramid_scale: usize,
+}
+
+impl InputImage {
+    /// The same image downsampled `scale` times (box-averaged when read), with the exact
+    /// RPC of that level, so coarse tiles cost about as much as native ones.
+    pub fn pyramid_level(&self, scale: usize) -> InputImage {
+        let scale = scale.max(1);
+        let total = self.pyramid_scale * scale;
+        let mut level = self.clone();
+        level.rpc = self.rpc.cropped_scaled(0.0, 0.0, scale as f64);
+        level.width = (self.width / scale).max(1);
+        level.height = (self.height / scale).max(1);
+        level.pyramid_scale = total;
+        level
+    }
 }
 
 /// Opens every image: its RPC and size; errors name the file.
@@ -179,6 +197,7 @@ pub fn open_images(paths: &[PathBuf]) -> Result<Vec<InputImage>, DsmError> {
                 width,
                 height,
                 acquisition: file.acquisition,
+                pyramid_scale: 1,
             })
         })
         .collect()
@@ -203,6 +222,46 @@ pub fn read_window(
     Image::from_vec(w, h, data).ok_or_else(|| err("short read".into()))
 }
 
+/// Reads window `(col0, row0, w, h)` of pyramid level `scale` of band 1 (level pixel
+/// (c, r) covers file pixels [c·scale, (c+1)·scale)), box-averaged by GDAL.
+pub fn read_window_scaled(
+    path: &Path,
+    window: (usize, usize, usize, usize),
+    scale: usize,
+) -> Result<GrayImage, DsmError> {
+    if scale <= 1 {
+        return read_window(path, window);
+    }
+    let err = |message: String| DsmError::Read {
+        path: path.display().to_string(),
+        message,
+    };
+    let dataset = gdal::Dataset::open(path).map_err(|e| err(e.to_string()))?;
+    let (full_w, full_h) = dataset.raster_size();
+    let band = dataset.rasterband(1).map_err(|e| err(e.to_string()))?;
+    let (c0, r0, w, h) = window;
+    let (fc0, fr0) = (c0 * scale, r0 * scale);
+    let (fw, fh) = (
+        (w * scale).min(full_w.saturating_sub(fc0)),
+        (h * scale).min(full_h.saturating_sub(fr0)),
+    );
+    if fw == 0 || fh == 0 {
+        return Err(err(format!(
+            "window {c0},{r0} {w}×{h} at 1/{scale} is outside the image"
+        )));
+    }
+    let buffer = band
+        .read_as::<f32>(
+            (fc0 as isize, fr0 as isize),
+            (fw, fh),
+            (w, h),
+            Some(gdal::raster::ResampleAlg::Average),
+        )
+        .map_err(|e| err(format!("window {c0},{r0} {w}×{h} at 1/{scale}: {e}")))?;
+    let (_, data) = buffer.into_shape_and_vec();
+    Image::from_vec(w, h, data).ok_or_else(|| err("short read".into()))
+}
+
 fn read_source(
     image: &InputImage,
     to_rect: &crate::rectify::Affine2,
@@ -212,7 +271,7 @@ fn read_source(
     let Some(window) = source_window(to_rect, width, height, image.width, image.height) else {
         return Ok(None);
     };
-    let pixels = read_window(&image.path, window)?;
+    let pixels = read_window_scaled(&image.path, window, image.pyramid_scale)?;
     Ok(Some(SourceImage {
         pixels,
         col0_px: window.0,
@@ -931,6 +990,80 @@ pub fn process_tile(
         pairs: reports,
         timings,
     })
+}
+
+/// Computes the DSM of one given grid (e.g. a web map tile's EPSG:3857 pixel grid) from
+/// the images: chooses the pairs that see it, runs every stage on the grid widened by
+/// `overlap_cells` (so neighbouring grids match the same image content near their shared
+/// edge) and returns the fused core. `Ok(None)` when no pair of images sees the grid.
+pub fn compute_grid(
+    images: &[InputImage],
+    grid: &GridSpec,
+    overlap_cells: usize,
+    height_range_m: (f64, f64),
+    matcher: &dyn Matcher,
+    options: &DsmOptions,
+) -> Result<Option<TileResult>, DsmError> {
+    if images.len() < 2 {
+        return Err(DsmError::TooFewImages(images.len()));
+    }
+    let (lo, hi) = height_range_m;
+    if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+        return Err(DsmError::BadHeightRange(lo, hi));
+    }
+    grid.check()?;
+    let to_lonlat = CrsTransform::new(&grid.crs, "EPSG:4326")?;
+    let (w_m, h_m) = (
+        grid.width as f64 * grid.pixel_size_m,
+        grid.height as f64 * grid.pixel_size_m,
+    );
+    let aoi = counter_clockwise(
+        [(0.0, 0.0), (w_m, 0.0), (w_m, h_m), (0.0, h_m)]
+            .iter()
+            .map(|&(dx, dy)| to_lonlat.apply(grid.origin_x + dx, grid.origin_y - dy))
+            .collect::<Result<Vec<_>, _>>()?,
+    );
+    let views = match image_views(images, &aoi, height_range_m) {
+        Ok(views) => views,
+        Err(DsmError::AreaOutside(_)) => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let pairs = select_pairs(&views, &options.pair_selection);
+    for p in &pairs.pairs {
+        tracing::debug!(
+            "grid pair {} / {}: {}",
+            p.reference_name,
+            p.target_name,
+            p.reason
+        );
+    }
+    if pairs.chosen().next().is_none() {
+        return Ok(None);
+    }
+    let overlap = overlap_cells as i64;
+    let tile = TileSpec {
+        index: 0,
+        col0: 0,
+        row0: 0,
+        width: grid.width,
+        height: grid.height,
+        work_grid: grid.window(
+            -overlap,
+            -overlap,
+            grid.width + 2 * overlap_cells,
+            grid.height + 2 * overlap_cells,
+        ),
+        overlap_cells,
+    };
+    let plan = DsmPlan {
+        grid: grid.clone(),
+        aoi_lonlat: aoi,
+        height_range_m,
+        height_source: "given".into(),
+        pairs,
+        tiles: vec![tile.clone()],
+    };
+    process_tile(images, &plan, &tile, matcher, options, &|_| {}).map(Some)
 }
 
 fn crop<T: Copy>(img: &Image<T>, tile: &TileSpec) -> Image<T> {

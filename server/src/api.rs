@@ -120,7 +120,7 @@ fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
         name: layer.name.clone(),
         description: meta.description.clone(),
         bounds: meta.bounds.as_array(),
-        minzoom: 0,
+        minzoom: layer.source.min_zoom(),
         maxzoom: layer_maxzoom(layer),
         native_gsd_m: meta.native_gsd_m,
         height_min_m: meta.height_range_m.map(|r| r.0),
@@ -244,7 +244,7 @@ pub async fn tilejson(
             base_url(&state, &headers),
             layer.name
         )],
-        minzoom: 0,
+        minzoom: layer.source.min_zoom(),
         maxzoom,
         bounds: b.as_array(),
         center: [
@@ -353,6 +353,12 @@ async fn tile(
         parse_coordinate("y", y)?,
     );
     let tile = TileId::new(z, x, y).map_err(|e| ApiError::not_found(e.to_string()))?;
+    let min_zoom = state.tiles.layers[index].source.min_zoom();
+    if tile.z < min_zoom {
+        return Err(ApiError::not_found(format!(
+            "zoom {z} is below layer '{layer}''s minimum zoom {min_zoom}: tiles this coarse would cost too much to compute from its images"
+        )));
+    }
     let body = state
         .tiles
         .tile(index, tile, size, format, Priority::Interactive)

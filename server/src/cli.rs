@@ -33,6 +33,8 @@ pub enum Command {
     Sim(crate::cmd_sim::SimArgs),
     /// Serve DSM layers over HTTP: tiles, TileJSON, point queries, area jobs.
     Serve(crate::cmd_serve::ServeArgs),
+    /// Generate the synthetic scene once and serve its DSM computed lazily from the views.
+    Demo(crate::cmd_demo::DemoArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

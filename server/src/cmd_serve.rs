@@ -18,6 +18,7 @@ use crate::tile_cache::{CacheSettings, TileService};
 ///
 /// Examples:
 ///   dsmtiles serve --layer reunion=dsm.tif
+///   dsmtiles serve --layer city='scene/view_*.tif'
 ///   dsmtiles serve --config dsmtiles.toml --listen 0.0.0.0:8080 --cache-dir /var/cache/dsmtiles
 ///
 /// Then open http://127.0.0.1:8080/layers and /openapi.json.
@@ -26,11 +27,13 @@ use crate::tile_cache::{CacheSettings, TileService};
 pub struct ServeArgs {
     /// TOML configuration: `listen`, `cache_dir`, `memory_cache_mb`, `workers`,
     /// `queue_capacity`, `max_job_area_km2`, `max_job_pixels` and `[[layer]]` tables
-    /// (`name`, `path`, `kind`, `nodata_height_m`). Flags override it.
+    /// (`name`, `path`, `kind`, `nodata_height_m`, `[layer.pipeline]`). Flags override it.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
 
-    /// A layer from a DSM raster (any CRS): NAME=PATH. Repeat for more layers.
+    /// A layer: NAME=PATH where PATH is a DSM raster (any CRS), or a directory or glob
+    /// (quote it) of images with RPCs, computed per tile by the stereo pipeline. Repeat for
+    /// more layers.
     #[arg(long = "layer", value_name = "NAME=PATH", value_parser = parse_layer_flag)]
     pub layers: Vec<LayerConfig>,
 
@@ -73,6 +76,11 @@ pub struct ServeArgs {
 }
 
 pub fn run(args: ServeArgs) -> Result<()> {
+    run_with(args, |_| {})
+}
+
+/// Serves until SIGINT/SIGTERM; `on_ready` sees the opened layers before serving starts.
+pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> {
     let config = match &args.config {
         Some(path) => ConfigFile::read(path)?,
         None => ConfigFile::default(),
@@ -97,6 +105,8 @@ pub fn run(args: ServeArgs) -> Result<()> {
         );
         layers.push(layer);
     }
+
+    on_ready(&layers);
 
     let listen = args
         .listen

@@ -11,6 +11,19 @@
 //! path = "dsm.tif"          # relative to this file
 //! kind = "raster"           # an existing DSM raster (default for .tif files)
 //! nodata_height_m = 0.0     # height PNG tiles show where there is no data
+//!
+//! [[layer]]
+//! name = "city"
+//! path = "scene/view_*.tif" # a directory or glob of images with RPCs
+//! kind = "images"           # computed lazily per tile by the stereo pipeline
+//! [layer.pipeline]          # all optional
+//! matcher = "sgm"
+//! pairs_per_tile = 3
+//! overlap_px = 16
+//! resolution_m = 0.5        # default: the images' ground sample distance
+//! height_range_m = [50.0, 250.0]  # default: a coarse pass at start-up
+//! pyramid_levels = 3        # zooms down to native − 3 use 1/2 … 1/8 images
+//! min_zoom = 16             # default: native − pyramid_levels
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -19,6 +32,7 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
+use crate::pipeline_source::{is_image_set, PipelineSettings, PipelineSource};
 use crate::raster_source::{fnv1a64, RasterSource};
 use crate::source::TileSource;
 
@@ -43,6 +57,9 @@ pub struct ConfigFile {
 pub enum LayerKind {
     /// An existing DSM raster (GeoTIFF or anything GDAL reads), in any CRS.
     Raster,
+    /// Overlapping images with RPCs (a directory or a file-name glob), computed per tile by
+    /// the stereo pipeline.
+    Images,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -53,6 +70,8 @@ pub struct LayerConfig {
     pub kind: Option<LayerKind>,
     /// Height written into PNG tiles where there is no data (m). Default 0.
     pub nodata_height_m: Option<f32>,
+    /// Processing settings of an `images` layer.
+    pub pipeline: Option<PipelineSettings>,
 }
 
 impl ConfigFile {
@@ -85,6 +104,7 @@ pub fn parse_layer_flag(flag: &str) -> Result<LayerConfig, String> {
         path: PathBuf::from(path),
         kind: None,
         nodata_height_m: None,
+        pipeline: None,
     })
 }
 
@@ -126,7 +146,25 @@ impl Layer {
             LayerKind::Raster => Arc::new(RasterSource::open(&config.path).with_context(|| {
                 format!("layer '{}': opening {}", config.name, config.path.display())
             })?),
+            LayerKind::Images => {
+                let settings = config.pipeline.clone().unwrap_or_default();
+                Arc::new(
+                    PipelineSource::open(&config.path, &settings).with_context(|| {
+                        format!(
+                            "layer '{}': opening the images {}",
+                            config.name,
+                            config.path.display()
+                        )
+                    })?,
+                )
+            }
         };
+        if config.pipeline.is_some() && kind != LayerKind::Images {
+            bail!(
+                "layer '{}': [layer.pipeline] settings apply to images layers only",
+                config.name
+            );
+        }
         let nodata_height_m = config.nodata_height_m.unwrap_or(0.0);
         if !nodata_height_m.is_finite() {
             bail!("layer '{}': nodata_height_m must be finite", config.name);
@@ -149,6 +187,11 @@ fn infer_kind(path: &Path) -> Result<LayerKind> {
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
+    // By content: a directory, a glob or a raster with an RPC camera is imagery to match;
+    // any other raster is a DSM.
+    if is_image_set(path) {
+        return Ok(LayerKind::Images);
+    }
     if path.is_file() && matches!(ext.as_str(), "tif" | "tiff" | "vrt" | "img") {
         return Ok(LayerKind::Raster);
     }
@@ -156,7 +199,7 @@ fn infer_kind(path: &Path) -> Result<LayerKind> {
         bail!("{} does not exist", path.display());
     }
     bail!(
-        "{}: cannot tell the layer kind; give a DSM raster (.tif) or set `kind` in the config",
+        "{}: cannot tell the layer kind; give a DSM raster (.tif), a directory or glob of images with RPCs, or set `kind` in the config",
         path.display()
     )
 }

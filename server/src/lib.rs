@@ -3,6 +3,7 @@
 pub mod api;
 pub mod cli;
 pub mod cmd_camera;
+pub mod cmd_demo;
 pub mod cmd_dsm;
 pub mod cmd_serve;
 pub mod cmd_sim;
@@ -10,6 +11,7 @@ pub mod compute;
 pub mod jobs;
 pub mod layer;
 pub mod metrics;
+pub mod pipeline_source;
 pub mod problem;
 pub mod raster_source;
 pub mod source;

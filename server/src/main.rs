@@ -40,6 +40,7 @@ fn run(command: Command) -> Result<()> {
         Command::Dsm(args) => server::cmd_dsm::run(*args)?,
         Command::Sim(args) => server::cmd_sim::run(args)?,
         Command::Serve(args) => server::cmd_serve::run(args)?,
+        Command::Demo(args) => server::cmd_demo::run(args)?,
     }
     Ok(())
 }

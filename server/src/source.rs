@@ -2,7 +2,8 @@
 //! time, on a compute worker, and caches what it returns; sources know nothing about HTTP.
 //!
 //! Implementations: [`crate::raster_source::RasterSource`] (an existing DSM raster) and,
-//! through the same trait, the stereo pipeline over a set of images.
+//! through the same trait, [`crate::pipeline_source::PipelineSource`] (the stereo pipeline
+//! over a set of images).
 
 use engine::image::Image;
 use engine::tiles::{LonLatBounds, TileId, TileSize};
@@ -57,6 +58,12 @@ pub enum SourceError {
 /// several threads at once.
 pub trait TileSource: Send + Sync {
     fn metadata(&self) -> &SourceMetadata;
+
+    /// Lowest zoom served: tiles below it are refused (404 naming it) rather than computed
+    /// at a cost out of proportion to their size.
+    fn min_zoom(&self) -> u8 {
+        0
+    }
 
     /// Heights for `tile` at `size`; `Ok(None)` when the tile holds no data at all
     /// (served as 204 No Content).
