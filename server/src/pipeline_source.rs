@@ -10,7 +10,7 @@ use engine::image::Image;
 use engine::matching::sgm::{SgmConfig, SgmMatcher};
 use engine::matching::Matcher;
 use engine::rasterize::GridSpec;
-use engine::tiles::grid::zoom_for_gsd;
+use engine::tiles::grid::{lonlat_to_mercator, zoom_for_gsd};
 use engine::tiles::{LonLatBounds, TileId, TileSize};
 use gdal::Metadata;
 use serde::{Deserialize, Serialize};
@@ -180,6 +180,25 @@ impl PipelineSource {
         self.native_zoom
     }
 
+    /// The cells of `grid` inside the layer's coverage: first column, first row and the
+    /// sub-grid; `None` when they do not meet.
+    fn covered_window(&self, grid: &GridSpec) -> Option<(usize, usize, GridSpec)> {
+        let b = self.metadata.bounds;
+        let (x0, y0) = lonlat_to_mercator(b.west_deg, b.south_deg).ok()?;
+        let (x1, y1) = lonlat_to_mercator(b.east_deg, b.north_deg).ok()?;
+        let (cx0, ry1) = grid.to_cell(x0, y0);
+        let (cx1, ry0) = grid.to_cell(x1, y1);
+        let c0 = cx0.floor().max(0.0) as usize;
+        let r0 = ry0.floor().max(0.0) as usize;
+        let c1 = (cx1.ceil().max(0.0) as usize).min(grid.width);
+        let r1 = (ry1.ceil().max(0.0) as usize).min(grid.height);
+        if c0 >= c1 || r0 >= r1 {
+            return None;
+        }
+        let sub = grid.window(c0 as i64, r0 as i64, c1 - c0, r1 - r0);
+        Some((c0, r0, sub))
+    }
+
     /// The pyramid level (0 = full resolution) a tile grid of this ground pixel size uses.
     fn level_for(&self, ground_pixel_m: f64) -> usize {
         let ratio = ground_pixel_m / self.image_gsd_m;
@@ -223,10 +242,15 @@ impl TileSource for PipelineSource {
         let b = tile.lonlat_bounds();
         let cos_lat = (0.5 * (b.south_deg + b.north_deg)).to_radians().cos();
         let level = self.level_for(pixels.pixel_size_m * cos_lat);
+        // Only the part of the tile inside the coverage is computed: the rest is no data, and
+        // the RPCs are not valid far outside the images.
+        let Some((c0, r0, sub)) = self.covered_window(&grid) else {
+            return Ok(None);
+        };
         let started = std::time::Instant::now();
         let result = dsm::compute_grid(
             &self.levels[level],
-            &grid,
+            &sub,
             self.overlap_px,
             self.height_range_m,
             self.matcher.as_ref(),
@@ -247,24 +271,21 @@ impl TileSource for PipelineSource {
             timings = ?result.timings,
             "tile computed from images"
         );
-        let heights = result.elevation_m;
-        if heights.data.iter().all(|v| v.is_nan()) {
+        if result.elevation_m.data.iter().all(|v| v.is_nan()) {
             return Ok(None);
         }
-        let confidence = Image::from_vec(
-            heights.width,
-            heights.height,
-            heights
-                .data
-                .iter()
-                .zip(&result.confidence.data)
-                .map(|(h, c)| if h.is_nan() { f32::NAN } else { *c })
-                .collect(),
-        )
-        .ok_or_else(|| SourceError::Compute {
-            tile,
-            message: "confidence and heights differ in size".into(),
-        })?;
+        let mut heights = Image::filled(grid.width, grid.height, f32::NAN);
+        let mut confidence = Image::filled(grid.width, grid.height, f32::NAN);
+        for r in 0..sub.height {
+            for c in 0..sub.width {
+                let h = *result.elevation_m.get(c, r);
+                if h.is_finite() {
+                    let i = (r0 + r) * grid.width + c0 + c;
+                    heights.data[i] = h;
+                    confidence.data[i] = *result.confidence.get(c, r);
+                }
+            }
+        }
         Ok(Some(TileData {
             heights,
             confidence,

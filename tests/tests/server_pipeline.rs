@@ -1,0 +1,306 @@
+//! An images layer end to end: `dsmtiles sim` writes a small synthetic city (3 views with
+//! RPCs and its exact truth DSM), a real `dsmtiles serve` computes tiles from the views on
+//! request, and the tiles are checked with GDAL's own tools against the truth resampled by
+//! gdalwarp into each tile's grid.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use dsmtiles_tests::{dsmtiles, http_get, stderr, ServerProcess};
+
+/// Web Mercator half-width (m), from the WGS 84 semi-major axis.
+const ORIGIN_SHIFT: f64 = std::f64::consts::PI * 6_378_137.0;
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The XYZ tile containing lon/lat (the OSM slippy-map formula).
+fn tile_of(lon: f64, lat: f64, z: u32) -> (u32, u32) {
+    let n = 2f64.powi(z as i32);
+    let x = ((lon + 180.0) / 360.0 * n).floor() as u32;
+    let lat_r = lat.to_radians();
+    let y = ((1.0 - (lat_r.tan() + 1.0 / lat_r.cos()).ln() / std::f64::consts::PI) / 2.0 * n)
+        .floor() as u32;
+    (x, y)
+}
+
+/// West, south, east, north of a tile in EPSG:3857 metres.
+fn tile_bounds_m(z: u32, x: u32, y: u32) -> [f64; 4] {
+    let span = 2.0 * ORIGIN_SHIFT / 2f64.powi(z as i32);
+    let west = -ORIGIN_SHIFT + x as f64 * span;
+    let north = ORIGIN_SHIFT - y as f64 * span;
+    [west, north - span, west + span, north]
+}
+
+/// Values of a single-band raster, row-major (NaN where nodata), via gdal_translate -of XYZ.
+fn values(raster: &Path) -> Vec<f64> {
+    let xyz = raster.with_extension("xyz");
+    run(Command::new("gdal_translate")
+        .args(["-q", "-of", "XYZ"])
+        .arg(raster)
+        .arg(&xyz));
+    std::fs::read_to_string(&xyz)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            l.split_whitespace()
+                .nth(2)
+                .and_then(|t| t.parse().ok())
+                .unwrap_or(f64::NAN)
+        })
+        .collect()
+}
+
+/// (column, row) of a tile cell.
+type Cell = (usize, usize);
+
+fn median(mut v: Vec<f64>) -> f64 {
+    assert!(!v.is_empty(), "median of nothing");
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+struct Scene {
+    dir: tempfile::TempDir,
+    server: ServerProcess,
+    minzoom: u32,
+    maxzoom: u32,
+    /// Centre of the layer's bounds (lon, lat).
+    centre: (f64, f64),
+}
+
+impl Scene {
+    fn start() -> Scene {
+        let dir = tempfile::tempdir().unwrap();
+        let scene = dir.path().join("scene");
+        let out = dsmtiles(&[
+            "sim",
+            "--out",
+            scene.to_str().unwrap(),
+            "--size",
+            "512",
+            "--views",
+            "3",
+        ]);
+        assert!(out.status.success(), "dsmtiles sim: {}", stderr(&out));
+        // The directory holds the views (with RPCs) and truth rasters (without): the layer
+        // takes the views by content.
+        let layer = format!("city={}", scene.display());
+        let server = ServerProcess::start(&["--layer", &layer, "--workers", "2", "--log", "warn"]);
+        let tj = http_get(&server.url("/layers/city/tilejson.json"));
+        assert_eq!(tj.status, 200, "{}", tj.text());
+        let tj = tj.json();
+        let b: Vec<f64> = tj["bounds"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        Scene {
+            dir,
+            server,
+            minzoom: tj["minzoom"].as_u64().unwrap() as u32,
+            maxzoom: tj["maxzoom"].as_u64().unwrap() as u32,
+            centre: (0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])),
+        }
+    }
+
+    fn truth(&self) -> PathBuf {
+        self.dir.path().join("scene/truth_dsm.tif")
+    }
+
+    /// Fetches a GeoTIFF tile (must be 200) and saves it.
+    fn tile(&self, z: u32, x: u32, y: u32) -> PathBuf {
+        let started = std::time::Instant::now();
+        let r = http_get(
+            &self
+                .server
+                .url(&format!("/layers/city/tiles/{z}/{x}/{y}.tif")),
+        );
+        assert_eq!(r.status, 200, "tile {z}/{x}/{y}: {}", r.text());
+        eprintln!(
+            "tile {z}/{x}/{y}: {:.2} s cold",
+            started.elapsed().as_secs_f64()
+        );
+        let path = self.dir.path().join(format!("tile_{z}_{x}_{y}.tif"));
+        std::fs::write(&path, &r.body).unwrap();
+        path
+    }
+
+    /// The truth DSM resampled by gdalwarp (bilinear) into a tile's grid.
+    fn truth_in_tile(&self, z: u32, x: u32, y: u32) -> PathBuf {
+        let b = tile_bounds_m(z, x, y);
+        let out = self.dir.path().join(format!("truth_{z}_{x}_{y}.tif"));
+        run(Command::new("gdalwarp")
+            .args(["-q", "-overwrite", "-t_srs", "EPSG:3857", "-r", "bilinear"])
+            .args([
+                "-ot",
+                "Float32",
+                "-dstnodata",
+                "nan",
+                "-ts",
+                "256",
+                "256",
+                "-te",
+            ])
+            .args(b.iter().map(|v| format!("{v:.6}")))
+            .arg(self.truth())
+            .arg(&out));
+        out
+    }
+}
+
+#[test]
+fn tiles_from_images_match_the_truth_and_their_neighbours() {
+    let scene = Scene::start();
+    let z = scene.maxzoom;
+    let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+
+    // Georeferencing, as GDAL reads it.
+    let tile = scene.tile(z, x, y);
+    let info: serde_json::Value =
+        serde_json::from_str(&run(Command::new("gdalinfo").arg("-json").arg(&tile))).unwrap();
+    assert_eq!(info["size"], serde_json::json!([256, 256]));
+    let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap();
+    assert!(wkt.contains("\"EPSG\",3857"), "{wkt}");
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let b = tile_bounds_m(z, x, y);
+    let px = (b[2] - b[0]) / 256.0;
+    assert!(
+        (gt[0] - b[0]).abs() < 1e-3 && (gt[3] - b[3]).abs() < 1e-3,
+        "{gt:?}"
+    );
+    assert!(
+        (gt[1] - px).abs() < 1e-9 && (gt[5] + px).abs() < 1e-9,
+        "{gt:?}"
+    );
+
+    // Heights against the truth in the same grid.
+    let heights = values(&tile);
+    let truth = values(&scene.truth_in_tile(z, x, y));
+    assert_eq!(heights.len(), truth.len());
+    let both: Vec<f64> = heights
+        .iter()
+        .zip(&truth)
+        .filter(|(h, t)| h.is_finite() && t.is_finite())
+        .map(|(h, t)| (h - t).abs())
+        .collect();
+    let truth_cells = truth.iter().filter(|t| t.is_finite()).count();
+    let completeness = both.len() as f64 / truth_cells as f64;
+    let median_error_m = median(both.clone());
+    let within_1m = both.iter().filter(|e| **e < 1.0).count() as f64 / both.len() as f64;
+    eprintln!(
+        "tile {z}/{x}/{y} vs truth: completeness {:.1} % of {truth_cells} truth cells, median |error| {median_error_m:.2} m, {:.1} % within 1 m",
+        100.0 * completeness,
+        100.0 * within_1m
+    );
+    assert!(completeness > 0.4, "completeness {completeness}");
+    assert!(median_error_m < 0.8, "median |error| {median_error_m} m");
+
+    // The four neighbours: the step across each shared edge, pooled, against the step
+    // between the last two rows/columns inside the tile.
+    let at = |v: &[f64], c: usize, r: usize| v[r * 256 + c];
+    let steps = |pairs: Vec<(f64, f64)>| -> Vec<f64> {
+        pairs
+            .into_iter()
+            .map(|(a, b)| (a - b).abs())
+            .filter(|d| d.is_finite())
+            .collect()
+    };
+    let (mut seam, mut inside) = (Vec::new(), Vec::new());
+    for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
+        let n = values(&scene.tile(z, (x as i64 + dx) as u32, (y as i64 + dy) as u32));
+        // [cell in this tile, cell of the neighbour beside it, cell one further inside].
+        let edge: Vec<[Cell; 3]> = (0..256)
+            .map(|k| match (dx, dy) {
+                (1, _) => [(255, k), (0, k), (254, k)],
+                (-1, _) => [(0, k), (255, k), (1, k)],
+                (_, 1) => [(k, 255), (k, 0), (k, 254)],
+                _ => [(k, 0), (k, 255), (k, 1)],
+            })
+            .collect();
+        seam.extend(steps(
+            edge.iter()
+                .map(|&[a, b, _]| (at(&heights, a.0, a.1), at(&n, b.0, b.1)))
+                .collect(),
+        ));
+        inside.extend(steps(
+            edge.iter()
+                .map(|&[a, _, c]| (at(&heights, a.0, a.1), at(&heights, c.0, c.1)))
+                .collect(),
+        ));
+    }
+    let (seam_m, inside_m) = (median(seam.clone()), median(inside));
+    eprintln!(
+        "seams of {z}/{x}/{y} with its 4 neighbours: median step {seam_m:.3} m over {} edge cells (between the last two rows/columns inside: {inside_m:.3} m)",
+        seam.len()
+    );
+    assert!(
+        seam.len() > 256,
+        "only {} cells meet at the seams",
+        seam.len()
+    );
+    assert!(seam_m < 0.6, "median step across the seam {seam_m} m");
+    assert!(
+        seam_m < inside_m + 0.25,
+        "seam step {seam_m} m vs {inside_m} m inside"
+    );
+}
+
+#[test]
+fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
+    let scene = Scene::start();
+    // A degree east of the scene: nothing to compute.
+    let (x, y) = tile_of(scene.centre.0 + 1.0, scene.centre.1, scene.maxzoom);
+    let r = http_get(
+        &scene
+            .server
+            .url(&format!("/layers/city/tiles/{}/{x}/{y}.tif", scene.maxzoom)),
+    );
+    assert_eq!(r.status, 204, "{}", r.text());
+    assert!(r.body.is_empty());
+
+    // Below the minimum zoom: a problem naming it.
+    assert!(scene.minzoom > 0 && scene.minzoom < scene.maxzoom);
+    let z = scene.minzoom - 1;
+    let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+    let r = http_get(
+        &scene
+            .server
+            .url(&format!("/layers/city/tiles/{z}/{x}/{y}.png")),
+    );
+    assert_eq!(r.status, 404, "{}", r.text());
+    assert_eq!(
+        r.header("content-type"),
+        Some("application/problem+json"),
+        "{:?}",
+        r.headers
+    );
+    let detail = r.json()["detail"].as_str().unwrap_or_default().to_string();
+    assert!(
+        detail.contains(&format!("minimum zoom {}", scene.minzoom)),
+        "{detail}"
+    );
+
+    // The lowest served zoom is computed (from the coarsest pyramid level).
+    let z = scene.minzoom;
+    let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+    let r = http_get(
+        &scene
+            .server
+            .url(&format!("/layers/city/tiles/{z}/{x}/{y}.tif")),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+}
