@@ -232,6 +232,24 @@ mod tests {
         let c = ConfigFile::read(&path).unwrap();
         assert_eq!(c.memory_cache_mb, Some(64));
         assert_eq!(c.layers[0].path, dir.path().join("dsm.tif"));
+        std::fs::write(
+            &path,
+            "[[layer]]\nname = \"city\"\npath = \"scene\"\nkind = \"images\"\n[layer.pipeline]\npairs_per_tile = 2\nheight_range_m = [10.0, 250.0]\n",
+        )
+        .unwrap();
+        let c = ConfigFile::read(&path).unwrap();
+        assert_eq!(c.layers[0].kind, Some(LayerKind::Images));
+        let p = c.layers[0].pipeline.clone().unwrap();
+        assert_eq!(p.pairs_per_tile, 2);
+        assert_eq!(p.height_range_m, Some([10.0, 250.0]));
+        assert_eq!(p.matcher, "sgm", "unset settings keep their defaults");
+        std::fs::write(
+            &path,
+            "[[layer]]\nname = \"city\"\npath = \"scene\"\n[layer.pipeline]\npairs = 2\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
+        assert!(e.contains("pairs"), "{e}");
         std::fs::write(&path, "bogus = 1\n").unwrap();
         let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
         assert!(e.contains("bogus"), "{e}");

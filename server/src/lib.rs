@@ -15,6 +15,7 @@ pub mod pipeline_source;
 pub mod problem;
 pub mod raster_source;
 pub mod source;
+pub mod stac;
 pub mod tile_cache;
 
 use std::path::Path;

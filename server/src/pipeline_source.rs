@@ -79,13 +79,25 @@ fn input(message: String) -> SourceError {
 impl PipelineSource {
     /// Opens the images (a directory, a glob like `scene/view_*.tif`, or a list of files),
     /// reads their RPCs and finds the scene's height range and coverage.
+    /// A STAC ItemCollection, Item or Catalog (`.json`) names the images through its items'
+    /// assets, and its `datetime`, `view:*` and `platform` override what the files say.
     pub fn open(location: &Path, settings: &PipelineSettings) -> Result<Self, SourceError> {
+        let label = location.display().to_string();
+        if is_stac(location) {
+            let items = crate::stac::read_items(location).map_err(input)?;
+            let (paths, acquisitions): (Vec<_>, Vec<_>) =
+                items.into_iter().map(|i| (i.image, i.acquisition)).unzip();
+            return Self::from_paths(&paths, &acquisitions, settings, &label);
+        }
         let paths = image_paths(location)?;
-        Self::from_paths(&paths, settings, &location.display().to_string())
+        Self::from_paths(&paths, &[], settings, &label)
     }
 
+    /// `acquisitions[k]` (when given) overrides the acquisition metadata of `paths[k]`
+    /// field by field.
     pub fn from_paths(
         paths: &[PathBuf],
+        acquisitions: &[engine::camera::Acquisition],
         settings: &PipelineSettings,
         label: &str,
     ) -> Result<Self, SourceError> {
@@ -99,7 +111,10 @@ impl PipelineSource {
         if settings.pairs_per_tile == 0 {
             return Err(input("pairs_per_tile must be at least 1".into()));
         }
-        let images = dsm::open_images(paths).map_err(|e| input(e.to_string()))?;
+        let mut images = dsm::open_images(paths).map_err(|e| input(e.to_string()))?;
+        for (image, given) in images.iter_mut().zip(acquisitions) {
+            crate::stac::override_acquisition(&mut image.acquisition, given);
+        }
         let mut options = DsmOptions::default();
         options.pair_selection.max_pairs = settings.pairs_per_tile;
         // A tile at the edge of the coverage is partly seen: any pair seeing some of it helps.
@@ -301,9 +316,17 @@ pub fn has_rpc(path: &Path) -> bool {
         .is_some_and(|items| !items.is_empty())
 }
 
-/// Whether a layer path names a set of images: a directory, a glob, or an image with RPCs.
+/// Whether a layer path names a set of images: a directory, a glob, a STAC JSON, or an
+/// image with RPCs.
 pub fn is_image_set(path: &Path) -> bool {
-    path.is_dir() || is_glob(path) || (path.is_file() && has_rpc(path))
+    path.is_dir() || is_glob(path) || is_stac(path) || (path.is_file() && has_rpc(path))
+}
+
+fn is_stac(path: &Path) -> bool {
+    path.is_file()
+        && path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
 }
 
 fn is_glob(path: &Path) -> bool {

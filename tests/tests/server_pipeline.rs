@@ -76,8 +76,17 @@ struct Scene {
     centre: (f64, f64),
 }
 
+/// How the test names the layer's images.
+#[derive(Clone, Copy, PartialEq)]
+enum Input {
+    /// The scene directory (views chosen by content).
+    Directory,
+    /// A STAC ItemCollection beside the views.
+    Stac,
+}
+
 impl Scene {
-    fn start() -> Scene {
+    fn start(input: Input) -> Scene {
         let dir = tempfile::tempdir().unwrap();
         let scene = dir.path().join("scene");
         let out = dsmtiles(&[
@@ -92,7 +101,26 @@ impl Scene {
         assert!(out.status.success(), "dsmtiles sim: {}", stderr(&out));
         // The directory holds the views (with RPCs) and truth rasters (without): the layer
         // takes the views by content.
-        let layer = format!("city={}", scene.display());
+        let layer = match input {
+            Input::Directory => format!("city={}", scene.display()),
+            Input::Stac => {
+                let features: Vec<serde_json::Value> = (0..3)
+                    .map(|k| {
+                        serde_json::json!({
+                            "type": "Feature", "stac_version": "1.0.0", "id": format!("view-{k}"),
+                            "properties": {"datetime": format!("2024-0{}-01T10:00:00Z", k + 1)},
+                            "assets": {"image": {"href": format!("view_{k:02}.tif"),
+                                                 "type": "image/tiff; application=geotiff",
+                                                 "roles": ["data"]}}
+                        })
+                    })
+                    .collect();
+                let items = scene.join("items.json");
+                let doc = serde_json::json!({"type": "FeatureCollection", "features": features});
+                std::fs::write(&items, doc.to_string()).unwrap();
+                format!("city={}", items.display())
+            }
+        };
         let server = ServerProcess::start(&["--layer", &layer, "--workers", "2", "--log", "warn"]);
         let tj = http_get(&server.url("/layers/city/tilejson.json"));
         assert_eq!(tj.status, 200, "{}", tj.text());
@@ -159,7 +187,7 @@ impl Scene {
 
 #[test]
 fn tiles_from_images_match_the_truth_and_their_neighbours() {
-    let scene = Scene::start();
+    let scene = Scene::start(Input::Directory);
     let z = scene.maxzoom;
     let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
 
@@ -261,7 +289,15 @@ fn tiles_from_images_match_the_truth_and_their_neighbours() {
 
 #[test]
 fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
-    let scene = Scene::start();
+    // This layer names its images through a STAC ItemCollection.
+    let scene = Scene::start(Input::Stac);
+    let layers = http_get(&scene.server.url("/layers")).json();
+    let description = layers[0]["description"].as_str().unwrap_or_default();
+    assert!(
+        description.contains("items.json") && description.contains("3 images"),
+        "{description}"
+    );
+
     // A degree east of the scene: nothing to compute.
     let (x, y) = tile_of(scene.centre.0 + 1.0, scene.centre.1, scene.maxzoom);
     let r = http_get(
