@@ -340,3 +340,90 @@ fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
     );
     assert_eq!(r.status, 200, "{}", r.text());
 }
+
+#[test]
+fn demo_serves_its_scene_and_prints_where_to_look() {
+    use std::io::BufRead;
+    // A small scene where the demo keeps its data: complete, so the demo reuses it.
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("demo-scene");
+    let out = dsmtiles(&["sim", "--out", data.to_str().unwrap(), "--size", "384"]);
+    assert!(out.status.success(), "dsmtiles sim: {}", stderr(&out));
+    let written = std::fs::metadata(data.join("scene.json"))
+        .and_then(|m| m.modified())
+        .unwrap();
+    let port = dsmtiles_tests::free_port();
+    let listen = format!("127.0.0.1:{port}");
+    let mut child = Command::new(dsmtiles_tests::dsmtiles_bin())
+        .args(["demo", "--listen", &listen, "--data-dir"])
+        .arg(&data)
+        .args(["--log", "warn"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn dsmtiles demo");
+    struct Kill(std::process::Child);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let stdout = child.stdout.take().unwrap();
+    let _child = Kill(child);
+    let mut lines = Vec::new();
+    for line in std::io::BufReader::new(stdout).lines() {
+        let line = line.unwrap();
+        let last = line.contains("API");
+        lines.push(line);
+        if last {
+            break;
+        }
+    }
+    let text = lines.join("\n");
+    eprintln!("{text}");
+    let base = format!("http://{listen}");
+    assert!(
+        text.contains(&format!("DSMTILES:{base}/layers/demo")),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!("{base}/layers/demo/tilejson.json")),
+        "{text}"
+    );
+    let started = std::time::Instant::now();
+    while http_get(&format!("{base}/health")).status != 200 {
+        assert!(
+            started.elapsed().as_secs() < 60,
+            "demo did not answer /health"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let layers = http_get(&format!("{base}/layers")).json();
+    let names: Vec<&str> = layers
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|l| l["name"].as_str())
+        .collect();
+    assert_eq!(names, ["demo", "demo-truth"]);
+    // The tile and point URLs it printed answer.
+    for kind in ["a tile", "a point"] {
+        let url = lines
+            .iter()
+            .find(|l| l.trim_start().starts_with(kind))
+            .and_then(|l| l.split_whitespace().find(|w| w.starts_with("http://")))
+            .unwrap_or_else(|| panic!("no {kind} URL in:\n{text}"));
+        let r = http_get(url);
+        assert!(
+            r.status == 200 || r.status == 204,
+            "{url}: {} {}",
+            r.status,
+            r.text()
+        );
+    }
+    let reused = std::fs::metadata(data.join("scene.json"))
+        .and_then(|m| m.modified())
+        .unwrap();
+    assert_eq!(written, reused, "the demo rewrote a complete scene");
+}
