@@ -38,7 +38,8 @@ pub struct PipelineSettings {
     pub pyramid_levels: u8,
     /// Lowest zoom served; default: the native zoom minus `pyramid_levels`.
     pub min_zoom: Option<u8>,
-    /// Rasterisation radius and Gaussian σ (tile pixels).
+    /// Rasterisation radius and Gaussian σ, in pixels of the image pyramid level a tile is
+    /// computed from (so the same ground footprint at every zoom and tile size).
     pub radius_px: f64,
     pub sigma_px: f64,
 }
@@ -256,7 +257,13 @@ impl TileSource for PipelineSource {
         };
         let b = tile.lonlat_bounds();
         let cos_lat = (0.5 * (b.south_deg + b.north_deg)).to_radians().cos();
-        let level = self.level_for(pixels.pixel_size_m * cos_lat);
+        let ground_pixel_m = pixels.pixel_size_m * cos_lat;
+        let level = self.level_for(ground_pixel_m);
+        // Tile cells finer than the level's pixels would leave holes between the points.
+        let cells_per_image_px = (self.image_gsd_m * (1 << level) as f64 / ground_pixel_m).max(1.0);
+        let mut options = self.options.clone();
+        options.rasterize.radius_px *= cells_per_image_px;
+        options.rasterize.sigma_px = options.rasterize.sigma_px.map(|s| s * cells_per_image_px);
         // Only the part of the tile inside the coverage is computed: the rest is no data, and
         // the RPCs are not valid far outside the images.
         let Some((c0, r0, sub)) = self.covered_window(&grid) else {
@@ -269,7 +276,7 @@ impl TileSource for PipelineSource {
             self.overlap_px,
             self.height_range_m,
             self.matcher.as_ref(),
-            &self.options,
+            &options,
         )
         .map_err(|e| SourceError::Compute {
             tile,

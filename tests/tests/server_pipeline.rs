@@ -234,8 +234,8 @@ fn tiles_from_images_match_the_truth_and_their_neighbours() {
         100.0 * completeness,
         100.0 * within_1m
     );
-    assert!(completeness > 0.4, "completeness {completeness}");
-    assert!(median_error_m < 0.8, "median |error| {median_error_m} m");
+    assert!(completeness > 0.5, "completeness {completeness}");
+    assert!(median_error_m < 0.6, "median |error| {median_error_m} m");
 
     // The four neighbours: the step across each shared edge, pooled, against the step
     // between the last two rows/columns inside the tile.
@@ -280,7 +280,7 @@ fn tiles_from_images_match_the_truth_and_their_neighbours() {
         "only {} cells meet at the seams",
         seam.len()
     );
-    assert!(seam_m < 0.6, "median step across the seam {seam_m} m");
+    assert!(seam_m < 0.4, "median step across the seam {seam_m} m");
     assert!(
         seam_m < inside_m + 0.25,
         "seam step {seam_m} m vs {inside_m} m inside"
