@@ -1276,6 +1276,63 @@ mod tests {
     }
 
     #[test]
+    fn pyramid_levels_average_pixels_and_keep_the_camera() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ramp.tif");
+        let (w, h) = (8usize, 6usize);
+        let pixels: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
+        {
+            let driver = gdal::DriverManager::get_driver_by_name("GTiff").unwrap();
+            let mut ds = driver
+                .create_with_band_type::<f32, _>(&path, w, h, 1)
+                .unwrap();
+            let mut buffer = gdal::raster::Buffer::new((w, h), pixels.clone());
+            ds.rasterband(1)
+                .unwrap()
+                .write((0, 0), (w, h), &mut buffer)
+                .unwrap();
+        }
+        let level = read_window_scaled(&path, (1, 1, 2, 2), 2).unwrap();
+        // Level pixel (c, r) is the mean of file pixels [2c, 2c+2) × [2r, 2r+2).
+        let mean = |c: usize, r: usize| {
+            let at = |x: usize, y: usize| pixels[y * w + x];
+            (at(2 * c, 2 * r)
+                + at(2 * c + 1, 2 * r)
+                + at(2 * c, 2 * r + 1)
+                + at(2 * c + 1, 2 * r + 1))
+                / 4.0
+        };
+        for (c, r) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            assert_eq!(*level.get(c, r), mean(c + 1, r + 1), "level pixel {c},{r}");
+        }
+        assert!(read_window_scaled(&path, (4, 0, 2, 2), 2).is_err());
+    }
+
+    #[test]
+    fn a_pyramid_level_sees_the_ground_at_scaled_pixels() {
+        let Some(dir) = pleiades_dir() else {
+            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+            return;
+        };
+        let images =
+            open_images(&[dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")]).unwrap();
+        let full = &images[0];
+        let quarter = full.pyramid_level(2).pyramid_level(2);
+        assert_eq!(quarter.pyramid_scale, 4);
+        assert_eq!(
+            (quarter.width, quarter.height),
+            (full.width / 4, full.height / 4)
+        );
+        let (lon, lat) = full.rpc.localize(500.0, 400.0, 2300.0).unwrap();
+        let (c, r) = quarter.rpc.project(lon, lat, 2300.0);
+        // GDAL pixel-corner convention: file pixel x is level pixel x / 4.
+        assert!(
+            (c - 125.0).abs() < 1e-6 && (r - 100.0).abs() < 1e-6,
+            "{c} {r}"
+        );
+    }
+
+    #[test]
     fn tiles_cover_the_grid_once_and_overlap_their_neighbours() {
         let grid = GridSpec {
             crs: "EPSG:32740".into(),
