@@ -1283,7 +1283,7 @@ mod tests {
         let pixels: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
         {
             let driver = gdal::DriverManager::get_driver_by_name("GTiff").unwrap();
-            let mut ds = driver
+            let ds = driver
                 .create_with_band_type::<f32, _>(&path, w, h, 1)
                 .unwrap();
             let mut buffer = gdal::raster::Buffer::new((w, h), pixels.clone());
