@@ -29,6 +29,8 @@ pub struct Metrics {
     computations: [AtomicU64; ZOOMS],
     compute_micros: AtomicU64,
     encode_micros: AtomicU64,
+    /// Stereo pipeline stages of tiles computed from images, in `Stage::ALL` order.
+    pipeline_micros: [AtomicU64; 5],
     empty_tiles: AtomicU64,
     rejected_busy: AtomicU64,
     /// Indexed by status code (100–599).
@@ -44,6 +46,7 @@ impl Default for Metrics {
             computations: zeroed(),
             compute_micros: AtomicU64::new(0),
             encode_micros: AtomicU64::new(0),
+            pipeline_micros: std::array::from_fn(|_| AtomicU64::new(0)),
             empty_tiles: AtomicU64::new(0),
             rejected_busy: AtomicU64::new(0),
             requests: (0..600).map(|_| AtomicU64::new(0)).collect(),
@@ -66,6 +69,15 @@ impl Metrics {
         self.compute_micros.fetch_add(micros, Ordering::Relaxed);
         if empty {
             self.empty_tiles.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Adds one tile's pipeline stage times.
+    pub fn pipeline_stages(&self, timings: &[(engine::dsm::Stage, std::time::Duration)]) {
+        for (stage, d) in timings {
+            if let Some(k) = engine::dsm::Stage::ALL.iter().position(|s| s == stage) {
+                self.pipeline_micros[k].fetch_add(d.as_micros() as u64, Ordering::Relaxed);
+            }
         }
     }
 
@@ -156,6 +168,14 @@ impl Metrics {
             "dsmtiles_stage_seconds_total{{stage=\"encode\"}} {}",
             secs(&self.encode_micros)
         );
+        for (stage, micros) in engine::dsm::Stage::ALL.iter().zip(&self.pipeline_micros) {
+            let _ = writeln!(
+                out,
+                "dsmtiles_stage_seconds_total{{stage=\"{}\"}} {}",
+                stage.name(),
+                secs(micros)
+            );
+        }
         let _ = writeln!(
             out,
             "# HELP dsmtiles_empty_tiles_total Computed tiles with no data (204)."

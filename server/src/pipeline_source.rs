@@ -311,6 +311,7 @@ impl TileSource for PipelineSource {
         Ok(Some(TileData {
             heights,
             confidence,
+            stage_timings: result.timings,
         }))
     }
 }

@@ -103,6 +103,7 @@ impl TileSource for RasterSource {
         Ok(Some(TileData {
             heights,
             confidence,
+            stage_timings: Vec::new(),
         }))
     }
 

@@ -15,6 +15,8 @@ use thiserror::Error;
 pub struct TileData {
     pub heights: Image<f32>,
     pub confidence: Image<f32>,
+    /// Time per pipeline stage of this tile, for `/metrics` (empty for sources without stages).
+    pub stage_timings: Vec<(engine::dsm::Stage, std::time::Duration)>,
 }
 
 impl TileData {

@@ -325,6 +325,9 @@ impl TileService {
                     })
                     .await?;
                 let data = result.map_err(|e| TileServiceError::Failed(e.to_string()))?;
+                if let Some(d) = &data {
+                    self.metrics.pipeline_stages(&d.stage_timings);
+                }
                 self.metrics.computed(
                     key.tile.z,
                     started.elapsed().as_micros() as u64,

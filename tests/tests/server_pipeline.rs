@@ -285,6 +285,18 @@ fn tiles_from_images_match_the_truth_and_their_neighbours() {
         seam_m < inside_m + 0.25,
         "seam step {seam_m} m vs {inside_m} m inside"
     );
+
+    // Time per pipeline stage in /metrics.
+    let metrics = http_get(&scene.server.url("/metrics")).text();
+    for stage in ["rectify", "match", "triangulate", "rasterize", "fuse"] {
+        let needle = format!("dsmtiles_stage_seconds_total{{stage=\"{stage}\"}} ");
+        let seconds: f64 = metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(needle.as_str()))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or_else(|| panic!("no {needle} in /metrics:\n{metrics}"));
+        assert!(seconds > 0.0, "{stage}: {seconds} s");
+    }
 }
 
 #[test]
