@@ -39,6 +39,8 @@ pub enum Command {
     Serve(crate::cmd_serve::ServeArgs),
     /// Rectified stereo windows with ground-truth disparity from a LiDAR DSM (training data).
     Gt(Box<crate::cmd_gt::GtArgs>),
+    /// Generate the synthetic scene once and serve its DSM computed lazily from the views.
+    Demo(crate::cmd_demo::DemoArgs),
 }
 
 /// `--version` text: the crate version and the native libraries this binary runs with.

@@ -43,6 +43,7 @@ fn run(command: Command) -> Result<()> {
         Command::Eval(args) => server::cmd_eval::run(args)?,
         Command::Serve(args) => server::cmd_serve::run(args)?,
         Command::Gt(args) => server::cmd_gt::run(*args)?,
+        Command::Demo(args) => server::cmd_demo::run(args)?,
     }
     Ok(())
 }
