@@ -57,7 +57,10 @@ fn scene_is_complete(dir: &Path, views: usize) -> bool {
 
 pub fn run(args: DemoArgs) -> Result<()> {
     let sim = default_sim_args(&args.data_dir)?;
-    if scene_is_complete(&args.data_dir, sim.views) {
+    let views = sim
+        .views
+        .unwrap_or(engine::sim::scene::SceneConfig::default().views);
+    if scene_is_complete(&args.data_dir, views) {
         tracing::info!("reusing the demo scene in {}", args.data_dir.display());
     } else {
         tracing::info!(

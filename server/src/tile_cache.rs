@@ -357,6 +357,7 @@ pub fn encode_empty(
     let empty = TileData {
         heights: engine::image::Image::filled(n, n, f32::NAN),
         confidence: engine::image::Image::filled(n, n, f32::NAN),
+        stage_timings: Vec::new(),
     };
     encode(Some(&empty), tile, size, format, nodata_height_m)
 }
