@@ -1,5 +1,7 @@
 //! Helpers for the end-to-end tests: find (or build) the real binaries, run them.
 
+pub mod gdal;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;

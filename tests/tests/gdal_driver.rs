@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
+use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, ORIGIN_SHIFT_M};
 use dsmtiles_tests::{
     dsmtiles, gdal_plugin_dir, http_get, stderr, stdout, workspace_root, ServerProcess,
 };
@@ -46,8 +47,6 @@ fn connection(server: &ServerProcess) -> String {
     format!("DSMTILES:{}", server.url("/layers/demo"))
 }
 
-const ORIGIN_SHIFT_M: f64 = 20_037_508.342_789_244;
-
 /// Full-resolution pixel (col, row) of the DSMTILES dataset at the layer's centre.
 fn layer_centre_px(server: &ServerProcess, geotransform: &[f64]) -> (i64, i64) {
     let tilejson = http_get(&server.url("/layers/demo/tilejson.json")).json();
@@ -69,15 +68,8 @@ fn layer_centre_px(server: &ServerProcess, geotransform: &[f64]) -> (i64, i64) {
     )
 }
 
-fn geotransform_of(conn: &str) -> Vec<f64> {
-    let json: serde_json::Value =
-        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", conn])).unwrap();
-    json["geoTransform"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect()
+fn geotransform_of(conn: &str) -> [f64; 6] {
+    geotransform(&serde_json::from_str(&gdal_ok("gdalinfo", &["-json", conn])).unwrap())
 }
 
 /// A GDAL command with the plugin on GDAL_DRIVER_PATH, bounded in time.
@@ -104,41 +96,15 @@ fn gdal_ok(tool: &str, args: &[&str]) -> String {
 
 /// Single-band Float32 raster: (width, height, values, geotransform) through GDAL's own reader.
 fn read_float_raster(path: &Path) -> (usize, usize, Vec<f32>, [f64; 6]) {
-    let xyz = path.with_extension("xyz");
-    gdal_ok(
-        "gdal_translate",
-        &[
-            "-q",
-            "-of",
-            "XYZ",
-            path.to_str().unwrap(),
-            xyz.to_str().unwrap(),
-        ],
-    );
-    let info: serde_json::Value =
-        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", path.to_str().unwrap()]))
-            .expect("gdalinfo -json");
+    let info = gdalinfo_json(path);
     let size = info["size"].as_array().expect("size");
     let (w, h) = (
         size[0].as_u64().unwrap() as usize,
         size[1].as_u64().unwrap() as usize,
     );
-    let gt: Vec<f64> = info["geoTransform"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    let text = std::fs::read_to_string(&xyz).expect("xyz output");
-    let values: Vec<f32> = text
-        .lines()
-        .map(|l| {
-            l.split_whitespace()
-                .nth(2)
-                .unwrap_or("nan")
-                .parse::<f32>()
-                .unwrap_or(f32::NAN)
-        })
+    let values: Vec<f32> = gdal_xyz(path)
+        .into_iter()
+        .map(|(_, _, v)| v as f32)
         .collect();
     assert_eq!(
         values.len(),
@@ -146,7 +112,17 @@ fn read_float_raster(path: &Path) -> (usize, usize, Vec<f32>, [f64; 6]) {
         "XYZ of {} has the wrong count",
         path.display()
     );
-    (w, h, values, gt.try_into().unwrap())
+    (w, h, values, geotransform(&info))
+}
+
+fn geotransform(info: &serde_json::Value) -> [f64; 6] {
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .expect("geoTransform")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    gt.try_into().expect("six geotransform terms")
 }
 
 /// A server tile's values, read by GDAL from the bytes the server sent.

@@ -6,56 +6,15 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use dsmtiles_tests::gdal::{gdal_xyz, run, tile_of, ORIGIN_SHIFT_M};
 use dsmtiles_tests::{dsmtiles, http_get, stderr, ServerProcess};
-
-/// Web Mercator half-width (m), from the WGS 84 semi-major axis.
-const ORIGIN_SHIFT: f64 = std::f64::consts::PI * 6_378_137.0;
-
-fn run(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// The XYZ tile containing lon/lat (the OSM slippy-map formula).
-fn tile_of(lon: f64, lat: f64, z: u32) -> (u32, u32) {
-    let n = 2f64.powi(z as i32);
-    let x = ((lon + 180.0) / 360.0 * n).floor() as u32;
-    let lat_r = lat.to_radians();
-    let y = ((1.0 - (lat_r.tan() + 1.0 / lat_r.cos()).ln() / std::f64::consts::PI) / 2.0 * n)
-        .floor() as u32;
-    (x, y)
-}
 
 /// West, south, east, north of a tile in EPSG:3857 metres.
 fn tile_bounds_m(z: u32, x: u32, y: u32) -> [f64; 4] {
-    let span = 2.0 * ORIGIN_SHIFT / 2f64.powi(z as i32);
-    let west = -ORIGIN_SHIFT + x as f64 * span;
-    let north = ORIGIN_SHIFT - y as f64 * span;
+    let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(z as i32);
+    let west = -ORIGIN_SHIFT_M + x as f64 * span;
+    let north = ORIGIN_SHIFT_M - y as f64 * span;
     [west, north - span, west + span, north]
-}
-
-/// Values of a single-band raster, row-major (NaN where nodata), via gdal_translate -of XYZ.
-fn values(raster: &Path) -> Vec<f64> {
-    let xyz = raster.with_extension("xyz");
-    run(Command::new("gdal_translate")
-        .args(["-q", "-of", "XYZ"])
-        .arg(raster)
-        .arg(&xyz));
-    std::fs::read_to_string(&xyz)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            l.split_whitespace()
-                .nth(2)
-                .and_then(|t| t.parse().ok())
-                .unwrap_or(f64::NAN)
-        })
-        .collect()
 }
 
 /// (column, row) of a tile cell.
@@ -216,8 +175,8 @@ fn tiles_from_images_match_the_truth_and_their_neighbours() {
     );
 
     // Heights against the truth in the same grid.
-    let heights = values(&tile);
-    let truth = values(&scene.truth_in_tile(z, x, y));
+    let heights = raster_values(&tile);
+    let truth = raster_values(&scene.truth_in_tile(z, x, y));
     assert_eq!(heights.len(), truth.len());
     let both: Vec<f64> = heights
         .iter()
@@ -249,7 +208,7 @@ fn tiles_from_images_match_the_truth_and_their_neighbours() {
     };
     let (mut seam, mut inside) = (Vec::new(), Vec::new());
     for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
-        let n = values(&scene.tile(z, (x as i64 + dx) as u32, (y as i64 + dy) as u32));
+        let n = raster_values(&scene.tile(z, (x as i64 + dx) as u32, (y as i64 + dy) as u32));
         // [cell in this tile, cell of the neighbour beside it, cell one further inside].
         let edge: Vec<[Cell; 3]> = (0..256)
             .map(|k| match (dx, dy) {
@@ -438,4 +397,9 @@ fn demo_serves_its_scene_and_prints_where_to_look() {
         .and_then(|m| m.modified())
         .unwrap();
     assert_eq!(written, reused, "the demo rewrote a complete scene");
+}
+
+/// Values of a single-band raster, row-major (NaN where nodata).
+fn raster_values(raster: &Path) -> Vec<f64> {
+    gdal_xyz(raster).into_iter().map(|(_, _, v)| v).collect()
 }

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, run, tile_of, ORIGIN_SHIFT_M};
 use dsmtiles_tests::{http, http_get, HttpResponse, ServerProcess};
 
 const E0: f64 = 340_000.0;
@@ -55,16 +56,6 @@ fn write_dsm(dir: &Path) -> PathBuf {
     tif
 }
 
-fn run(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
 /// Transforms points with GDAL's gdaltransform (x/lon first).
 fn gdal_transform(points: &[(f64, f64)], from: &str, to: &str) -> Vec<(f64, f64)> {
     use std::io::Write;
@@ -91,43 +82,6 @@ fn gdal_transform(points: &[(f64, f64)], from: &str, to: &str) -> Vec<(f64, f64)
             (v[0], v[1])
         })
         .collect()
-}
-
-/// Pixel centres and values of a raster, via gdal_translate -of XYZ.
-fn gdal_xyz(raster: &Path) -> Vec<(f64, f64, f64)> {
-    let xyz = raster.with_extension("xyz");
-    run(Command::new("gdal_translate")
-        .args(["-q", "-of", "XYZ"])
-        .arg(raster)
-        .arg(&xyz));
-    std::fs::read_to_string(&xyz)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l
-                .split_whitespace()
-                .map(|t| t.parse().unwrap_or(f64::NAN))
-                .collect();
-            (v[0], v[1], v[2])
-        })
-        .collect()
-}
-
-fn gdalinfo_json(raster: &Path) -> serde_json::Value {
-    serde_json::from_str(&run(Command::new("gdalinfo").arg("-json").arg(raster))).unwrap()
-}
-
-/// Web Mercator half-width (m), from the WGS 84 semi-major axis.
-const ORIGIN_SHIFT: f64 = std::f64::consts::PI * 6_378_137.0;
-
-/// The XYZ tile containing lon/lat (the OSM slippy-map formula).
-fn tile_of(lon: f64, lat: f64, z: u32) -> (u32, u32) {
-    let n = 2f64.powi(z as i32);
-    let x = ((lon + 180.0) / 360.0 * n).floor() as u32;
-    let lat_r = lat.to_radians();
-    let y = ((1.0 - (lat_r.tan() + 1.0 / lat_r.cos()).ln() / std::f64::consts::PI) / 2.0 * n)
-        .floor() as u32;
-    (x, y)
 }
 
 struct Fixture {
@@ -203,12 +157,12 @@ fn geotiff_tile_has_the_right_georeferencing_and_heights() {
     );
     let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap();
     assert!(wkt.contains("ID[\"EPSG\",3857]"), "{wkt}");
-    let span = 2.0 * ORIGIN_SHIFT / 2f64.powi(Z as i32);
+    let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(Z as i32);
     let expected = [
-        -ORIGIN_SHIFT + x as f64 * span,
+        -ORIGIN_SHIFT_M + x as f64 * span,
         span / 256.0,
         0.0,
-        ORIGIN_SHIFT - y as f64 * span,
+        ORIGIN_SHIFT_M - y as f64 * span,
         0.0,
         -span / 256.0,
     ];
@@ -609,7 +563,7 @@ fn layers_and_tilejson_describe_the_coverage() {
     }
     // maxzoom: the first zoom whose ground pixel (at this latitude) is ≤ 0.5 m.
     let lat = (b[1] + b[3]) / 2.0;
-    let ground = |z: i32| 2.0 * ORIGIN_SHIFT / 256.0 / 2f64.powi(z) * lat.to_radians().cos();
+    let ground = |z: i32| 2.0 * ORIGIN_SHIFT_M / 256.0 / 2f64.powi(z) * lat.to_radians().cos();
     let maxzoom = tj["maxzoom"].as_i64().unwrap() as i32;
     assert!(
         ground(maxzoom) <= PIXEL_M && ground(maxzoom - 1) > PIXEL_M,
