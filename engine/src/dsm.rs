@@ -1267,11 +1267,22 @@ impl RunTotals {
 mod tests {
     use super::*;
 
+    /// The real Pléiades pair's images, or `None` (with a SKIP message) without ../shared.
+    fn pleiades_pair() -> Option<Vec<InputImage>> {
+        let Some(dir) = pleiades_dir() else {
+            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+            return None;
+        };
+        Some(open_images(&[dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")]).unwrap())
+    }
+
     pub(crate) fn pleiades_dir() -> Option<PathBuf> {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pleiades-s2p");
         let alt = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/pleiades-s2p");
-        [dir, alt, PathBuf::from("/work/shared/data/pleiades-s2p")]
+        let from_env = std::env::var_os("DSMTILES_SHARED_DATA").map(PathBuf::from);
+        from_env
             .into_iter()
+            .chain([dir, alt])
             .find(|d| d.join("pair/img_01.tif").exists())
     }
 
@@ -1387,12 +1398,9 @@ mod tests {
 
     #[test]
     fn rectified_pleiades_pair_has_equal_rows_for_ground_points() {
-        let Some(dir) = pleiades_dir() else {
-            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        let Some(images) = pleiades_pair() else {
             return;
         };
-        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
-        let images = open_images(&paths).unwrap();
         let poly = roi_polygon(&images[0], (150, 150, 700, 700), 2320.0).unwrap();
         let gbox = lonlat_box(&poly, (2250.0, 2400.0));
         let t = rectifying_transforms(
@@ -1427,12 +1435,9 @@ mod tests {
 
     #[test]
     fn coarse_pass_finds_the_pleiades_heights() {
-        let Some(dir) = pleiades_dir() else {
-            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        let Some(images) = pleiades_pair() else {
             return;
         };
-        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
-        let images = open_images(&paths).unwrap();
         let p = plan(
             &images,
             Area::Roi {
@@ -1462,12 +1467,9 @@ mod tests {
 
     #[test]
     fn coarse_pass_in_windows_pools_the_same_heights() {
-        let Some(dir) = pleiades_dir() else {
-            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        let Some(images) = pleiades_pair() else {
             return;
         };
-        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
-        let images = open_images(&paths).unwrap();
         let poly = roi_polygon(&images[0], (150, 150, 700, 700), 2320.0).unwrap();
         let gbox = lonlat_box(&poly, common_validity(&images));
         let cfg = RectifyConfig::default();
@@ -1492,12 +1494,9 @@ mod tests {
         ])
         .unwrap_err();
         assert!(e.to_string().contains("/nonexistent/a.tif"), "{e}");
-        let Some(dir) = pleiades_dir() else {
-            eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        let Some(images) = pleiades_pair() else {
             return;
         };
-        let paths = vec![dir.join("pair/img_01.tif"), dir.join("pair/img_02.tif")];
-        let images = open_images(&paths).unwrap();
         let e = plan(
             &images,
             Area::Roi {
