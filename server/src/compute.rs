@@ -224,11 +224,14 @@ fn worker_loop(shared: &Shared, device: &Device) {
 mod tests {
     use super::*;
 
-    #[tokio::test]
-    async fn interactive_tasks_overtake_background_ones() {
-        let pool = ComputePool::new(1, 16);
-        let order = Arc::new(Mutex::new(Vec::new()));
-        // Block the single worker so the next tasks queue up behind it.
+    /// Occupies a one-worker pool until the returned sender sends, so that the next tasks
+    /// queue up behind it.
+    async fn block_the_worker(
+        pool: &ComputePool,
+    ) -> (
+        std::sync::mpsc::Sender<()>,
+        tokio::task::JoinHandle<Result<(), ComputeError>>,
+    ) {
         let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
         let blocker = tokio::spawn({
             let pool = pool.clone();
@@ -242,6 +245,14 @@ mod tests {
         while pool.running() == 0 {
             tokio::task::yield_now().await;
         }
+        (release_tx, blocker)
+    }
+
+    #[tokio::test]
+    async fn interactive_tasks_overtake_background_ones() {
+        let pool = ComputePool::new(1, 16);
+        let order = Arc::new(Mutex::new(Vec::new()));
+        let (release_tx, blocker) = block_the_worker(&pool).await;
         let mut handles = Vec::new();
         for (i, p) in [
             Priority::Background,
@@ -271,19 +282,7 @@ mod tests {
     #[tokio::test]
     async fn full_queue_is_refused_and_panics_are_errors() {
         let pool = ComputePool::new(1, 1);
-        let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
-        let blocker = tokio::spawn({
-            let pool = pool.clone();
-            async move {
-                pool.run(Priority::Interactive, move |_| {
-                    let _ = release_rx.recv();
-                })
-                .await
-            }
-        });
-        while pool.running() == 0 {
-            tokio::task::yield_now().await;
-        }
+        let (release_tx, blocker) = block_the_worker(&pool).await;
         let queued = tokio::spawn({
             let pool = pool.clone();
             async move { pool.run(Priority::Interactive, |_| 1).await }
