@@ -10,6 +10,7 @@ use engine::tiles::TileId;
 
 use crate::cmd_serve::ServeArgs;
 use crate::layer::{LayerConfig, LayerKind};
+use crate::pipeline_source::PipelineSettings;
 use crate::source::TileSource;
 
 /// Serve the built-in synthetic city: layer `demo` is computed tile by tile from its
@@ -77,7 +78,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
             path: views,
             kind: Some(LayerKind::Images),
             nodata_height_m: None,
-            pipeline: None,
+            pipeline: Some(demo_pipeline_settings(&args.data_dir)?),
         },
         LayerConfig {
             name: "demo-truth".into(),
@@ -104,6 +105,21 @@ pub fn run(args: DemoArgs) -> Result<()> {
         if let Some(demo) = layers.iter().find(|l| l.name == "demo") {
             print_urls(&args.listen, demo.source.as_ref());
         }
+    })
+}
+
+/// The scene documents its height range (as a user would know the terrain and the tallest
+/// building); the coarse pass's robust percentiles would otherwise cut the landmark tower's top.
+fn demo_pipeline_settings(scene_dir: &Path) -> Result<PipelineSettings> {
+    let path = scene_dir.join("scene.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let scene: engine::sim::SceneDescription =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let [h_min_m, h_max_m] = scene.height_range_m;
+    Ok(PipelineSettings {
+        height_range_m: Some([h_min_m - 10.0, h_max_m + 10.0]),
+        ..PipelineSettings::default()
     })
 }
 
