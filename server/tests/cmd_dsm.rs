@@ -3,14 +3,23 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn pleiades() -> Option<PathBuf> {
+/// The real Pléiades pair (img_01, img_02), or `None` with a SKIP message when
+/// `../shared/data/pleiades-s2p` (or `$DSMTILES_SHARED_DATA`) is absent.
+fn pleiades_pair() -> Option<(PathBuf, PathBuf)> {
     let here = Path::new(env!("CARGO_MANIFEST_DIR"));
-    [
-        here.join("../../shared/data/pleiades-s2p"),
-        here.join("../../../shared/data/pleiades-s2p"),
-    ]
-    .into_iter()
-    .find(|d| d.join("pair/img_01.tif").exists())
+    let found = std::env::var_os("DSMTILES_SHARED_DATA")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain([
+            here.join("../../shared/data/pleiades-s2p"),
+            here.join("../../../shared/data/pleiades-s2p"),
+        ])
+        .find(|d| d.join("pair/img_01.tif").exists());
+    let Some(data) = found else {
+        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+        return None;
+    };
+    Some((data.join("pair/img_01.tif"), data.join("pair/img_02.tif")))
 }
 
 fn dsmtiles(args: &[&str]) -> std::process::Output {
@@ -49,12 +58,9 @@ fn bad_input_fails_with_a_clear_message_and_no_output() {
         &[missing, missing, "--roi", "0,0,10,10", "-o", out],
         "missing.tif",
     );
-    let Some(data) = pleiades() else {
-        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+    let Some((a, b)) = pleiades_pair() else {
         return;
     };
-    let a = data.join("pair/img_01.tif");
-    let b = data.join("pair/img_02.tif");
     let (a, b) = (a.to_str().unwrap(), b.to_str().unwrap());
     assert_fails_cleanly(
         dir.path(),
@@ -146,15 +152,12 @@ fn percentile(sorted: &[f32], q: f64) -> f32 {
 /// The real Pléiades pair against s2p's DSM of the same ROI (another pipeline, not truth).
 #[test]
 fn pleiades_pair_dsm_agrees_with_s2p() {
-    let Some(data) = pleiades() else {
-        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+    let Some((a, b)) = pleiades_pair() else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("dsm.tif");
     let report = dir.path().join("report.json");
-    let a = data.join("pair/img_01.tif");
-    let b = data.join("pair/img_02.tif");
     let run = dsmtiles(&[
         a.to_str().unwrap(),
         b.to_str().unwrap(),
@@ -198,7 +201,7 @@ fn pleiades_pair_dsm_agrees_with_s2p() {
 
     // Compare on the common cells (both grids are aligned on multiples of 0.5 m).
     let (ours, w, h, gt) = read_band(&out);
-    let (theirs, rw, rh, rgt) = read_band(&data.join("pair/s2p_dsm.tif"));
+    let (theirs, rw, rh, rgt) = read_band(&a.with_file_name("s2p_dsm.tif"));
     let dc = ((gt[0] - rgt[0]) / 0.5).round() as i64;
     let dr = ((rgt[3] - gt[3]) / 0.5).round() as i64;
     let mut diffs = Vec::new();
@@ -232,14 +235,11 @@ fn pleiades_pair_dsm_agrees_with_s2p() {
 /// A lon/lat box and a Web Mercator grid, as the tile server asks for.
 #[test]
 fn bbox_in_web_mercator() {
-    let Some(data) = pleiades() else {
-        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+    let Some((a, b)) = pleiades_pair() else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("dsm3857.tif");
-    let a = data.join("pair/img_01.tif");
-    let b = data.join("pair/img_02.tif");
     let run = dsmtiles(&[
         a.to_str().unwrap(),
         b.to_str().unwrap(),

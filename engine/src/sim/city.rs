@@ -518,6 +518,11 @@ impl HeightField {
 }
 
 impl City {
+    /// The named calibration marker (`helipad`, `calibration_target`), if the city has it.
+    pub fn marker(&self, name: &str) -> Option<&Marker> {
+        self.markers.iter().find(|m| m.name == name)
+    }
+
     /// Generates the city for `seed` filling `extent` (plus a margin).
     pub fn generate(seed: u64, config: &CityConfig, extent: Extent) -> City {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -1450,11 +1455,7 @@ mod tests {
             "max height {max}"
         );
         assert!(field.dtm_m.iter().zip(&field.solid_m).all(|(d, s)| s >= d));
-        let helipad = city
-            .markers
-            .iter()
-            .find(|m| m.name == "helipad")
-            .expect("helipad");
+        let helipad = city.marker("helipad").expect("helipad");
         let (gx, gy) = spec.to_grid(helipad.x_m, helipad.y_m);
         let k = field.idx(gx as usize, gy as usize);
         assert!((field.solid_m[k] as f64 - helipad.h_m).abs() < 1e-3);

@@ -768,12 +768,7 @@ mod tests {
     #[test]
     fn the_tower_shadows_the_ground_away_from_the_sun_but_not_its_roof() {
         let scene = scene();
-        let helipad = scene
-            .city
-            .markers
-            .iter()
-            .find(|m| m.name == "helipad")
-            .expect("helipad");
+        let helipad = scene.city.marker("helipad").expect("helipad");
         let ground = scene.city.terrain_m(helipad.x_m, helipad.y_m);
         for k in 0..scene.views.len() {
             let field = scene.view_field(k);
@@ -811,18 +806,8 @@ mod tests {
     #[test]
     fn rays_stop_at_the_first_surface_exactly() {
         let scene = scene();
-        let helipad = scene
-            .city
-            .markers
-            .iter()
-            .find(|m| m.name == "helipad")
-            .expect("helipad");
-        let target = scene
-            .city
-            .markers
-            .iter()
-            .find(|m| m.name == "calibration_target")
-            .expect("target");
+        let helipad = scene.city.marker("helipad").expect("helipad");
+        let target = scene.city.marker("calibration_target").expect("target");
         for k in 0..scene.views.len() {
             let field = scene.view_field(k);
             let sensor = &scene.views[k].sensor;
