@@ -2,20 +2,33 @@ use anyhow::{Context, Result};
 use clap::{CommandFactory, FromArgMatches};
 use server::cli::{long_version, Cli, Command};
 
-fn main() -> std::process::ExitCode {
+fn main() {
     let matches = Cli::command().long_version(long_version()).get_matches();
     let cli = match Cli::from_arg_matches(&matches) {
         Ok(cli) => cli,
         Err(e) => e.exit(),
     };
     init_logging(&cli.log);
-    match run(cli.command) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+    let code = match run(cli.command) {
+        Ok(()) => 0,
         Err(e) => {
             eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
+            1
         }
-    }
+    };
+    exit_without_static_destructors(code);
+}
+
+/// Every job has finished and closed its files by now, but worker threads (rayon, the
+/// compute pool, cache housekeeping) may still hold GDAL/PROJ/libtorch state. A normal
+/// exit runs those libraries' C++ static destructors under them, which corrupted the heap
+/// on SIGTERM of `dsmtiles serve` (abort in malloc_consolidate). So flush and leave at once.
+fn exit_without_static_destructors(code: i32) -> ! {
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    let _ = std::io::stderr().flush();
+    // SAFETY: _exit only ends the process; nothing runs after it.
+    unsafe { libc::_exit(code) }
 }
 
 fn init_logging(filter: &str) {
