@@ -30,7 +30,7 @@ use crate::gis::{CrsTransform, GisError};
 use crate::ground_camera::GroundCamera;
 use crate::image::{GrayImage, Image};
 use crate::matching::RectifiedPair;
-use crate::pairs::PairAssessment;
+use crate::pairs::{PairAssessment, PairReport};
 use crate::rectify::{
     rectify_with, rectifying_transforms, source_window, Affine2, RectifyConfig, RectifyError,
     RectifyingTransforms, SourceImage,
@@ -995,6 +995,16 @@ pub fn select_gt_pairs(
     images: &[InputImage],
     options: &GtOptions,
 ) -> Result<Vec<PairAssessment>, GtError> {
+    let report = assess_gt_pairs(lidar, images, options)?;
+    Ok(report.chosen().cloned().collect())
+}
+
+/// Every pair of `images` over the LiDAR region they see, scored as the pipeline scores them.
+pub fn assess_gt_pairs(
+    lidar: &Lidar,
+    images: &[InputImage],
+    options: &GtOptions,
+) -> Result<PairReport, GtError> {
     check_overlap(lidar, images)?;
     let all: Vec<&InputImage> = images.iter().collect();
     let seen = lidar.seen_by(&all, 2);
@@ -1021,7 +1031,7 @@ pub fn select_gt_pairs(
         },
         &dsm_options,
     )?;
-    Ok(plan.pairs.chosen().cloned().collect())
+    Ok(plan.pairs)
 }
 
 /// Writes a one-band Float32 TIFF (DEFLATE, no predictor: readable by the `tiff` crate).

@@ -528,3 +528,129 @@ fn written_rasters_decode_with_the_tiff_crate_as_the_training_loader_reads_them(
         assert!(a == b || (a.is_nan() && b.is_nan()), "{a} vs {b}");
     }
 }
+
+#[test]
+fn sim_pair_truth_agrees_with_ray_marching_and_with_the_lidar_ground_truth() {
+    use crate::sim::pair_truth::write_pair_truth;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = sim_scene(dir.path());
+    let lidar = read_lidar(&dir.path().join("truth_dsm.tif")).expect("lidar");
+    let paths: Vec<PathBuf> = scene
+        .views
+        .iter()
+        .map(|v| dir.path().join(&v.file))
+        .collect();
+    let images = dsm::open_images(&paths).expect("images");
+    let options = GtOptions {
+        window_height_px: 128,
+        window_width_px: 256,
+        ..GtOptions::default()
+    };
+    let out = dir.path().join("pair_truth");
+    let (record, windows) =
+        write_pair_truth(&scene, &images, &lidar, (0, 1), &options, &out).expect("pair truth");
+    let read = |name: &str| read_f32(&out.join(&record.folder).join(name));
+    let exact = read("disparity_sparse.tif");
+    let stats = record.reference_grid;
+    eprintln!("pair truth {record:?}");
+    let lidar_gt = pair_ground_truth(&lidar, &images[0], &images[1], &options).expect("gt");
+    let seen = lidar_gt
+        .pair
+        .reference_mask
+        .data
+        .iter()
+        .filter(|&&v| v)
+        .count();
+    assert!(
+        stats.with_disparity as f64 > 0.7 * seen as f64,
+        "{stats:?} of {seen}"
+    );
+    assert!(
+        stats.hidden_or_changed > 100,
+        "towers hide something: {stats:?}"
+    );
+    assert!(stats.max_row_difference_px < 0.5, "{stats:?}");
+    let (lo, hi) = exact
+        .data
+        .iter()
+        .filter(|d| d.is_finite())
+        .fold((f32::MAX, f32::MIN), |(a, b), &d| (a.min(d), b.max(d)));
+    eprintln!("exact disparities {lo:.2} … {hi:.2} px");
+    // The rectification's range comes from the LiDAR points both images see; the walls of a
+    // tower whose top leaves one image lie beyond it, exactly.
+    let range = record.transforms.disparity;
+    let beyond = exact
+        .data
+        .iter()
+        .filter(|&&d| d < range.min_px as f32 - 1.0 || d > range.max_px as f32 + 1.0)
+        .count();
+    let share = beyond as f64 / stats.with_disparity as f64;
+    eprintln!(
+        "{:.2} % beyond the rectification's range {range:?}",
+        100.0 * share
+    );
+    assert!(share < 0.02, "{share}");
+
+    // Independent check: brute-force marching through the truth raster.
+    let h_top = lidar.h_m.iter().copied().fold(f64::MIN, f64::max) + 1.0;
+    let t = &record.transforms;
+    let inv_ref = t.reference.inverse().expect("invertible");
+    let mut errors = Vec::new();
+    for y in (0..exact.height).step_by(7) {
+        for x in (0..exact.width).step_by(7) {
+            let d = *exact.get(x, y);
+            if !d.is_finite() {
+                continue;
+            }
+            let (col, row) = inv_ref.apply(x as f64, y as f64);
+            let Some(p) = ray_hit(&scene, 0, col, row, h_top) else {
+                continue;
+            };
+            let (c2, r2) = scene.views[1].sensor.project_local(p);
+            let (xt, _) = t.target.apply(c2, r2);
+            errors.push((d as f64 - (x as f64 - xt)).abs());
+        }
+    }
+    let med = median(errors.clone());
+    let within = errors.iter().filter(|&&e| e < 0.25).count() as f64 / errors.len() as f64;
+    eprintln!(
+        "exact vs ray marching: {} pixels, median {med:.4} px, {:.1} % within 0.25 px",
+        errors.len(),
+        100.0 * within
+    );
+    assert!(errors.len() > 500);
+    assert!(med < 0.05, "median {med} px");
+    assert!(within > 0.95, "{within}");
+
+    // The LiDAR-projected ground truth of the same rectification agrees where both exist.
+    assert_eq!(lidar_gt.transforms, record.transforms, "same rectification");
+    let diffs: Vec<f64> = lidar_gt
+        .sparse
+        .data
+        .iter()
+        .zip(&exact.data)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .map(|(a, b)| (a - b).abs() as f64)
+        .collect();
+    let med = median(diffs.clone());
+    eprintln!(
+        "exact vs LiDAR ground truth: {} pixels, median {med:.4} px",
+        diffs.len()
+    );
+    assert!(med < 0.1, "median {med} px");
+    assert!(windows.iter().any(|w| w.reference.is_some()), "{windows:?}");
+}
+
+fn read_f32(path: &Path) -> Image<f32> {
+    let ds = gdal::Dataset::open(path).expect("open");
+    let (w, h) = ds.raster_size();
+    let band = ds.rasterband(1).expect("band");
+    let buf = band
+        .read_as::<f32>((0, 0), (w, h), (w, h), None)
+        .expect("read");
+    Image {
+        width: w,
+        height: h,
+        data: buf.data().to_vec(),
+    }
+}

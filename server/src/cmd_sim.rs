@@ -4,7 +4,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use engine::sim::{self, scene, Progress, Scene, SceneConfig};
+use engine::dsm;
+use engine::gt::{self, GtOptions};
+use engine::sim::{self, pair_truth, scene, Progress, Scene, SceneConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Generate a synthetic city seen by K satellite views, with its exact truth.
@@ -58,6 +60,49 @@ pub struct SimArgs {
     /// Also write preview.png, a contact sheet of the views and the truth.
     #[arg(long)]
     pub preview: bool,
+    /// Also write the exact disparity of a rectified pair of views, `I,J` (view indices;
+    /// repeat for more pairs) or `best` (the pairs the ground-truth pair selection keeps).
+    /// The pair is rectified as `dsmtiles gt` does; every pixel's disparity comes from ray
+    /// casting into the scene at each view's date (NaN where hidden in the other view or
+    /// changed between the dates). Written to DIR/pair_truth/: each pair's rasters
+    /// (reference.tif, target.tif, disparity_sparse.tif, …), training windows, manifest.json
+    /// (the `satellite` training source's format), windows.csv and pairs.json.
+    #[arg(long, value_name = "I,J|best")]
+    pub pair_truth: Vec<String>,
+    /// Size of the training windows cut from each pair by --pair-truth, WIDTHxHEIGHT.
+    #[arg(long, value_name = "WxH", default_value = "512x256")]
+    pub truth_window: String,
+}
+
+/// A `--pair-truth` value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum PairChoice {
+    Views(usize, usize),
+    Best,
+}
+
+fn parse_pair_choice(text: &str, views: usize) -> Result<PairChoice> {
+    if text.trim() == "best" {
+        return Ok(PairChoice::Best);
+    }
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let indices: Option<Vec<usize>> = parts.iter().map(|p| p.parse().ok()).collect();
+    match indices.as_deref() {
+        Some(&[i, j]) if i != j && i < views && j < views => Ok(PairChoice::Views(i, j)),
+        _ => bail!(
+            "--pair-truth '{text}': expected two different view indices 'I,J' below {views} (the scene has {views} views), or 'best'"
+        ),
+    }
+}
+
+fn parse_window(text: &str) -> Result<(usize, usize)> {
+    let parsed = text
+        .split_once(['x', 'X'])
+        .and_then(|(w, h)| Some((w.trim().parse().ok()?, h.trim().parse().ok()?)));
+    match parsed {
+        Some((w, h)) if (16..=4096).contains(&w) && (16..=4096).contains(&h) => Ok((w, h)),
+        _ => bail!("--truth-window '{text}': expected WIDTHxHEIGHT with sides of 16 … 4096 pixels"),
+    }
 }
 
 /// A scene configuration from a JSON file: a `SceneConfig` object or a whole scene.json.
@@ -117,6 +162,12 @@ pub fn run(args: SimArgs) -> Result<()> {
     }
     // Validate everything before anything is written.
     let scene = Scene::new(args.config()?).context("planning the scene")?;
+    let pair_choices = args
+        .pair_truth
+        .iter()
+        .map(|p| parse_pair_choice(p, scene.views.len()))
+        .collect::<Result<Vec<_>>>()?;
+    let truth_window = parse_window(&args.truth_window)?;
     let steps = scene.views.len() as u64 + 1 + u64::from(args.preview);
     let bar = ProgressBar::new(steps);
     bar.set_style(
@@ -152,5 +203,79 @@ pub fn run(args: SimArgs) -> Result<()> {
         seconds = started.elapsed().as_secs_f64(),
         "scene written"
     );
+    if !pair_choices.is_empty() {
+        write_pair_truths(&scene, &args.out, &pair_choices, truth_window)?;
+    }
+    Ok(())
+}
+
+/// `--pair-truth`: the exact disparity of each chosen pair, in DIR/pair_truth/.
+fn write_pair_truths(
+    scene: &Scene,
+    dir: &Path,
+    choices: &[PairChoice],
+    (window_width_px, window_height_px): (usize, usize),
+) -> Result<()> {
+    let options = GtOptions {
+        window_width_px,
+        window_height_px,
+        step_px: (window_height_px / 2).max(16),
+        ..GtOptions::default()
+    };
+    let lidar = gt::read_lidar(&dir.join("truth_dsm.tif")).context("reading the truth DSM")?;
+    let paths: Vec<PathBuf> = scene.views.iter().map(|v| dir.join(&v.file)).collect();
+    let images = dsm::open_images(&paths).context("opening the views")?;
+    let mut pairs = Vec::new();
+    for choice in choices {
+        match *choice {
+            PairChoice::Views(i, j) => pairs.push((i, j)),
+            PairChoice::Best => pairs.extend(
+                gt::select_gt_pairs(&lidar, &images, &options)?
+                    .iter()
+                    .map(|p| (p.reference, p.target)),
+            ),
+        }
+    }
+    pairs.dedup();
+    let out = dir.join("pair_truth");
+    if out.exists() {
+        std::fs::remove_dir_all(&out).with_context(|| format!("replacing '{}'", out.display()))?;
+    }
+    let bar = ProgressBar::new(pairs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} pair truth {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let (mut records, mut windows) = (Vec::new(), Vec::new());
+    for (i, j) in pairs {
+        bar.set_message(format!("views {i},{j}: rectifying, ray casting"));
+        let (record, pair_windows) =
+            pair_truth::write_pair_truth(scene, &images, &lidar, (i, j), &options, &out)
+                .with_context(|| format!("exact disparity of views {i},{j}"))?;
+        tracing::info!(
+            views = ?(i, j),
+            with_disparity = record.reference_grid.with_disparity,
+            pixels = record.reference_grid.pixels,
+            hidden_or_changed = record.reference_grid.hidden_or_changed,
+            windows_kept = record.windows_kept,
+            "pair truth written"
+        );
+        records.push(record);
+        windows.extend(pair_windows);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let write = |name: &str, text: String| {
+        let path = out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("writing '{}'", path.display()))
+    };
+    write("pairs.json", serde_json::to_string_pretty(&records)?)?;
+    write(
+        "manifest.json",
+        serde_json::to_string_pretty(&gt::loader_manifest(&windows, false))?,
+    )?;
+    write("windows.csv", gt::windows_csv(&windows))?;
     Ok(())
 }

@@ -358,3 +358,151 @@ fn sim_bad_arguments_fail_clearly_without_writing() {
     assert!(!run.status.success());
     assert!(stderr(&run).contains("not a directory"), "{}", stderr(&run));
 }
+
+/// A whole single-band raster (width, height, values with NaN), through `gdal_translate`.
+fn read_raster(path: &Path) -> (usize, usize, Vec<f64>) {
+    let text = gdal_tool(
+        &[
+            "gdal_translate",
+            "-q",
+            "-of",
+            "AAIGrid",
+            path.to_str().expect("utf-8 path"),
+            "/vsistdout/",
+        ],
+        None,
+    );
+    let header = |key: &str| -> usize {
+        text.lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or_else(|| panic!("{key} in AAIGrid header of {}", path.display()))
+    };
+    let (w, h) = (header("ncols"), header("nrows"));
+    let values: Vec<f64> = text
+        .lines()
+        .skip_while(|l| l.starts_with(|c: char| c.is_ascii_alphabetic()) && !l.starts_with("nan"))
+        .flat_map(numbers)
+        .collect();
+    assert_eq!(values.len(), w * h, "{}", path.display());
+    (w, h, values)
+}
+
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+#[test]
+fn sim_pair_truth_disparity_warps_the_target_onto_the_reference() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("scene");
+    let out_s = out.to_str().expect("utf-8");
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        out_s,
+        "--seed",
+        "5",
+        "--size",
+        "256",
+        "--pair-truth",
+        "0,1",
+        "--truth-window",
+        "128x64",
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let pair = out.join("pair_truth/pair_00_01");
+    let (w, h, reference) = read_raster(&pair.join("reference.tif"));
+    let (_, _, target) = read_raster(&pair.join("target.tif"));
+    let (_, _, disparity) = read_raster(&pair.join("disparity_sparse.tif"));
+    let target_at = |x: f64, y: usize| -> Option<f64> {
+        let x0 = x.floor();
+        if x0 < 0.0 || x0 + 1.0 >= w as f64 {
+            return None;
+        }
+        let (i, t) = (y * w + x0 as usize, x - x0);
+        let v = target[i] * (1.0 - t) + target[i + 1] * t;
+        v.is_finite().then_some(v)
+    };
+    let mut finite: Vec<f64> = disparity
+        .iter()
+        .copied()
+        .filter(|d| d.is_finite())
+        .collect();
+    finite.sort_by(f64::total_cmp);
+    assert!(
+        finite.len() > w * h / 10,
+        "{} of {} pixels",
+        finite.len(),
+        w * h
+    );
+    let median_d = finite[finite.len() / 2];
+    // Reference pixels against the target sampled at the exact disparity, at the exact
+    // disparity off by ±1.5 px, and at the median disparity (a flat-earth guess).
+    let correlation_at = |offset: f64, flat: bool| -> (usize, f64) {
+        let (mut r, mut t) = (vec![], vec![]);
+        for y in 0..h {
+            for x in 0..w {
+                let d = disparity[y * w + x];
+                if !d.is_finite() || !reference[y * w + x].is_finite() {
+                    continue;
+                }
+                let d = if flat { median_d } else { d + offset };
+                if let Some(v) = target_at(x as f64 - d, y) {
+                    r.push(reference[y * w + x]);
+                    t.push(v);
+                }
+            }
+        }
+        (r.len(), correlation(&r, &t))
+    };
+    let (n, c_exact) = correlation_at(0.0, false);
+    let c_off = [-1.5, 1.5].map(|o| correlation_at(o, false).1);
+    let c_flat = correlation_at(0.0, true).1;
+    eprintln!(
+        "pair truth: {n} pixels, disparities {:.1} … {:.1} px; correlation of the reference with the target at the exact disparity {c_exact:.3}, off by ∓1.5 px {c_off:.3?}, at the median disparity {c_flat:.3}",
+        finite[0],
+        finite[finite.len() - 1]
+    );
+    assert!(c_exact > 0.75, "exact disparity correlation {c_exact}");
+    assert!(
+        c_off.iter().all(|&c| c_exact > c + 0.02),
+        "{c_exact} vs {c_off:?}"
+    );
+    assert!(c_exact > c_flat + 0.02, "{c_exact} vs flat {c_flat}");
+
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("pair_truth/manifest.json")).expect("manifest"),
+    )
+    .expect("manifest json");
+    let windows = manifest["windows"].as_array().expect("windows");
+    assert!(!windows.is_empty(), "{manifest}");
+    for key in ["reference", "target", "disparity"] {
+        let rel = windows[0][key].as_str().expect(key);
+        assert!(out.join("pair_truth").join(rel).is_file(), "{rel}");
+    }
+
+    // A pair the scene does not have: a clear error before anything is written.
+    let bad = dir.path().join("bad");
+    let run = dsmtiles(&[
+        "sim",
+        "--out",
+        bad.to_str().expect("utf-8"),
+        "--size",
+        "64",
+        "--pair-truth",
+        "0,7",
+    ]);
+    assert!(!run.status.success());
+    assert!(
+        stderr(&run).contains("--pair-truth '0,7'"),
+        "{}",
+        stderr(&run)
+    );
+    assert!(!bad.exists(), "nothing written for a bad --pair-truth");
+}

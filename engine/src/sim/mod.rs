@@ -7,6 +7,7 @@
 
 pub mod city;
 pub mod noise;
+pub mod pair_truth;
 pub mod preview;
 pub mod render;
 pub mod scene;
