@@ -5,6 +5,7 @@
 //! (concatenation volume at 1/4 resolution), [`hourglass`] (3-D aggregation), [`regression`]
 //! (trilinear upsampling and soft-argmin), assembled in [`model::PsmNet`].
 
+pub mod adam;
 pub mod config;
 pub mod cost_volume;
 pub mod data;

@@ -10,9 +10,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
+use super::adam::Adam;
 use super::config::NetConfig;
 use super::data::synthetic::SplitMix;
 use super::data::{SourceSpec, StereoSample, StereoSource};
@@ -299,8 +300,7 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> NetError + '_ {
 }
 
 /// Trains per `config` on `device`, resuming from `config.output` when a checkpoint is
-/// there. Returns the final state. The Adam moments are not checkpointed (tch does not
-/// expose them): a resumed run restarts them, the weights and schedule position are kept.
+/// there (weights, Adam moments, schedule position). Returns the final state.
 pub fn train(
     config: &TrainConfig,
     device: Device,
@@ -339,15 +339,18 @@ pub fn train(
     if new_log {
         writeln!(log, "{LOG_HEADER}").map_err(io_err(&log_path))?;
     }
-    let mut opt = nn::Adam {
-        beta1: 0.9,
-        beta2: 0.999,
-        wd: 0.0,
-        eps: 1e-8,
-        amsgrad: false,
+    let mut opt = Adam::new(&vs, config.stages[0].learning_rate);
+    let optimizer_path = out.join("optimizer.safetensors");
+    if state.total_steps > 0 {
+        if optimizer_path.is_file() {
+            opt.load(&optimizer_path)?;
+        } else {
+            tracing::warn!(
+                path = %optimizer_path.display(),
+                "no optimiser state beside the checkpoint: the Adam moments restart from zero"
+            );
+        }
     }
-    .build(&vs, config.stages[0].learning_rate)
-    .map_err(NetError::torch("creating the Adam optimiser"))?;
 
     let opened: Vec<Vec<Box<dyn StereoSource>>> = config
         .stages
@@ -378,9 +381,10 @@ pub fn train(
     let total = config.max_steps.map_or(planned, |m| m.min(planned));
     observer.on_start(total, state.total_steps);
     let started = Instant::now();
-    let save = |state: &TrainState| -> Result<(), NetError> {
+    let save = |state: &TrainState, opt: &Adam| -> Result<(), NetError> {
         vs.save(&weights)
             .map_err(NetError::torch(format!("saving {}", weights.display())))?;
+        opt.save(&optimizer_path)?;
         let json = serde_json::to_string_pretty(state).unwrap_or_default();
         std::fs::write(&state_path, json).map_err(io_err(&state_path))
     };
@@ -401,7 +405,7 @@ pub fn train(
             let batches: Vec<&[(usize, usize)]> = samples.chunks(config.batch_size).collect();
             for batch in batches.iter().skip(state.step_in_epoch) {
                 if config.max_steps.is_some_and(|m| state.total_steps >= m) {
-                    save(&state)?;
+                    save(&state, &opt)?;
                     return Ok(state);
                 }
                 let mut crops = vec![];
@@ -454,16 +458,16 @@ pub fn train(
                 .map_err(io_err(&log_path))?;
                 observer.on_step(&entry);
                 if state.total_steps % config.checkpoint_every.max(1) == 0 {
-                    save(&state)?;
+                    save(&state, &opt)?;
                 }
             }
             state.epoch += 1;
             state.step_in_epoch = 0;
-            save(&state)?;
+            save(&state, &opt)?;
         }
         state.stage += 1;
         state.epoch = 0;
-        save(&state)?;
+        save(&state, &opt)?;
     }
     Ok(state)
 }

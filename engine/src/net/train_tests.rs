@@ -177,6 +177,10 @@ fn tiny_training_run_lowers_the_loss_and_resumes() {
     let log = std::fs::read_to_string(dir.path().join("run/log.csv")).unwrap();
     assert_eq!(log.lines().count(), 1 + 45);
     assert!(log.lines().last().unwrap().starts_with("45,"));
+    assert!(
+        dir.path().join("run/optimizer.safetensors").is_file(),
+        "the Adam moments are checkpointed"
+    );
 
     // The trained weights evaluate on the same source.
     let mut vs = tch::nn::VarStore::new(Device::Cpu);
@@ -207,4 +211,74 @@ fn bad_train_configs_are_rejected() {
         .unwrap_err()
         .to_string()
         .contains("multiples of 16"));
+}
+
+/// A small regression problem: y = x·w_true through one linear layer.
+fn regression_problem(vs: &tch::nn::VarStore) -> (tch::nn::Linear, Tensor, Tensor) {
+    tch::manual_seed(11);
+    let layer = tch::nn::linear(vs.root() / "fc", 8, 3, Default::default());
+    let x = Tensor::randn([32, 8], (Kind::Float, Device::Cpu));
+    let w_true = Tensor::randn([8, 3], (Kind::Float, Device::Cpu));
+    let y = x.matmul(&w_true);
+    (layer, x, y)
+}
+
+fn regression_loss(layer: &tch::nn::Linear, x: &Tensor, y: &Tensor) -> Tensor {
+    use tch::nn::Module;
+    (layer.forward(x) - y).square().mean(Kind::Float)
+}
+
+fn weights_of(vs: &tch::nn::VarStore) -> Vec<f32> {
+    let mut named: Vec<_> = vs.variables().into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named
+        .iter()
+        .flat_map(|(_, t)| Vec::<f32>::try_from(t.flatten(0, -1)).unwrap())
+        .collect()
+}
+
+#[test]
+fn adam_follows_torch_adam_and_its_moments_survive_a_checkpoint() {
+    use tch::nn::OptimizerConfig;
+    let vs_torch = tch::nn::VarStore::new(Device::Cpu);
+    let (layer_torch, x, y) = regression_problem(&vs_torch);
+    let vs_ours = tch::nn::VarStore::new(Device::Cpu);
+    let (layer_ours, _, _) = regression_problem(&vs_ours);
+    assert_eq!(weights_of(&vs_torch), weights_of(&vs_ours), "same start");
+    let mut torch_adam = tch::nn::Adam::default().build(&vs_torch, 1e-2).unwrap();
+    let mut ours = super::adam::Adam::new(&vs_ours, 1e-2);
+    for _ in 0..25 {
+        torch_adam.backward_step(&regression_loss(&layer_torch, &x, &y));
+        ours.backward_step(&regression_loss(&layer_ours, &x, &y));
+    }
+    let gap = weights_of(&vs_torch)
+        .iter()
+        .zip(weights_of(&vs_ours))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(gap < 1e-5, "largest weight difference to torch's Adam {gap}");
+
+    // Save the moments, restore them into a fresh optimiser over a copy of the weights:
+    // the next steps are the same as the uninterrupted run's.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("optimizer.safetensors");
+    ours.save(&path).unwrap();
+    let mut vs_resumed = tch::nn::VarStore::new(Device::Cpu);
+    let (layer_resumed, _, _) = regression_problem(&vs_resumed);
+    vs_resumed.copy(&vs_ours).unwrap();
+    let mut resumed = super::adam::Adam::new(&vs_resumed, 1e-2);
+    resumed.load(&path).unwrap();
+    assert_eq!(resumed.step_count(), 25);
+    for _ in 0..5 {
+        ours.backward_step(&regression_loss(&layer_ours, &x, &y));
+        resumed.backward_step(&regression_loss(&layer_resumed, &x, &y));
+    }
+    assert_eq!(weights_of(&vs_ours), weights_of(&vs_resumed), "resumed = uninterrupted");
+
+    // A checkpoint of another model is refused with a message naming the file.
+    let vs_other = tch::nn::VarStore::new(Device::Cpu);
+    let _ = tch::nn::linear(vs_other.root() / "other", 4, 2, Default::default());
+    let mut other = super::adam::Adam::new(&vs_other, 1e-2);
+    let err = other.load(&path).unwrap_err().to_string();
+    assert!(err.contains("optimizer.safetensors") && err.contains("moment"), "{err}");
 }
