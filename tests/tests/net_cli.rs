@@ -1,7 +1,7 @@
 //! `dsmtiles train` and `dsmtiles eval` as a user runs them: a tiny synthetic training run,
 //! its checkpoint evaluated, bad configs refused with the file named.
 
-use dsmtiles_tests::{dsmtiles, stderr, stdout};
+use dsmtiles_tests::{dsmtiles, stderr, stdout, workspace_root};
 
 const TINY_TRAIN: &str = r#"
 output = "run"
@@ -110,4 +110,75 @@ fn bad_training_configs_name_the_file_and_the_problem() {
     ]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("net.json"), "{}", stderr(&out));
+}
+
+/// The weights shipped in the repository, evaluated on a scene none of the training seeds
+/// (1 … 6) made, with the exact disparity of its pairs.
+#[test]
+fn shipped_model_beats_a_trivial_baseline_on_a_held_out_synthetic_scene() {
+    let weights = workspace_root().join("models/compact-synthetic/weights.safetensors");
+    assert!(
+        weights.is_file(),
+        "shipped weights missing: {}",
+        weights.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("held-out");
+    let out = dsmtiles(&[
+        "sim",
+        "--out",
+        scene.to_str().unwrap(),
+        "--seed",
+        "903",
+        "--size",
+        "512",
+        "--pair-truth",
+        "best",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let manifest = scene.join("pair_truth/manifest.json");
+    let out = dsmtiles(&[
+        "eval",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--satellite",
+        manifest.to_str().unwrap(),
+        "--compare-sgm",
+        "--limit",
+        "6",
+        "--device",
+        "cpu",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let m: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    let number = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    let (epe, baseline) = (number(&m["epe"]), number(&m["baseline_epe"]));
+    eprintln!(
+        "shipped model on held-out seed 903 ({} windows, {} pixels): EPE {epe:.2} px vs trivial \
+         baseline (each window's mean true disparity) {baseline:.2} px; bad-1 {:.3}, D1 {:.3}; \
+         heights: median |error| {:.2} m, {:.1} % within 1 m. SGM on the same windows: EPE {:.2} px \
+         over {:.1} % of the pixels, heights median {:.2} m, {:.1} % within 1 m",
+        m["samples"],
+        m["pixels"],
+        number(&m["bad1"]),
+        number(&m["d1"]),
+        number(&m["heights"]["median_abs_error_m"]),
+        100.0 * number(&m["heights"]["within_1m"]),
+        number(&m["sgm"]["epe"]),
+        100.0 * number(&m["sgm"]["completeness"]),
+        number(&m["sgm"]["heights"]["median_abs_error_m"]),
+        100.0 * number(&m["sgm"]["heights"]["within_1m"]),
+    );
+    assert!(m["pixels"].as_u64().unwrap_or(0) > 50_000, "{m}");
+    assert!(
+        epe < 0.5 * baseline,
+        "the shipped model (EPE {epe:.2} px) does not beat the trivial baseline ({baseline:.2} px) by 2×"
+    );
+    let heights = &m["heights"];
+    assert!(
+        heights["pixels"].as_u64().unwrap_or(0) > 10_000,
+        "{heights}"
+    );
+    assert!(number(&heights["median_abs_error_m"]) < 2.0, "{heights}");
+    assert!(number(&m["sgm"]["completeness"]) > 0.0, "{m}");
 }

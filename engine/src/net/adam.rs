@@ -112,8 +112,10 @@ impl Adam {
             .ok_or_else(|| corrupt(format!("no {STEP_KEY}")))?;
         self.step = step.int64_value(&[0]);
         for (name, slot) in self.slots.iter_mut() {
-            for (key, moment) in [(format!("m.{name}"), &mut slot.m), (format!("v.{name}"), &mut slot.v)]
-            {
+            for (key, moment) in [
+                (format!("m.{name}"), &mut slot.m),
+                (format!("v.{name}"), &mut slot.v),
+            ] {
                 let saved = tensors
                     .get(&key)
                     .ok_or_else(|| corrupt(format!("no moment {key} (another net config?)")))?;
@@ -124,7 +126,9 @@ impl Adam {
                         moment.size()
                     )));
                 }
-                tch::no_grad(|| moment.copy_(&saved.to_kind(Kind::Float).to_device(moment.device())));
+                tch::no_grad(|| {
+                    moment.copy_(&saved.to_kind(Kind::Float).to_device(moment.device()))
+                });
             }
         }
         Ok(())

@@ -590,6 +590,25 @@ pub fn evaluate(
     device: Device,
 ) -> Result<EvalMetrics, NetError> {
     let mut acc = MetricAccumulator::default();
+    let max_d = net.config().max_disparity as f32;
+    evaluate_each(net, source, limit, device, &mut |_, sample, preds| {
+        acc.add(preds, &sample.disparity.data, max_d);
+    })?;
+    Ok(acc.finish())
+}
+
+/// Receives `(sample index, sample, the three regressions)` from [`evaluate_each`].
+pub type PredictionSink<'a> = dyn FnMut(usize, &StereoSample, [&[f32]; 3]) + 'a;
+
+/// Runs the network on each sample and hands `(index, sample, the three regressions)` to
+/// `on_sample`.
+pub fn evaluate_each(
+    net: &PsmNet,
+    source: &dyn StereoSource,
+    limit: Option<usize>,
+    device: Device,
+    on_sample: &mut PredictionSink,
+) -> Result<(), NetError> {
     let n = limit.map_or(source.len(), |l| l.min(source.len()));
     for i in 0..n {
         let s = source.load(i)?;
@@ -616,11 +635,61 @@ pub fn evaluate(
                     .map_err(NetError::torch("reading predictions"))
             })
             .collect::<Result<_, _>>()?;
-        acc.add(
-            [&preds[0], &preds[1], &preds[2]],
-            &s.disparity.data,
-            net.config().max_disparity as f32,
-        );
+        on_sample(i, &s, [&preds[0], &preds[1], &preds[2]]);
     }
-    Ok(acc.finish())
+    Ok(())
+}
+
+/// Errors of a matcher that may leave holes (SGM): EPE and bad-k over the pixels it
+/// matched, and the share of the truth's pixels it matched at all.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CoverageMetrics {
+    pub pixels: usize,
+    pub completeness: f64,
+    pub epe: f64,
+    pub d1: f64,
+    pub bad1: f64,
+    pub bad2: f64,
+}
+
+#[derive(Debug, Default)]
+pub struct CoverageAccumulator {
+    truth_pixels: usize,
+    matched: usize,
+    sum_epe: f64,
+    d1: usize,
+    bad1: usize,
+    bad2: usize,
+}
+
+impl CoverageAccumulator {
+    pub fn add(&mut self, predicted: &[f32], truth: &[f32], max_disparity: f32) {
+        for (&p, &gt) in predicted.iter().zip(truth) {
+            if !(gt.is_finite() && gt > 0.0 && gt < max_disparity) {
+                continue;
+            }
+            self.truth_pixels += 1;
+            if !p.is_finite() {
+                continue;
+            }
+            self.matched += 1;
+            let e = (p - gt).abs();
+            self.sum_epe += e as f64;
+            self.d1 += usize::from(e > 3.0 && e > 0.05 * gt);
+            self.bad1 += usize::from(e > 1.0);
+            self.bad2 += usize::from(e > 2.0);
+        }
+    }
+
+    pub fn finish(&self) -> CoverageMetrics {
+        let m = self.matched.max(1) as f64;
+        CoverageMetrics {
+            pixels: self.matched,
+            completeness: self.matched as f64 / self.truth_pixels.max(1) as f64,
+            epe: self.sum_epe / m,
+            d1: self.d1 as f64 / m,
+            bad1: self.bad1 as f64 / m,
+            bad2: self.bad2 as f64 / m,
+        }
+    }
 }

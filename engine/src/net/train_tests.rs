@@ -256,7 +256,10 @@ fn adam_follows_torch_adam_and_its_moments_survive_a_checkpoint() {
         .zip(weights_of(&vs_ours))
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
-    assert!(gap < 1e-5, "largest weight difference to torch's Adam {gap}");
+    assert!(
+        gap < 1e-5,
+        "largest weight difference to torch's Adam {gap}"
+    );
 
     // Save the moments, restore them into a fresh optimiser over a copy of the weights:
     // the next steps are the same as the uninterrupted run's.
@@ -273,12 +276,19 @@ fn adam_follows_torch_adam_and_its_moments_survive_a_checkpoint() {
         ours.backward_step(&regression_loss(&layer_ours, &x, &y));
         resumed.backward_step(&regression_loss(&layer_resumed, &x, &y));
     }
-    assert_eq!(weights_of(&vs_ours), weights_of(&vs_resumed), "resumed = uninterrupted");
+    assert_eq!(
+        weights_of(&vs_ours),
+        weights_of(&vs_resumed),
+        "resumed = uninterrupted"
+    );
 
     // A checkpoint of another model is refused with a message naming the file.
     let vs_other = tch::nn::VarStore::new(Device::Cpu);
     let _ = tch::nn::linear(vs_other.root() / "other", 4, 2, Default::default());
     let mut other = super::adam::Adam::new(&vs_other, 1e-2);
     let err = other.load(&path).unwrap_err().to_string();
-    assert!(err.contains("optimizer.safetensors") && err.contains("moment"), "{err}");
+    assert!(
+        err.contains("optimizer.safetensors") && err.contains("moment"),
+        "{err}"
+    );
 }

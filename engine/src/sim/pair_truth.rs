@@ -178,6 +178,9 @@ pub fn pair_exact_disparity(
 pub struct PairTruthRecord {
     pub reference_view: usize,
     pub target_view: usize,
+    /// The views' files, relative to the output folder.
+    pub reference_image: String,
+    pub target_image: String,
     /// Folder of the pair's rasters, relative to the output folder.
     pub folder: String,
     pub transforms: RectifyingTransforms,
@@ -226,6 +229,8 @@ pub fn write_pair_truth(
     let record = PairTruthRecord {
         reference_view: k_ref,
         target_view: k_tgt,
+        reference_image: format!("../{}", scene.views[k_ref].file),
+        target_image: format!("../{}", scene.views[k_tgt].file),
         folder,
         transforms: gt.transforms,
         reference_grid: stats_ref,
