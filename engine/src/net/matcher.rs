@@ -633,12 +633,79 @@ impl Matcher for NetMatcher {
         "net"
     }
 
+    /// A range wider than the network's is searched in overlapping chunks of its width;
+    /// each pixel keeps the chunk whose answer is the most confident away from the chunk's
+    /// own edges (a soft-argmin pressed against an edge means the match lies beyond it).
     fn match_pair(
         &self,
         pair: &RectifiedPair,
         range: DisparityRange,
     ) -> Result<DisparityMap, MatchError> {
         validate_input(pair, range)?;
+        let chunks = range_chunks(range, self.config.max_disparity as i32);
+        let mut merged: Option<DisparityMap> = None;
+        for chunk in &chunks {
+            let part = self.match_range(pair, *chunk)?;
+            let Some(best) = merged.as_mut() else {
+                merged = Some(part);
+                continue;
+            };
+            let edge = |d: f32, c: &DisparityRange, lo: bool| {
+                if lo {
+                    c.min_px > range.min_px && d < (c.min_px + CHUNK_EDGE_PX) as f32
+                } else {
+                    c.max_px < range.max_px && d > (c.max_px - CHUNK_EDGE_PX) as f32
+                }
+            };
+            for i in 0..part.disparity_px.data.len() {
+                let (d, conf) = (part.disparity_px.data[i], part.confidence.data[i]);
+                if !d.is_finite() || edge(d, chunk, true) || edge(d, chunk, false) {
+                    continue;
+                }
+                if conf > best.confidence.data[i] || !best.disparity_px.data[i].is_finite() {
+                    best.disparity_px.data[i] = d;
+                    best.confidence.data[i] = conf;
+                }
+            }
+        }
+        merged.ok_or(MatchError::Matcher {
+            matcher: "net".into(),
+            message: "empty disparity range".into(),
+        })
+    }
+}
+
+/// Chunks closer than this to a chunk's inner edge are not trusted (pixels).
+const CHUNK_EDGE_PX: i32 = 2;
+
+/// `range` cut into ranges of at most `levels` disparities overlapping by a quarter.
+pub fn range_chunks(range: DisparityRange, levels: i32) -> Vec<DisparityRange> {
+    if range.levels() as i32 <= levels {
+        return vec![range];
+    }
+    let step = (levels * 3 / 4).max(1);
+    let mut chunks = vec![];
+    let mut min_px = range.min_px;
+    loop {
+        let max_px = (min_px + levels - 1).min(range.max_px);
+        chunks.push(DisparityRange {
+            min_px: (max_px - levels + 1).max(range.min_px),
+            max_px,
+        });
+        if max_px == range.max_px {
+            return chunks;
+        }
+        min_px += step;
+    }
+}
+
+impl NetMatcher {
+    /// One network pass over a range of at most the network's width.
+    fn match_range(
+        &self,
+        pair: &RectifiedPair,
+        range: DisparityRange,
+    ) -> Result<DisparityMap, MatchError> {
         let as_match_error = |e: NetError| MatchError::Matcher {
             matcher: "net".into(),
             message: e.to_string(),

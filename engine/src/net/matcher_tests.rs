@@ -5,7 +5,8 @@ use tch::Device;
 
 use super::config::NetConfig;
 use super::matcher::{
-    map_pair, plan_axis, window_bytes, NetMatcher, Precision, RangeMapping, WindowOptions,
+    map_pair, plan_axis, range_chunks, window_bytes, NetMatcher, Precision, RangeMapping,
+    WindowOptions,
 };
 use crate::image::Image;
 use crate::matching::{DisparityRange, Matcher, RectifiedPair};
@@ -415,4 +416,49 @@ fn from_weights_loads_what_was_saved_and_names_missing_files() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("w.safetensors"), "{err}");
+}
+
+#[test]
+fn ranges_wider_than_the_network_are_searched_in_overlapping_chunks() {
+    let range = DisparityRange {
+        min_px: -30,
+        max_px: 70,
+    };
+    let chunks = range_chunks(range, 32);
+    assert!(chunks.len() >= 4, "{chunks:?}");
+    assert_eq!(chunks[0].min_px, -30);
+    assert_eq!(chunks.last().unwrap().max_px, 70);
+    for pair in chunks.windows(2) {
+        assert!(
+            pair[1].min_px <= pair[0].max_px - 4,
+            "chunks overlap: {chunks:?}"
+        );
+    }
+    assert!(chunks.iter().all(|c| c.levels() == 32), "{chunks:?}");
+    assert_eq!(
+        range_chunks(
+            DisparityRange {
+                min_px: 0,
+                max_px: 31
+            },
+            32
+        )
+        .len(),
+        1
+    );
+
+    // The matcher answers over the whole wide range instead of refusing it.
+    let (w, h) = (96, 32);
+    let pair = shifted_pair(w, h, 40);
+    let m = tiny_matcher(WindowOptions::default(), &[Device::Cpu]);
+    let out = m.match_pair(&pair, range).unwrap();
+    let finite: Vec<f32> = out
+        .disparity_px
+        .data
+        .iter()
+        .copied()
+        .filter(|d| d.is_finite())
+        .collect();
+    assert!(finite.len() > w * h / 3, "{} finite", finite.len());
+    assert!(finite.iter().all(|d| (-30.5..=70.5).contains(d)));
 }
