@@ -981,6 +981,7 @@ components:
       - description
       - bounds
       - minzoom
+      - min_compute_zoom
       - maxzoom
       - native_gsd_m
       - tilejson
@@ -1008,9 +1009,17 @@ components:
           format: int32
           description: Zoom where 256 px tiles reach the source's ground sample distance.
           minimum: 0
+        min_compute_zoom:
+          type: integer
+          format: int32
+          description: |-
+            Lowest zoom computed from the source directly; tiles from `minzoom` up to it are
+            down-sampled from their children.
+          minimum: 0
         minzoom:
           type: integer
           format: int32
+          description: Lowest zoom served.
           minimum: 0
         name:
           type: string

@@ -104,7 +104,11 @@ pub struct LayerInfo {
     pub description: String,
     /// West, south, east, north (degrees, WGS 84).
     pub bounds: [f64; 4],
+    /// Lowest zoom served.
     pub minzoom: u8,
+    /// Lowest zoom computed from the source directly; tiles from `minzoom` up to it are
+    /// down-sampled from their children.
+    pub min_compute_zoom: u8,
     /// Zoom where 256 px tiles reach the source's ground sample distance.
     pub maxzoom: u8,
     pub native_gsd_m: f64,
@@ -120,7 +124,8 @@ fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
         name: layer.name.clone(),
         description: meta.description.clone(),
         bounds: meta.bounds.as_array(),
-        minzoom: layer.source.min_zoom(),
+        minzoom: layer.source.min_served_zoom(),
+        min_compute_zoom: layer.source.min_compute_zoom(),
         maxzoom: layer_maxzoom(layer),
         native_gsd_m: meta.native_gsd_m,
         height_min_m: meta.height_range_m.map(|r| r.0),
@@ -244,7 +249,7 @@ pub async fn tilejson(
             base_url(&state, &headers),
             layer.name
         )],
-        minzoom: layer.source.min_zoom(),
+        minzoom: layer.source.min_served_zoom(),
         maxzoom,
         bounds: b.as_array(),
         center: [
@@ -371,10 +376,13 @@ async fn tile(
         parse_coordinate("y", y)?,
     );
     let tile = TileId::new(z, x, y).map_err(|e| ApiError::not_found(e.to_string()))?;
-    let min_zoom = state.tiles.layers[index].source.min_zoom();
+    let source = &state.tiles.layers[index].source;
+    let min_zoom = source.min_served_zoom();
     if tile.z < min_zoom {
         return Err(ApiError::not_found(format!(
-            "zoom {z} is below layer '{layer}''s minimum zoom {min_zoom}: tiles this coarse would cost too much to compute from its images"
+            "zoom {z} is below layer '{layer}''s minimum zoom {min_zoom}: tiles this coarse would cost too much to build ({} zooms are down-sampled below the lowest computed zoom {})",
+            source.zooms_from_children(),
+            source.min_compute_zoom()
         )));
     }
     let body = state

@@ -91,6 +91,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let serve = ServeArgs {
         config: None,
         layers,
+        matcher: None,
+        weights: None,
+        device: None,
         listen: Some(args.listen.clone()),
         cache_dir: args.cache_dir,
         memory_cache_mb: None,
@@ -151,7 +154,7 @@ fn print_urls(listen: &str, source: &dyn TileSource) {
             centre.0, centre.1
         );
     }
-    println!("  zooms      {}–{z}", source.min_zoom());
+    println!("  zooms      {}–{z}", source.min_served_zoom());
     println!("  GDAL/QGIS  DSMTILES:{base}/layers/demo");
     println!("  API        {base}/openapi.json");
 }

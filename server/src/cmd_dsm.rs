@@ -10,8 +10,8 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
-use engine::matching::sgm::{SgmConfig, SgmMatcher};
-use engine::matching::Matcher;
+
+use crate::matcher_factory::MatcherSpec;
 
 /// Compute a Digital Surface Model from two or more overlapping satellite images with RPCs.
 ///
@@ -21,6 +21,7 @@ use engine::matching::Matcher;
 /// `<output stem>_confidence.tif` beside it.
 ///
 /// Example: `dsmtiles dsm img_01.tif img_02.tif --roi 150,150,700,700 --resolution 0.5 -o dsm.tif`
+/// With the paper's network: `… --matcher net --weights run/weights.safetensors --device cuda:0,1`
 #[derive(Debug, Args)]
 pub struct DsmArgs {
     /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML).
@@ -48,9 +49,19 @@ pub struct DsmArgs {
     #[arg(long, default_value_t = 3)]
     pub pairs: usize,
 
-    /// Dense matcher.
-    #[arg(long, default_value = "sgm", value_parser = ["sgm"])]
+    /// Dense matcher: sgm, or net (the paper's network; needs --weights).
+    #[arg(long, default_value = "sgm", value_parser = crate::matcher_factory::MATCHERS)]
     pub matcher: String,
+
+    /// The net matcher's weights (safetensors), with the network config net.json beside
+    /// them, as `dsmtiles train` writes them.
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+
+    /// The net matcher's devices: cpu, cuda (every GPU) or cuda:0,1 (one model replica per
+    /// device, windows spread across them).
+    #[arg(long, value_name = "D", default_value = "cpu")]
+    pub device: String,
 
     /// Scene heights `min,max` (m above the ellipsoid); estimated by a coarse pass if absent.
     #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
@@ -188,13 +199,8 @@ pub fn run(args: DsmArgs) -> Result<()> {
     options.fusion.max_hole_cells = args.fill_holes;
     options.rasterize.radius_px = args.radius;
     options.rasterize.sigma_px = Some(args.sigma);
-    let matcher: Box<dyn Matcher> = match args.matcher.as_str() {
-        "sgm" => Box::new(SgmMatcher::new(SgmConfig {
-            max_volume_mib: 128,
-            ..Default::default()
-        })),
-        other => bail!("unknown matcher '{other}' (available: sgm)"),
-    };
+    let matcher =
+        MatcherSpec::new(&args.matcher, args.weights.as_deref(), Some(&args.device))?.build()?;
 
     let images = dsm::open_images(&args.images)?;
     let t_plan = Instant::now();

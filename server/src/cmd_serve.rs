@@ -9,7 +9,7 @@ use clap::Args;
 use crate::api::{router, AppState};
 use crate::compute::ComputePool;
 use crate::jobs::{JobLimits, JobStore};
-use crate::layer::{parse_layer_flag, ConfigFile, Layer, LayerConfig};
+use crate::layer::{parse_layer_flag, ConfigFile, Layer, LayerConfig, LayerKind};
 use crate::metrics::Metrics;
 use crate::tile_cache::{CacheSettings, TileService};
 
@@ -36,6 +36,20 @@ pub struct ServeArgs {
     /// more layers.
     #[arg(long = "layer", value_name = "NAME=PATH", value_parser = parse_layer_flag)]
     pub layers: Vec<LayerConfig>,
+
+    /// Dense matcher of the images layers given by --layer: sgm, or net (the paper's
+    /// network, with --weights) [default: sgm].
+    #[arg(long, value_name = "NAME", value_parser = crate::matcher_factory::MATCHERS)]
+    pub matcher: Option<String>,
+
+    /// The net matcher's weights (safetensors, with net.json beside it) for --layer layers.
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+
+    /// The net matcher's devices for --layer layers: cpu, cuda (every GPU) or cuda:0,1.
+    /// On CUDA the compute pool runs one worker per GPU [default: cpu].
+    #[arg(long, value_name = "D")]
+    pub device: Option<String>,
 
     /// Address to listen on [default: 127.0.0.1:8080].
     #[arg(long, value_name = "ADDR")]
@@ -86,7 +100,10 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
         None => ConfigFile::default(),
     };
     let mut layer_configs = config.layers.clone();
-    layer_configs.extend(args.layers.iter().cloned());
+    layer_configs.extend(args.layers.iter().cloned().map(|mut layer| {
+        with_matcher_flags(&mut layer, &args);
+        layer
+    }));
     if layer_configs.is_empty() {
         bail!(
             "no layers to serve: give --layer NAME=PATH or a --config file with [[layer]] tables"
@@ -148,7 +165,11 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
             .with_context(|| format!("creating cache dir {}", dir.display()))?;
     }
 
-    let pool = ComputePool::new(workers, queue_capacity);
+    let cuda_ordinals: Vec<usize> = layers
+        .iter()
+        .flat_map(|l| l.source.cuda_ordinals())
+        .collect();
+    let pool = ComputePool::for_devices(workers, &cuda_ordinals, queue_capacity);
     let tiles = Arc::new(TileService::new(
         layers,
         pool.clone(),
@@ -169,6 +190,7 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
         .context("Cache-Control value")?,
     });
 
+    let devices: Vec<String> = pool.devices().iter().map(|d| d.to_string()).collect();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("dsmtiles-http")
@@ -179,7 +201,10 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
             .await
             .with_context(|| format!("listening on {listen}"))?;
         let addr = listener.local_addr().context("local address")?;
-        tracing::info!("dsmtiles serving on http://{addr} ({workers} compute workers, {memory_mb} MiB memory cache)");
+        tracing::info!(
+            "dsmtiles serving on http://{addr} (compute workers {}, {memory_mb} MiB memory cache)",
+            devices.join(", ")
+        );
         axum::serve(listener, router(state))
             .with_graceful_shutdown(shutdown_signal())
             .await
@@ -189,6 +214,29 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
     drop(scratch);
     tracing::info!("dsmtiles stopped");
     Ok(())
+}
+
+/// `--matcher`, `--weights` and `--device` set the pipeline settings of the `--layer`
+/// layers of images (raster layers have no matcher).
+fn with_matcher_flags(layer: &mut LayerConfig, args: &ServeArgs) {
+    let given = args.matcher.is_some() || args.weights.is_some() || args.device.is_some();
+    let images = match layer.kind {
+        Some(kind) => kind == LayerKind::Images,
+        None => crate::pipeline_source::is_image_set(&layer.path),
+    };
+    if !given || !images {
+        return;
+    }
+    let pipeline = layer.pipeline.get_or_insert_with(Default::default);
+    if let Some(matcher) = &args.matcher {
+        pipeline.matcher = matcher.clone();
+    }
+    if args.weights.is_some() {
+        pipeline.weights = args.weights.clone();
+    }
+    if args.device.is_some() {
+        pipeline.device = args.device.clone();
+    }
 }
 
 async fn shutdown_signal() {

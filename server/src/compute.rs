@@ -97,6 +97,23 @@ impl ComputePool {
         Self::with_devices(devices, capacity)
     }
 
+    /// The device pool for the layers served: one worker per GPU when a layer's matcher
+    /// runs on CUDA (each worker pinned to its device: sources use that device's model
+    /// replica), else `cpu_workers` CPU workers.
+    pub fn for_devices(cpu_workers: usize, cuda_ordinals: &[usize], capacity: usize) -> Self {
+        let mut ordinals = cuda_ordinals.to_vec();
+        ordinals.sort_unstable();
+        ordinals.dedup();
+        if ordinals.is_empty() {
+            return Self::new(cpu_workers, capacity);
+        }
+        let devices = ordinals
+            .into_iter()
+            .map(|ordinal| Device::Cuda { ordinal })
+            .collect();
+        Self::with_devices(devices, capacity)
+    }
+
     pub fn with_devices(devices: Vec<Device>, capacity: usize) -> Self {
         let shared = Arc::new(Shared {
             queue: Mutex::new(BinaryHeap::new()),
@@ -277,6 +294,34 @@ mod tests {
             h.await.unwrap().unwrap();
         }
         assert_eq!(*order.lock().unwrap(), vec![2, 0, 1]);
+    }
+
+    #[tokio::test]
+    async fn gpu_layers_get_one_worker_per_device_each_seeing_its_own() {
+        let pool = ComputePool::for_devices(4, &[1, 0, 1], 8);
+        assert_eq!(
+            pool.devices(),
+            [Device::Cuda { ordinal: 0 }, Device::Cuda { ordinal: 1 }]
+        );
+        // Block both workers at once: each task reports the device it runs on.
+        let barrier = Arc::new(std::sync::Barrier::new(2));
+        let run = |barrier: Arc<std::sync::Barrier>| {
+            let pool = pool.clone();
+            tokio::spawn(async move {
+                pool.run(Priority::Interactive, move |d| {
+                    barrier.wait();
+                    d.clone()
+                })
+                .await
+            })
+        };
+        let (a, b) = (run(barrier.clone()), run(barrier));
+        let mut seen = vec![a.await.unwrap().unwrap(), b.await.unwrap().unwrap()];
+        seen.sort_by_key(|d| d.to_string());
+        assert_eq!(seen, pool.devices());
+        let cpu = ComputePool::for_devices(3, &[], 8);
+        assert_eq!(cpu.devices().len(), 3);
+        assert!(matches!(cpu.devices()[2], Device::Cpu { worker: 2 }));
     }
 
     #[tokio::test]

@@ -408,7 +408,7 @@ pub async fn create_job(
     // Tiles no finer than the source, nor than the output needs.
     let zoom = zoom_for_gsd(resolution_m.max(meta.native_gsd_m), lat_c, 256)
         .map_err(|e| unprocessable(e.to_string()))?
-        .max(layer.source.min_zoom());
+        .max(layer.source.min_served_zoom());
     let (xs, ys) = tile_range(&aoi, zoom).map_err(|e| unprocessable(e.to_string()))?;
     let tiles_total = (xs.end() - xs.start() + 1) as u64 * (ys.end() - ys.start() + 1) as u64;
     if tiles_total * 256 * 256 > limits.max_pixels * 4 {

@@ -17,13 +17,16 @@
 //! path = "scene/view_*.tif" # a directory or glob of images with RPCs
 //! kind = "images"           # computed lazily per tile by the stereo pipeline
 //! [layer.pipeline]          # all optional
-//! matcher = "sgm"
+//! matcher = "sgm"           # or "net": the paper's network
+//! weights = "run/weights.safetensors"  # net only; net.json beside it; relative to this file
+//! device = "cpu"            # net only: cpu, cuda (every GPU) or cuda:0,1
 //! pairs_per_tile = 3
 //! overlap_px = 16
 //! resolution_m = 0.5        # default: the images' ground sample distance
 //! height_range_m = [50.0, 250.0]  # default: a coarse pass at start-up
 //! pyramid_levels = 3        # zooms down to native − 3 use 1/2 … 1/8 images
-//! min_zoom = 16             # default: native − pyramid_levels
+//! min_compute_zoom = 16     # lowest zoom computed; default: native − pyramid_levels
+//! zooms_from_children = 3   # zooms below it down-sampled from their children (≤ 64 tiles)
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -84,6 +87,10 @@ impl ConfigFile {
         for layer in &mut config.layers {
             if layer.path.is_relative() {
                 layer.path = base.join(&layer.path);
+            }
+            let weights = layer.pipeline.as_mut().and_then(|p| p.weights.as_mut());
+            if let Some(weights) = weights.filter(|w| w.is_relative()) {
+                *weights = base.join(&*weights);
             }
         }
         Ok(config)

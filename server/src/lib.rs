@@ -1,6 +1,7 @@
 //! The dsmtiles service (axum) and the command-line jobs behind the `dsmtiles` binary.
 
 pub mod api;
+pub mod child_tiles;
 pub mod cli;
 pub mod cmd_camera;
 pub mod cmd_demo;
@@ -13,6 +14,7 @@ pub mod cmd_train;
 pub mod compute;
 pub mod jobs;
 pub mod layer;
+pub mod matcher_factory;
 pub mod metrics;
 pub mod pipeline_source;
 pub mod problem;

@@ -135,7 +135,7 @@ impl Metrics {
         }
         let _ = writeln!(
             out,
-            "# HELP dsmtiles_tile_computations_total Tiles computed by a source, by zoom."
+            "# HELP dsmtiles_tile_computations_total Tiles computed by a source (or down-sampled from their children below its lowest computed zoom), by zoom."
         );
         let _ = writeln!(out, "# TYPE dsmtiles_tile_computations_total counter");
         let mut total = 0;

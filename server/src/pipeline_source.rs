@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 
 use engine::dsm::{self, Area, DsmOptions, InputImage};
 use engine::image::Image;
-use engine::matching::sgm::{SgmConfig, SgmMatcher};
 use engine::matching::Matcher;
 use engine::rasterize::GridSpec;
 use engine::tiles::grid::{lonlat_to_mercator, zoom_for_gsd};
@@ -15,6 +14,8 @@ use engine::tiles::{LonLatBounds, TileId, TileSize};
 use gdal::Metadata;
 use serde::{Deserialize, Serialize};
 
+use crate::compute::Device;
+use crate::matcher_factory::{DeviceMatcher, MatcherSpec};
 use crate::raster_source::fnv1a64;
 use crate::source::{SourceError, SourceMetadata, TileData, TileSource};
 
@@ -22,8 +23,14 @@ use crate::source::{SourceError, SourceMetadata, TileData, TileSource};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PipelineSettings {
-    /// Dense matcher: `sgm`.
+    /// Dense matcher: `sgm` or `net` (the paper's network; needs `weights`).
     pub matcher: String,
+    /// The net matcher's safetensors weights, with the network config `net.json` beside
+    /// them (as `dsmtiles train` writes them); relative to the config file.
+    pub weights: Option<PathBuf>,
+    /// Devices of the net matcher: `cpu` (default), `cuda` (every GPU) or `cuda:0,1`. On
+    /// CUDA the compute pool runs one worker per GPU, each with its own model replica.
+    pub device: Option<String>,
     /// Stereo pairs fused per tile (the best by viewing geometry among those seeing it).
     pub pairs_per_tile: usize,
     /// Tile pixels matched and rasterised around each tile, so neighbours agree at the seam.
@@ -36,8 +43,11 @@ pub struct PipelineSettings {
     /// Image pyramid levels below full resolution (each halves the image); zooms needing
     /// coarser imagery than the last level are refused.
     pub pyramid_levels: u8,
-    /// Lowest zoom served; default: the native zoom minus `pyramid_levels`.
-    pub min_zoom: Option<u8>,
+    /// Lowest zoom computed from the images; default: the native zoom minus `pyramid_levels`.
+    pub min_compute_zoom: Option<u8>,
+    /// Zooms below `min_compute_zoom` built by down-sampling their four children,
+    /// recursively (3: a tile costs at most 4³ = 64 computed tiles); lower zooms are refused.
+    pub zooms_from_children: u8,
     /// Rasterisation radius and Gaussian σ, in pixels of the image pyramid level a tile is
     /// computed from (so the same ground footprint at every zoom and tile size).
     pub radius_px: f64,
@@ -48,12 +58,15 @@ impl Default for PipelineSettings {
     fn default() -> Self {
         Self {
             matcher: "sgm".into(),
+            weights: None,
+            device: None,
             pairs_per_tile: 3,
             overlap_px: 16,
             resolution_m: None,
             height_range_m: None,
             pyramid_levels: 3,
-            min_zoom: None,
+            min_compute_zoom: None,
+            zooms_from_children: 3,
             radius_px: 2.0,
             sigma_px: 1.0,
         }
@@ -66,10 +79,13 @@ pub struct PipelineSource {
     height_range_m: (f64, f64),
     image_gsd_m: f64,
     native_zoom: u8,
-    min_zoom: u8,
+    min_compute_zoom: u8,
+    zooms_from_children: u8,
     overlap_px: usize,
     options: DsmOptions,
-    matcher: Box<dyn Matcher>,
+    /// One matcher per CUDA ordinal the layer runs on, or one (`None`) on CPU.
+    matchers: Vec<DeviceMatcher>,
+    cuda_ordinals: Vec<usize>,
     metadata: SourceMetadata,
 }
 
@@ -102,13 +118,16 @@ impl PipelineSource {
         settings: &PipelineSettings,
         label: &str,
     ) -> Result<Self, SourceError> {
-        let matcher: Box<dyn Matcher> = match settings.matcher.as_str() {
-            "sgm" => Box::new(SgmMatcher::new(SgmConfig {
-                max_volume_mib: 128,
-                ..Default::default()
-            })),
-            other => return Err(input(format!("unknown matcher '{other}' (available: sgm)"))),
-        };
+        let spec = MatcherSpec::new(
+            &settings.matcher,
+            settings.weights.as_deref(),
+            settings.device.as_deref(),
+        )
+        .map_err(|e| input(format!("{e:#}")))?;
+        let matchers = spec
+            .build_per_device()
+            .map_err(|e| input(format!("{e:#}")))?;
+        let matcher_identity = spec.identity().map_err(|e| input(format!("{e:#}")))?;
         if settings.pairs_per_tile == 0 {
             return Err(input("pairs_per_tile must be at least 1".into()));
         }
@@ -159,8 +178,11 @@ impl PipelineSource {
             .take_while(|level| level.iter().all(|im| im.width >= 64 && im.height >= 64))
             .collect();
         let coarsest = native_zoom.saturating_sub(levels.len().saturating_sub(1) as u8);
-        let min_zoom = settings.min_zoom.unwrap_or(coarsest).min(native_zoom);
-        let version = version_string(paths, settings, height_range_m)?;
+        let min_compute_zoom = settings
+            .min_compute_zoom
+            .unwrap_or(coarsest)
+            .min(native_zoom);
+        let version = version_string(paths, settings, &matcher_identity, height_range_m)?;
         let names: Vec<String> = images.iter().map(|im| im.name.clone()).collect();
         let metadata = SourceMetadata {
             bounds,
@@ -183,10 +205,12 @@ impl PipelineSource {
             height_range_m,
             image_gsd_m,
             native_zoom,
-            min_zoom,
+            min_compute_zoom,
+            zooms_from_children: settings.zooms_from_children,
             overlap_px: settings.overlap_px,
             options,
-            matcher,
+            matchers,
+            cuda_ordinals: spec.cuda_ordinals(),
             metadata,
         })
     }
@@ -215,6 +239,20 @@ impl PipelineSource {
         Some((c0, r0, sub))
     }
 
+    /// The matcher of a compute worker: its GPU's replica, else the first matcher.
+    fn matcher_for(&self, device: &Device) -> &dyn Matcher {
+        let ordinal = match device {
+            Device::Cuda { ordinal } => Some(*ordinal),
+            Device::Cpu { .. } => None,
+        };
+        self.matchers
+            .iter()
+            .find(|(o, _)| ordinal.is_some() && *o == ordinal)
+            .unwrap_or(&self.matchers[0])
+            .1
+            .as_ref()
+    }
+
     /// The pyramid level (0 = full resolution) a tile grid of this ground pixel size uses.
     fn level_for(&self, ground_pixel_m: f64) -> usize {
         let ratio = ground_pixel_m / self.image_gsd_m;
@@ -232,15 +270,32 @@ impl TileSource for PipelineSource {
         &self.metadata
     }
 
-    fn min_zoom(&self) -> u8 {
-        self.min_zoom
+    fn min_compute_zoom(&self) -> u8 {
+        self.min_compute_zoom
+    }
+
+    fn zooms_from_children(&self) -> u8 {
+        self.zooms_from_children
+    }
+
+    fn cuda_ordinals(&self) -> Vec<usize> {
+        self.cuda_ordinals.clone()
     }
 
     fn compute_tile(&self, tile: TileId, size: TileSize) -> Result<Option<TileData>, SourceError> {
-        if tile.z < self.min_zoom {
+        self.compute_tile_on(tile, size, &Device::Cpu { worker: 0 })
+    }
+
+    fn compute_tile_on(
+        &self,
+        tile: TileId,
+        size: TileSize,
+        device: &Device,
+    ) -> Result<Option<TileData>, SourceError> {
+        if tile.z < self.min_compute_zoom {
             return Err(input(format!(
-                "zoom {} is below this layer's minimum zoom {}",
-                tile.z, self.min_zoom
+                "zoom {} is below this layer's lowest computed zoom {}",
+                tile.z, self.min_compute_zoom
             )));
         }
         if !tile.lonlat_bounds().intersects(&self.metadata.bounds) {
@@ -275,7 +330,7 @@ impl TileSource for PipelineSource {
             &sub,
             self.overlap_px,
             self.height_range_m,
-            self.matcher.as_ref(),
+            self.matcher_for(device),
             &options,
         )
         .map_err(|e| SourceError::Compute {
@@ -520,6 +575,7 @@ fn footprint(image: &InputImage, heights_m: (f64, f64)) -> Result<[f64; 4], Sour
 fn version_string(
     paths: &[PathBuf],
     settings: &PipelineSettings,
+    matcher_identity: &str,
     height_range_m: (f64, f64),
 ) -> Result<String, SourceError> {
     let mut key = String::new();
@@ -540,7 +596,7 @@ fn version_string(
         ));
     }
     key.push_str(&format!(
-        "{settings:?}|{height_range_m:?}|engine {}",
+        "{settings:?}|{matcher_identity}|{height_range_m:?}|engine {}",
         env!("CARGO_PKG_VERSION")
     ));
     Ok(format!("images-{:016x}", fnv1a64(key.as_bytes())))

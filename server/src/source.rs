@@ -61,15 +61,44 @@ pub enum SourceError {
 pub trait TileSource: Send + Sync {
     fn metadata(&self) -> &SourceMetadata;
 
-    /// Lowest zoom served: tiles below it are refused (404 naming it) rather than computed
-    /// at a cost out of proportion to their size.
-    fn min_zoom(&self) -> u8 {
+    /// Lowest zoom computed from the source directly: tiles below it are built from their
+    /// four children (see [`TileSource::zooms_from_children`]), never computed.
+    fn min_compute_zoom(&self) -> u8 {
         0
+    }
+
+    /// Zooms below [`TileSource::min_compute_zoom`] built by down-sampling their children,
+    /// recursively (n levels: a tile costs at most 4^n computed tiles).
+    fn zooms_from_children(&self) -> u8 {
+        0
+    }
+
+    /// Lowest zoom served: tiles below it are refused (404 naming it) rather than built at a
+    /// cost out of proportion to their size.
+    fn min_served_zoom(&self) -> u8 {
+        self.min_compute_zoom()
+            .saturating_sub(self.zooms_from_children())
     }
 
     /// Heights for `tile` at `size`; `Ok(None)` when the tile holds no data at all
     /// (served as 204 No Content).
     fn compute_tile(&self, tile: TileId, size: TileSize) -> Result<Option<TileData>, SourceError>;
+
+    /// CUDA devices this source computes on (the compute pool gives each one worker).
+    fn cuda_ordinals(&self) -> Vec<usize> {
+        Vec::new()
+    }
+
+    /// [`TileSource::compute_tile`] on a compute pool worker's device (a source with one
+    /// matcher per device uses the worker's; the default ignores it).
+    fn compute_tile_on(
+        &self,
+        tile: TileId,
+        size: TileSize,
+        _device: &crate::compute::Device,
+    ) -> Result<Option<TileData>, SourceError> {
+        self.compute_tile(tile, size)
+    }
 
     /// Height and confidence at a position; `Ok(None)` where there is no data.
     ///

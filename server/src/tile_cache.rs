@@ -4,7 +4,9 @@
 //! the others wait for it); heights are cached apart from encodings so a `.png` and a `.tif`
 //! of the same tile cost one computation.
 
+use std::future::Future;
 use std::path::PathBuf;
+use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -309,41 +311,88 @@ impl TileService {
         .await
     }
 
-    async fn tile_data(
+    /// Heights of a tile from the data cache, computed once (single-flight) on a miss:
+    /// from the source at or above its lowest computed zoom, from the four children below.
+    fn tile_data(
         &self,
         key: DataKey,
         priority: Priority,
-    ) -> Result<Arc<Option<TileData>>, TileServiceError> {
-        self.data
-            .try_get_with(key, async {
-                let source = self.layers[key.layer].source.clone();
-                let started = Instant::now();
-                let result = self
-                    .pool
-                    .run(priority, move |_device| {
-                        source.compute_tile(key.tile, key.size)
-                    })
-                    .await?;
-                let data = result.map_err(|e| TileServiceError::Failed(e.to_string()))?;
-                if let Some(d) = &data {
-                    self.metrics.pipeline_stages(&d.stage_timings);
-                }
-                self.metrics.computed(
-                    key.tile.z,
-                    started.elapsed().as_micros() as u64,
-                    data.is_none(),
-                );
-                Ok::<_, TileServiceError>(Arc::new(data))
+    ) -> Pin<Box<dyn Future<Output = TileDataResult> + Send + '_>> {
+        Box::pin(async move {
+            self.data
+                .try_get_with(key, async {
+                    let source = &self.layers[key.layer].source;
+                    if key.tile.z < source.min_compute_zoom() {
+                        self.data_from_children(key, priority).await
+                    } else {
+                        self.data_from_source(key, priority).await
+                    }
+                })
+                .await
+                .map_err(|e| {
+                    if matches!(*e, TileServiceError::Busy(_)) {
+                        self.metrics.rejected_busy();
+                    }
+                    unwrap_shared(e)
+                })
+        })
+    }
+
+    async fn data_from_source(&self, key: DataKey, priority: Priority) -> TileDataResult {
+        let source = self.layers[key.layer].source.clone();
+        let started = Instant::now();
+        let result = self
+            .pool
+            .run(priority, move |device| {
+                source.compute_tile_on(key.tile, key.size, device)
             })
-            .await
-            .map_err(|e| {
-                if matches!(*e, TileServiceError::Busy(_)) {
-                    self.metrics.rejected_busy();
-                }
-                unwrap_shared(e)
-            })
+            .await?;
+        let data = result.map_err(|e| TileServiceError::Failed(e.to_string()))?;
+        if let Some(d) = &data {
+            self.metrics.pipeline_stages(&d.stage_timings);
+        }
+        self.metrics.computed(
+            key.tile.z,
+            started.elapsed().as_micros() as u64,
+            data.is_none(),
+        );
+        Ok(Arc::new(data))
+    }
+
+    /// A tile below the lowest computed zoom: its four children (through the caches,
+    /// recursively), down-sampled 2×2 into its own grid.
+    async fn data_from_children(&self, key: DataKey, priority: Priority) -> TileDataResult {
+        let children = key.tile.children().ok_or_else(|| {
+            TileServiceError::Failed(format!("tile {} has no children", key.tile))
+        })?;
+        let child = |tile| DataKey { tile, ..key };
+        let (nw, ne, sw, se) = tokio::join!(
+            self.tile_data(child(children[0]), priority),
+            self.tile_data(child(children[1]), priority),
+            self.tile_data(child(children[2]), priority),
+            self.tile_data(child(children[3]), priority),
+        );
+        let quadrants = [nw?, ne?, sw?, se?];
+        let n = key.size.px();
+        let started = Instant::now();
+        let data = tokio::task::spawn_blocking(move || {
+            crate::child_tiles::downsample_children(
+                quadrants.each_ref().map(|q| q.as_ref().as_ref()),
+                n,
+            )
+        })
+        .await
+        .map_err(|e| TileServiceError::Failed(format!("down-sampling tile {}: {e}", key.tile)))?;
+        self.metrics.computed(
+            key.tile.z,
+            started.elapsed().as_micros() as u64,
+            data.is_none(),
+        );
+        Ok(Arc::new(data))
     }
 }
+
+type TileDataResult = Result<Arc<Option<TileData>>, TileServiceError>;
 
 /// A tile with no data at all, for clients that want a body instead of 204: NaN in GeoTIFF,
 /// the nodata height in PNG encodings.

@@ -30,6 +30,8 @@ struct Scene {
     dir: tempfile::TempDir,
     server: ServerProcess,
     minzoom: u32,
+    /// Lowest zoom computed from the images (from `/layers`); lower ones are down-sampled.
+    min_compute_zoom: u32,
     maxzoom: u32,
     /// Centre of the layer's bounds (lon, lat).
     centre: (f64, f64),
@@ -90,9 +92,12 @@ impl Scene {
             .iter()
             .map(|v| v.as_f64().unwrap())
             .collect();
+        let layers = http_get(&server.url("/layers")).json();
+        let min_compute_zoom = layers[0]["min_compute_zoom"].as_u64().unwrap() as u32;
         Scene {
             dir,
             server,
+            min_compute_zoom,
             minzoom: tj["minzoom"].as_u64().unwrap() as u32,
             maxzoom: tj["maxzoom"].as_u64().unwrap() as u32,
             centre: (0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])),
@@ -101,6 +106,21 @@ impl Scene {
 
     fn truth(&self) -> PathBuf {
         self.dir.path().join("scene/truth_dsm.tif")
+    }
+
+    /// Heights of a GeoTIFF tile read by GDAL, row-major (all NaN for a 204 tile).
+    fn tile_heights(&self, z: u32, x: u32, y: u32) -> Vec<f64> {
+        let url = format!("/layers/city/tiles/{z}/{x}/{y}.tif");
+        let r = http_get(&self.server.url(&url));
+        match r.status {
+            204 => vec![f64::NAN; 256 * 256],
+            200 => {
+                let path = self.dir.path().join(format!("tile_{z}_{x}_{y}.tif"));
+                std::fs::write(&path, &r.body).unwrap();
+                raster_values(&path)
+            }
+            s => panic!("{url}: {s} {}", r.text()),
+        }
     }
 
     /// Fetches a GeoTIFF tile (must be 200) and saves it.
@@ -301,7 +321,7 @@ fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
         "{detail}"
     );
 
-    // The lowest served zoom is computed (from the coarsest pyramid level).
+    // The lowest served zoom is served (down-sampled from the coarsest computed zoom).
     let z = scene.minzoom;
     let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
     let r = http_get(
@@ -310,6 +330,76 @@ fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
             .url(&format!("/layers/city/tiles/{z}/{x}/{y}.tif")),
     );
     assert_eq!(r.status, 200, "{}", r.text());
+}
+
+/// NaN-aware 2×2 mean of four 256 px child tiles (NW, NE, SW, SE) into one 256 px grid.
+fn down_sampled(children: &[Vec<f64>; 4]) -> Vec<f64> {
+    let mut parent = vec![f64::NAN; 256 * 256];
+    for (q, child) in children.iter().enumerate() {
+        let (c0, r0) = ((q % 2) * 128, (q / 2) * 128);
+        for r in 0..128 {
+            for c in 0..128 {
+                let block: Vec<f64> = [(0, 0), (1, 0), (0, 1), (1, 1)]
+                    .iter()
+                    .map(|(dc, dr)| child[(2 * r + dr) * 256 + 2 * c + dc])
+                    .filter(|v| v.is_finite())
+                    .collect();
+                if !block.is_empty() {
+                    parent[(r0 + r) * 256 + c0 + c] =
+                        block.iter().sum::<f64>() / block.len() as f64;
+                }
+            }
+        }
+    }
+    parent
+}
+
+#[test]
+fn tiles_below_the_computed_zooms_are_their_children_down_sampled() {
+    let scene = Scene::start(Input::Directory);
+    // The default: three zooms below the lowest computed one are built from children.
+    assert_eq!(scene.minzoom + 3, scene.min_compute_zoom);
+
+    // A parent one zoom below the computed zooms, and its four computed children.
+    let z = scene.min_compute_zoom - 1;
+    let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+    let parent = scene.tile_heights(z, x, y);
+    let children = [(0, 0), (1, 0), (0, 1), (1, 1)]
+        .map(|(dx, dy)| scene.tile_heights(z + 1, 2 * x + dx, 2 * y + dy));
+    let expected = down_sampled(&children);
+    let finite = expected.iter().filter(|v| v.is_finite()).count();
+    assert!(
+        finite > 100,
+        "only {finite} cells with data in the parent {z}/{x}/{y}"
+    );
+    let mut max_diff_m = 0f64;
+    for (k, (p, e)) in parent.iter().zip(&expected).enumerate() {
+        assert_eq!(
+            p.is_finite(),
+            e.is_finite(),
+            "cell {k}: parent {p}, children {e}"
+        );
+        if p.is_finite() {
+            max_diff_m = max_diff_m.max((p - e).abs());
+        }
+    }
+    eprintln!("parent {z}/{x}/{y}: {finite} cells, max |parent − down-sampled children| {max_diff_m:.2e} m");
+    assert!(max_diff_m < 1e-3, "max difference {max_diff_m} m");
+
+    // The lowest served zoom, three levels of children down, is served.
+    let z = scene.minzoom;
+    let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+    let lowest = scene.tile_heights(z, x, y);
+    assert!(lowest.iter().any(|v| v.is_finite()), "no data at zoom {z}");
+    let metrics = http_get(&scene.server.url("/metrics")).text();
+    eprintln!(
+        "{}",
+        metrics
+            .lines()
+            .filter(|l| l.contains("computations"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
 }
 
 #[test]
