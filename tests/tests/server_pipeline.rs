@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{gdal_xyz, run, tile_of, ORIGIN_SHIFT_M};
-use dsmtiles_tests::{dsmtiles, http_get, stderr, ServerProcess};
+use dsmtiles_tests::{dsmtiles, http, http_get, stderr, ServerProcess};
 
 /// West, south, east, north of a tile in EPSG:3857 metres.
 fn tile_bounds_m(z: u32, x: u32, y: u32) -> [f64; 4] {
@@ -399,6 +399,165 @@ fn tiles_below_the_computed_zooms_are_their_children_down_sampled() {
             .filter(|l| l.contains("computations"))
             .collect::<Vec<_>>()
             .join("\n")
+    );
+}
+
+impl Scene {
+    /// POSTs a job on the layer over a box of ±`half_deg` around the centre; its id.
+    fn post_job(&self, half_deg: f64, resolution_m: f64) -> String {
+        let (lon, lat) = self.centre;
+        let body = serde_json::json!({
+            "layer": "city",
+            "bbox": [lon - half_deg, lat - half_deg, lon + half_deg, lat + half_deg],
+            "resolution_m": resolution_m
+        });
+        let r = http(
+            "POST",
+            &self.server.url("/jobs"),
+            &[("Content-Type", "application/json")],
+            Some(body.to_string().as_bytes()),
+        );
+        assert_eq!(r.status, 202, "{}", r.text());
+        r.json()["id"].as_str().unwrap().to_string()
+    }
+
+    fn job(&self, id: &str) -> serde_json::Value {
+        http_get(&self.server.url(&format!("/jobs/{id}"))).json()
+    }
+}
+
+#[test]
+fn jobs_on_an_images_layer_match_the_truth_and_can_be_cancelled() {
+    let scene = Scene::start(Input::Directory);
+    // About 110 m × 110 m at 1 m: a few tiles computed from the views.
+    let id = scene.post_job(0.0005, 1.0);
+    let started = std::time::Instant::now();
+    let info = loop {
+        let info = scene.job(&id);
+        match info["state"].as_str().unwrap() {
+            "succeeded" => break info,
+            "queued" | "running" => {}
+            other => panic!("job ended {other}: {info}"),
+        }
+        assert!(
+            started.elapsed().as_secs() < 300,
+            "job did not finish: {info}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    eprintln!(
+        "job {id}: {} tiles in {:.1} s",
+        info["tiles_total"],
+        started.elapsed().as_secs_f64()
+    );
+    assert_eq!(info["tiles_done"], info["tiles_total"]);
+    let r = http_get(&scene.server.url(&format!("/jobs/{id}/dsm.tif")));
+    assert_eq!(r.status, 200, "{}", r.text());
+    let dsm = scene.dir.path().join("job.tif");
+    std::fs::write(&dsm, &r.body).unwrap();
+
+    // The truth resampled by gdalwarp into the job's grid (its CRS, extent and size).
+    let gi = dsmtiles_tests::gdal::gdalinfo_json(&dsm);
+    assert_eq!(gi["metadata"]["IMAGE_STRUCTURE"]["LAYOUT"], "COG");
+    let crs = info["crs"].as_str().unwrap();
+    let gt: Vec<f64> = gi["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (w, h) = (
+        gi["size"][0].as_u64().unwrap() as f64,
+        gi["size"][1].as_u64().unwrap() as f64,
+    );
+    let truth = scene.dir.path().join("truth_job.tif");
+    let extent = [gt[0], gt[3] + h * gt[5], gt[0] + w * gt[1], gt[3]];
+    run(Command::new("gdalwarp")
+        .args([
+            "-q",
+            "-overwrite",
+            "-t_srs",
+            crs,
+            "-r",
+            "bilinear",
+            "-ot",
+            "Float32",
+        ])
+        .args([
+            "-dstnodata",
+            "nan",
+            "-ts",
+            &w.to_string(),
+            &h.to_string(),
+            "-te",
+        ])
+        .args(extent.iter().map(|v| format!("{v:.6}")))
+        .arg(scene.truth())
+        .arg(&truth));
+    let (heights, truth) = (raster_values(&dsm), raster_values(&truth));
+    assert_eq!(heights.len(), truth.len());
+    let errors: Vec<f64> = heights
+        .iter()
+        .zip(&truth)
+        .filter(|(h, t)| h.is_finite() && t.is_finite())
+        .map(|(h, t)| (h - t).abs())
+        .collect();
+    let truth_cells = truth.iter().filter(|t| t.is_finite()).count();
+    let completeness = errors.len() as f64 / truth_cells as f64;
+    let median_error_m = median(errors);
+    eprintln!(
+        "job DSM ({w}×{h} cells in {crs}) vs truth: completeness {:.1} %, median |error| {median_error_m:.2} m",
+        100.0 * completeness
+    );
+    // Loose: tiles at the zoom for 1 m, then bilinear into the UTM grid, over buildings.
+    assert!(completeness > 0.5, "completeness {completeness}");
+    assert!(median_error_m < 1.0, "median |error| {median_error_m} m");
+
+    // A larger job at the native resolution, cancelled while it runs: it stays cancelled,
+    // stops computing and has no result; a second DELETE removes it.
+    let id = scene.post_job(0.004, 0.5);
+    let started = std::time::Instant::now();
+    while scene.job(&id)["state"] == "queued" {
+        assert!(started.elapsed().as_secs() < 60, "job never started");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let delete = http(
+        "DELETE",
+        &scene.server.url(&format!("/jobs/{id}")),
+        &[],
+        None,
+    );
+    assert_eq!(delete.status, 200, "{}", delete.text());
+    assert_eq!(delete.json()["state"], "cancelled");
+    // At most the tile in flight finishes: the count settles well before the job's end.
+    let mut before = scene.job(&id);
+    let later = loop {
+        std::thread::sleep(std::time::Duration::from_secs(2));
+        let now = scene.job(&id);
+        if now["tiles_done"] == before["tiles_done"] {
+            break now;
+        }
+        assert!(started.elapsed().as_secs() < 60, "still computing: {now}");
+        before = now;
+    };
+    eprintln!("cancelled job: {later}");
+    assert_eq!(later["state"], "cancelled");
+    assert!(
+        later["tiles_done"].as_u64().unwrap() < later["tiles_total"].as_u64().unwrap(),
+        "{later}"
+    );
+    let r = http_get(&scene.server.url(&format!("/jobs/{id}/dsm.tif")));
+    assert_eq!(r.status, 409, "{}", r.text());
+    let delete = http(
+        "DELETE",
+        &scene.server.url(&format!("/jobs/{id}")),
+        &[],
+        None,
+    );
+    assert_eq!(delete.status, 200);
+    assert_eq!(
+        http_get(&scene.server.url(&format!("/jobs/{id}"))).status,
+        404
     );
 }
 
