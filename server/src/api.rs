@@ -311,7 +311,10 @@ pub async fn point(
         .run(Priority::Interactive, move |_| source.point(lon, lat))
         .await
         .map_err(|e| tile_error(e.into()))?
-        .map_err(|e| ApiError::internal(e.to_string()))?;
+        .map_err(|e| match e {
+            crate::source::SourceError::Input(m) => ApiError::bad_request(m),
+            e @ crate::source::SourceError::Compute { .. } => ApiError::internal(e.to_string()),
+        })?;
     match sample {
         Some(s) => Ok(Json(PointElevation {
             lon,

@@ -103,11 +103,16 @@ pub trait TileSource: Send + Sync {
     /// Height and confidence at a position; `Ok(None)` where there is no data.
     ///
     /// The default computes the 256 px tile containing the point at the zoom matching the
-    /// native GSD and interpolates bilinearly in it.
+    /// native GSD (at least the lowest computed zoom) and interpolates bilinearly in it;
+    /// outside the layer's bounds there is no data.
     fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
         let meta = self.metadata();
+        if !meta.bounds.contains(lon_deg, lat_deg) {
+            return Ok(None);
+        }
         let z = engine::tiles::grid::zoom_for_gsd(meta.native_gsd_m, lat_deg, 256)
-            .map_err(|e| SourceError::Input(e.to_string()))?;
+            .map_err(|e| SourceError::Input(e.to_string()))?
+            .max(self.min_compute_zoom());
         let tile = TileId::containing(lon_deg, lat_deg, z)
             .map_err(|e| SourceError::Input(e.to_string()))?;
         let Some(data) = self.compute_tile(tile, TileSize::Standard)? else {

@@ -299,6 +299,19 @@ fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
     assert_eq!(r.status, 204, "{}", r.text());
     assert!(r.body.is_empty());
 
+    // A point far outside (where Mercator's scale would ask for a zoom below the computed
+    // ones): no data, not an error; inside: a height.
+    let r = http_get(&scene.server.url("/layers/city/point?lon=-180&lat=84.0511"));
+    assert_eq!(r.status, 404, "{}", r.text());
+    let (lon, lat) = scene.centre;
+    let r = http_get(
+        &scene
+            .server
+            .url(&format!("/layers/city/point?lon={lon}&lat={lat}")),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert!(r.json()["height_m"].as_f64().unwrap().is_finite());
+
     // Below the minimum zoom: a problem naming it.
     assert!(scene.minzoom > 0 && scene.minzoom < scene.maxzoom);
     let z = scene.minzoom - 1;
