@@ -359,18 +359,32 @@ impl TileService {
         Ok(Arc::new(data))
     }
 
+    /// One child of `parent`: no data outside the layer's bounds without queueing a
+    /// computation (a parent's fan-out of up to 4^n leaves would fill the queue otherwise).
+    async fn child_data(
+        &self,
+        parent: DataKey,
+        tile: TileId,
+        priority: Priority,
+    ) -> TileDataResult {
+        let bounds = self.layers[parent.layer].source.metadata().bounds;
+        if !tile.lonlat_bounds().intersects(&bounds) {
+            return Ok(Arc::new(None));
+        }
+        self.tile_data(DataKey { tile, ..parent }, priority).await
+    }
+
     /// A tile below the lowest computed zoom: its four children (through the caches,
     /// recursively), down-sampled 2×2 into its own grid.
     async fn data_from_children(&self, key: DataKey, priority: Priority) -> TileDataResult {
         let children = key.tile.children().ok_or_else(|| {
             TileServiceError::Failed(format!("tile {} has no children", key.tile))
         })?;
-        let child = |tile| DataKey { tile, ..key };
         let (nw, ne, sw, se) = tokio::join!(
-            self.tile_data(child(children[0]), priority),
-            self.tile_data(child(children[1]), priority),
-            self.tile_data(child(children[2]), priority),
-            self.tile_data(child(children[3]), priority),
+            self.child_data(key, children[0], priority),
+            self.child_data(key, children[1], priority),
+            self.child_data(key, children[2], priority),
+            self.child_data(key, children[3], priority),
         );
         let quadrants = [nw?, ne?, sw?, se?];
         let n = key.size.px();
