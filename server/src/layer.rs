@@ -257,6 +257,18 @@ mod tests {
         .unwrap();
         let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
         assert!(e.contains("pairs"), "{e}");
+        std::fs::write(
+            &path,
+            "[[layer]]\nname = \"city\"\npath = \"scene\"\n[layer.pipeline]\nmatcher = \"net\"\nweights = \"run/w.safetensors\"\ndevice = \"cuda:0,1\"\n",
+        )
+        .unwrap();
+        let p = ConfigFile::read(&path).unwrap().layers[0]
+            .pipeline
+            .clone()
+            .unwrap();
+        assert_eq!(p.matcher, "net");
+        assert_eq!(p.weights, Some(dir.path().join("run/w.safetensors")));
+        assert_eq!(p.device.as_deref(), Some("cuda:0,1"));
         std::fs::write(&path, "bogus = 1\n").unwrap();
         let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
         assert!(e.contains("bogus"), "{e}");

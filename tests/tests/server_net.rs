@@ -2,7 +2,8 @@
 //! two steps by `dsmtiles train` (nobody expects it to be accurate; these tests check the
 //! wiring), used by `dsmtiles dsm --matcher net` and by an images layer with
 //! `matcher = "net"` of a real `dsmtiles serve`; bad weights and absent CUDA devices are
-//! refused with the problem named.
+//! refused with the problem named. The network searches 64 levels, fewer than the scene's
+//! full-resolution pairs need (about 250): those are matched in sub-ranges.
 
 use std::path::{Path, PathBuf};
 
@@ -17,7 +18,7 @@ max_steps = 2
 checkpoint_every = 2
 
 [net]
-max_disparity = 256
+max_disparity = 64
 width_multiplier = 0.25
 blocks = [1, 1, 1, 1]
 pool_sizes = [8, 4, 2]
