@@ -321,6 +321,24 @@ mod tests {
     }
 
     #[test]
+    fn the_identity_follows_the_weights_and_config_contents() {
+        let dir = tempfile::tempdir().unwrap();
+        let weights = dir.path().join("w.safetensors");
+        let config = dir.path().join("net.json");
+        std::fs::write(&weights, b"weights v1").unwrap();
+        std::fs::write(&config, b"{\"max_disparity\": 64}").unwrap();
+        let spec = MatcherSpec::new("net", Some(&weights), Some("cpu")).unwrap();
+        let first = spec.identity().unwrap();
+        assert_eq!(spec.identity().unwrap(), first);
+        std::fs::write(&weights, b"weights v2").unwrap();
+        let second = spec.identity().unwrap();
+        assert_ne!(second, first, "retrained weights");
+        std::fs::write(&config, b"{\"max_disparity\": 96}").unwrap();
+        assert_ne!(spec.identity().unwrap(), second, "another config");
+        assert_eq!(MatcherSpec::Sgm.identity().unwrap(), "sgm");
+    }
+
+    #[test]
     fn specs_need_what_their_matcher_needs() {
         assert_eq!(
             MatcherSpec::new("sgm", None, None).unwrap(),

@@ -218,4 +218,19 @@ fn an_images_layer_with_the_net_matcher_serves_finite_tiles() {
         assert!(err.contains(expected) && err.contains("city"), "{err}");
         assert!(!err.contains("panicked"), "{err}");
     }
+    // The same settings as flags for --layer layers.
+    let layer = format!("city={}", dir.path().join("scene").display());
+    let absent = dir.path().join("run/absent.safetensors");
+    let out = dsmtiles(&[
+        "serve",
+        "--layer",
+        &layer,
+        "--matcher",
+        "net",
+        "--weights",
+        absent.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("absent.safetensors"), "{err}");
 }
