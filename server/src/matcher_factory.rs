@@ -132,8 +132,23 @@ pub fn sgm() -> Box<dyn Matcher> {
 
 /// The network from `weights` (and `net.json` beside it) on `devices`.
 pub fn net(weights: &Path, devices: &[tch::Device]) -> Result<NetMatcher> {
+    if !weights.is_file() {
+        bail!(
+            "the net matcher's weights {} do not exist",
+            weights.display()
+        );
+    }
+    let config = weights.with_file_name("net.json");
+    if !config.is_file() {
+        bail!(
+            "no network config {} beside the weights {} (dsmtiles train writes both)",
+            config.display(),
+            weights.display()
+        );
+    }
+    // The engine's message names the file and the cause; its source chain would repeat it.
     NetMatcher::from_weights_dir(weights, devices, WindowOptions::default())
-        .with_context(|| format!("loading the net matcher from {}", weights.display()))
+        .map_err(|e| anyhow::anyhow!("loading the net matcher from {}: {e}", weights.display()))
 }
 
 /// The network searches `max_disparity` levels. A pair whose range needs more (a compact
