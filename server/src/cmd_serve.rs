@@ -169,6 +169,11 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
         .iter()
         .flat_map(|l| l.source.cuda_ordinals())
         .collect();
+    if !cuda_ordinals.is_empty() {
+        tracing::info!(
+            "a net matcher runs on CUDA: one compute worker per GPU, for every layer ({workers} CPU workers not started)"
+        );
+    }
     let pool = ComputePool::for_devices(workers, &cuda_ordinals, queue_capacity);
     let tiles = Arc::new(TileService::new(
         layers,
