@@ -376,6 +376,32 @@ fn tiles_below_the_computed_zooms_are_their_children_down_sampled() {
     // A parent one zoom below the computed zooms, and its four computed children.
     let z = scene.min_compute_zoom - 1;
     let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+    // Eight clients at once for the cold parent: one down-sampling, each child computed once.
+    let url = scene
+        .server
+        .url(&format!("/layers/city/tiles/{z}/{x}/{y}.tif"));
+    let bodies: Vec<Vec<u8>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..8).map(|_| s.spawn(|| http_get(&url))).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                let r = h.join().unwrap();
+                assert_eq!(r.status, 200, "{}", r.text());
+                r.body
+            })
+            .collect()
+    });
+    assert!(bodies.iter().all(|b| *b == bodies[0]));
+    let metrics = http_get(&scene.server.url("/metrics")).text();
+    let computations = |zoom: u32| -> u64 {
+        let needle = format!("dsmtiles_tile_computations_total{{zoom=\"{zoom}\"}} ");
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(needle.as_str()))
+            .map_or(0, |v| v.trim().parse().unwrap())
+    };
+    assert_eq!(computations(z), 1, "{metrics}");
+    assert!((1..=4).contains(&computations(z + 1)), "{metrics}");
     let parent = scene.tile_heights(z, x, y);
     let children = [(0, 0), (1, 0), (0, 1), (1, 1)]
         .map(|(dx, dy)| scene.tile_heights(z + 1, 2 * x + dx, 2 * y + dy));
