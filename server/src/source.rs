@@ -61,24 +61,58 @@ pub enum SourceError {
 pub trait TileSource: Send + Sync {
     fn metadata(&self) -> &SourceMetadata;
 
-    /// Lowest zoom served: tiles below it are refused (404 naming it) rather than computed
-    /// at a cost out of proportion to their size.
-    fn min_zoom(&self) -> u8 {
+    /// Lowest zoom computed from the source directly: tiles below it are built from their
+    /// four children (see [`TileSource::zooms_from_children`]), never computed.
+    fn min_compute_zoom(&self) -> u8 {
         0
+    }
+
+    /// Zooms below [`TileSource::min_compute_zoom`] built by down-sampling their children,
+    /// recursively (n levels: a tile costs at most 4^n computed tiles).
+    fn zooms_from_children(&self) -> u8 {
+        0
+    }
+
+    /// Lowest zoom served: tiles below it are refused (404 naming it) rather than built at a
+    /// cost out of proportion to their size.
+    fn min_served_zoom(&self) -> u8 {
+        self.min_compute_zoom()
+            .saturating_sub(self.zooms_from_children())
     }
 
     /// Heights for `tile` at `size`; `Ok(None)` when the tile holds no data at all
     /// (served as 204 No Content).
     fn compute_tile(&self, tile: TileId, size: TileSize) -> Result<Option<TileData>, SourceError>;
 
+    /// CUDA devices this source computes on (the compute pool gives each one worker).
+    fn cuda_ordinals(&self) -> Vec<usize> {
+        Vec::new()
+    }
+
+    /// [`TileSource::compute_tile`] on a compute pool worker's device (a source with one
+    /// matcher per device uses the worker's; the default ignores it).
+    fn compute_tile_on(
+        &self,
+        tile: TileId,
+        size: TileSize,
+        _device: &crate::compute::Device,
+    ) -> Result<Option<TileData>, SourceError> {
+        self.compute_tile(tile, size)
+    }
+
     /// Height and confidence at a position; `Ok(None)` where there is no data.
     ///
     /// The default computes the 256 px tile containing the point at the zoom matching the
-    /// native GSD and interpolates bilinearly in it.
+    /// native GSD (at least the lowest computed zoom) and interpolates bilinearly in it;
+    /// outside the layer's bounds there is no data.
     fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
         let meta = self.metadata();
+        if !meta.bounds.contains(lon_deg, lat_deg) {
+            return Ok(None);
+        }
         let z = engine::tiles::grid::zoom_for_gsd(meta.native_gsd_m, lat_deg, 256)
-            .map_err(|e| SourceError::Input(e.to_string()))?;
+            .map_err(|e| SourceError::Input(e.to_string()))?
+            .max(self.min_compute_zoom());
         let tile = TileId::containing(lon_deg, lat_deg, z)
             .map_err(|e| SourceError::Input(e.to_string()))?;
         let Some(data) = self.compute_tile(tile, TileSize::Standard)? else {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{gdal_xyz, run, tile_of, ORIGIN_SHIFT_M};
-use dsmtiles_tests::{dsmtiles, http_get, stderr, ServerProcess};
+use dsmtiles_tests::{dsmtiles, http, http_get, stderr, ServerProcess};
 
 /// West, south, east, north of a tile in EPSG:3857 metres.
 fn tile_bounds_m(z: u32, x: u32, y: u32) -> [f64; 4] {
@@ -30,6 +30,8 @@ struct Scene {
     dir: tempfile::TempDir,
     server: ServerProcess,
     minzoom: u32,
+    /// Lowest zoom computed from the images (from `/layers`); lower ones are down-sampled.
+    min_compute_zoom: u32,
     maxzoom: u32,
     /// Centre of the layer's bounds (lon, lat).
     centre: (f64, f64),
@@ -90,9 +92,12 @@ impl Scene {
             .iter()
             .map(|v| v.as_f64().unwrap())
             .collect();
+        let layers = http_get(&server.url("/layers")).json();
+        let min_compute_zoom = layers[0]["min_compute_zoom"].as_u64().unwrap() as u32;
         Scene {
             dir,
             server,
+            min_compute_zoom,
             minzoom: tj["minzoom"].as_u64().unwrap() as u32,
             maxzoom: tj["maxzoom"].as_u64().unwrap() as u32,
             centre: (0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])),
@@ -101,6 +106,21 @@ impl Scene {
 
     fn truth(&self) -> PathBuf {
         self.dir.path().join("scene/truth_dsm.tif")
+    }
+
+    /// Heights of a GeoTIFF tile read by GDAL, row-major (all NaN for a 204 tile).
+    fn tile_heights(&self, z: u32, x: u32, y: u32) -> Vec<f64> {
+        let url = format!("/layers/city/tiles/{z}/{x}/{y}.tif");
+        let r = http_get(&self.server.url(&url));
+        match r.status {
+            204 => vec![f64::NAN; 256 * 256],
+            200 => {
+                let path = self.dir.path().join(format!("tile_{z}_{x}_{y}.tif"));
+                std::fs::write(&path, &r.body).unwrap();
+                raster_values(&path)
+            }
+            s => panic!("{url}: {s} {}", r.text()),
+        }
     }
 
     /// Fetches a GeoTIFF tile (must be 200) and saves it.
@@ -279,6 +299,19 @@ fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
     assert_eq!(r.status, 204, "{}", r.text());
     assert!(r.body.is_empty());
 
+    // A point far outside (where Mercator's scale would ask for a zoom below the computed
+    // ones): no data, not an error; inside: a height.
+    let r = http_get(&scene.server.url("/layers/city/point?lon=-180&lat=84.0511"));
+    assert_eq!(r.status, 404, "{}", r.text());
+    let (lon, lat) = scene.centre;
+    let r = http_get(
+        &scene
+            .server
+            .url(&format!("/layers/city/point?lon={lon}&lat={lat}")),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert!(r.json()["height_m"].as_f64().unwrap().is_finite());
+
     // Below the minimum zoom: a problem naming it.
     assert!(scene.minzoom > 0 && scene.minzoom < scene.maxzoom);
     let z = scene.minzoom - 1;
@@ -301,7 +334,7 @@ fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
         "{detail}"
     );
 
-    // The lowest served zoom is computed (from the coarsest pyramid level).
+    // The lowest served zoom is served (down-sampled from the coarsest computed zoom).
     let z = scene.minzoom;
     let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
     let r = http_get(
@@ -310,6 +343,261 @@ fn tiles_outside_coverage_or_too_coarse_are_refused_clearly() {
             .url(&format!("/layers/city/tiles/{z}/{x}/{y}.tif")),
     );
     assert_eq!(r.status, 200, "{}", r.text());
+}
+
+/// NaN-aware 2×2 mean of four 256 px child tiles (NW, NE, SW, SE) into one 256 px grid.
+fn down_sampled(children: &[Vec<f64>; 4]) -> Vec<f64> {
+    let mut parent = vec![f64::NAN; 256 * 256];
+    for (q, child) in children.iter().enumerate() {
+        let (c0, r0) = ((q % 2) * 128, (q / 2) * 128);
+        for r in 0..128 {
+            for c in 0..128 {
+                let block: Vec<f64> = [(0, 0), (1, 0), (0, 1), (1, 1)]
+                    .iter()
+                    .map(|(dc, dr)| child[(2 * r + dr) * 256 + 2 * c + dc])
+                    .filter(|v| v.is_finite())
+                    .collect();
+                if !block.is_empty() {
+                    parent[(r0 + r) * 256 + c0 + c] =
+                        block.iter().sum::<f64>() / block.len() as f64;
+                }
+            }
+        }
+    }
+    parent
+}
+
+#[test]
+fn tiles_below_the_computed_zooms_are_their_children_down_sampled() {
+    let scene = Scene::start(Input::Directory);
+    // The default: three zooms below the lowest computed one are built from children.
+    assert_eq!(scene.minzoom + 3, scene.min_compute_zoom);
+
+    // A parent one zoom below the computed zooms, and its four computed children.
+    let z = scene.min_compute_zoom - 1;
+    let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+    // Eight clients at once for the cold parent: one down-sampling, each child computed once.
+    let url = scene
+        .server
+        .url(&format!("/layers/city/tiles/{z}/{x}/{y}.tif"));
+    let bodies: Vec<Vec<u8>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..8).map(|_| s.spawn(|| http_get(&url))).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                let r = h.join().unwrap();
+                assert_eq!(r.status, 200, "{}", r.text());
+                r.body
+            })
+            .collect()
+    });
+    assert!(bodies.iter().all(|b| *b == bodies[0]));
+    let metrics = http_get(&scene.server.url("/metrics")).text();
+    let computations = |zoom: u32| -> u64 {
+        let needle = format!("dsmtiles_tile_computations_total{{zoom=\"{zoom}\"}} ");
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(needle.as_str()))
+            .map_or(0, |v| v.trim().parse().unwrap())
+    };
+    assert_eq!(computations(z), 1, "{metrics}");
+    assert!((1..=4).contains(&computations(z + 1)), "{metrics}");
+    let parent = scene.tile_heights(z, x, y);
+    let children = [(0, 0), (1, 0), (0, 1), (1, 1)]
+        .map(|(dx, dy)| scene.tile_heights(z + 1, 2 * x + dx, 2 * y + dy));
+    let expected = down_sampled(&children);
+    let finite = expected.iter().filter(|v| v.is_finite()).count();
+    assert!(
+        finite > 100,
+        "only {finite} cells with data in the parent {z}/{x}/{y}"
+    );
+    let mut max_diff_m = 0f64;
+    for (k, (p, e)) in parent.iter().zip(&expected).enumerate() {
+        assert_eq!(
+            p.is_finite(),
+            e.is_finite(),
+            "cell {k}: parent {p}, children {e}"
+        );
+        if p.is_finite() {
+            max_diff_m = max_diff_m.max((p - e).abs());
+        }
+    }
+    eprintln!("parent {z}/{x}/{y}: {finite} cells, max |parent − down-sampled children| {max_diff_m:.2e} m");
+    assert!(max_diff_m < 1e-3, "max difference {max_diff_m} m");
+
+    // The lowest served zoom, three levels of children down, is served.
+    let z = scene.minzoom;
+    let (x, y) = tile_of(scene.centre.0, scene.centre.1, z);
+    let lowest = scene.tile_heights(z, x, y);
+    assert!(lowest.iter().any(|v| v.is_finite()), "no data at zoom {z}");
+    let metrics = http_get(&scene.server.url("/metrics")).text();
+    eprintln!(
+        "{}",
+        metrics
+            .lines()
+            .filter(|l| l.contains("computations"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+}
+
+impl Scene {
+    /// POSTs a job on the layer over a box of ±`half_deg` around the centre; its id.
+    fn post_job(&self, half_deg: f64, resolution_m: f64) -> String {
+        let (lon, lat) = self.centre;
+        let body = serde_json::json!({
+            "layer": "city",
+            "bbox": [lon - half_deg, lat - half_deg, lon + half_deg, lat + half_deg],
+            "resolution_m": resolution_m
+        });
+        let r = http(
+            "POST",
+            &self.server.url("/jobs"),
+            &[("Content-Type", "application/json")],
+            Some(body.to_string().as_bytes()),
+        );
+        assert_eq!(r.status, 202, "{}", r.text());
+        r.json()["id"].as_str().unwrap().to_string()
+    }
+
+    fn job(&self, id: &str) -> serde_json::Value {
+        http_get(&self.server.url(&format!("/jobs/{id}"))).json()
+    }
+}
+
+#[test]
+fn jobs_on_an_images_layer_match_the_truth_and_can_be_cancelled() {
+    let scene = Scene::start(Input::Directory);
+    // About 110 m × 110 m at 1 m: a few tiles computed from the views.
+    let id = scene.post_job(0.0005, 1.0);
+    let started = std::time::Instant::now();
+    let info = loop {
+        let info = scene.job(&id);
+        match info["state"].as_str().unwrap() {
+            "succeeded" => break info,
+            "queued" | "running" => {}
+            other => panic!("job ended {other}: {info}"),
+        }
+        assert!(
+            started.elapsed().as_secs() < 300,
+            "job did not finish: {info}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    eprintln!(
+        "job {id}: {} tiles in {:.1} s",
+        info["tiles_total"],
+        started.elapsed().as_secs_f64()
+    );
+    assert_eq!(info["tiles_done"], info["tiles_total"]);
+    let r = http_get(&scene.server.url(&format!("/jobs/{id}/dsm.tif")));
+    assert_eq!(r.status, 200, "{}", r.text());
+    let dsm = scene.dir.path().join("job.tif");
+    std::fs::write(&dsm, &r.body).unwrap();
+
+    // The truth resampled by gdalwarp into the job's grid (its CRS, extent and size).
+    let gi = dsmtiles_tests::gdal::gdalinfo_json(&dsm);
+    assert_eq!(gi["metadata"]["IMAGE_STRUCTURE"]["LAYOUT"], "COG");
+    let crs = info["crs"].as_str().unwrap();
+    let gt: Vec<f64> = gi["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (w, h) = (
+        gi["size"][0].as_u64().unwrap() as f64,
+        gi["size"][1].as_u64().unwrap() as f64,
+    );
+    let truth = scene.dir.path().join("truth_job.tif");
+    let extent = [gt[0], gt[3] + h * gt[5], gt[0] + w * gt[1], gt[3]];
+    run(Command::new("gdalwarp")
+        .args([
+            "-q",
+            "-overwrite",
+            "-t_srs",
+            crs,
+            "-r",
+            "bilinear",
+            "-ot",
+            "Float32",
+        ])
+        .args([
+            "-dstnodata",
+            "nan",
+            "-ts",
+            &w.to_string(),
+            &h.to_string(),
+            "-te",
+        ])
+        .args(extent.iter().map(|v| format!("{v:.6}")))
+        .arg(scene.truth())
+        .arg(&truth));
+    let (heights, truth) = (raster_values(&dsm), raster_values(&truth));
+    assert_eq!(heights.len(), truth.len());
+    let errors: Vec<f64> = heights
+        .iter()
+        .zip(&truth)
+        .filter(|(h, t)| h.is_finite() && t.is_finite())
+        .map(|(h, t)| (h - t).abs())
+        .collect();
+    let truth_cells = truth.iter().filter(|t| t.is_finite()).count();
+    let completeness = errors.len() as f64 / truth_cells as f64;
+    let median_error_m = median(errors);
+    eprintln!(
+        "job DSM ({w}×{h} cells in {crs}) vs truth: completeness {:.1} %, median |error| {median_error_m:.2} m",
+        100.0 * completeness
+    );
+    // Loose: tiles at the zoom for 1 m, then bilinear into the UTM grid, over buildings.
+    assert!(completeness > 0.5, "completeness {completeness}");
+    assert!(median_error_m < 1.0, "median |error| {median_error_m} m");
+
+    // A larger job at the native resolution, cancelled while it runs: it stays cancelled,
+    // stops computing and has no result; a second DELETE removes it.
+    let id = scene.post_job(0.004, 0.5);
+    let started = std::time::Instant::now();
+    while scene.job(&id)["state"] == "queued" {
+        assert!(started.elapsed().as_secs() < 60, "job never started");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let delete = http(
+        "DELETE",
+        &scene.server.url(&format!("/jobs/{id}")),
+        &[],
+        None,
+    );
+    assert_eq!(delete.status, 200, "{}", delete.text());
+    assert_eq!(delete.json()["state"], "cancelled");
+    // At most the tile in flight finishes: the count settles well before the job's end.
+    let mut before = scene.job(&id);
+    let later = loop {
+        std::thread::sleep(std::time::Duration::from_secs(2));
+        let now = scene.job(&id);
+        if now["tiles_done"] == before["tiles_done"] {
+            break now;
+        }
+        assert!(started.elapsed().as_secs() < 60, "still computing: {now}");
+        before = now;
+    };
+    eprintln!("cancelled job: {later}");
+    assert_eq!(later["state"], "cancelled");
+    assert!(
+        later["tiles_done"].as_u64().unwrap() < later["tiles_total"].as_u64().unwrap(),
+        "{later}"
+    );
+    let r = http_get(&scene.server.url(&format!("/jobs/{id}/dsm.tif")));
+    assert_eq!(r.status, 409, "{}", r.text());
+    let delete = http(
+        "DELETE",
+        &scene.server.url(&format!("/jobs/{id}")),
+        &[],
+        None,
+    );
+    assert_eq!(delete.status, 200);
+    assert_eq!(
+        http_get(&scene.server.url(&format!("/jobs/{id}"))).status,
+        404
+    );
 }
 
 #[test]
