@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use engine::matching::sgm::{SgmConfig, SgmMatcher};
-use engine::matching::{DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair};
+use engine::matching::Matcher;
 use engine::net::{NetMatcher, WindowOptions};
 
 use crate::raster_source::fnv1a64;
@@ -77,9 +77,7 @@ impl MatcherSpec {
     pub fn build(&self) -> Result<Box<dyn Matcher>> {
         match self {
             Self::Sgm => Ok(sgm()),
-            Self::Net { weights, devices } => {
-                Ok(Box::new(RangeSplitting::new(net(weights, devices)?)))
-            }
+            Self::Net { weights, devices } => Ok(Box::new(net(weights, devices)?)),
         }
     }
 
@@ -91,8 +89,7 @@ impl MatcherSpec {
             Self::Net { weights, .. } if !ordinals.is_empty() => ordinals
                 .into_iter()
                 .map(|i| {
-                    let m: Box<dyn Matcher> =
-                        Box::new(RangeSplitting::new(net(weights, &[tch::Device::Cuda(i)])?));
+                    let m: Box<dyn Matcher> = Box::new(net(weights, &[tch::Device::Cuda(i)])?);
                     Ok((Some(i), m))
                 })
                 .collect(),
@@ -149,89 +146,6 @@ pub fn net(weights: &Path, devices: &[tch::Device]) -> Result<NetMatcher> {
     // The engine's message names the file and the cause; its source chain would repeat it.
     NetMatcher::from_weights_dir(weights, devices, WindowOptions::default())
         .map_err(|e| anyhow::anyhow!("loading the net matcher from {}: {e}", weights.display()))
-}
-
-/// The network searches `max_disparity` levels. A pair whose range needs more (a compact
-/// model on a tall scene, a fine zoom) is matched in consecutive sub-ranges of that many
-/// levels, the last one ending at the range's maximum, and each pixel keeps the result of
-/// the sub-range where the network was most confident (peak probability).
-struct RangeSplitting {
-    net: NetMatcher,
-    levels: usize,
-}
-
-impl RangeSplitting {
-    fn new(net: NetMatcher) -> Self {
-        let levels = net.config().max_disparity.max(1) as usize;
-        Self { net, levels }
-    }
-}
-
-impl Matcher for RangeSplitting {
-    fn name(&self) -> &str {
-        "net"
-    }
-
-    fn match_pair(
-        &self,
-        pair: &RectifiedPair,
-        range: DisparityRange,
-    ) -> Result<DisparityMap, MatchError> {
-        let mut best: Option<DisparityMap> = None;
-        for sub in split_range(range, self.levels) {
-            let map = self.net.match_pair(pair, sub)?;
-            best = Some(match best {
-                None => map,
-                Some(mut kept) => {
-                    keep_more_confident(&mut kept, &map);
-                    kept
-                }
-            });
-        }
-        best.ok_or_else(|| MatchError::Matcher {
-            matcher: "net".into(),
-            message: format!("empty disparity range [{}, {}]", range.min_px, range.max_px),
-        })
-    }
-}
-
-/// `range` in consecutive pieces of at most `levels` levels; the last piece ends at the
-/// maximum and spans `levels` (overlapping the one before) when the range is long enough.
-fn split_range(range: DisparityRange, levels: usize) -> Vec<DisparityRange> {
-    let levels = levels.max(1) as i32;
-    if range.levels() as i32 <= levels {
-        return vec![range];
-    }
-    let mut pieces = Vec::new();
-    let mut min_px = range.min_px;
-    while min_px + levels - 1 < range.max_px {
-        pieces.push(DisparityRange {
-            min_px,
-            max_px: min_px + levels - 1,
-        });
-        min_px += levels;
-    }
-    pieces.push(DisparityRange {
-        min_px: range.max_px - levels + 1,
-        max_px: range.max_px,
-    });
-    pieces
-}
-
-/// Where `other` has a disparity with a higher confidence than `kept` (or `kept` none), take it.
-fn keep_more_confident(kept: &mut DisparityMap, other: &DisparityMap) {
-    let cells = kept
-        .disparity_px
-        .data
-        .iter_mut()
-        .zip(kept.confidence.data.iter_mut())
-        .zip(other.disparity_px.data.iter().zip(&other.confidence.data));
-    for ((d, c), (od, oc)) in cells {
-        if od.is_finite() && (!d.is_finite() || oc > c) {
-            *d = *od;
-            *c = *oc;
-        }
-    }
 }
 
 /// `cpu`, `cuda` (every CUDA device), `cuda:N` or `cuda:N,M,…`; CUDA devices must exist.
@@ -298,41 +212,6 @@ mod tests {
             let e = format!("{:#}", parse_devices("cuda").unwrap_err());
             assert!(e.contains("no CUDA device"), "{e}");
         }
-    }
-
-    #[test]
-    fn long_ranges_split_into_pieces_the_network_can_search() {
-        let r = |min_px, max_px| DisparityRange { min_px, max_px };
-        assert_eq!(split_range(r(-10, 20), 64), vec![r(-10, 20)]);
-        assert_eq!(split_range(r(0, 63), 64), vec![r(0, 63)]);
-        assert_eq!(split_range(r(0, 64), 64), vec![r(0, 63), r(1, 64)]);
-        assert_eq!(
-            split_range(r(-123, 123), 96),
-            vec![r(-123, -28), r(-27, 68), r(28, 123)]
-        );
-        for p in split_range(r(-123, 123), 96) {
-            assert_eq!(p.levels(), 96);
-        }
-    }
-
-    #[test]
-    fn merging_keeps_the_more_confident_disparity() {
-        let map = |d: [f32; 3], c: [f32; 3]| DisparityMap {
-            disparity_px: engine::image::Image {
-                width: 3,
-                height: 1,
-                data: d.to_vec(),
-            },
-            confidence: engine::image::Image {
-                width: 3,
-                height: 1,
-                data: c.to_vec(),
-            },
-        };
-        let mut kept = map([1.0, f32::NAN, 3.0], [0.9, 0.0, 0.2]);
-        keep_more_confident(&mut kept, &map([5.0, 6.0, 7.0], [0.5, 0.1, 0.8]));
-        assert_eq!(kept.disparity_px.data, vec![1.0, 6.0, 7.0]);
-        assert_eq!(kept.confidence.data, vec![0.9, 0.1, 0.8]);
     }
 
     #[test]
