@@ -115,35 +115,97 @@ pub(crate) fn cost_row(
     invalid_cost: u8,
     out: &mut [u8],
 ) {
-    let width = reference.len();
-    for (x, padded_costs) in out.chunks_exact_mut(stride).enumerate().take(width) {
-        let (costs, padding) = padded_costs.split_at_mut(levels);
-        padding.fill(invalid_cost);
-        if !reference_valid[x] {
-            costs.fill(0);
-            continue;
-        }
-        // Target column for level k is u0 − k; valid levels have 0 ≤ u0 − k < width.
-        let u0 = x as i64 - min_disparity as i64;
-        let k_lo = (u0 - width as i64 + 1).clamp(0, levels as i64) as usize;
-        let k_hi = (u0 + 1).clamp(0, levels as i64) as usize; // exclusive
-        costs[..k_lo].fill(invalid_cost);
-        costs[k_hi.max(k_lo)..].fill(invalid_cost);
-        if k_hi <= k_lo {
-            continue;
-        }
-        let r = reference[x];
-        let u_lo = (u0 - k_hi as i64 + 1) as usize;
-        let u_hi = (u0 - k_lo as i64) as usize; // inclusive
-        let signatures = &target[u_lo..=u_hi];
-        let valid = &target_valid[u_lo..=u_hi];
-        for ((cost, &t), &v) in costs[k_lo..k_hi]
-            .iter_mut()
-            .zip(signatures.iter().rev())
-            .zip(valid.iter().rev())
-        {
-            let hamming = (r ^ t).count_ones() as u8;
-            *cost = if v { hamming } else { invalid_cost };
+    // Census windows of up to 33 pixels (5×5) fit 32-bit signatures: twice the Hamming
+    // distances per vector instruction.
+    let narrow = reference.iter().chain(target).all(|&s| s >> 32 == 0);
+    let costs = RowCosts {
+        reference,
+        reference_valid,
+        min_disparity,
+        levels,
+        stride,
+        invalid_cost,
+    };
+    if narrow {
+        costs.compute::<u32>(target, target_valid, out);
+    } else {
+        costs.compute::<u64>(target, target_valid, out);
+    }
+}
+
+/// A census signature stored in `Self` (`u32` when the window has at most 32 bits).
+trait Signature: Copy {
+    fn from_u64(signature: u64) -> Self;
+    fn hamming(self, other: Self) -> u8;
+}
+
+impl Signature for u32 {
+    #[inline(always)]
+    fn from_u64(signature: u64) -> Self {
+        signature as u32
+    }
+    #[inline(always)]
+    fn hamming(self, other: Self) -> u8 {
+        (self ^ other).count_ones() as u8
+    }
+}
+
+impl Signature for u64 {
+    #[inline(always)]
+    fn from_u64(signature: u64) -> Self {
+        signature
+    }
+    #[inline(always)]
+    fn hamming(self, other: Self) -> u8 {
+        (self ^ other).count_ones() as u8
+    }
+}
+
+/// The arguments of [`cost_row`] other than the target row and the output.
+struct RowCosts<'a> {
+    reference: &'a [u64],
+    reference_valid: &'a [bool],
+    min_disparity: i32,
+    levels: usize,
+    stride: usize,
+    invalid_cost: u8,
+}
+
+impl RowCosts<'_> {
+    #[inline(always)]
+    fn compute<S: Signature>(&self, target: &[u64], target_valid: &[bool], out: &mut [u8]) {
+        let (levels, invalid_cost) = (self.levels, self.invalid_cost);
+        let width = self.reference.len();
+        // The target row reversed, so that one pixel's levels read it forwards: level k of
+        // pixel x is target column u0 − k, reversed index width − 1 − u0 + k.
+        let reversed: Vec<S> = target.iter().rev().map(|&t| S::from_u64(t)).collect();
+        let valid_reversed: Vec<bool> = target_valid.iter().rev().copied().collect();
+        for (x, padded_costs) in out.chunks_exact_mut(self.stride).enumerate().take(width) {
+            let (costs, padding) = padded_costs.split_at_mut(levels);
+            padding.fill(invalid_cost);
+            if !self.reference_valid[x] {
+                costs.fill(0);
+                continue;
+            }
+            // Target column for level k is u0 − k; valid levels have 0 ≤ u0 − k < width.
+            let u0 = x as i64 - self.min_disparity as i64;
+            let k_lo = (u0 - width as i64 + 1).clamp(0, levels as i64) as usize;
+            let k_hi = (u0 + 1).clamp(0, levels as i64) as usize; // exclusive
+            costs[..k_lo].fill(invalid_cost);
+            costs[k_hi.max(k_lo)..].fill(invalid_cost);
+            if k_hi <= k_lo {
+                continue;
+            }
+            let r = S::from_u64(self.reference[x]);
+            let first = (width as i64 - 1 - u0 + k_lo as i64) as usize;
+            let n = k_hi - k_lo;
+            for ((cost, &t), &v) in costs[k_lo..k_hi]
+                .iter_mut()
+                .zip(&reversed[first..first + n])
+                .zip(&valid_reversed[first..first + n])
+            {
+                *cost = if v { r.hamming(t) } else { invalid_cost };
+            }
         }
     }
 }

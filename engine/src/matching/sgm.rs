@@ -46,6 +46,8 @@ pub enum SgmPaths {
     Four,
     /// Horizontal, vertical and both diagonals.
     Eight,
+    /// The eight above and the eight knight moves (±1, ±2), (±2, ±1) (Hirschmüller 2008).
+    Sixteen,
 }
 
 /// Parameters of the SGM matcher. Costs are Hamming distances of census signatures
@@ -55,6 +57,10 @@ pub enum SgmPaths {
 pub struct SgmConfig {
     pub census_window: CensusWindow,
     pub paths: SgmPaths,
+    /// MGM (Facciolo et al. 2015): each path's recurrence averages the smoothed costs of two
+    /// neighbours, the previous pixel along the path and one across it, which spreads
+    /// information in 2-D and reduces SGM's streaks. With 4 or 8 paths.
+    pub mgm: bool,
     /// Penalty for a disparity change of one level between neighbours.
     pub p1: u16,
     /// Penalty for a larger disparity change (before edge adaptation), `p1 < p2 ≤ 4000`.
@@ -86,6 +92,7 @@ impl Default for SgmConfig {
         Self {
             census_window: CensusWindow::default(),
             paths: SgmPaths::Eight,
+            mgm: false,
             p1: 6,
             p2: 48,
             p2_edge_epsilon: 16.0,
@@ -134,10 +141,19 @@ impl SgmConfig {
                 self.speckle_max_step_px
             ));
         }
+        if self.mgm && self.paths == SgmPaths::Sixteen {
+            return Err("mgm works with 4 or 8 paths, not 16".into());
+        }
         if self.max_volume_mib == 0 {
             return Err("max_volume_mib = 0: need room for at least one strip".into());
         }
         Ok(())
+    }
+
+    /// Whether every path cost fits a `u8`: after the minimum subtraction a path cost is at
+    /// most `bits + P2`, and the SIMD kernel adds two of them.
+    fn fits_u8_paths(&self) -> bool {
+        self.census_window.bits() + self.p2 as usize <= 127
     }
 
     /// The P2 actually used for each intensity step `|ΔI|` in 0..=255.
@@ -457,7 +473,44 @@ fn parking_volume(bytes: usize) -> Vec<u8> {
 /// Matches the rows of one strip; the result per row of `problem.rows`.
 fn match_strip(problem: &StripProblem<'_>) -> Vec<RowResult> {
     let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
-    let mut volume = parking_volume(problem.rows.len() * row_bytes);
+    let bytes = problem.rows.len() * row_bytes;
+    let mut volume = take_parking_volume(bytes);
+    let results = match_strip_in(problem, &mut volume[..bytes], row_bytes);
+    return_parking_volume(volume);
+    results
+}
+
+/// The parking volume of the last match, kept for the next one: zeroing fresh pages for it
+/// took a tenth of a match. At most one is kept, of at most [`MAX_SPARE_VOLUME_BYTES`].
+static SPARE_VOLUME: Mutex<Option<Vec<u8>>> = Mutex::new(None);
+const MAX_SPARE_VOLUME_BYTES: usize = 128 << 20;
+
+/// A buffer of at least `bytes` for parked sums (contents unspecified: every row is written
+/// before it is read).
+fn take_parking_volume(bytes: usize) -> Vec<u8> {
+    let spare = SPARE_VOLUME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+        .take();
+    match spare {
+        Some(volume) if volume.len() >= bytes && volume.len() <= 2 * bytes.max(1 << 20) => volume,
+        _ => parking_volume(bytes),
+    }
+}
+
+fn return_parking_volume(volume: Vec<u8>) {
+    if volume.len() <= MAX_SPARE_VOLUME_BYTES {
+        *SPARE_VOLUME
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(volume);
+    }
+}
+
+fn match_strip_in(
+    problem: &StripProblem<'_>,
+    volume: &mut [u8],
+    row_bytes: usize,
+) -> Vec<RowResult> {
     let slots: Vec<Mutex<RowSlot>> = volume
         .chunks_exact_mut(row_bytes.max(1))
         .take(problem.rows.len())
@@ -482,93 +535,202 @@ fn match_strip(problem: &StripProblem<'_>) -> Vec<RowResult> {
 }
 
 fn aggregate_pass(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<RowSlot>]) {
+    let narrow = problem.config.fits_u8_paths();
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512bw")
             && std::arch::is_x86_feature_detected!("avx512vpopcntdq")
         {
             // SAFETY: the CPU supports the features this copy was compiled for.
-            unsafe { aggregate_pass_avx512(problem, backward, slots) };
+            unsafe { aggregate_pass_avx512(problem, backward, slots, narrow) };
             return;
         }
         if std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("popcnt")
         {
             // SAFETY: as above.
-            unsafe { aggregate_pass_avx2(problem, backward, slots) };
+            unsafe { aggregate_pass_avx2(problem, backward, slots, narrow) };
             return;
         }
     }
-    aggregate_pass_portable::<false>(problem, backward, slots);
+    if narrow {
+        aggregate_pass_with::<u8, false>(problem, backward, slots);
+    } else {
+        aggregate_pass_with::<u16, false>(problem, backward, slots);
+    }
 }
 
-/// The portable code compiled for AVX-512 (32 `u16` lanes, vector popcount).
+/// The pass compiled for AVX-512 (vector popcount, wider auto-vectorised loops), with the
+/// AVX2 path kernels.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx2,popcnt")]
 unsafe fn aggregate_pass_avx512(
     problem: &StripProblem<'_>,
     backward: bool,
     slots: &[Mutex<RowSlot>],
+    narrow: bool,
 ) {
-    aggregate_pass_portable::<true>(problem, backward, slots)
+    if narrow {
+        aggregate_pass_with::<u8, true>(problem, backward, slots)
+    } else {
+        aggregate_pass_with::<u16, true>(problem, backward, slots)
+    }
 }
 
-/// The portable code compiled for AVX2 (16 `u16` lanes).
+/// The pass compiled for AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,popcnt")]
 unsafe fn aggregate_pass_avx2(
     problem: &StripProblem<'_>,
     backward: bool,
     slots: &[Mutex<RowSlot>],
+    narrow: bool,
 ) {
-    aggregate_pass_portable::<true>(problem, backward, slots)
+    if narrow {
+        aggregate_pass_with::<u8, true>(problem, backward, slots)
+    } else {
+        aggregate_pass_with::<u16, true>(problem, backward, slots)
+    }
 }
 
-/// Padding value around each path vector: larger than any aggregated cost, small enough
-/// that adding P1 cannot overflow.
-const PAD: u16 = 0x7fff;
+/// Levels processed together by the aggregation (one 256-bit vector of `u8` path costs);
+/// the level count is rounded up to a multiple (extra levels get the invalid cost and are
+/// never chosen) so every loop runs on whole vectors without remainders or alias checks.
+pub(crate) const LANES: usize = 32;
+
+/// Element of the path cost vectors `L_r(p, ·)`: `u8` when `bits + P2` fits (every path
+/// cost is at most `bits + P2` after the minimum subtraction), `u16` otherwise.
+trait PathCost: Copy + Send + Sync + 'static {
+    /// Padding around each vector: above any path cost, `PAD + P1` still representable
+    /// (saturating in the SIMD kernels).
+    const PAD: Self;
+    const ZERO: Self;
+    fn widen(self) -> u16;
+    fn narrow(value: u16) -> Self;
+
+    /// All `N` path steps of one pixel and their sum, in one AVX2 sweep over the levels.
+    /// Returns each path's minimum.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn fused_step_avx2<const N: usize>(
+        cost: &[u8],
+        previous: &[&[Self]],
+        previous_min: &[u16],
+        p1: u16,
+        p2: &[u16],
+        out: &mut [&mut [Self]],
+        sum: &mut [u16],
+        minima_out: &mut [u16],
+    );
+}
+
+impl PathCost for u8 {
+    const PAD: u8 = u8::MAX;
+    const ZERO: u8 = 0;
+    #[inline(always)]
+    fn widen(self) -> u16 {
+        self as u16
+    }
+    #[inline(always)]
+    fn narrow(value: u16) -> u8 {
+        value as u8
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn fused_step_avx2<const N: usize>(
+        cost: &[u8],
+        previous: &[&[u8]],
+        previous_min: &[u16],
+        p1: u16,
+        p2: &[u16],
+        out: &mut [&mut [u8]],
+        sum: &mut [u16],
+        minima_out: &mut [u16],
+    ) {
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            fused_step_u8_avx2::<N>(cost, previous, previous_min, p1, p2, out, sum, minima_out)
+        }
+    }
+}
+
+impl PathCost for u16 {
+    const PAD: u16 = 0x7fff;
+    const ZERO: u16 = 0;
+    #[inline(always)]
+    fn widen(self) -> u16 {
+        self
+    }
+    #[inline(always)]
+    fn narrow(value: u16) -> u16 {
+        value
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn fused_step_avx2<const N: usize>(
+        cost: &[u8],
+        previous: &[&[u16]],
+        previous_min: &[u16],
+        p1: u16,
+        p2: &[u16],
+        out: &mut [&mut [u16]],
+        sum: &mut [u16],
+        minima_out: &mut [u16],
+    ) {
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            fused_step_u16_avx2::<N>(cost, previous, previous_min, p1, p2, out, sum, minima_out)
+        }
+    }
+}
 
 /// `count` vectors of `levels` zeros, each between two pads.
-fn padded_vectors(count: usize, levels: usize) -> Vec<u16> {
-    let mut v = vec![0u16; count * (levels + 2)];
+fn padded_vectors<E: PathCost>(count: usize, levels: usize) -> Vec<E> {
+    let mut v = vec![E::ZERO; count * (levels + 2)];
     for chunk in v.chunks_exact_mut(levels + 2) {
-        chunk[0] = PAD;
-        chunk[levels + 1] = PAD;
+        chunk[0] = E::PAD;
+        chunk[levels + 1] = E::PAD;
     }
     v
 }
 
-/// Levels processed together by the aggregation (one 256-bit vector of `u16`); the level
-/// count is rounded up to a multiple (extra levels get the invalid cost and are never
-/// chosen) so every loop runs on whole vectors without remainders or alias checks.
-pub(crate) const LANES: usize = 16;
+/// `min(L(q, d), L(q, d±1) + P1, min L(q) + P2) − min L(q)` for the padded vector `previous`
+/// of neighbour `q` at level `k`.
+#[inline(always)]
+fn smoothed<E: PathCost>(previous: &[E], k: usize, previous_min: u16, p1: u16, p2: u16) -> u16 {
+    let (below, same, above) = (
+        previous[k].widen(),
+        previous[k + 1].widen(),
+        previous[k + 2].widen(),
+    );
+    same.min(below + p1).min(above + p1).min(previous_min + p2) - previous_min
+}
 
 /// One step of one path at one pixel: `L(p, d) = C(p, d) + min(L(p−r, d), L(p−r, d±1) + P1,
 /// min L(p−r) + P2) − min L(p−r)`; adds `L` to `sum` (or stores it when `FIRST`).
 /// `previous` and `out` are padded vectors; `cost.len()` is a multiple of [`LANES`].
 /// Returns `min_d L(p, d)`.
 #[inline(always)]
-fn path_step<const FIRST: bool>(
+fn path_step<E: PathCost, const FIRST: bool>(
     cost: &[u8],
-    previous: &[u16],
+    previous: &[E],
     previous_min: u16,
     p1: u16,
     p2: u16,
-    out: &mut [u16],
+    out: &mut [E],
     sum: &mut [u16],
 ) -> u16 {
     let levels = cost.len();
-    let below = &previous[..levels];
-    let same = &previous[1..levels + 1];
-    let above = &previous[2..levels + 2];
+    let previous = &previous[..levels + 2];
     let out = &mut out[1..levels + 1];
     let sum = &mut sum[..levels];
-    let jump = previous_min + p2;
     let mut minimum = u16::MAX;
     for k in 0..levels {
-        let smooth = same[k].min(below[k] + p1).min(above[k] + p1).min(jump);
-        let l = cost[k] as u16 + smooth - previous_min;
-        out[k] = l;
+        let l = cost[k] as u16 + smoothed(previous, k, previous_min, p1, p2);
+        out[k] = E::narrow(l);
         if FIRST {
             sum[k] = l;
         } else {
@@ -579,33 +741,81 @@ fn path_step<const FIRST: bool>(
     minimum
 }
 
-/// All `N` paths of one pixel in one sweep over the levels (AVX2, 16 levels at a time):
-/// [`path_step`] for each path, the sum of the `N` new vectors stored into `sum`, the cost
-/// loaded once and the sum kept in a register. Returns each path's minimum. (The
-/// auto-vectorised loops carry alias checks and remainder loops that cost more than the
-/// arithmetic.)
+/// One MGM step (Facciolo et al. 2015): the smoothed previous costs of the path's two
+/// causal neighbours `a` (along the path) and `b` (across it) averaged,
+/// `L(p, d) = C(p, d) + ⌊(S_a(d) + S_b(d)) / 2⌋` with `S` as in [`path_step`].
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn mgm_step<E: PathCost, const FIRST: bool>(
+    cost: &[u8],
+    (previous_a, min_a, p2_a): (&[E], u16, u16),
+    (previous_b, min_b, p2_b): (&[E], u16, u16),
+    p1: u16,
+    out: &mut [E],
+    sum: &mut [u16],
+) -> u16 {
+    let levels = cost.len();
+    let (previous_a, previous_b) = (&previous_a[..levels + 2], &previous_b[..levels + 2]);
+    let out = &mut out[1..levels + 1];
+    let sum = &mut sum[..levels];
+    let mut minimum = u16::MAX;
+    for k in 0..levels {
+        let a = smoothed(previous_a, k, min_a, p1, p2_a);
+        let b = smoothed(previous_b, k, min_b, p1, p2_b);
+        let l = cost[k] as u16 + (a + b) / 2;
+        out[k] = E::narrow(l);
+        if FIRST {
+            sum[k] = l;
+        } else {
+            sum[k] += l;
+        }
+        minimum = minimum.min(l);
+    }
+    minimum
+}
+
+/// Horizontal minimum of 16 `u16` lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+fn horizontal_min_u16(m: std::arch::x86_64::__m256i) -> u16 {
+    use std::arch::x86_64::*;
+    let halves = _mm_min_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
+}
+
+/// [`PathCost::fused_step_avx2`] on `u16` path costs, 16 levels at a time: the cost loaded
+/// once, the sum kept in a register. (The auto-vectorised loops carry alias checks and
+/// remainder loops that cost more than the arithmetic.)
 ///
 /// # Safety
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn fused_step_avx2<const N: usize>(
+#[allow(clippy::too_many_arguments)]
+unsafe fn fused_step_u16_avx2<const N: usize>(
     cost: &[u8],
-    previous: [&[u16]; N],
-    previous_min: [u16; N],
+    previous: &[&[u16]],
+    previous_min: &[u16],
     p1: u16,
-    p2: [u16; N],
-    mut out: [&mut [u16]; N],
+    p2: &[u16],
+    out: &mut [&mut [u16]],
     sum: &mut [u16],
-) -> [u16; N] {
+    minima_out: &mut [u16],
+) {
     use std::arch::x86_64::*;
     let levels = cost.len();
     assert!(
-        levels % LANES == 0
+        levels % 16 == 0
+            && previous.len() >= N
+            && out.len() >= N
+            && previous_min.len() >= N
+            && p2.len() >= N
             && sum.len() >= levels
-            && previous.iter().all(|p| p.len() >= levels + 2)
-            && out.iter().all(|o| o.len() >= levels + 2)
+            && minima_out.len() >= N
+            && previous[..N].iter().all(|p| p.len() >= levels + 2)
+            && out[..N].iter().all(|o| o.len() >= levels + 2)
     );
     let p1 = _mm256_set1_epi16(p1 as i16);
     let jump: [__m256i; N] =
@@ -613,7 +823,7 @@ unsafe fn fused_step_avx2<const N: usize>(
     let subtract: [__m256i; N] = std::array::from_fn(|i| _mm256_set1_epi16(previous_min[i] as i16));
     let mut minimum = [_mm256_set1_epi16(-1); N];
     let pp: [*const u16; N] = std::array::from_fn(|i| previous[i].as_ptr());
-    let op: [*mut u16; N] = out.each_mut().map(|o| o.as_mut_ptr());
+    let op: [*mut u16; N] = std::array::from_fn(|i| out[i].as_mut_ptr());
     let (sp, cp) = (sum.as_mut_ptr(), cost.as_ptr());
     let mut o = 0;
     while o < levels {
@@ -636,16 +846,192 @@ unsafe fn fused_step_avx2<const N: usize>(
             }
             _mm256_storeu_si256(sp.add(o) as *mut __m256i, s);
         }
-        o += LANES;
+        o += 16;
     }
-    minimum.map(|m| {
-        let halves = _mm_min_epu16(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
-        _mm_extract_epi16::<0>(_mm_minpos_epu16(halves)) as u16
-    })
+    for (m, out) in minimum.into_iter().zip(minima_out.iter_mut()) {
+        *out = horizontal_min_u16(m);
+    }
 }
 
+/// [`PathCost::fused_step_avx2`] on `u8` path costs, 32 levels at a time: twice the levels
+/// per instruction of the `u16` kernel. Exact because every path cost, `P1`/`P2` jump and
+/// pair of paths stays ≤ 2·(bits + P2) ≤ 254 ([`SgmConfig::fits_u8_paths`]); the pads
+/// saturate. Sums are widened to `u16` a pair of paths at a time.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn fused_step_u8_avx2<const N: usize>(
+    cost: &[u8],
+    previous: &[&[u8]],
+    previous_min: &[u16],
+    p1: u16,
+    p2: &[u16],
+    out: &mut [&mut [u8]],
+    sum: &mut [u16],
+    minima_out: &mut [u16],
+) {
+    use std::arch::x86_64::*;
+    let levels = cost.len();
+    assert!(
+        levels % 32 == 0
+            && N % 2 == 0
+            && previous.len() >= N
+            && out.len() >= N
+            && previous_min.len() >= N
+            && p2.len() >= N
+            && sum.len() >= levels
+            && minima_out.len() >= N
+            && previous[..N].iter().all(|p| p.len() >= levels + 2)
+            && out[..N].iter().all(|o| o.len() >= levels + 2)
+    );
+    let p1 = _mm256_set1_epi8(p1 as u8 as i8);
+    let jump: [__m256i; N] =
+        std::array::from_fn(|i| _mm256_set1_epi8((previous_min[i] + p2[i]).min(255) as u8 as i8));
+    let subtract: [__m256i; N] =
+        std::array::from_fn(|i| _mm256_set1_epi8(previous_min[i].min(255) as u8 as i8));
+    let mut minimum = [_mm256_set1_epi8(-1); N];
+    let pp: [*const u8; N] = std::array::from_fn(|i| previous[i].as_ptr());
+    let op: [*mut u8; N] = std::array::from_fn(|i| out[i].as_mut_ptr());
+    let (sp, cp) = (sum.as_mut_ptr(), cost.as_ptr());
+    let mut o = 0;
+    while o < levels {
+        // SAFETY: o + 32 ≤ levels and every slice was checked to hold levels (+ 2) entries.
+        unsafe {
+            let c = _mm256_loadu_si256(cp.add(o) as *const __m256i);
+            let (mut low, mut high) = (_mm256_setzero_si256(), _mm256_setzero_si256());
+            let mut pair = _mm256_setzero_si256();
+            for i in 0..N {
+                let below = _mm256_loadu_si256(pp[i].add(o) as *const __m256i);
+                let same = _mm256_loadu_si256(pp[i].add(o + 1) as *const __m256i);
+                let above = _mm256_loadu_si256(pp[i].add(o + 2) as *const __m256i);
+                let smooth = _mm256_min_epu8(
+                    _mm256_min_epu8(same, jump[i]),
+                    _mm256_min_epu8(_mm256_adds_epu8(below, p1), _mm256_adds_epu8(above, p1)),
+                );
+                let l = _mm256_sub_epi8(_mm256_add_epi8(c, smooth), subtract[i]);
+                _mm256_storeu_si256(op[i].add(o + 1) as *mut __m256i, l);
+                minimum[i] = _mm256_min_epu8(minimum[i], l);
+                if i % 2 == 0 {
+                    pair = l;
+                } else {
+                    let two = _mm256_add_epi8(pair, l);
+                    low = _mm256_add_epi16(low, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(two)));
+                    high = _mm256_add_epi16(
+                        high,
+                        _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(two)),
+                    );
+                }
+            }
+            _mm256_storeu_si256(sp.add(o) as *mut __m256i, low);
+            _mm256_storeu_si256(sp.add(o + 16) as *mut __m256i, high);
+        }
+        o += 32;
+    }
+    let zero = _mm256_setzero_si256();
+    for (m, out) in minimum.into_iter().zip(minima_out.iter_mut()) {
+        let widened =
+            _mm256_min_epu16(_mm256_unpacklo_epi8(m, zero), _mm256_unpackhi_epi8(m, zero));
+        *out = horizontal_min_u16(widened);
+    }
+}
+
+/// Where a path's previous pixel lies in a pass, in scan coordinates (the backward pass is
+/// the image turned by 180°): `scan_offset` pixels along the scan order of the row,
+/// `rows_back` rows back (0: the same row, visited just before).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct PathGeometry {
+    scan_offset: isize,
+    rows_back: usize,
+}
+
+const fn geometry(scan_offset: isize, rows_back: usize) -> PathGeometry {
+    PathGeometry {
+        scan_offset,
+        rows_back,
+    }
+}
+
+/// The paths one pass aggregates (the other pass runs the same ones from the opposite side):
+/// horizontal, vertical, the two diagonals, then the four knight moves of 16 paths.
+fn pass_paths(paths: SgmPaths) -> &'static [PathGeometry] {
+    const ALL: [PathGeometry; 8] = [
+        geometry(-1, 0),
+        geometry(0, 1),
+        geometry(-1, 1),
+        geometry(1, 1),
+        geometry(-2, 1),
+        geometry(2, 1),
+        geometry(-1, 2),
+        geometry(1, 2),
+    ];
+    match paths {
+        SgmPaths::Four => &ALL[..2],
+        SgmPaths::Eight => &ALL[..4],
+        SgmPaths::Sixteen => &ALL[..8],
+    }
+}
+
+/// MGM's second neighbour of each path (`p − r⊥`, chosen on the side already scanned):
+/// the horizontal path also looks at the row above, the vertical one at its left neighbour,
+/// each diagonal at the other diagonal neighbour of the row above.
+fn mgm_partner(path: PathGeometry) -> PathGeometry {
+    match (path.scan_offset, path.rows_back) {
+        (-1, 0) => geometry(0, 1),
+        (0, 1) => geometry(-1, 0),
+        (offset, 1) => geometry(-offset, 1),
+        _ => path,
+    }
+}
+
+/// A path's vectors of the last `ring` rows (`ring · width` padded vectors, row `t` of the
+/// pass at slot `t % ring`) and their minima.
+struct PathRows<E> {
+    vectors: Vec<E>,
+    minima: Vec<u16>,
+}
+
+/// Index (into a path's ring of rows) of the previous pixel `at` of scan pixel `scan_x`,
+/// given the ring slot's first index of the row `at.rows_back` back (`None` before the
+/// strip's first rows); `None` outside the row.
 #[inline(always)]
-fn aggregate_pass_portable<const AVX2: bool>(
+fn neighbour_index(
+    at: PathGeometry,
+    scan_x: usize,
+    row_base: Option<usize>,
+    width: usize,
+) -> Option<usize> {
+    let x = scan_x as isize + at.scan_offset;
+    if x < 0 || x >= width as isize {
+        return None;
+    }
+    row_base.map(|base| base + x as usize)
+}
+
+/// The padded vector starting at `start` of a path buffer split around the vector being
+/// written (`before` it, and `after` it from index `after_start`).
+fn vector_at<'s, E>(
+    before: &'s [E],
+    after: &'s [E],
+    after_start: usize,
+    start: usize,
+    padded: usize,
+) -> &'s [E] {
+    if start + padded <= before.len() {
+        &before[start..start + padded]
+    } else {
+        &after[start - after_start..start - after_start + padded]
+    }
+}
+
+/// Most paths one pass aggregates.
+const MAX_PASS_PATHS: usize = 8;
+
+#[inline(always)]
+fn aggregate_pass_with<E: PathCost, const AVX2: bool>(
     problem: &StripProblem<'_>,
     backward: bool,
     slots: &[Mutex<RowSlot>],
@@ -656,7 +1042,9 @@ fn aggregate_pass_portable<const AVX2: bool>(
     let levels = problem.levels;
     let stride = levels.next_multiple_of(LANES);
     let padded = stride + 2;
-    let diagonals = config.paths == SgmPaths::Eight;
+    let geometries = pass_paths(config.paths);
+    let mgm = config.mgm;
+    let ring = 1 + geometries.iter().map(|g| g.rows_back).max().unwrap_or(1);
     let p1 = config.p1;
     let p2_lut = config.p2_by_intensity_step();
     let p2_at = |a: u8, b: u8| p2_lut[a.abs_diff(b) as usize];
@@ -664,33 +1052,36 @@ fn aggregate_pass_portable<const AVX2: bool>(
 
     let mut cost = vec![0u8; width * stride];
     let mut sums = vec![0u16; width * stride];
-    let path_rows = |enabled: bool| {
-        if enabled {
-            padded_vectors(width, stride)
-        } else {
-            Vec::new()
-        }
-    };
-    // Vertical path and the two diagonals (from x−1 and x+1 of the previous row).
-    let (mut vertical, mut vertical_next) = (path_rows(true), path_rows(true));
-    let (mut from_minus, mut from_minus_next) = (path_rows(diagonals), path_rows(diagonals));
-    let (mut from_plus, mut from_plus_next) = (path_rows(diagonals), path_rows(diagonals));
-    let mut minima = vec![[0u16; 3]; width];
-    let mut minima_next = vec![[0u16; 3]; width];
-    let (mut horizontal, mut horizontal_next) =
-        (padded_vectors(1, stride), padded_vectors(1, stride));
-    let zero = padded_vectors(1, stride);
+    let mut paths: Vec<PathRows<E>> = geometries
+        .iter()
+        .map(|_| PathRows {
+            vectors: padded_vectors(ring * width, stride),
+            minima: vec![0u16; ring * width],
+        })
+        .collect();
+    let zero = padded_vectors::<E>(1, stride);
     let mut scratch = RowScratch::default();
 
     let rows = problem.rows.clone();
-    for step in 0..rows.len() {
-        let (y, y_previous) = if backward {
-            let y = rows.end - 1 - step;
-            (y, if step == 0 { y } else { y + 1 })
+    let image_y = |step: usize| {
+        if backward {
+            rows.end - 1 - step
         } else {
-            let y = rows.start + step;
-            (y, if step == 0 { y } else { y - 1 })
-        };
+            rows.start + step
+        }
+    };
+    let image_x = |scan_x: usize| {
+        if backward {
+            width - 1 - scan_x
+        } else {
+            scan_x
+        }
+    };
+    // Reference intensities in scan order, ring-indexed like the path minima.
+    let mut intensity_ring = vec![0u8; ring * width];
+    let partners: Vec<PathGeometry> = geometries.iter().map(|&g| mgm_partner(g)).collect();
+    for step in 0..rows.len() {
+        let y = image_y(step);
         let row = y * width..(y + 1) * width;
         cost_row(
             &images.reference_signatures[row.clone()],
@@ -703,150 +1094,70 @@ fn aggregate_pass_portable<const AVX2: bool>(
             invalid_cost,
             &mut cost,
         );
-        let intensity = &images.reference_intensity[row.clone()];
-        let intensity_previous =
-            &images.reference_intensity[y_previous * width..(y_previous + 1) * width];
-
-        horizontal.copy_from_slice(&zero);
-        let mut horizontal_min = 0u16;
-        for i in 0..width {
-            let x = if backward { width - 1 - i } else { i };
-            let x_before = if i == 0 {
-                x
-            } else if backward {
-                x + 1
-            } else {
-                x - 1
-            };
+        let here_base = (step % ring) * width;
+        for scan_x in 0..width {
+            intensity_ring[here_base + scan_x] =
+                images.reference_intensity[row.start + image_x(scan_x)];
+        }
+        let row_base = |at: PathGeometry| {
+            (step >= at.rows_back).then(|| ((step - at.rows_back) % ring) * width)
+        };
+        let bases: Vec<Option<usize>> = geometries.iter().map(|&g| row_base(g)).collect();
+        let partner_bases: Vec<Option<usize>> = partners.iter().map(|&g| row_base(g)).collect();
+        for scan_x in 0..width {
+            let x = image_x(scan_x);
+            let here = here_base + scan_x;
+            let here_intensity = intensity_ring[here];
+            let out_range = here * padded..(here + 1) * padded;
             let c = &cost[x * stride..(x + 1) * stride];
             let sum = &mut sums[x * stride..(x + 1) * stride];
-            let here = x * padded..(x + 1) * padded;
-            #[cfg(target_arch = "x86_64")]
-            if AVX2 {
-                let p2_horizontal = p2_at(intensity[x], intensity[x_before]);
-                let p2_vertical = p2_at(intensity[x], intensity_previous[x]);
-                if diagonals {
-                    let (minus, minus_min, p2_minus) = if x > 0 {
-                        (
-                            &from_minus[here.start - padded..here.start],
-                            minima[x - 1][1],
-                            p2_at(intensity[x], intensity_previous[x - 1]),
-                        )
-                    } else {
-                        (&zero[..], 0, p1 + 1)
-                    };
-                    let (plus, plus_min, p2_plus) = if x + 1 < width {
-                        (
-                            &from_plus[here.end..here.end + padded],
-                            minima[x + 1][2],
-                            p2_at(intensity[x], intensity_previous[x + 1]),
-                        )
-                    } else {
-                        (&zero[..], 0, p1 + 1)
-                    };
-                    // SAFETY: AVX2 is only requested after detection.
-                    let [h, v, m, p] = unsafe {
-                        fused_step_avx2::<4>(
-                            c,
-                            [&horizontal, &vertical[here.clone()], minus, plus],
-                            [horizontal_min, minima[x][0], minus_min, plus_min],
-                            p1,
-                            [p2_horizontal, p2_vertical, p2_minus, p2_plus],
-                            [
-                                &mut horizontal_next,
-                                &mut vertical_next[here.clone()],
-                                &mut from_minus_next[here.clone()],
-                                &mut from_plus_next[here.clone()],
-                            ],
-                            sum,
-                        )
-                    };
-                    horizontal_min = h;
-                    minima_next[x] = [v, m, p];
-                } else {
-                    // SAFETY: as above.
-                    let [h, v] = unsafe {
-                        fused_step_avx2::<2>(
-                            c,
-                            [&horizontal, &vertical[here.clone()]],
-                            [horizontal_min, minima[x][0]],
-                            p1,
-                            [p2_horizontal, p2_vertical],
-                            [&mut horizontal_next, &mut vertical_next[here.clone()]],
-                            sum,
-                        )
-                    };
-                    horizontal_min = h;
-                    minima_next[x][0] = v;
+            let mut previous: [&[E]; MAX_PASS_PATHS] = [&zero[..]; MAX_PASS_PATHS];
+            let mut previous_min = [0u16; MAX_PASS_PATHS];
+            let mut p2 = [p1 + 1; MAX_PASS_PATHS];
+            let mut partner: [(&[E], u16, u16); MAX_PASS_PATHS] =
+                [(&zero[..], 0, p1 + 1); MAX_PASS_PATHS];
+            let mut out: [&mut [E]; MAX_PASS_PATHS] = std::array::from_fn(|_| &mut [][..]);
+            for (j, path) in paths.iter_mut().enumerate() {
+                let minima = &path.minima;
+                let (before, rest) = path.vectors.split_at_mut(out_range.start);
+                let (out_slice, after) = rest.split_at_mut(padded);
+                let (before, after): (&[E], &[E]) = (before, after);
+                let previous_of = |index: usize| {
+                    (
+                        vector_at(before, after, out_range.end, index * padded, padded),
+                        minima[index],
+                        p2_at(here_intensity, intensity_ring[index]),
+                    )
+                };
+                if let Some(index) = neighbour_index(geometries[j], scan_x, bases[j], width) {
+                    (previous[j], previous_min[j], p2[j]) = previous_of(index);
                 }
-                std::mem::swap(&mut horizontal, &mut horizontal_next);
-                continue;
+                partner[j] = match neighbour_index(partners[j], scan_x, partner_bases[j], width) {
+                    Some(index) if mgm => previous_of(index),
+                    _ => (previous[j], previous_min[j], p2[j]),
+                };
+                out[j] = out_slice;
             }
-            let p2 = p2_at(intensity[x], intensity[x_before]);
-            horizontal_min = path_step::<true>(
-                c,
-                &horizontal,
-                horizontal_min,
-                p1,
-                p2,
-                &mut horizontal_next,
-                sum,
-            );
-            std::mem::swap(&mut horizontal, &mut horizontal_next);
-
-            let p2 = p2_at(intensity[x], intensity_previous[x]);
-            minima_next[x][0] = path_step::<false>(
-                c,
-                &vertical[here.clone()],
-                minima[x][0],
-                p1,
-                p2,
-                &mut vertical_next[here.clone()],
-                sum,
-            );
-            if diagonals {
-                let (previous, previous_min, p2) = if x > 0 {
-                    (
-                        &from_minus[here.start - padded..here.start],
-                        minima[x - 1][1],
-                        p2_at(intensity[x], intensity_previous[x - 1]),
-                    )
-                } else {
-                    (&zero[..], 0, p1 + 1)
-                };
-                minima_next[x][1] = path_step::<false>(
-                    c,
-                    previous,
-                    previous_min,
-                    p1,
-                    p2,
-                    &mut from_minus_next[here.clone()],
-                    sum,
-                );
-                let (previous, previous_min, p2) = if x + 1 < width {
-                    (
-                        &from_plus[here.end..here.end + padded],
-                        minima[x + 1][2],
-                        p2_at(intensity[x], intensity_previous[x + 1]),
-                    )
-                } else {
-                    (&zero[..], 0, p1 + 1)
-                };
-                minima_next[x][2] = path_step::<false>(
-                    c,
-                    previous,
-                    previous_min,
-                    p1,
-                    p2,
-                    &mut from_plus_next[here.clone()],
-                    sum,
-                );
+            let n = geometries.len();
+            let new_minima = if mgm {
+                let mut found = [0u16; MAX_PASS_PATHS];
+                for j in 0..n {
+                    let along = (previous[j], previous_min[j], p2[j]);
+                    let out_j = &mut *out[j];
+                    found[j] = if j == 0 {
+                        mgm_step::<E, true>(c, along, partner[j], p1, out_j, sum)
+                    } else {
+                        mgm_step::<E, false>(c, along, partner[j], p1, out_j, sum)
+                    };
+                }
+                found
+            } else {
+                fused_steps::<E, AVX2>(n, c, &previous, &previous_min, p1, &p2, &mut out, sum)
+            };
+            for (path, &minimum) in paths.iter_mut().zip(&new_minima) {
+                path.minima[here] = minimum;
             }
         }
-        std::mem::swap(&mut vertical, &mut vertical_next);
-        std::mem::swap(&mut from_minus, &mut from_minus_next);
-        std::mem::swap(&mut from_plus, &mut from_plus_next);
-        std::mem::swap(&mut minima, &mut minima_next);
 
         let slot = &slots[y - rows.start];
         let parked = {
@@ -897,12 +1208,100 @@ fn aggregate_pass_portable<const AVX2: bool>(
     }
 }
 
+/// The `n` (2, 4 or 8) path steps of one pixel, summed into `sum`; each path's new minimum.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn fused_steps<E: PathCost, const AVX2: bool>(
+    n: usize,
+    cost: &[u8],
+    previous: &[&[E]; MAX_PASS_PATHS],
+    previous_min: &[u16; MAX_PASS_PATHS],
+    p1: u16,
+    p2: &[u16; MAX_PASS_PATHS],
+    out: &mut [&mut [E]; MAX_PASS_PATHS],
+    sum: &mut [u16],
+) -> [u16; MAX_PASS_PATHS] {
+    let mut found = [0u16; MAX_PASS_PATHS];
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 {
+        // SAFETY: AVX2 kernels are only requested after detection.
+        unsafe {
+            match n {
+                2 => E::fused_step_avx2::<2>(
+                    cost,
+                    previous,
+                    previous_min,
+                    p1,
+                    p2,
+                    out,
+                    sum,
+                    &mut found,
+                ),
+                4 => E::fused_step_avx2::<4>(
+                    cost,
+                    previous,
+                    previous_min,
+                    p1,
+                    p2,
+                    out,
+                    sum,
+                    &mut found,
+                ),
+                _ => E::fused_step_avx2::<8>(
+                    cost,
+                    previous,
+                    previous_min,
+                    p1,
+                    p2,
+                    out,
+                    sum,
+                    &mut found,
+                ),
+            }
+        }
+        return found;
+    }
+    for j in 0..n {
+        found[j] = if j == 0 {
+            path_step::<E, true>(
+                cost,
+                previous[j],
+                previous_min[j],
+                p1,
+                p2[j],
+                &mut *out[j],
+                sum,
+            )
+        } else {
+            path_step::<E, false>(
+                cost,
+                previous[j],
+                previous_min[j],
+                p1,
+                p2[j],
+                &mut *out[j],
+                sum,
+            )
+        };
+    }
+    found
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Runs both passes one after the other with the portable or the AVX2 kernels.
-    fn strip_rows(problem: &StripProblem<'_>, avx2: bool) -> Vec<RowResult> {
+    /// Which compiled aggregation a test runs.
+    #[derive(Debug, Clone, Copy)]
+    enum Kernel {
+        PortableU16,
+        PortableU8,
+        Avx2U16,
+        Avx2U8,
+    }
+
+    /// Runs both passes one after the other with the given kernels.
+    fn strip_rows(problem: &StripProblem<'_>, kernel: Kernel) -> Vec<RowResult> {
         let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
         let mut volume = vec![0u8; problem.rows.len() * row_bytes];
         let slots: Vec<Mutex<RowSlot>> = volume
@@ -910,10 +1309,11 @@ mod tests {
             .map(|row| Mutex::new(RowSlot::Free(row)))
             .collect();
         for backward in [false, true] {
-            if avx2 {
-                aggregate_pass_portable::<true>(problem, backward, &slots);
-            } else {
-                aggregate_pass_portable::<false>(problem, backward, &slots);
+            match kernel {
+                Kernel::PortableU16 => aggregate_pass_with::<u16, false>(problem, backward, &slots),
+                Kernel::PortableU8 => aggregate_pass_with::<u8, false>(problem, backward, &slots),
+                Kernel::Avx2U16 => aggregate_pass_with::<u16, true>(problem, backward, &slots),
+                Kernel::Avx2U8 => aggregate_pass_with::<u8, true>(problem, backward, &slots),
             }
         }
         slots
@@ -925,68 +1325,135 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn portable_and_avx2_kernels_agree_bit_for_bit() {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if !std::arch::is_x86_feature_detected!("avx2") {
-                eprintln!("SKIP: no AVX2 on this CPU");
-                return;
-            }
-            let (w, h) = (61, 23);
-            let mut state = 7u32;
-            let mut noise = || {
-                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                (state >> 24) as f32
-            };
-            let reference: Vec<f32> = (0..w * h).map(|_| noise()).collect();
-            // target(u) = reference(u + 3): disparity +3 px; plus a masked band
-            let target: Vec<f32> = (0..w * h)
-                .map(|i| reference[(i / w) * w + ((i % w) + 3).min(w - 1)])
-                .collect();
-            let mut target_mask = Image::filled(w, h, true);
-            for y in 0..h {
-                *target_mask.get_mut(20, y) = false;
-            }
-            let pair = RectifiedPair {
-                reference: Image::from_vec(w, h, reference).unwrap(),
-                target: Image::from_vec(w, h, target).unwrap(),
-                reference_mask: Image::filled(w, h, true),
-                target_mask,
-            };
-            for paths in [SgmPaths::Eight, SgmPaths::Four] {
-                let config = SgmConfig {
-                    paths,
-                    ..SgmConfig::default()
-                };
-                let images = PreparedPair::new(&pair, &config);
-                // 21 levels: padded to 32, exercising the padding too
-                let problem = StripProblem {
-                    images: &images,
-                    config: &config,
-                    rows: 0..h,
-                    min_disparity: -10,
-                    levels: 21,
-                };
-                let portable = strip_rows(&problem, false);
-                let simd = strip_rows(&problem, true);
-                let bits = |rows: &[RowResult]| -> Vec<u32> {
-                    rows.iter()
-                        .flat_map(|r| {
-                            let (d, c) = r.as_ref().unwrap();
-                            d.iter().chain(c).map(|v| v.to_bits()).collect::<Vec<_>>()
-                        })
-                        .collect()
-                };
-                assert_eq!(bits(&portable), bits(&simd), "{paths:?}");
-                let found = portable
-                    .iter()
-                    .flat_map(|r| r.as_ref().unwrap().0.clone())
-                    .filter(|d| (d - 3.0).abs() < 0.5)
-                    .count();
-                assert!(found > w * h / 2, "{paths:?}: only {found} pixels at 3 px");
-            }
+    /// Noise reference, the target shifted by +3 px, a masked column in the target.
+    fn shifted_noise_pair(w: usize, h: usize) -> RectifiedPair {
+        let mut state = 7u32;
+        let mut noise = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 24) as f32
+        };
+        let reference: Vec<f32> = (0..w * h).map(|_| noise()).collect();
+        let target: Vec<f32> = (0..w * h)
+            .map(|i| reference[(i / w) * w + ((i % w) + 3).min(w - 1)])
+            .collect();
+        let mut target_mask = Image::filled(w, h, true);
+        for y in 0..h {
+            *target_mask.get_mut(20, y) = false;
         }
+        RectifiedPair {
+            reference: Image::from_vec(w, h, reference).unwrap(),
+            target: Image::from_vec(w, h, target).unwrap(),
+            reference_mask: Image::filled(w, h, true),
+            target_mask,
+        }
+    }
+
+    fn result_bits(rows: &[RowResult]) -> Vec<u32> {
+        rows.iter()
+            .flat_map(|r| {
+                let (d, c) = r.as_ref().unwrap();
+                d.iter().chain(c).map(|v| v.to_bits()).collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_kernel_gives_the_same_bits() {
+        let (w, h) = (61, 23);
+        let pair = shifted_noise_pair(w, h);
+        let simd = cfg!(target_arch = "x86_64") && {
+            #[cfg(target_arch = "x86_64")]
+            let found = std::arch::is_x86_feature_detected!("avx2");
+            #[cfg(not(target_arch = "x86_64"))]
+            let found = false;
+            found
+        };
+        if !simd {
+            eprintln!("SKIP (SIMD part): no AVX2 on this CPU; comparing the portable kernels only");
+        }
+        let options = [
+            (SgmPaths::Eight, false),
+            (SgmPaths::Four, false),
+            (SgmPaths::Sixteen, false),
+            (SgmPaths::Eight, true),
+            (SgmPaths::Four, true),
+        ];
+        for (paths, mgm) in options {
+            let config = SgmConfig {
+                paths,
+                mgm,
+                ..SgmConfig::default()
+            };
+            assert!(config.fits_u8_paths());
+            let images = PreparedPair::new(&pair, &config);
+            // 21 levels: padded to 32, exercising the padding too
+            let problem = StripProblem {
+                images: &images,
+                config: &config,
+                rows: 0..h,
+                min_disparity: -10,
+                levels: 21,
+            };
+            let reference = strip_rows(&problem, Kernel::PortableU16);
+            let mut kernels = vec![Kernel::PortableU8];
+            if simd {
+                kernels.extend([Kernel::Avx2U16, Kernel::Avx2U8]);
+            }
+            for kernel in kernels {
+                let other = strip_rows(&problem, kernel);
+                assert_eq!(
+                    result_bits(&reference),
+                    result_bits(&other),
+                    "{paths:?} mgm {mgm} {kernel:?}"
+                );
+            }
+            let found = reference
+                .iter()
+                .flat_map(|r| r.as_ref().unwrap().0.clone())
+                .filter(|d| (d - 3.0).abs() < 0.5)
+                .count();
+            assert!(
+                found > w * h / 2,
+                "{paths:?} mgm {mgm}: only {found} pixels at 3 px"
+            );
+        }
+    }
+
+    #[test]
+    fn large_p2_uses_u16_paths_and_matches() {
+        let (w, h) = (61, 23);
+        let pair = shifted_noise_pair(w, h);
+        let config = SgmConfig {
+            p2: 400,
+            ..SgmConfig::default()
+        };
+        assert!(!config.fits_u8_paths());
+        let result = SgmMatcher::new(config)
+            .match_pair(
+                &pair,
+                DisparityRange {
+                    min_px: -10,
+                    max_px: 10,
+                },
+            )
+            .unwrap();
+        let found = result
+            .disparity_px
+            .data
+            .iter()
+            .filter(|d| (*d - 3.0).abs() < 0.5)
+            .count();
+        assert!(found > w * h / 2, "only {found} pixels at 3 px");
+    }
+
+    #[test]
+    fn mgm_with_sixteen_paths_is_refused() {
+        let config = SgmConfig {
+            paths: SgmPaths::Sixteen,
+            mgm: true,
+            ..SgmConfig::default()
+        };
+        assert!(config.validate().unwrap_err().contains("mgm"));
     }
 
     #[test]
@@ -1024,16 +1491,16 @@ mod tests {
     #[test]
     fn path_step_follows_the_recurrence() {
         let cost = [3u8, 0, 5, 7];
-        let mut previous = padded_vectors(1, 4);
+        let mut previous = padded_vectors::<u16>(1, 4);
         previous[1..5].copy_from_slice(&[10, 4, 20, 30]);
         // padded to LANES levels, the extra ones at the invalid cost
         let mut cost_lanes = [24u8; LANES];
         cost_lanes[..4].copy_from_slice(&cost);
-        let mut previous_lanes = padded_vectors(1, LANES);
+        let mut previous_lanes = padded_vectors::<u16>(1, LANES);
         previous_lanes[1..5].copy_from_slice(&previous[1..5]);
         previous_lanes[5..LANES + 1].fill(40);
-        let (mut out_lanes, mut sum) = (padded_vectors(1, LANES), [100u16; LANES]);
-        let min = path_step::<false>(
+        let (mut out_lanes, mut sum) = (padded_vectors::<u16>(1, LANES), [100u16; LANES]);
+        let min = path_step::<u16, false>(
             &cost_lanes,
             &previous_lanes,
             4,
@@ -1048,6 +1515,6 @@ mod tests {
         assert_eq!(&out[1..5], &[5, 0, 7, 16]);
         assert_eq!(&sum[..4], &[105, 100, 107, 116]);
         assert_eq!(min, 0);
-        assert_eq!((out_lanes[0], out_lanes[LANES + 1]), (PAD, PAD));
+        assert_eq!((out_lanes[0], out_lanes[LANES + 1]), (u16::PAD, u16::PAD));
     }
 }
