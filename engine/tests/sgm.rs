@@ -617,3 +617,123 @@ fn degenerate_inputs_give_empty_maps_not_panics() {
     let err = matcher.match_pair(&scene.pair, huge).unwrap_err();
     assert!(err.to_string().contains("10001 levels"), "{err}");
 }
+
+#[test]
+fn sixteen_paths_recover_the_scene() {
+    let scene = piecewise_scene(&layout(), 13);
+    let matcher = SgmMatcher::new(SgmConfig {
+        paths: SgmPaths::Sixteen,
+        ..SgmConfig::default()
+    });
+    let map = matcher.match_pair(&scene.pair, range()).unwrap();
+    let (valid, median_error, _) = score(&scene, &map, 3);
+    eprintln!("16 paths: valid {valid:.4}, median |error| {median_error:.4} px");
+    assert!(valid >= 0.95, "valid fraction {valid}");
+    assert!(median_error < 0.2, "median |error| {median_error}");
+}
+
+/// A weakly textured slanted plane (texture amplitude ≈ the noise): where SGM's 1-D paths
+/// disagree they leave streaks of wrong disparities along the path directions.
+fn weak_texture_pair(seed: u64) -> (RectifiedPair, Image<f32>) {
+    let texture = Texture::new(seed);
+    let mut rng = Rng(seed ^ 0x77);
+    let mut noise = || (rng.uniform() as f32 - 0.5) * 8.0;
+    let disparity = |x: f64, y: f64| 2.0 + 0.02 * x + 0.015 * y;
+    let faint = |v: f32| 128.0 + (v - 128.0) * 0.06;
+    let mut reference = Image::filled(W, H, 0.0f32);
+    let mut target = Image::filled(W, H, 0.0f32);
+    let mut truth = Image::filled(W, H, 0.0f32);
+    for y in 0..H {
+        for x in 0..W {
+            let (xf, yf) = (x as f64, y as f64);
+            *reference.get_mut(x, y) = faint(texture.at(xf, yf)) + noise();
+            *truth.get_mut(x, y) = disparity(xf, yf) as f32;
+            // target(u) = reference(u + d(u)) to first order (the slope is small)
+            *target.get_mut(x, y) = faint(texture.at(xf + disparity(xf, yf), yf)) + noise();
+        }
+    }
+    let pair = RectifiedPair {
+        reference,
+        target,
+        reference_mask: Image::filled(W, H, true),
+        target_mask: Image::filled(W, H, true),
+    };
+    (pair, truth)
+}
+
+/// Shortest run of wrong pixels, along a row or a column, counted as a streak.
+const STREAK_MIN_PX: usize = 6;
+
+/// Fraction of pixels (away from the borders) without a disparity within 1 px of the truth,
+/// and the fraction of pixels inside a horizontal or vertical run of at least
+/// [`STREAK_MIN_PX`] such pixels.
+fn bad_pixels_and_streaks(map: &DisparityMap, truth: &Image<f32>) -> (f32, f32) {
+    let margin = 24;
+    let (w, h) = (W - 2 * margin, H - 2 * margin);
+    let bad: Vec<bool> = (0..w * h)
+        .map(|i| {
+            let (x, y) = (margin + i % w, margin + i / w);
+            let d = *map.disparity_px.get(x, y);
+            !(d.is_finite() && (d - truth.get(x, y)).abs() <= 1.0)
+        })
+        .collect();
+    let mut in_streak = vec![false; w * h];
+    let mut mark_runs = |line: &[usize]| {
+        let mut start = 0;
+        while start < line.len() {
+            let mut end = start;
+            while end < line.len() && bad[line[end]] {
+                end += 1;
+            }
+            if end - start >= STREAK_MIN_PX {
+                line[start..end].iter().for_each(|&i| in_streak[i] = true);
+            }
+            start = end + 1;
+        }
+    };
+    for y in 0..h {
+        mark_runs(&(0..w).map(|x| y * w + x).collect::<Vec<_>>());
+    }
+    for x in 0..w {
+        mark_runs(&(0..h).map(|y| y * w + x).collect::<Vec<_>>());
+    }
+    let fraction = |v: &[bool]| v.iter().filter(|&&b| b).count() as f32 / v.len() as f32;
+    (fraction(&bad), fraction(&in_streak))
+}
+
+#[test]
+fn mgm_reduces_streaks_on_weak_texture() {
+    let mut measured = Vec::new();
+    for seed in [21, 22, 23] {
+        let (pair, truth) = weak_texture_pair(seed);
+        for (paths, mgm) in [(SgmPaths::Four, false), (SgmPaths::Four, true)] {
+            let matcher = SgmMatcher::new(SgmConfig {
+                paths,
+                mgm,
+                speckle_min_region_px: 0,
+                uniqueness: 0.0,
+                lr_max_diff_px: None,
+                ..SgmConfig::default()
+            });
+            let map = matcher.match_pair(&pair, range()).unwrap();
+            let (bad, streak) = bad_pixels_and_streaks(&map, &truth);
+            eprintln!("seed {seed} {paths:?} mgm {mgm}: bad {bad:.4}, in streaks {streak:.4}");
+            measured.push((bad, streak));
+        }
+    }
+    let mean = |mgm: usize, f: fn(&(f32, f32)) -> f32| {
+        measured.iter().skip(mgm).step_by(2).map(f).sum::<f32>() / 3.0
+    };
+    let (sgm_bad, mgm_bad) = (mean(0, |m| m.0), mean(1, |m| m.0));
+    let (sgm_streak, mgm_streak) = (mean(0, |m| m.1), mean(1, |m| m.1));
+    eprintln!("4 paths: bad {sgm_bad:.4} → MGM {mgm_bad:.4}; in streaks {sgm_streak:.4} → {mgm_streak:.4}");
+    assert!(
+        sgm_bad > 0.02,
+        "the pair is too easy to show streaks ({sgm_bad})"
+    );
+    assert!(mgm_bad < sgm_bad, "MGM bad {mgm_bad} ≥ SGM {sgm_bad}");
+    assert!(
+        mgm_streak < sgm_streak,
+        "MGM streaks {mgm_streak} ≥ SGM {sgm_streak}"
+    );
+}
