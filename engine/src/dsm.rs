@@ -304,6 +304,10 @@ pub struct DsmPlan {
     pub height_range_m: (f64, f64),
     /// How the height range was obtained.
     pub height_source: String,
+    /// The coarse pass's sparse points (empty when the height range was given), pooled into
+    /// each tile's own range.
+    #[serde(skip)]
+    pub coarse_points: Vec<CoarsePoint>,
     pub pairs: PairReport,
     pub tiles: Vec<TileSpec>,
 }
@@ -547,6 +551,7 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
             vec![(lon0, lat0), (lon1, lat0), (lon1, lat1), (lon0, lat1)]
         }
     };
+    let mut coarse = Vec::new();
     let (height_range_m, height_source) = match options.height_range_m {
         Some(range) => (range, "given".to_string()),
         None => {
@@ -559,22 +564,24 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
                 .next()
                 .ok_or_else(|| no_pairs(&report, images))?;
             let (i, j) = (best.reference, best.target);
-            let (lo, med, hi) = estimate_heights_over(
+            let points = coarse_points(
                 &images[i],
                 &images[j],
                 &lonlat_box(&aoi, validity),
                 &options.rectify,
                 COARSE_WINDOW_M,
             )?;
+            let (lo, med, hi) = height_summary(&points);
+            coarse = points;
             if let Area::Roi { x, y, w, h } = area {
                 // The ROI's ground footprint depends on the height it is localised at.
                 aoi = counter_clockwise(roi_polygon(first, (x, y, w, h), med)?);
             }
-            let margin = (0.25 * (hi - lo)).max(20.0);
+            let (range, margin) = height_range_with_margin(lo, hi);
             (
-                (lo - margin, hi + margin),
+                range,
                 format!(
-                    "coarse pass on {} / {}: sparse heights 2% {lo:.1} m, median {med:.1} m, 98% {hi:.1} m, ±{margin:.0} m margin",
+                    "coarse pass on {} / {}: sparse heights lowest {lo:.1} m, median {med:.1} m, highest {hi:.1} m (each supported by {HEIGHT_SUPPORT_COUNT} within {HEIGHT_SUPPORT_TOLERANCE_M} m), ±{margin:.0} m margin",
                     images[i].name, images[j].name
                 ),
             )
@@ -624,6 +631,7 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
         aoi_lonlat: aoi,
         height_range_m,
         height_source,
+        coarse_points: coarse,
         pairs,
         tiles,
     })
@@ -671,9 +679,9 @@ fn plan_tiles(grid: &GridSpec, tile: usize, overlap: usize) -> Vec<TileSpec> {
 /// so the coarse pass costs a bounded amount of memory whatever the area.
 pub const COARSE_WINDOW_M: f64 = 600.0;
 
-/// Heights (2nd percentile, median, 98th percentile) of sparse matches between two images
-/// over `gbox` (its height range is the search range), pooled over windows of at most
-/// `window_m` (e.g. [`COARSE_WINDOW_M`]) spread over the box.
+/// Heights (robust lowest, median, robust highest, see [`robust_height_extremes`]) of sparse
+/// matches between two images over `gbox` (its height range is the search range), pooled
+/// over windows of at most `window_m` (e.g. [`COARSE_WINDOW_M`]) spread over the box.
 pub fn estimate_heights_over(
     reference: &InputImage,
     target: &InputImage,
@@ -681,6 +689,27 @@ pub fn estimate_heights_over(
     cfg: &RectifyConfig,
     window_m: f64,
 ) -> Result<(f64, f64, f64), DsmError> {
+    let points = coarse_points(reference, target, gbox, cfg, window_m)?;
+    tracing::debug!(matches = points.len(), "coarse height pass");
+    Ok(height_summary(&points))
+}
+
+/// Robust lowest, median and robust highest height of coarse points (at least one).
+fn height_summary(points: &[CoarsePoint]) -> (f64, f64, f64) {
+    let mut heights: Vec<f64> = points.iter().map(|p| p[2]).collect();
+    heights.sort_by(f64::total_cmp);
+    let (low, high) = robust_height_extremes(&heights);
+    (low, heights[heights.len() / 2], high)
+}
+
+/// The sparse points of [`estimate_heights_over`] (at least 10).
+pub fn coarse_points(
+    reference: &InputImage,
+    target: &InputImage,
+    gbox: &GroundBox,
+    cfg: &RectifyConfig,
+    window_m: f64,
+) -> Result<Vec<CoarsePoint>, DsmError> {
     let (mx, my) =
         crate::ground_camera::metres_per_degree(0.5 * (gbox.lat_min_deg + gbox.lat_max_deg));
     let (wx, wy) = (
@@ -711,7 +740,7 @@ pub fn estimate_heights_over(
                 lat_max_deg: clat + hlat,
                 ..*gbox
             };
-            match sparse_heights(reference, target, &window, cfg) {
+            match sparse_points(reference, target, &window, cfg) {
                 Ok(h) => heights.extend(h),
                 Err(e) => last_error = Some(e),
             }
@@ -723,23 +752,52 @@ pub fn estimate_heights_over(
             problem: format!("only {} reliable sparse matches (need 10)", heights.len()),
         }));
     }
-    heights.sort_by(f64::total_cmp);
-    let q = |f: f64| heights[((heights.len() - 1) as f64 * f).round() as usize];
-    tracing::debug!(
-        matches = heights.len(),
-        windows = nx * ny,
-        "coarse height pass"
-    );
-    Ok((q(0.02), q(0.5), q(0.98)))
+    Ok(heights)
 }
 
-/// Triangulated heights of the sparse matches between two images over one window.
-fn sparse_heights(
+/// Sparse heights within this distance of each other support each other.
+const HEIGHT_SUPPORT_TOLERANCE_M: f64 = 3.0;
+/// Heights (themselves included) needed within the tolerance for a height to count.
+const HEIGHT_SUPPORT_COUNT: usize = 3;
+
+/// The lowest and highest of the sorted sparse `heights` that have at least
+/// [`HEIGHT_SUPPORT_COUNT`] heights within [`HEIGHT_SUPPORT_TOLERANCE_M`]: isolated
+/// mismatches are dropped, while the few matches on a small tall object (a tower top) are
+/// kept, which a percentile would cut. Falls back to the 2nd/98th percentiles when no
+/// height is supported.
+pub fn robust_height_extremes(heights: &[f64]) -> (f64, f64) {
+    let supported = |i: usize| {
+        let h = heights[i];
+        let lo = heights.partition_point(|&v| v < h - HEIGHT_SUPPORT_TOLERANCE_M);
+        let hi = heights.partition_point(|&v| v <= h + HEIGHT_SUPPORT_TOLERANCE_M);
+        hi - lo >= HEIGHT_SUPPORT_COUNT
+    };
+    let q = |f: f64| heights[((heights.len() - 1) as f64 * f).round() as usize];
+    let low = (0..heights.len()).find(|&i| supported(i));
+    let high = (0..heights.len()).rev().find(|&i| supported(i));
+    match (low, high) {
+        (Some(lo), Some(hi)) => (heights[lo], heights[hi]),
+        _ => (q(0.02), q(0.98)),
+    }
+}
+
+/// The search height range from coarse-pass extremes: a margin of a quarter of their spread
+/// (at least 20 m) on each side.
+fn height_range_with_margin(low_m: f64, high_m: f64) -> ((f64, f64), f64) {
+    let margin = (0.25 * (high_m - low_m)).max(20.0);
+    ((low_m - margin, high_m + margin), margin)
+}
+
+/// A triangulated sparse match of the coarse pass: lon, lat (degrees), height (m).
+pub type CoarsePoint = [f64; 3];
+
+/// Triangulated sparse matches between two images over one window, near the window.
+fn sparse_points(
     reference: &InputImage,
     target: &InputImage,
     gbox: &GroundBox,
     cfg: &RectifyConfig,
-) -> Result<Vec<f64>, DsmError> {
+) -> Result<Vec<CoarsePoint>, DsmError> {
     let pair = format!("{} / {}", reference.name, target.name);
     let fail = |problem: String| DsmError::HeightEstimate {
         pair: pair.clone(),
@@ -773,7 +831,7 @@ fn sparse_heights(
         max_error_m: 5.0,
         ..Default::default()
     };
-    let heights: Vec<f64> = matches
+    let points: Vec<CoarsePoint> = matches
         .iter()
         .filter_map(|m| {
             let p1 = inv_ref.apply(m.x_ref, m.y_ref);
@@ -781,9 +839,25 @@ fn sparse_heights(
             intersect(&reference.rpc, &target.rpc, p1, p2, &tri)
         })
         .filter(|g| g.error_m <= 5.0 && g.h_m >= gbox.h_min_m && g.h_m <= gbox.h_max_m)
-        .map(|g| g.h_m)
+        .filter(|g| near_box(gbox, g.lon_deg, g.lat_deg))
+        .map(|g| [g.lon_deg, g.lat_deg, g.h_m])
         .collect();
-    Ok(heights)
+    Ok(points)
+}
+
+/// Whether a point lies in `gbox` grown by its own size on every side. The rectified window
+/// spans the box at every searched height, so with a wide height range it sees far more
+/// ground than the box; the heights that bound the box's relief are those of the box and
+/// its neighbourhood, not of distant ground. The neighbourhood (not the box alone) because
+/// sparse matches miss the bottoms of shadowed ravines and the like, which the relief
+/// around them bounds.
+fn near_box(gbox: &GroundBox, lon_deg: f64, lat_deg: f64) -> bool {
+    let (grow_lon, grow_lat) = (
+        gbox.lon_max_deg - gbox.lon_min_deg,
+        gbox.lat_max_deg - gbox.lat_min_deg,
+    );
+    (gbox.lon_min_deg - grow_lon..=gbox.lon_max_deg + grow_lon).contains(&lon_deg)
+        && (gbox.lat_min_deg - grow_lat..=gbox.lat_max_deg + grow_lat).contains(&lat_deg)
 }
 
 /// The pipeline's stages, for progress and timings.
@@ -826,6 +900,9 @@ pub struct PairTileReport {
     pub rectified_height: usize,
     pub disparity_min_px: i32,
     pub disparity_max_px: i32,
+    /// Heights searched on this tile, and how they were found ([`tile_height_range`]).
+    pub height_range_m: (f64, f64),
+    pub height_source: String,
     pub epipolar_residual_px: f64,
     pub pointing: Option<PointingCorrection>,
     pub sparse_matches: usize,
@@ -843,17 +920,8 @@ pub struct TileResult {
     pub timings: Vec<(Stage, Duration)>,
 }
 
-/// Runs one tile: every chosen pair through rectify → match → triangulate → rasterise,
-/// then fusion. `on_stage` is called as each stage of each pair finishes.
-pub fn process_tile(
-    images: &[InputImage],
-    plan: &DsmPlan,
-    tile: &TileSpec,
-    matcher: &dyn Matcher,
-    options: &DsmOptions,
-    on_stage: &(dyn Fn(Stage) + Sync),
-) -> Result<TileResult, DsmError> {
-    let grid = &tile.work_grid;
+/// Corners and edge midpoints of a grid, in lon/lat.
+pub fn grid_outline_lonlat(grid: &GridSpec) -> Result<Vec<(f64, f64)>, DsmError> {
     let to_lonlat = CrsTransform::new(&grid.crs, "EPSG:4326")?;
     let mut corners = Vec::new();
     for (fx, fy) in [
@@ -870,7 +938,76 @@ pub fn process_tile(
         let y = grid.origin_y - fy * grid.height as f64 * grid.pixel_size_m;
         corners.push(to_lonlat.apply(x, y)?);
     }
-    let gbox = lonlat_box(&corners, plan.height_range_m);
+    Ok(corners)
+}
+
+/// The height range searched on one tile, and how it was found: the given range; the
+/// plan's coarse pass when the plan has one tile; otherwise a coarse pass over this tile
+/// (searching the images' RPC height range), or that RPC range itself when the tile's
+/// coarse pass finds too few matches (e.g. water, clouds). With strong relief each tile
+/// thus searches only its own heights.
+pub fn tile_height_range(
+    images: &[InputImage],
+    plan: &DsmPlan,
+    tile_corners_lonlat: &[(f64, f64)],
+    options: &DsmOptions,
+) -> ((f64, f64), String) {
+    if options.height_range_m.is_some() || plan.tiles.len() <= 1 {
+        return (plan.height_range_m, "plan".into());
+    }
+    let validity = common_validity(images);
+    let Some(&(i, j)) = plan.chosen_pairs().first() else {
+        return (validity, "RPC validity heights (no pair)".into());
+    };
+    let search = lonlat_box(tile_corners_lonlat, validity);
+    let own = coarse_points(
+        &images[i],
+        &images[j],
+        &search,
+        &options.rectify,
+        COARSE_WINDOW_M,
+    );
+    let mut points = own.unwrap_or_default();
+    let own_count = points.len();
+    points.extend(
+        plan.coarse_points
+            .iter()
+            .filter(|p| near_box(&search, p[0], p[1])),
+    );
+    if points.len() < 10 {
+        return (
+            validity,
+            format!(
+                "RPC validity heights ({} coarse points near the tile)",
+                points.len()
+            ),
+        );
+    }
+    let (lo, _, hi) = height_summary(&points);
+    let (range, margin) = height_range_with_margin(lo, hi);
+    (
+        range,
+        format!(
+            "tile coarse pass ({own_count} points) and the plan's ({} near the tile): {lo:.1}–{hi:.1} m, ±{margin:.0} m margin",
+            points.len() - own_count
+        ),
+    )
+}
+
+/// Runs one tile: every chosen pair through rectify → match → triangulate → rasterise,
+/// then fusion. `on_stage` is called as each stage of each pair finishes.
+pub fn process_tile(
+    images: &[InputImage],
+    plan: &DsmPlan,
+    tile: &TileSpec,
+    matcher: &dyn Matcher,
+    options: &DsmOptions,
+    on_stage: &(dyn Fn(Stage) + Sync),
+) -> Result<TileResult, DsmError> {
+    let grid = &tile.work_grid;
+    let corners = grid_outline_lonlat(grid)?;
+    let (height_range_m, height_source) = tile_height_range(images, plan, &corners, options);
+    let gbox = lonlat_box(&corners, height_range_m);
     let local_map = LocalProjection::fit(
         &CrsTransform::new("EPSG:4326", &grid.crs)?,
         &grid.crs,
@@ -885,7 +1022,7 @@ pub fn process_tile(
     let mut dsms: Vec<RasterDsm> = Vec::new();
     let mut reports = Vec::new();
     let mut tri_cfg = options.triangulate;
-    tri_cfg.start_height_m = 0.5 * (plan.height_range_m.0 + plan.height_range_m.1);
+    tri_cfg.start_height_m = 0.5 * (height_range_m.0 + height_range_m.1);
     for (i, j) in plan.chosen_pairs() {
         let (reference, target) = (&images[i], &images[j]);
         let pair = format!("{} / {}", reference.name, target.name);
@@ -963,6 +1100,8 @@ pub fn process_tile(
             rectified_height: t.height,
             disparity_min_px: t.disparity.min_px,
             disparity_max_px: t.disparity.max_px,
+            height_range_m,
+            height_source: height_source.clone(),
             epipolar_residual_px: t.epipolar_residual_px,
             pointing,
             sparse_matches: sparse.len(),
@@ -1060,6 +1199,7 @@ pub fn compute_grid(
         aoi_lonlat: aoi,
         height_range_m,
         height_source: "given".into(),
+        coarse_points: Vec::new(),
         pairs,
         tiles: vec![tile.clone()],
     };
@@ -1482,6 +1622,98 @@ mod tests {
         assert!((one.0 - many.0).abs() < 10.0, "{one:?} vs {many:?}");
         assert!((one.2 - many.2).abs() < 10.0, "{one:?} vs {many:?}");
         assert!(many.0 < many.1 && many.1 < many.2, "{many:?}");
+    }
+
+    #[test]
+    fn robust_extremes_keep_a_tower_top_and_drop_isolated_mismatches() {
+        // 600 ground heights 95–105 m, 6 matches on a tower top at 265 m, isolated
+        // mismatches at 20 m and 400 m.
+        let mut heights: Vec<f64> = (0..600).map(|i| 95.0 + (i % 101) as f64 * 0.1).collect();
+        heights.extend([264.6, 264.9, 265.0, 265.2, 265.4, 265.5]);
+        heights.extend([20.0, 400.0]);
+        heights.sort_by(f64::total_cmp);
+        let (low, high) = robust_height_extremes(&heights);
+        assert_eq!((low, high), (95.0, 265.5));
+        // What the 98th percentile would have kept: the ground only.
+        let p98 = heights[((heights.len() - 1) as f64 * 0.98).round() as usize];
+        assert!(p98 < 110.0, "{p98}");
+        let ((lo_m, hi_m), margin) = height_range_with_margin(low, high);
+        assert!(lo_m < 95.0 && hi_m > 265.5 + 20.0 && margin >= 20.0);
+        // Nothing supported (too few matches): the percentiles.
+        let sparse = [10.0, 50.0, 90.0];
+        assert_eq!(robust_height_extremes(&sparse), (10.0, 90.0));
+    }
+
+    #[test]
+    fn pleiades_tiles_get_their_own_height_ranges_containing_s2p() {
+        let Some(images) = pleiades_pair() else {
+            return;
+        };
+        let Some(dir) = pleiades_dir() else {
+            return;
+        };
+        let s2p = crate::gt::read_lidar(&dir.join("pair/s2p_dsm.tif")).unwrap();
+        let options = DsmOptions {
+            tile_cells: 256,
+            ..DsmOptions::default()
+        };
+        let area = Area::Roi {
+            x: 150,
+            y: 150,
+            w: 700,
+            h: 700,
+        };
+        let p = plan(&images, area, &options).unwrap();
+        assert!(p.tiles.len() >= 4, "{} tiles", p.tiles.len());
+        let mut widths = Vec::new();
+        for tile in &p.tiles {
+            let outline = grid_outline_lonlat(&tile.work_grid).unwrap();
+            let ((lo, hi), source) = tile_height_range(&images, &p, &outline, &options);
+            let inside = |lon: f64, lat: f64| {
+                let (lons, lats): (Vec<f64>, Vec<f64>) = outline.iter().copied().unzip();
+                let min = |v: &[f64]| v.iter().copied().fold(f64::MAX, f64::min);
+                let max = |v: &[f64]| v.iter().copied().fold(f64::MIN, f64::max);
+                lon >= min(&lons) && lon <= max(&lons) && lat >= min(&lats) && lat <= max(&lats)
+            };
+            let mut truth: Vec<f64> = (0..s2p.h_m.len())
+                .filter(|&k| inside(s2p.lon_deg[k], s2p.lat_deg[k]))
+                .map(|k| s2p.h_m[k])
+                .collect();
+            truth.sort_by(f64::total_cmp);
+            eprintln!(
+                "tile {}: {lo:.1}–{hi:.1} m ({source}); s2p {:.1}–{:.1} m over {} cells",
+                tile.index,
+                truth.first().unwrap_or(&f64::NAN),
+                truth.last().unwrap_or(&f64::NAN),
+                truth.len()
+            );
+            assert!(source.starts_with("tile coarse pass"), "{source}");
+            if truth.len() > 1000 {
+                let covered = truth.iter().filter(|&&h| h >= lo && h <= hi).count();
+                let fraction = covered as f64 / truth.len() as f64;
+                eprintln!(
+                    "tile {}: {:.2} % of s2p's heights inside",
+                    tile.index,
+                    100.0 * fraction
+                );
+                assert!(
+                    fraction >= 0.99,
+                    "tile {}: {lo}–{hi} holds {fraction}",
+                    tile.index
+                );
+            }
+            widths.push(hi - lo);
+        }
+        let plan_width = p.height_range_m.1 - p.height_range_m.0;
+        let narrower = widths.iter().filter(|&&w| w < plan_width).count();
+        eprintln!(
+            "plan range {:?}; tile widths {widths:.0?}",
+            p.height_range_m
+        );
+        assert!(
+            narrower >= 1,
+            "no tile range narrower than the plan's {plan_width} m"
+        );
     }
 
     #[test]
