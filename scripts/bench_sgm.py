@@ -155,7 +155,10 @@ def main():
     work_pd = w * h * args.levels
     print(f"pair: {description}; {w}×{h}, {args.levels} levels ({work_pd / 1e6:.1f} M pixel-disparities), "
           f"{args.threads} threads, {len(ours_ms)} runs each, alternating")
-    rows = [("dsmtiles sgm (8 paths, census 5×5)", ours_ms, ours)]
+    label = "dsmtiles sgm (8 paths, census 5×5)"
+    if os.environ.get("SGM_CONFIG"):
+        label = f"dsmtiles sgm {os.environ['SGM_CONFIG']}"
+    rows = [(label, ours_ms, ours)]
     for name, _ in matchers:
         raw = cv_out[name]
         disparity = raw.astype(np.float64) / 16.0

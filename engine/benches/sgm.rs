@@ -1,7 +1,7 @@
 //! SGM matcher throughput in pixel-disparities per second (width · height · levels / time),
-//! 8 and 4 paths, on a synthetic rectified pair: blurred random texture, the target shifted
-//! by a smooth disparity field. The side-by-side comparison with OpenCV's StereoSGBM on real
-//! imagery is `scripts/bench-sgm` (see BENCHMARKS.md).
+//! 8, 4 and 16 paths and 8-path MGM, on a synthetic rectified pair: blurred random texture,
+//! the target shifted by a smooth disparity field. The side-by-side comparison with OpenCV's
+//! StereoSGBM on real imagery is `scripts/bench-sgm` (see BENCHMARKS.md).
 
 use std::hint::black_box;
 
@@ -79,9 +79,15 @@ fn bench_sgm(c: &mut Criterion) {
             max_px: levels as i32 - 1,
         };
         group.throughput(Throughput::Elements((width * height * levels) as u64));
-        for (name, paths) in [("8_paths", SgmPaths::Eight), ("4_paths", SgmPaths::Four)] {
+        for (name, paths, mgm) in [
+            ("8_paths", SgmPaths::Eight, false),
+            ("4_paths", SgmPaths::Four, false),
+            ("16_paths", SgmPaths::Sixteen, false),
+            ("8_paths_mgm", SgmPaths::Eight, true),
+        ] {
             let matcher = SgmMatcher::new(SgmConfig {
                 paths,
+                mgm,
                 ..SgmConfig::default()
             });
             group.bench_with_input(

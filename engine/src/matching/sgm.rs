@@ -173,11 +173,51 @@ impl SgmConfig {
 #[derive(Debug, Clone, Default)]
 pub struct SgmMatcher {
     pub config: SgmConfig,
+    spare: SpareVolume,
 }
 
 impl SgmMatcher {
     pub fn new(config: SgmConfig) -> Self {
-        Self { config }
+        Self {
+            config,
+            spare: SpareVolume::default(),
+        }
+    }
+}
+
+/// The parking volume of this matcher's last match, kept for its next one (zeroing fresh
+/// pages for it took a tenth of a match); freed with the matcher. Clones share it.
+#[derive(Clone, Default)]
+struct SpareVolume(std::sync::Arc<Mutex<Option<Vec<u8>>>>);
+
+impl std::fmt::Debug for SpareVolume {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("SpareVolume")
+    }
+}
+
+impl SpareVolume {
+    /// A buffer of at least `bytes` for parked sums (contents unspecified: every row is
+    /// written before it is read).
+    fn take(&self, bytes: usize) -> Vec<u8> {
+        let spare = self
+            .0
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .take();
+        match spare {
+            Some(volume) if volume.len() >= bytes && volume.len() <= 2 * bytes.max(1 << 20) => {
+                volume
+            }
+            _ => parking_volume(bytes),
+        }
+    }
+
+    fn keep(&self, volume: Vec<u8>) {
+        *self
+            .0
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(volume);
     }
 }
 
@@ -244,7 +284,7 @@ impl Matcher for SgmMatcher {
                 min_disparity: range.min_px,
                 levels,
             };
-            let rows = match_strip(&problem);
+            let rows = match_strip(&problem, &self.spare);
             for (y, row) in strip.computed.clone().zip(rows) {
                 if strip.kept.contains(&y) {
                     if let Some((d, c)) = row {
@@ -471,39 +511,13 @@ fn parking_volume(bytes: usize) -> Vec<u8> {
 }
 
 /// Matches the rows of one strip; the result per row of `problem.rows`.
-fn match_strip(problem: &StripProblem<'_>) -> Vec<RowResult> {
+fn match_strip(problem: &StripProblem<'_>, spare: &SpareVolume) -> Vec<RowResult> {
     let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
     let bytes = problem.rows.len() * row_bytes;
-    let mut volume = take_parking_volume(bytes);
+    let mut volume = spare.take(bytes);
     let results = match_strip_in(problem, &mut volume[..bytes], row_bytes);
-    return_parking_volume(volume);
+    spare.keep(volume);
     results
-}
-
-/// The parking volume of the last match, kept for the next one: zeroing fresh pages for it
-/// took a tenth of a match. At most one is kept, of at most [`MAX_SPARE_VOLUME_BYTES`].
-static SPARE_VOLUME: Mutex<Option<Vec<u8>>> = Mutex::new(None);
-const MAX_SPARE_VOLUME_BYTES: usize = 128 << 20;
-
-/// A buffer of at least `bytes` for parked sums (contents unspecified: every row is written
-/// before it is read).
-fn take_parking_volume(bytes: usize) -> Vec<u8> {
-    let spare = SPARE_VOLUME
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
-        .take();
-    match spare {
-        Some(volume) if volume.len() >= bytes && volume.len() <= 2 * bytes.max(1 << 20) => volume,
-        _ => parking_volume(bytes),
-    }
-}
-
-fn return_parking_volume(volume: Vec<u8>) {
-    if volume.len() <= MAX_SPARE_VOLUME_BYTES {
-        *SPARE_VOLUME
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(volume);
-    }
 }
 
 fn match_strip_in(
