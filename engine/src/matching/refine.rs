@@ -51,6 +51,8 @@ pub(crate) struct RowRefineParams<'a> {
 pub(crate) struct RowScratch {
     right_best: Vec<u16>,
     right_level: Vec<u16>,
+    /// `0, 1, 2, …`: the level numbers, zipped with the costs so the update vectorises.
+    level_numbers: Vec<u16>,
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
@@ -123,6 +125,9 @@ fn right_winners(
     scratch.right_best.resize(width, u16::MAX);
     scratch.right_level.clear();
     scratch.right_level.resize(width, 0);
+    if scratch.level_numbers.len() < levels {
+        scratch.level_numbers = (0..levels as u16).collect();
+    }
     for x in 0..width {
         if !params.reference_valid[x] {
             continue;
@@ -138,10 +143,16 @@ fn right_winners(
         let costs = &sums[x * params.stride + k_lo..x * params.stride + k_hi];
         let best = &mut scratch.right_best[r0..r0 + n];
         let level = &mut scratch.right_level[r0..r0 + n];
-        for (i, ((b, l), &c)) in best.iter_mut().zip(level.iter_mut()).zip(costs).enumerate() {
+        let numbers = &scratch.level_numbers[k_lo..k_hi];
+        for (((b, l), &c), &k) in best
+            .iter_mut()
+            .zip(level.iter_mut())
+            .zip(costs)
+            .zip(numbers)
+        {
             let better = c < *b;
             *b = if better { c } else { *b };
-            *l = if better { (k_lo + i) as u16 } else { *l };
+            *l = if better { k } else { *l };
         }
     }
 }
