@@ -1146,10 +1146,13 @@ fn aggregate_pass_with<E: PathCost, const AVX2: bool>(
                 if let Some(index) = neighbour_index(geometries[j], scan_x, bases[j], width) {
                     (previous[j], previous_min[j], p2[j]) = previous_of(index);
                 }
-                partner[j] = match neighbour_index(partners[j], scan_x, partner_bases[j], width) {
-                    Some(index) if mgm => previous_of(index),
-                    _ => (previous[j], previous_min[j], p2[j]),
-                };
+                if mgm {
+                    partner[j] = match neighbour_index(partners[j], scan_x, partner_bases[j], width)
+                    {
+                        Some(index) => previous_of(index),
+                        None => (previous[j], previous_min[j], p2[j]),
+                    };
+                }
                 out[j] = out_slice;
             }
             let n = geometries.len();
