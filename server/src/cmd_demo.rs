@@ -112,7 +112,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
 }
 
 /// The scene documents its height range (as a user would know the terrain and the tallest
-/// building); the coarse pass's robust percentiles would otherwise cut the landmark tower's top.
+/// building): the search needs no coarse pass, and no tile depends on what one found.
 fn demo_pipeline_settings(scene_dir: &Path) -> Result<PipelineSettings> {
     let path = scene_dir.join("scene.json");
     let text =
