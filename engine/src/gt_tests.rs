@@ -237,6 +237,15 @@ fn sim_scene(dir: &Path) -> Scene {
     scene
 }
 
+/// The scene written in `dir`, its truth DSM as LiDAR and its views as input images.
+fn sim_scene_with_lidar(dir: &Path) -> (Scene, Lidar, Vec<InputImage>) {
+    let scene = sim_scene(dir);
+    let lidar = read_lidar(&dir.join("truth_dsm.tif")).expect("lidar");
+    let paths: Vec<PathBuf> = scene.views.iter().map(|v| dir.join(&v.file)).collect();
+    let images = dsm::open_images(&paths).expect("images");
+    (scene, lidar, images)
+}
+
 /// First hit of the ray through `(col, row)` of view `k` with the truth surface (local m).
 fn ray_hit(scene: &Scene, k: usize, col: f64, row: f64, h_top: f64) -> Option<[f64; 3]> {
     let sensor = &scene.views[k].sensor;
@@ -303,14 +312,7 @@ fn view_index(scene: &Scene, name: &str) -> usize {
 #[test]
 fn sim_ground_truth_matches_exact_disparity_and_drops_hidden_points() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let scene = sim_scene(dir.path());
-    let lidar = read_lidar(&dir.path().join("truth_dsm.tif")).expect("lidar");
-    let paths: Vec<PathBuf> = scene
-        .views
-        .iter()
-        .map(|v| dir.path().join(&v.file))
-        .collect();
-    let images = dsm::open_images(&paths).expect("images");
+    let (scene, lidar, images) = sim_scene_with_lidar(dir.path());
     let options = GtOptions::default();
     let pairs = select_gt_pairs(&lidar, &images, &options).expect("pairs");
     assert!(!pairs.is_empty());
@@ -533,14 +535,7 @@ fn written_rasters_decode_with_the_tiff_crate_as_the_training_loader_reads_them(
 fn sim_pair_truth_agrees_with_ray_marching_and_with_the_lidar_ground_truth() {
     use crate::sim::pair_truth::write_pair_truth;
     let dir = tempfile::tempdir().expect("tempdir");
-    let scene = sim_scene(dir.path());
-    let lidar = read_lidar(&dir.path().join("truth_dsm.tif")).expect("lidar");
-    let paths: Vec<PathBuf> = scene
-        .views
-        .iter()
-        .map(|v| dir.path().join(&v.file))
-        .collect();
-    let images = dsm::open_images(&paths).expect("images");
+    let (scene, lidar, images) = sim_scene_with_lidar(dir.path());
     let options = GtOptions {
         window_height_px: 128,
         window_width_px: 256,

@@ -275,3 +275,37 @@ pub fn http(
 pub fn http_get(url: &str) -> HttpResponse {
     http("GET", url, &[], None)
 }
+
+/// A `dsmtiles train` config for a tiny network on random-dot scenes, trained `max_steps`
+/// steps into `run/` beside the config file: fast enough for any test that needs weights.
+pub fn tiny_train_toml(max_disparity: u32, max_steps: u32, epochs: u32, scenes: u32) -> String {
+    format!(
+        r#"
+output = "run"
+crop_height = 64
+crop_width = 128
+max_steps = {max_steps}
+checkpoint_every = {checkpoint_every}
+
+[net]
+max_disparity = {max_disparity}
+width_multiplier = 0.25
+blocks = [1, 1, 1, 1]
+pool_sizes = [8, 4, 2]
+
+[[stages]]
+name = "synthetic"
+epochs = {epochs}
+learning_rate = 0.001
+
+[[stages.sources]]
+kind = "synthetic"
+count = {scenes}
+seed = 1
+width = 128
+height = 64
+max_disparity = 32.0
+"#,
+        checkpoint_every = (max_steps / 2).max(1)
+    )
+}

@@ -1,40 +1,13 @@
 //! `dsmtiles train` and `dsmtiles eval` as a user runs them: a tiny synthetic training run,
 //! its checkpoint evaluated, bad configs refused with the file named.
 
-use dsmtiles_tests::{dsmtiles, stderr, stdout, workspace_root};
-
-const TINY_TRAIN: &str = r#"
-output = "run"
-crop_height = 64
-crop_width = 128
-max_steps = 6
-checkpoint_every = 3
-
-[net]
-max_disparity = 32
-width_multiplier = 0.25
-blocks = [1, 1, 1, 1]
-pool_sizes = [8, 4, 2]
-
-[[stages]]
-name = "synthetic"
-epochs = 2
-learning_rate = 0.001
-
-[[stages.sources]]
-kind = "synthetic"
-count = 4
-seed = 1
-width = 128
-height = 64
-max_disparity = 32.0
-"#;
+use dsmtiles_tests::{dsmtiles, stderr, stdout, tiny_train_toml, workspace_root};
 
 #[test]
 fn train_then_eval_a_tiny_network_on_synthetic_scenes() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("train.toml");
-    std::fs::write(&config, TINY_TRAIN).unwrap();
+    std::fs::write(&config, tiny_train_toml(32, 6, 2, 4)).unwrap();
     let cfg = config.to_str().unwrap();
     let out = dsmtiles(&["train", "--config", cfg, "--device", "cpu"]);
     assert!(out.status.success(), "{}", stderr(&out));

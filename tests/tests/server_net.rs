@@ -8,34 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, tile_of};
-use dsmtiles_tests::{dsmtiles, http_get, stderr, ServerProcess};
-
-const TINY_TRAIN: &str = r#"
-output = "run"
-crop_height = 64
-crop_width = 128
-max_steps = 2
-checkpoint_every = 2
-
-[net]
-max_disparity = 64
-width_multiplier = 0.25
-blocks = [1, 1, 1, 1]
-pool_sizes = [8, 4, 2]
-
-[[stages]]
-name = "synthetic"
-epochs = 1
-learning_rate = 0.001
-
-[[stages.sources]]
-kind = "synthetic"
-count = 2
-seed = 1
-width = 128
-height = 64
-max_disparity = 32.0
-"#;
+use dsmtiles_tests::{dsmtiles, http_get, stderr, tiny_train_toml, ServerProcess};
 
 /// A synthetic scene and tiny network weights (with net.json beside them) in `dir`.
 fn scene_and_weights(dir: &Path) -> (PathBuf, PathBuf) {
@@ -43,7 +16,7 @@ fn scene_and_weights(dir: &Path) -> (PathBuf, PathBuf) {
     let out = dsmtiles(&["sim", "--out", scene.to_str().unwrap(), "--size", "512"]);
     assert!(out.status.success(), "dsmtiles sim: {}", stderr(&out));
     let config = dir.join("train.toml");
-    std::fs::write(&config, TINY_TRAIN).unwrap();
+    std::fs::write(&config, tiny_train_toml(64, 2, 1, 2)).unwrap();
     let out = dsmtiles(&[
         "train",
         "--config",
