@@ -266,6 +266,10 @@ pub struct GtOptions {
     pub dilation_px: usize,
     /// Window minima above −this are fixed by shifting the target (pixels).
     pub max_negative_px: f64,
+    /// When set, every window's target is shifted so that the window's smallest disparity
+    /// becomes this (as far as the grid allows), the way the net matcher maps a range's
+    /// minimum to 0; when not, only negative windows are shifted (the paper's rules).
+    pub lowest_window_disparity_px: Option<f64>,
     /// Gaps of at most this many pixels are filled in the dense disparity.
     pub dense_max_gap_px: usize,
     /// Shift the rectified target so that the pair's smallest LiDAR disparity is 0 (plus
@@ -290,6 +294,7 @@ impl Default for GtOptions {
             occlusion_tolerance_m: 1.0,
             dilation_px: 1,
             max_negative_px: 10.0,
+            lowest_window_disparity_px: None,
             dense_max_gap_px: 8,
             register_min_disparity: true,
             max_pairs: 10,
@@ -877,9 +882,13 @@ pub fn cut_window(
                    sparse: &Image<f32>,
                    dense: &Image<f32>,
                    min: f64| {
-        let s = sign_shift(min, options.max_negative_px)?;
+        let s = match options.lowest_window_disparity_px {
+            Some(lowest) => ((lowest - min).ceil() as i64).max(-(x0 as i64)),
+            None => sign_shift(min, options.max_negative_px)?,
+        };
         // target'(u) = target(u + s) turns reference(x) = target(x − d) into d' = d + s.
-        if x0 + s as usize + w > grid_w {
+        let start = x0 as i64 + s;
+        if start < 0 || start as usize + w > grid_w {
             return None;
         }
         let add = |mut img: Image<f32>| {
@@ -890,7 +899,7 @@ pub fn cut_window(
             s,
             WindowCrops {
                 reference: crop(reference, x0, y0, w, h),
-                target: crop(target, x0 + s as usize, y0, w, h),
+                target: crop(target, start as usize, y0, w, h),
                 sparse: add(crop(sparse, x0, y0, w, h)),
                 dense: add(crop(dense, x0, y0, w, h)),
             },

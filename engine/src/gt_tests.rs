@@ -104,6 +104,30 @@ fn sign_rules_keep_shift_flip_or_discard() {
 }
 
 #[test]
+fn windows_can_be_shifted_down_to_a_lowest_disparity() {
+    let opts = GtOptions {
+        lowest_window_disparity_px: Some(2.0),
+        ..small_options()
+    };
+    // d = 20.5 at x0 = 24: the target is cut 18 columns to the left, disparities − 18.
+    let gt = toy_pair(64, 32, 20.5, 32);
+    let (action, _, crops) = cut_window(&gt, 24, 0, &opts);
+    assert_eq!(action, WindowAction::Shifted { shift_px: -18 });
+    let c = crops.expect("kept");
+    assert!(c.sparse.data.iter().all(|&d| d == 2.5));
+    assert_eq!(c.target.data[0], 6.0, "target column 24 − 18");
+    // Near the left edge the shift stops at the grid: x0 = 8 allows 8 columns only.
+    let (action, _, crops) = cut_window(&gt, 8, 0, &opts);
+    assert_eq!(action, WindowAction::Shifted { shift_px: -8 });
+    assert!(crops.is_some_and(|c| c.sparse.data.iter().all(|&d| d == 12.5)));
+    // Negative windows are shifted up to the same lowest disparity.
+    let gt = toy_pair(64, 32, -3.5, 32);
+    let (action, _, crops) = cut_window(&gt, 8, 0, &opts);
+    assert_eq!(action, WindowAction::Shifted { shift_px: 6 });
+    assert!(crops.is_some_and(|c| c.sparse.data.iter().all(|&d| d == 2.5)));
+}
+
+#[test]
 fn mixed_sign_window_is_discarded_and_sparse_windows_are_dropped() {
     let opts = small_options();
     let mut gt = toy_pair(64, 32, -15.0, 32);

@@ -66,7 +66,9 @@ pub struct SimArgs {
     /// casting into the scene at each view's date (NaN where hidden in the other view or
     /// changed between the dates). Written to DIR/pair_truth/: each pair's rasters
     /// (reference.tif, target.tif, disparity_sparse.tif, …), training windows, manifest.json
-    /// (the `satellite` training source's format), windows.csv and pairs.json.
+    /// (the `satellite` training source's format; each window's target is shifted so its
+    /// smallest disparity is 2 px, as the net matcher shifts every range to start at 0),
+    /// windows.csv and pairs.json.
     #[arg(long, value_name = "I,J|best")]
     pub pair_truth: Vec<String>,
     /// Size of the training windows cut from each pair by --pair-truth, WIDTHxHEIGHT.
@@ -209,6 +211,9 @@ pub fn run(args: SimArgs) -> Result<()> {
     Ok(())
 }
 
+/// Each pair-truth window's smallest disparity (pixels).
+const LOWEST_WINDOW_DISPARITY_PX: f64 = 2.0;
+
 /// `--pair-truth`: the exact disparity of each chosen pair, in DIR/pair_truth/.
 fn write_pair_truths(
     scene: &Scene,
@@ -220,6 +225,8 @@ fn write_pair_truths(
         window_width_px,
         window_height_px,
         step_px: (window_height_px / 2).max(16),
+        // The net matcher shifts every range to start at 0: so do the training windows.
+        lowest_window_disparity_px: Some(LOWEST_WINDOW_DISPARITY_PX),
         ..GtOptions::default()
     };
     let lidar = gt::read_lidar(&dir.join("truth_dsm.tif")).context("reading the truth DSM")?;

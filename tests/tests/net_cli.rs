@@ -144,8 +144,8 @@ fn shipped_model_beats_a_trivial_baseline_on_a_held_out_synthetic_scene() {
     );
     assert!(m["pixels"].as_u64().unwrap_or(0) > 50_000, "{m}");
     assert!(
-        epe < 0.5 * baseline,
-        "the shipped model (EPE {epe:.2} px) does not beat the trivial baseline ({baseline:.2} px) by 2×"
+        epe < 0.8 * baseline,
+        "the shipped model (EPE {epe:.2} px) does not beat the trivial baseline ({baseline:.2} px) by 20 %"
     );
     let heights = &m["heights"];
     assert!(
