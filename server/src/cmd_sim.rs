@@ -243,7 +243,8 @@ fn write_pair_truths(
             ),
         }
     }
-    pairs.dedup();
+    let mut seen = std::collections::HashSet::new();
+    pairs.retain(|pair| seen.insert(*pair));
     let out = dir.join("pair_truth");
     if out.exists() {
         std::fs::remove_dir_all(&out).with_context(|| format!("replacing '{}'", out.display()))?;
@@ -256,11 +257,12 @@ fn write_pair_truths(
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let (mut records, mut windows) = (Vec::new(), Vec::new());
-    for (i, j) in pairs {
+    for (index, (i, j)) in pairs.into_iter().enumerate() {
         bar.set_message(format!("views {i},{j}: rectifying, ray casting"));
-        let (record, pair_windows) =
+        let (record, mut pair_windows) =
             pair_truth::write_pair_truth(scene, &images, &lidar, (i, j), &options, &out)
                 .with_context(|| format!("exact disparity of views {i},{j}"))?;
+        pair_windows.iter_mut().for_each(|w| w.pair = index);
         tracing::info!(
             views = ?(i, j),
             with_disparity = record.reference_grid.with_disparity,
