@@ -126,7 +126,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let spec = source(&args, &config)?;
     let src = spec.open().context("opening the evaluation source")?;
     let geometry = match &args.satellite {
-        Some(manifest) => window_ids(manifest)?.zip(eval_heights::window_geometry(manifest)?),
+        Some(manifest) => match eval_heights::window_geometry(manifest)? {
+            Some(g) => Some((window_ids(manifest)?, g)),
+            None => None,
+        },
         None => None,
     };
     let max_d = config.max_disparity as f32;
@@ -184,12 +187,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
 }
 
 /// The window ids of a satellite manifest, in the source's order.
-fn window_ids(manifest: &Path) -> Result<Option<Vec<String>>> {
+fn window_ids(manifest: &Path) -> Result<Vec<String>> {
     let text = std::fs::read_to_string(manifest)
         .with_context(|| format!("reading {}", manifest.display()))?;
     let parsed: SatelliteManifest = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a satellite manifest", manifest.display()))?;
-    Ok(Some(parsed.windows.into_iter().map(|w| w.id).collect()))
+    Ok(parsed.windows.into_iter().map(|w| w.id).collect())
 }
 
 /// SGM's disparity of a sample over the network's range `[0, max_d)`; NaN where it found none.

@@ -70,7 +70,8 @@ pub struct GtArgs {
     pub keep_rectification_offset: bool,
 }
 
-fn parse_window(text: &str) -> Result<(usize, usize), String> {
+/// `HEIGHTxWIDTH` in pixels (the paper's order: 256x512).
+pub fn parse_window(text: &str) -> Result<(usize, usize), String> {
     let (h, w) = text
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("'{text}': expected HEIGHTxWIDTH, e.g. 256x512"))?;

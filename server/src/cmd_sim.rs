@@ -71,9 +71,10 @@ pub struct SimArgs {
     /// windows.csv and pairs.json.
     #[arg(long, value_name = "I,J|best")]
     pub pair_truth: Vec<String>,
-    /// Size of the training windows cut from each pair by --pair-truth, WIDTHxHEIGHT.
-    #[arg(long, value_name = "WxH", default_value = "512x256")]
-    pub truth_window: String,
+    /// Size of the training windows cut from each pair by --pair-truth, HEIGHTxWIDTH (as
+    /// `dsmtiles gt --window`).
+    #[arg(long, value_name = "HxW", default_value = "256x512", value_parser = crate::cmd_gt::parse_window)]
+    pub truth_window: (usize, usize),
 }
 
 /// A `--pair-truth` value.
@@ -94,16 +95,6 @@ fn parse_pair_choice(text: &str, views: usize) -> Result<PairChoice> {
         _ => bail!(
             "--pair-truth '{text}': expected two different view indices 'I,J' below {views} (the scene has {views} views), or 'best'"
         ),
-    }
-}
-
-fn parse_window(text: &str) -> Result<(usize, usize)> {
-    let parsed = text
-        .split_once(['x', 'X'])
-        .and_then(|(w, h)| Some((w.trim().parse().ok()?, h.trim().parse().ok()?)));
-    match parsed {
-        Some((w, h)) if (16..=4096).contains(&w) && (16..=4096).contains(&h) => Ok((w, h)),
-        _ => bail!("--truth-window '{text}': expected WIDTHxHEIGHT with sides of 16 … 4096 pixels"),
     }
 }
 
@@ -169,7 +160,8 @@ pub fn run(args: SimArgs) -> Result<()> {
         .iter()
         .map(|p| parse_pair_choice(p, scene.views.len()))
         .collect::<Result<Vec<_>>>()?;
-    let truth_window = parse_window(&args.truth_window)?;
+    let truth_options = pair_truth_options(args.truth_window);
+    truth_options.validate()?;
     let steps = scene.views.len() as u64 + 1 + u64::from(args.preview);
     let bar = ProgressBar::new(steps);
     bar.set_style(
@@ -206,7 +198,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         "scene written"
     );
     if !pair_choices.is_empty() {
-        write_pair_truths(&scene, &args.out, &pair_choices, truth_window)?;
+        write_pair_truths(&scene, &args.out, &pair_choices, &truth_options)?;
     }
     Ok(())
 }
@@ -214,21 +206,26 @@ pub fn run(args: SimArgs) -> Result<()> {
 /// Each pair-truth window's smallest disparity (pixels).
 const LOWEST_WINDOW_DISPARITY_PX: f64 = 2.0;
 
-/// `--pair-truth`: the exact disparity of each chosen pair, in DIR/pair_truth/.
-fn write_pair_truths(
-    scene: &Scene,
-    dir: &Path,
-    choices: &[PairChoice],
-    (window_width_px, window_height_px): (usize, usize),
-) -> Result<()> {
-    let options = GtOptions {
+/// How `--pair-truth` rectifies and cuts windows: as `dsmtiles gt` does, windows of
+/// `(height, width)` overlapping by half their height, each starting at a low disparity.
+fn pair_truth_options((window_height_px, window_width_px): (usize, usize)) -> GtOptions {
+    GtOptions {
         window_width_px,
         window_height_px,
         step_px: (window_height_px / 2).max(16),
         // The net matcher shifts every range to start at 0: so do the training windows.
         lowest_window_disparity_px: Some(LOWEST_WINDOW_DISPARITY_PX),
         ..GtOptions::default()
-    };
+    }
+}
+
+/// `--pair-truth`: the exact disparity of each chosen pair, in DIR/pair_truth/.
+fn write_pair_truths(
+    scene: &Scene,
+    dir: &Path,
+    choices: &[PairChoice],
+    options: &GtOptions,
+) -> Result<()> {
     let lidar = gt::read_lidar(&dir.join("truth_dsm.tif")).context("reading the truth DSM")?;
     let paths: Vec<PathBuf> = scene.views.iter().map(|v| dir.join(&v.file)).collect();
     let images = dsm::open_images(&paths).context("opening the views")?;
@@ -237,7 +234,7 @@ fn write_pair_truths(
         match *choice {
             PairChoice::Views(i, j) => pairs.push((i, j)),
             PairChoice::Best => pairs.extend(
-                gt::select_gt_pairs(&lidar, &images, &options)?
+                gt::select_gt_pairs(&lidar, &images, options)?
                     .iter()
                     .map(|p| (p.reference, p.target)),
             ),
@@ -260,7 +257,7 @@ fn write_pair_truths(
     for (index, (i, j)) in pairs.into_iter().enumerate() {
         bar.set_message(format!("views {i},{j}: rectifying, ray casting"));
         let (record, mut pair_windows) =
-            pair_truth::write_pair_truth(scene, &images, &lidar, (i, j), &options, &out)
+            pair_truth::write_pair_truth(scene, &images, &lidar, (i, j), options, &out)
                 .with_context(|| format!("exact disparity of views {i},{j}"))?;
         pair_windows.iter_mut().for_each(|w| w.pair = index);
         tracing::info!(

@@ -413,7 +413,7 @@ fn sim_pair_truth_disparity_warps_the_target_onto_the_reference() {
         "--pair-truth",
         "0,1",
         "--truth-window",
-        "128x64",
+        "64x128",
     ]);
     assert!(run.status.success(), "{}", stderr(&run));
     let pair = out.join("pair_truth/pair_00_01");

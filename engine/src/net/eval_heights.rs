@@ -35,18 +35,17 @@ struct PairEntry {
 /// Where one window lies and how to triangulate its pixels.
 #[derive(Debug, Clone)]
 pub struct WindowGeometry {
-    /// The window's reference grid is the pair's reference grid, or its target's (flipped).
-    pub flipped: bool,
     /// The window's disparities are the grid's plus this.
     pub shift_px: i64,
     pub col0_px: usize,
     pub row0_px: usize,
-    /// Source pixels → rectified, of the window's reference and target views.
-    pub rectify_reference: Affine2,
-    pub rectify_target: Affine2,
+    /// Rectified pixels → source pixels, of the window's reference and target views (the
+    /// pair's target and reference when the window is flipped).
+    pub unrectify_reference: Affine2,
+    pub unrectify_target: Affine2,
     pub camera_reference: Rpc,
     pub camera_target: Rpc,
-    pub start_height_m: f64,
+    pub triangulation: TriangulateConfig,
 }
 
 /// The windows' geometry by window id, when the files are beside `manifest`; `None` when
@@ -129,18 +128,28 @@ pub fn window_geometry(
         } else {
             (t.reference, t.target, rpc_ref, rpc_tgt)
         };
+        let (Some(unrectify_reference), Some(unrectify_target)) =
+            (rect_ref.inverse(), rect_tgt.inverse())
+        else {
+            return Err(NetError::data(
+                pairs_path.display(),
+                format!("pair {folder}: a rectifying transform is not invertible"),
+            ));
+        };
         out.insert(
             id.to_string(),
             WindowGeometry {
-                flipped,
                 shift_px: shift,
                 col0_px: col0 as usize,
                 row0_px: row0 as usize,
-                rectify_reference: rect_ref,
-                rectify_target: rect_tgt,
+                unrectify_reference,
+                unrectify_target,
                 camera_reference: cam_ref.clone(),
                 camera_target: cam_tgt.clone(),
-                start_height_m: cam_ref.height_off,
+                triangulation: TriangulateConfig {
+                    start_height_m: cam_ref.height_off,
+                    ..TriangulateConfig::default()
+                },
             },
         );
     }
@@ -152,18 +161,14 @@ pub fn window_geometry(
 pub fn height_of(g: &WindowGeometry, u: usize, v: usize, d: f32) -> Option<f64> {
     let d_grid = d as f64 - g.shift_px as f64;
     let (x, y) = ((g.col0_px + u) as f64, (g.row0_px + v) as f64);
-    let reference = g.rectify_reference.inverse()?.apply(x, y);
-    let target = g.rectify_target.inverse()?.apply(x - d_grid, y);
-    let cfg = TriangulateConfig {
-        start_height_m: g.start_height_m,
-        ..TriangulateConfig::default()
-    };
+    let reference = g.unrectify_reference.apply(x, y);
+    let target = g.unrectify_target.apply(x - d_grid, y);
     intersect(
         &g.camera_reference,
         &g.camera_target,
         reference,
         target,
-        &cfg,
+        &g.triangulation,
     )
     .map(|p| p.h_m)
 }

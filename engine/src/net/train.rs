@@ -492,6 +492,36 @@ pub struct EvalMetrics {
     pub baseline_epe: f64,
 }
 
+/// End-point error sums and the D1 / bad-1 / bad-2 counts of a set of pixels.
+#[derive(Debug, Default)]
+struct ErrorCounts {
+    sum_epe: f64,
+    d1: usize,
+    bad1: usize,
+    bad2: usize,
+}
+
+impl ErrorCounts {
+    fn add(&mut self, predicted: f32, truth: f32) {
+        let e = (predicted - truth).abs();
+        self.sum_epe += e as f64;
+        self.d1 += usize::from(e > 3.0 && e > 0.05 * truth);
+        self.bad1 += usize::from(e > 1.0);
+        self.bad2 += usize::from(e > 2.0);
+    }
+
+    /// (EPE, D1, bad-1, bad-2) over `pixels`.
+    fn rates(&self, pixels: usize) -> (f64, f64, f64, f64) {
+        let p = pixels.max(1) as f64;
+        (
+            self.sum_epe / p,
+            self.d1 as f64 / p,
+            self.bad1 as f64 / p,
+            self.bad2 as f64 / p,
+        )
+    }
+}
+
 /// Accumulates per-pixel errors of the three regressions.
 #[derive(Debug, Default)]
 pub struct MetricAccumulator {
@@ -499,10 +529,7 @@ pub struct MetricAccumulator {
     pixels: usize,
     sum_l1s: [f64; 3],
     sum_weighted: f64,
-    sum_epe: f64,
-    d1: usize,
-    bad1: usize,
-    bad2: usize,
+    errors: ErrorCounts,
     sum_baseline: f64,
 }
 
@@ -535,11 +562,7 @@ impl MetricAccumulator {
             for k in 0..3 {
                 sample_l1s[k] += smooth_l1((predictions[k][i] - gt).abs() as f64);
             }
-            let e = (predictions[2][i] - gt).abs();
-            self.sum_epe += e as f64;
-            self.d1 += usize::from(e > 3.0 && e > 0.05 * gt);
-            self.bad1 += usize::from(e > 1.0);
-            self.bad2 += usize::from(e > 2.0);
+            self.errors.add(predictions[2][i], gt);
         }
         if n > 0 {
             // Per-sample means, averaged over samples (as the training loss is per batch).
@@ -558,17 +581,17 @@ impl MetricAccumulator {
 
     pub fn finish(&self) -> EvalMetrics {
         let s = self.samples.max(1) as f64;
-        let p = self.pixels.max(1) as f64;
+        let (epe, d1, bad1, bad2) = self.errors.rates(self.pixels);
         EvalMetrics {
             samples: self.samples,
             pixels: self.pixels,
             smooth_l1: self.sum_l1s.map(|v| v / s),
             weighted: self.sum_weighted / s,
-            epe: self.sum_epe / p,
-            d1: self.d1 as f64 / p,
-            bad1: self.bad1 as f64 / p,
-            bad2: self.bad2 as f64 / p,
-            baseline_epe: self.sum_baseline / p,
+            epe,
+            d1,
+            bad1,
+            bad2,
+            baseline_epe: self.sum_baseline / self.pixels.max(1) as f64,
         }
     }
 }
@@ -656,10 +679,7 @@ pub struct CoverageMetrics {
 pub struct CoverageAccumulator {
     truth_pixels: usize,
     matched: usize,
-    sum_epe: f64,
-    d1: usize,
-    bad1: usize,
-    bad2: usize,
+    errors: ErrorCounts,
 }
 
 impl CoverageAccumulator {
@@ -673,23 +693,19 @@ impl CoverageAccumulator {
                 continue;
             }
             self.matched += 1;
-            let e = (p - gt).abs();
-            self.sum_epe += e as f64;
-            self.d1 += usize::from(e > 3.0 && e > 0.05 * gt);
-            self.bad1 += usize::from(e > 1.0);
-            self.bad2 += usize::from(e > 2.0);
+            self.errors.add(p, gt);
         }
     }
 
     pub fn finish(&self) -> CoverageMetrics {
-        let m = self.matched.max(1) as f64;
+        let (epe, d1, bad1, bad2) = self.errors.rates(self.matched);
         CoverageMetrics {
             pixels: self.matched,
             completeness: self.matched as f64 / self.truth_pixels.max(1) as f64,
-            epe: self.sum_epe / m,
-            d1: self.d1 as f64 / m,
-            bad1: self.bad1 as f64 / m,
-            bad2: self.bad2 as f64 / m,
+            epe,
+            d1,
+            bad1,
+            bad2,
         }
     }
 }
