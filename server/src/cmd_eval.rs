@@ -115,7 +115,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .with_context(|| format!("parsing network config {}", net_path.display()))?;
     let device = crate::cmd_train::parse_device(&args.device)?;
     let mut vs = tch::nn::VarStore::new(device);
-    let net = PsmNet::new(&vs.root(), &config).context("building the network")?;
+    let net = engine::net::with_torch_rng(None, || PsmNet::new(&vs.root(), &config))
+        .context("building the network")?;
     vs.load(&args.weights).with_context(|| {
         format!(
             "loading weights {} for the config in {}",

@@ -376,10 +376,11 @@ impl NetMatcher {
         let mut replicas: Vec<Mutex<Replica>> = vec![];
         for &device in devices {
             let mut vs = nn::VarStore::new(device);
-            if let (Init::Seed(seed), None) = (init, replicas.first()) {
-                tch::manual_seed(seed);
-            }
-            let net = PsmNet::new(&vs.root(), &config)?;
+            let seed = match (init, replicas.first()) {
+                (Init::Seed(seed), None) => Some(seed),
+                _ => None,
+            };
+            let net = super::with_torch_rng(seed, || PsmNet::new(&vs.root(), &config))?;
             match (replicas.first(), init) {
                 // Every replica copies the first one: identical weights on every device.
                 (Some(first), _) => {
@@ -453,7 +454,9 @@ impl NetMatcher {
             nn::VarStore::new(features_device),
             nn::VarStore::new(aggregation_device),
         ];
-        let net = PsmNet::new_split(&stores[0].root(), &stores[1].root(), &config)?;
+        let net = super::with_torch_rng(None, || {
+            PsmNet::new_split(&stores[0].root(), &stores[1].root(), &config)
+        })?;
         for vs in &mut stores {
             vs.load(path).map_err(NetError::torch(format!(
                 "loading weights {} (trained for another configuration?)",

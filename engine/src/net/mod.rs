@@ -20,6 +20,21 @@ pub mod regression;
 pub mod train;
 
 pub use config::{FexVariant, NetConfig, Upsampling};
+
+/// Runs `f` alone among the process's draws from libtorch's one global random generator,
+/// after seeding it when `seed` is given. A seeded initialisation is reproducible only if
+/// no other thread draws between the seed and the last weight; every weight initialisation
+/// in this crate goes through here.
+pub fn with_torch_rng<T>(seed: Option<i64>, f: impl FnOnce() -> T) -> T {
+    static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _alone = TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some(seed) = seed {
+        tch::manual_seed(seed);
+    }
+    f()
+}
 pub use matcher::{NetMatcher, Precision, WindowOptions};
 pub use model::{parameter_count, PsmNet};
 pub use regression::Regression;

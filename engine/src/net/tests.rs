@@ -12,15 +12,24 @@ use tch::nn::ModuleT;
 
 fn build(config: &NetConfig) -> (nn::VarStore, PsmNet) {
     let vs = nn::VarStore::new(Device::Cpu);
-    let net = PsmNet::new(&vs.root(), config).expect("valid config");
+    let net =
+        super::with_torch_rng(None, || PsmNet::new(&vs.root(), config)).expect("valid config");
+    (vs, net)
+}
+
+fn build_seeded(config: &NetConfig, seed: i64) -> (nn::VarStore, PsmNet) {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = super::with_torch_rng(Some(seed), || PsmNet::new(&vs.root(), config))
+        .expect("valid config");
     (vs, net)
 }
 
 fn random_pair(h: i64, w: i64, seed: i64) -> (Tensor, Tensor) {
-    tch::manual_seed(seed);
-    let left = Tensor::randn([1, 1, h, w], (Kind::Float, Device::Cpu));
-    let right = Tensor::randn([1, 1, h, w], (Kind::Float, Device::Cpu));
-    (left, right)
+    super::with_torch_rng(Some(seed), || {
+        let left = Tensor::randn([1, 1, h, w], (Kind::Float, Device::Cpu));
+        let right = Tensor::randn([1, 1, h, w], (Kind::Float, Device::Cpu));
+        (left, right)
+    })
 }
 
 // Expected counts from scripts/psmnet-params.py (a layer-by-layer transcription of the
@@ -132,7 +141,9 @@ fn invalid_configs_are_rejected_with_the_field_named() {
         ..NetConfig::default()
     };
     let vs = nn::VarStore::new(Device::Cpu);
-    let err = PsmNet::new(&vs.root(), &bad).unwrap_err().to_string();
+    let err = super::with_torch_rng(None, || PsmNet::new(&vs.root(), &bad))
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("max_disparity = 100"), "{err}");
     let toml_like: Result<NetConfig, _> =
         serde_json::from_str(r#"{"fex": "resnet-spp", "maxdisp": 4}"#);
@@ -227,11 +238,9 @@ fn weights_save_load_round_trip_through_safetensors() {
     let config = NetConfig::tiny();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("tiny.safetensors");
-    tch::manual_seed(10);
-    let (vs_a, net_a) = build(&config);
+    let (vs_a, net_a) = build_seeded(&config, 10);
     vs_a.save(&path).unwrap();
-    tch::manual_seed(11);
-    let (mut vs_b, net_b) = build(&config);
+    let (mut vs_b, net_b) = build_seeded(&config, 11);
     let (l, r) = random_pair(64, 64, 5);
     let da = tch::no_grad(|| net_a.forward_infer(&l, &r, false))
         .unwrap()
@@ -263,7 +272,10 @@ fn model_parallel_split_matches_the_single_store_model() {
     vs.save(&path).unwrap();
     let mut vs_features = nn::VarStore::new(Device::Cpu);
     let mut vs_aggregation = nn::VarStore::new(Device::Cpu);
-    let split = PsmNet::new_split(&vs_features.root(), &vs_aggregation.root(), &config).unwrap();
+    let split = super::with_torch_rng(None, || {
+        PsmNet::new_split(&vs_features.root(), &vs_aggregation.root(), &config)
+    })
+    .unwrap();
     vs_features.load(&path).unwrap();
     vs_aggregation.load(&path).unwrap();
     assert_eq!(

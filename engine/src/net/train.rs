@@ -313,8 +313,9 @@ pub fn train(
     let state_path = out.join("state.json");
     let log_path = out.join("log.csv");
     let mut vs = nn::VarStore::new(device);
-    tch::manual_seed(config.seed as i64);
-    let net = PsmNet::new(&vs.root(), &config.net)?;
+    let net = super::with_torch_rng(Some(config.seed as i64), || {
+        PsmNet::new(&vs.root(), &config.net)
+    })?;
     let mut state = TrainState::default();
     if state_path.is_file() && weights.is_file() {
         let text = std::fs::read_to_string(&state_path).map_err(io_err(&state_path))?;

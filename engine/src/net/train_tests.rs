@@ -184,7 +184,7 @@ fn tiny_training_run_lowers_the_loss_and_resumes() {
 
     // The trained weights evaluate on the same source.
     let mut vs = tch::nn::VarStore::new(Device::Cpu);
-    let net = super::PsmNet::new(&vs.root(), &config.net).unwrap();
+    let net = super::with_torch_rng(None, || super::PsmNet::new(&vs.root(), &config.net)).unwrap();
     vs.load(dir.path().join("run/weights.safetensors")).unwrap();
     let src = config.stages[0].sources[0].open().unwrap();
     let m = evaluate(&net, src.as_ref(), None, Device::Cpu).unwrap();
@@ -215,12 +215,13 @@ fn bad_train_configs_are_rejected() {
 
 /// A small regression problem: y = x·w_true through one linear layer.
 fn regression_problem(vs: &tch::nn::VarStore) -> (tch::nn::Linear, Tensor, Tensor) {
-    tch::manual_seed(11);
-    let layer = tch::nn::linear(vs.root() / "fc", 8, 3, Default::default());
-    let x = Tensor::randn([32, 8], (Kind::Float, Device::Cpu));
-    let w_true = Tensor::randn([8, 3], (Kind::Float, Device::Cpu));
-    let y = x.matmul(&w_true);
-    (layer, x, y)
+    super::with_torch_rng(Some(11), || {
+        let layer = tch::nn::linear(vs.root() / "fc", 8, 3, Default::default());
+        let x = Tensor::randn([32, 8], (Kind::Float, Device::Cpu));
+        let w_true = Tensor::randn([8, 3], (Kind::Float, Device::Cpu));
+        let y = x.matmul(&w_true);
+        (layer, x, y)
+    })
 }
 
 fn regression_loss(layer: &tch::nn::Linear, x: &Tensor, y: &Tensor) -> Tensor {
