@@ -264,6 +264,9 @@ struct BoxItem {
 struct Paint {
     rect: Rect,
     albedo: f64,
+    /// Whether the surface keeps its fine grain (paving, stains) under the paint; false for
+    /// markers, which must stay crisp.
+    grain: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -636,15 +639,23 @@ impl City {
         let (u, v) = self.grid_uv(x, y);
         let (du, wu) = self.streets_u.nearest(u);
         let (dv, wv) = self.streets_v.nearest(v);
+        let grain = self.grain(x, y);
         if du.abs() < wu / 2.0 + SIDEWALK_M || dv.abs() < wv / 2.0 + SIDEWALK_M {
-            return 0.24 + 0.05 * n;
+            return (0.24 + 0.05 * n) * grain;
         }
         let patch = fbm(self.seed ^ 0x51d, x, y, 40.0, 3);
         if patch > 0.62 {
-            0.2 + 0.06 * n // bare soil
+            (0.2 + 0.06 * n) * grain // bare soil
         } else {
-            0.12 + 0.05 * n // grass
+            (0.12 + 0.05 * n) * grain // grass
         }
+    }
+
+    /// Fine grain of a surface at the scale of a few pixels (grass clumps, paving, gravel,
+    /// stains), a reflectance factor around 1 with a standard deviation of about 8 %: what
+    /// real 0.5 m imagery shows on lawns and plazas, and what a matcher needs there.
+    fn grain(&self, x: f64, y: f64) -> f64 {
+        0.7 + 0.6 * fbm(self.seed ^ 0x96a1, x, y, 1.5, 3)
     }
 
     /// Blocks between streets, as rectangles inside the sidewalks.
@@ -918,6 +929,7 @@ impl City {
                 Item::Paint(Paint {
                     rect: pad,
                     albedo: 0.85,
+                    grain: false,
                 }),
                 Presence::Always,
             );
@@ -939,6 +951,7 @@ impl City {
             Item::Paint(Paint {
                 rect: block.sub(0.0, 0.0, block.half_u_m, block.half_v_m),
                 albedo: 0.2,
+                grain: true,
             }),
             Presence::Always,
         );
@@ -953,6 +966,7 @@ impl City {
             Item::Paint(Paint {
                 rect: dark,
                 albedo: 0.04,
+                grain: false,
             }),
             Presence::Always,
         );
@@ -960,6 +974,7 @@ impl City {
             Item::Paint(Paint {
                 rect: bright,
                 albedo: 0.9,
+                grain: false,
             }),
             Presence::Always,
         );
@@ -1043,6 +1058,7 @@ impl City {
             Item::Paint(Paint {
                 rect: lot,
                 albedo: 0.09,
+                grain: true,
             }),
             Presence::Always,
         );
@@ -1066,6 +1082,14 @@ impl City {
                 };
                 let ground = self.terrain_m(x, y).max(base);
                 self.push_car(rng, lot.sub(u, v, 0.95, 2.25), ground, presence);
+                self.push(
+                    Item::Paint(Paint {
+                        rect: lot.sub(u - 1.3, v, 0.06, 2.5),
+                        albedo: 0.5,
+                        grain: false,
+                    }),
+                    Presence::Always,
+                );
                 u += 2.6;
             }
             v += 6.5;
@@ -1361,7 +1385,8 @@ impl City {
                             let texture = fbm(self.seed ^ 0x600f, x, y, 3.0, 2);
                             field.solid_m[k] = h as f32;
                             field.class[k] = class_code::BUILDING;
-                            field.albedo[k] = (b.roof_albedo * (0.85 + 0.3 * texture)) as f32;
+                            field.albedo[k] =
+                                (b.roof_albedo * (0.85 + 0.3 * texture) * self.grain(x, y)) as f32;
                             field.slope[k] = b.rect.slope_xy(dh_du, dh_dv);
                             field.wall_albedo[k] = b.wall_albedo as f32;
                             field.wall_angle_rad[k] = b.rect.angle_rad as f32;
@@ -1384,7 +1409,8 @@ impl City {
                     }
                     Item::Paint(p) => {
                         if p.rect.contains(x, y) {
-                            field.albedo[k] = p.albedo as f32;
+                            let grain = if p.grain { self.grain(x, y) } else { 1.0 };
+                            field.albedo[k] = (p.albedo * grain) as f32;
                         }
                     }
                     Item::Tree(t) => self.paint_tree_cell(field, t, k, x, y),
@@ -1408,7 +1434,10 @@ impl City {
         if crown > field.solid_m[k] as f64 + 1.0 && crown as f32 > field.canopy_m[k] {
             field.canopy_m[k] = crown as f32;
             field.canopy_alpha[k] = alpha as f32;
-            field.canopy_albedo[k] = (tree.albedo * (0.8 + 0.4 * leaf)) as f32;
+            // Sunlit and shaded leaf clumps: the strong fine texture of real crowns.
+            let clumps = fbm(tree.seed ^ 0xc1a9, x, y, 0.8, 3);
+            field.canopy_albedo[k] =
+                (tree.albedo * (0.6 + 0.4 * leaf) * (0.4 + 1.2 * clumps)) as f32;
             field.class[k] = class_code::TREE;
         }
     }

@@ -7,7 +7,10 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::city::{class_code, HeightField};
-use super::noise::mix64;
+use super::noise::{lattice_unit, mix64};
+
+/// Seed of the fixed pattern of gaps between leaves (quarter-metre cells).
+const CANOPY_GAP_SEED: u64 = 0x1eaf_6a95;
 use super::sensor::SensorModel;
 use crate::image::Image;
 
@@ -572,8 +575,21 @@ impl Shader<'_> {
         };
         match cast.canopy {
             Some((hit, alpha)) => {
-                let a = (alpha * self.light.canopy_opacity()) as f64;
-                a * self.canopy_radiance(&hit) + (1.0 - a) * solid
+                // Leaves stop a ray or let it through a gap: each ray sees crown or what is
+                // below, never a translucent blend of both (which would carry the ground's
+                // texture, and parallax, into every crown pixel). The gaps are fixed in space,
+                // so two views see the same ones.
+                let p = ray.at(hit.t);
+                let gap = lattice_unit(
+                    CANOPY_GAP_SEED,
+                    (p[0] * 2.0).floor() as i64,
+                    (p[1] * 2.0).floor() as i64,
+                );
+                if gap < f64::from(alpha * self.light.canopy_opacity()) {
+                    self.canopy_radiance(&hit)
+                } else {
+                    solid
+                }
             }
             None => solid,
         }
