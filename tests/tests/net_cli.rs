@@ -86,7 +86,7 @@ fn bad_training_configs_name_the_file_and_the_problem() {
 }
 
 /// The weights shipped in the repository, end to end on a scene none of the training seeds
-/// (1 … 6) made, at the training scenes' size (1024², 0.5 m), with the exact disparity of
+/// (1 … 8) made, at the training scenes' size (1024², 0.5 m), with the exact disparity of
 /// its pairs.
 #[test]
 fn shipped_model_matches_a_held_out_scene_beside_the_trivial_baseline_and_sgm() {
@@ -142,12 +142,13 @@ fn shipped_model_matches_a_held_out_scene_beside_the_trivial_baseline_and_sgm() 
         100.0 * number(&m["sgm"]["heights"]["within_1m"]),
     );
     assert!(m["pixels"].as_u64().unwrap_or(0) > 50_000, "{m}");
-    // It does not yet beat the trivial baseline by a clear margin on every held-out seed
-    // (ACCURACY.md): this bounds it to the baseline's league, which a broken convention (sign,
-    // shift, flip) or corrupt weights leave far behind (EPE of tens of pixels).
+    // The baseline knows each window's true mean disparity, so a model that found no more
+    // than one level per window cannot beat it by much; beating it by 15 % takes per-pixel
+    // matching. The shipped weights gave 0.73× on this scene (ACCURACY.md, "Network").
     assert!(
-        epe < 1.5 * baseline,
-        "the shipped model (EPE {epe:.2} px) is far worse than the trivial baseline ({baseline:.2} px)"
+        epe < 0.85 * baseline,
+        "the shipped model (EPE {epe:.2} px) does not beat the trivial baseline \
+         ({baseline:.2} px) by 15 %"
     );
     let heights = &m["heights"];
     assert!(
