@@ -139,8 +139,8 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<(), NetError> {
         self.net.validate()?;
         let bad = |m: String| Err(NetError::InvalidConfig(m));
-        if self.crop_height % 16 != 0
-            || self.crop_width % 16 != 0
+        if !self.crop_height.is_multiple_of(16)
+            || !self.crop_width.is_multiple_of(16)
             || self.crop_height == 0
             || self.crop_width == 0
         {
