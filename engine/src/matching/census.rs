@@ -61,38 +61,88 @@ pub fn census_transform(
     if width == 0 || height == 0 {
         return signatures;
     }
-    let (rx, ry) = (window.width / 2, window.height / 2);
-    let padded_row = |y: isize| -> Vec<f32> {
-        let row_index = y.clamp(0, height as isize - 1) as usize;
-        let row = &pixels[row_index * width..(row_index + 1) * width];
-        let mut padded = Vec::with_capacity(width + 2 * rx);
-        padded.extend(std::iter::repeat_n(row[0], rx));
-        padded.extend_from_slice(row);
-        padded.extend(std::iter::repeat_n(row[width - 1], rx));
-        padded
-    };
+    let rx = window.width / 2;
+    #[cfg(target_arch = "x86_64")]
+    let avx2 = std::arch::is_x86_feature_detected!("avx2");
+    signatures.par_chunks_mut(width).enumerate().for_each_init(
+        || vec![0.0f32; width + 2 * rx],
+        |padded, (y, out)| {
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: AVX2 was detected.
+                unsafe { census_row_avx2(pixels, width, height, window, y, padded, out) };
+                return;
+            }
+            census_row(pixels, width, height, window, y, padded, out);
+        },
+    );
     signatures
-        .par_chunks_mut(width)
-        .enumerate()
-        .for_each(|(y, out)| {
-            let centre = &pixels[y * width..(y + 1) * width];
-            let mut bit = 0u32;
-            for dy in -(ry as isize)..=(ry as isize) {
-                let source = padded_row(y as isize + dy);
-                for dx in 0..window.width {
-                    if dy == 0 && dx == rx {
-                        continue;
-                    }
-                    let neighbours = &source[dx..dx + width];
-                    for ((signature, &n), &c) in out.iter_mut().zip(neighbours).zip(centre) {
-                        // NaN compares false: invalid neighbours and centres set no bit.
-                        *signature |= ((n < c) as u64) << bit;
-                    }
-                    bit += 1;
+}
+
+/// [`census_row`] compiled for AVX2 (the comparisons and bit updates vectorise 8 pixels wide).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn census_row_avx2(
+    pixels: &[f32],
+    width: usize,
+    height: usize,
+    window: CensusWindow,
+    y: usize,
+    padded: &mut [f32],
+    out: &mut [u64],
+) {
+    census_row(pixels, width, height, window, y, padded, out)
+}
+
+/// The signatures of row `y`; `padded` holds `width + window.width − 1` entries.
+#[inline(always)]
+fn census_row(
+    pixels: &[f32],
+    width: usize,
+    height: usize,
+    window: CensusWindow,
+    y: usize,
+    padded: &mut [f32],
+    out: &mut [u64],
+) {
+    let (rx, ry) = (window.width / 2, window.height / 2);
+    let centre = &pixels[y * width..(y + 1) * width];
+    // Up to 32 bits accumulate in `u32` lanes (twice as many per instruction).
+    let narrow = window.bits() <= 32;
+    let mut low = vec![0u32; if narrow { width } else { 0 }];
+    let mut bit = 0u32;
+    for dy in -(ry as isize)..=(ry as isize) {
+        let row_index = (y as isize + dy).clamp(0, height as isize - 1) as usize;
+        let row = &pixels[row_index * width..(row_index + 1) * width];
+        padded[..rx].fill(row[0]);
+        padded[rx..rx + width].copy_from_slice(row);
+        padded[rx + width..].fill(row[width - 1]);
+        for dx in 0..window.width {
+            if dy == 0 && dx == rx {
+                continue;
+            }
+            let neighbours = &padded[dx..dx + width];
+            // NaN compares false: invalid neighbours and centres set no bit.
+            if narrow {
+                for ((signature, &n), &c) in low.iter_mut().zip(neighbours).zip(centre) {
+                    *signature |= ((n < c) as u32) << bit;
+                }
+            } else {
+                for ((signature, &n), &c) in out.iter_mut().zip(neighbours).zip(centre) {
+                    *signature |= ((n < c) as u64) << bit;
                 }
             }
-        });
-    signatures
+            bit += 1;
+        }
+    }
+    if narrow {
+        for (o, &l) in out.iter_mut().zip(&low) {
+            *o = l as u64;
+        }
+    }
 }
 
 /// Matching costs of one reference row against the same target row, for every

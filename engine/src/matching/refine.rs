@@ -57,8 +57,11 @@ pub(crate) struct RowScratch {
 
 /// Disparity and confidence of one reference row from its aggregated costs
 /// `sums[x·stride + k]` (disparity `min_disparity + k`).
+///
+/// `SIMD`: the winner-take-all and the gradient step run AVX-512 kernels (the caller must
+/// have checked AVX-512F/BW/VL); same results as the plain loops, bit for bit.
 #[inline(always)]
-pub(crate) fn refine_row(
+pub(crate) fn refine_row<const SIMD: bool>(
     sums: &[u16],
     params: &RowRefineParams<'_>,
     scratch: &mut RowScratch,
@@ -77,12 +80,24 @@ pub(crate) fn refine_row(
             continue;
         }
         let costs = &sums[x * params.stride..x * params.stride + levels];
-        let (best_level, best) = first_minimum(costs);
+        #[cfg(target_arch = "x86_64")]
+        let (best_level, best, second) = if SIMD {
+            // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
+            // per pixel, a multiple of 32.
+            unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+        } else {
+            let (best_level, best) = first_minimum(costs);
+            (best_level, best, second_minimum(costs, best_level))
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let (best_level, best, second) = {
+            let (best_level, best) = first_minimum(costs);
+            (best_level, best, second_minimum(costs, best_level))
+        };
         let u = x as i64 - params.min_disparity as i64 - best_level as i64;
         if u < 0 || u >= width as i64 || !params.target_valid[u as usize] {
             continue;
         }
-        let second = second_minimum(costs, best_level);
         let margin = if second == u16::MAX {
             1.0 // a single level: nothing competes
         } else {
@@ -103,7 +118,7 @@ pub(crate) fn refine_row(
         let offset = subpixel_offset(costs, best_level, params.subpixel);
         let mut disparity = (params.min_disparity as i64 + best_level as i64) as f32 + offset;
         if params.subpixel == Subpixel::Gradient {
-            disparity = gradient_step(params, width, x, disparity);
+            disparity = gradient_step::<SIMD>(params, width, x, disparity);
         }
         disparity_out[x] = disparity;
         confidence_out[x] = (margin / FULL_CONFIDENCE_MARGIN).min(1.0) * lr_factor;
@@ -182,6 +197,78 @@ fn second_minimum(costs: &[u16], best_level: usize) -> u16 {
     below.unwrap_or(u16::MAX).min(above.unwrap_or(u16::MAX))
 }
 
+/// [`first_minimum`] and [`second_minimum`] of `costs[..levels]` in one AVX-512 sweep (three
+/// passes over the pixel's costs in L1): `(best level, best, second)`.
+///
+/// # Safety
+/// The CPU must support AVX-512F, AVX-512BW and AVX-512VL.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
+unsafe fn minima_avx512(costs: &[u16], levels: usize) -> (usize, u16, u16) {
+    use std::arch::x86_64::*;
+    assert!(costs.len().is_multiple_of(32) && (1..=costs.len()).contains(&levels));
+    let chunks = levels.div_ceil(32);
+    let lanes = |c: usize| -> u32 {
+        let n = levels - 32 * c;
+        if n >= 32 {
+            u32::MAX
+        } else {
+            (1u32 << n) - 1
+        }
+    };
+    let p = costs.as_ptr();
+    // SAFETY: chunk c reads entries 32c..32c + 32 ≤ costs.len().
+    let load = |c: usize| unsafe { _mm512_loadu_si512(p.add(32 * c) as *const __m512i) };
+    let mut minimum = _mm512_set1_epi16(-1);
+    for c in 0..chunks {
+        minimum = _mm512_mask_min_epu16(minimum, lanes(c), minimum, load(c));
+    }
+    let best = horizontal_min_u16(minimum);
+    let target = _mm512_set1_epi16(best as i16);
+    // The first chunk holding the minimum (branch-free over the chunks), then its lane.
+    let mut best_level = usize::MAX;
+    for c in (0..chunks).rev() {
+        let hits = _mm512_cmpeq_epi16_mask(load(c), target) & lanes(c);
+        let level = 32 * c + hits.trailing_zeros() as usize;
+        best_level = if hits != 0 { level } else { best_level };
+    }
+    let best_level = best_level.min(levels - 1);
+    // The second minimum skips best_level − 1 ..= best_level + 1: lanes whose level k has
+    // k − (best_level − 1) in 0..=2 (wrapping).
+    const LANE: [u16; 32] = {
+        let mut t = [0u16; 32];
+        let mut i = 0;
+        while i < 32 {
+            t[i] = i as u16;
+            i += 1;
+        }
+        t
+    };
+    // SAFETY: a 32-entry table.
+    let lane = unsafe { _mm512_loadu_si512(LANE.as_ptr() as *const __m512i) };
+    let below = _mm512_set1_epi16((best_level as u16).wrapping_sub(1) as i16);
+    let two = _mm512_set1_epi16(2);
+    let mut second = _mm512_set1_epi16(-1);
+    for c in 0..chunks {
+        let k = _mm512_add_epi16(lane, _mm512_set1_epi16((32 * c) as i16));
+        let near = _mm512_cmple_epu16_mask(_mm512_sub_epi16(k, below), two);
+        second = _mm512_mask_min_epu16(second, lanes(c) & !near, second, load(c));
+    }
+    (best_level, best, horizontal_min_u16(second))
+}
+
+/// Smallest of 32 `u16` lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2")]
+fn horizontal_min_u16(v: std::arch::x86_64::__m512i) -> u16 {
+    use std::arch::x86_64::*;
+    let y = _mm256_min_epu16(_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64::<1>(v));
+    let x = _mm_min_epu16(_mm256_castsi256_si128(y), _mm256_extracti128_si256::<1>(y));
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(x)) as u16
+}
+
 /// Sub-pixel offset in (−0.5, 0.5) of the cost minimum around `level`.
 #[inline(always)]
 fn subpixel_offset(costs: &[u16], level: usize, mode: Subpixel) -> f32 {
@@ -215,8 +302,16 @@ fn subpixel_offset(costs: &[u16], level: usize, mode: Subpixel) -> f32 {
 
 /// One Gauss–Newton step from disparity `d` at reference pixel `(x, params.y)` minimising
 /// `Σ (I(p) − J(p − d) − mean difference)²` over the window, the step clamped to ±0.5 px.
+///
+/// The window's sums are accumulated per column (lane) over its rows, then the lanes
+/// added pairwise in a fixed order, so that the AVX-512 twin gives the same bits.
 #[inline(always)]
-fn gradient_step(params: &RowRefineParams<'_>, width: usize, x: usize, d: f32) -> f32 {
+fn gradient_step<const SIMD: bool>(
+    params: &RowRefineParams<'_>,
+    width: usize,
+    x: usize,
+    d: f32,
+) -> f32 {
     let (hx, hy) = GRADIENT_HALF_WINDOW;
     // Every window pixel xx samples the target at xx − d: the same cell offset and fraction.
     let t = x as f32 - d;
@@ -234,27 +329,27 @@ fn gradient_step(params: &RowRefineParams<'_>, width: usize, x: usize, d: f32) -
     let columns = (dx_hi - dx_lo + 1) as usize;
     let x_start = (x as i64 + dx_lo) as usize;
     let u_start = (u_of_x + dx_lo) as usize;
-    let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
     let y0 = params.y.saturating_sub(hy);
     let y1 = (params.y + hy + 1).min(params.height);
-    for yy in y0..y1 {
-        let row = yy * width;
-        let reference = &params.reference[row + x_start..row + x_start + columns];
-        let target = &params.target[row + u_start..row + u_start + columns + 1];
-        for (i, &r_value) in reference.iter().enumerate() {
-            let (j0, j1) = (target[i], target[i + 1]);
-            let g = j1 - j0;
-            let r = r_value - (j0 + fraction * g);
-            // NaN (an invalid pixel) drops the sample.
-            if r.is_finite() {
-                n += 1.0;
-                sum_r += r;
-                sum_g += g;
-                sum_rg += r * g;
-                sum_gg += g * g;
-            }
-        }
-    }
+    let window = GradientWindow {
+        reference: params.reference,
+        target: params.target,
+        width,
+        rows: y0..y1,
+        x_start,
+        u_start,
+        columns,
+        fraction,
+    };
+    #[cfg(target_arch = "x86_64")]
+    let [n, sum_r, sum_g, sum_rg, sum_gg] = if SIMD {
+        // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
+        unsafe { window.sums_avx512() }
+    } else {
+        window.sums()
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let [n, sum_r, sum_g, sum_rg, sum_gg] = window.sums();
     if n < 3.0 {
         return d;
     }
@@ -265,6 +360,114 @@ fn gradient_step(params: &RowRefineParams<'_>, width: usize, x: usize, d: f32) -
     // r(d + δ) ≈ r(d) + g·δ (J is sampled at p − d): δ = −Σ(r − r̄)g / Σ(g − ḡ)².
     let step = -(sum_rg - sum_r * sum_g / n) / curvature;
     d + step.clamp(-0.5, 0.5)
+}
+
+/// The samples of one [`gradient_step`]: `columns ≤ 8` reference pixels from `x_start` and
+/// target pixels from `u_start` (and one more) on each of `rows`.
+struct GradientWindow<'a> {
+    reference: &'a [f32],
+    target: &'a [f32],
+    width: usize,
+    rows: std::ops::Range<usize>,
+    x_start: usize,
+    u_start: usize,
+    columns: usize,
+    fraction: f32,
+}
+
+/// Sum of 8 lanes in the order of the AVX-512 reduction: halves, then quarters, then pairs.
+#[inline(always)]
+fn lane_sum(v: [f32; 8]) -> f32 {
+    let h = [v[0] + v[4], v[1] + v[5], v[2] + v[6], v[3] + v[7]];
+    let q = [h[0] + h[2], h[1] + h[3]];
+    q[0] + q[1]
+}
+
+impl GradientWindow<'_> {
+    /// `[n, Σr, Σg, Σrg, Σgg]` over the window's finite samples, `r = I − J(· − d)` and
+    /// `g` the target's gradient.
+    #[inline(always)]
+    fn sums(&self) -> [f32; 5] {
+        let mut acc = [[0.0f32; 8]; 4];
+        let mut n = 0u32;
+        for yy in self.rows.clone() {
+            let row = yy * self.width;
+            let reference = &self.reference[row + self.x_start..row + self.x_start + self.columns];
+            let target = &self.target[row + self.u_start..row + self.u_start + self.columns + 1];
+            for (i, &r_value) in reference.iter().enumerate() {
+                let (j0, j1) = (target[i], target[i + 1]);
+                let g = j1 - j0;
+                let r = r_value - (j0 + self.fraction * g);
+                // NaN (an invalid pixel) drops the sample.
+                if !r.is_nan() {
+                    n += 1;
+                    acc[0][i] += r;
+                    acc[1][i] += g;
+                    acc[2][i] += r * g;
+                    acc[3][i] += g * g;
+                }
+            }
+        }
+        [
+            n as f32,
+            lane_sum(acc[0]),
+            lane_sum(acc[1]),
+            lane_sum(acc[2]),
+            lane_sum(acc[3]),
+        ]
+    }
+
+    /// [`Self::sums`], one row of the window per instruction.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F and AVX-512VL.
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512vl,avx2")]
+    unsafe fn sums_avx512(&self) -> [f32; 5] {
+        use std::arch::x86_64::*;
+        let end = self.rows.end * self.width;
+        assert!(
+            self.columns <= 8
+                && self.reference.len() >= end
+                && self.target.len() >= end
+                && self.x_start + self.columns <= self.width
+                && self.u_start + self.columns < self.width
+        );
+        let lanes = ((1u32 << self.columns) - 1) as __mmask8;
+        let fraction = _mm256_set1_ps(self.fraction);
+        let mut acc = [_mm256_setzero_ps(); 4];
+        let mut n = 0u32;
+        for yy in self.rows.clone() {
+            let row = yy * self.width;
+            // SAFETY: the masked lanes lie inside the row (checked above).
+            let (r_value, j0, j1) = unsafe {
+                (
+                    _mm256_maskz_loadu_ps(lanes, self.reference.as_ptr().add(row + self.x_start)),
+                    _mm256_maskz_loadu_ps(lanes, self.target.as_ptr().add(row + self.u_start)),
+                    _mm256_maskz_loadu_ps(lanes, self.target.as_ptr().add(row + self.u_start + 1)),
+                )
+            };
+            let g = _mm256_sub_ps(j1, j0);
+            let r = _mm256_sub_ps(r_value, _mm256_add_ps(j0, _mm256_mul_ps(fraction, g)));
+            let finite = _mm256_cmp_ps_mask::<_CMP_ORD_Q>(r, r) & lanes;
+            n += finite.count_ones();
+            let (r, g) = (
+                _mm256_maskz_mov_ps(finite, r),
+                _mm256_maskz_mov_ps(finite, g),
+            );
+            acc[0] = _mm256_add_ps(acc[0], r);
+            acc[1] = _mm256_add_ps(acc[1], g);
+            acc[2] = _mm256_add_ps(acc[2], _mm256_mul_ps(r, g));
+            acc[3] = _mm256_add_ps(acc[3], _mm256_mul_ps(g, g));
+        }
+        let sum = |v: __m256| {
+            let h = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+            let q = _mm_add_ps(h, _mm_movehl_ps(h, h));
+            _mm_cvtss_f32(_mm_add_ss(q, _mm_movehdup_ps(q)))
+        };
+        [n as f32, sum(acc[0]), sum(acc[1]), sum(acc[2]), sum(acc[3])]
+    }
 }
 
 /// Invalidates (NaN, confidence 0) every 4-connected region of fewer than
@@ -281,54 +484,64 @@ pub fn remove_speckles(
     if min_region_px <= 1 || width == 0 || height == 0 {
         return 0;
     }
-    const UNLABELLED: u32 = u32::MAX;
-    let mut label = vec![UNLABELLED; width * height];
-    let mut region_small: Vec<bool> = Vec::new();
-    let mut stack: Vec<usize> = Vec::new();
-    let mut members: Vec<usize> = Vec::new();
-    let mut removed = 0;
-    for start in 0..width * height {
-        if label[start] != UNLABELLED || disparity[start].is_nan() {
-            continue;
+    // Union-find over one scan (each pixel joined to its left and upper neighbours), the
+    // same regions as a flood fill from every pixel, without its stack.
+    let n = width * height;
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    #[inline(always)]
+    fn find(parent: &mut [u32], mut p: u32) -> u32 {
+        while parent[p as usize] != p {
+            let grand = parent[parent[p as usize] as usize];
+            parent[p as usize] = grand; // path halving
+            p = grand;
         }
-        let id = region_small.len() as u32;
-        label[start] = id;
-        stack.push(start);
-        members.clear();
-        while let Some(p) = stack.pop() {
-            members.push(p);
-            let (x, y) = (p % width, p / width);
+        p
+    }
+    #[inline(always)]
+    fn union(parent: &mut [u32], a: u32, b: u32) {
+        let (ra, rb) = (find(parent, a), find(parent, b));
+        // The smaller index becomes the root: roots stay at their region's first pixel.
+        if ra < rb {
+            parent[rb as usize] = ra;
+        } else if rb < ra {
+            parent[ra as usize] = rb;
+        }
+    }
+    let joined = |a: f32, b: f32| (a - b).abs() <= max_step_px; // false for NaN
+    for y in 0..height {
+        let row = y * width;
+        for x in 0..width {
+            let p = row + x;
             let d = disparity[p];
-            let mut visit = |q: usize| {
-                if label[q] == UNLABELLED
-                    && !disparity[q].is_nan()
-                    && (disparity[q] - d).abs() <= max_step_px
-                {
-                    label[q] = id;
-                    stack.push(q);
-                }
-            };
-            if x > 0 {
-                visit(p - 1);
+            if d.is_nan() {
+                continue;
             }
-            if x + 1 < width {
-                visit(p + 1);
+            if x > 0 && joined(d, disparity[p - 1]) {
+                union(&mut parent, p as u32, (p - 1) as u32);
             }
-            if y > 0 {
-                visit(p - width);
-            }
-            if y + 1 < height {
-                visit(p + width);
+            if y > 0 && joined(d, disparity[p - width]) {
+                union(&mut parent, p as u32, (p - width) as u32);
             }
         }
-        let small = members.len() < min_region_px;
-        region_small.push(small);
-        if small {
-            for &p in &members {
-                disparity[p] = f32::NAN;
-                confidence[p] = 0.0;
+    }
+    // Region sizes at the roots (saturating at the minimum: only "small or not" matters).
+    let mut size = vec![0u32; n];
+    let cap = min_region_px.min(u32::MAX as usize) as u32;
+    for (p, d) in disparity.iter().enumerate() {
+        if !d.is_nan() {
+            let root = find(&mut parent, p as u32) as usize;
+            size[root] = (size[root] + 1).min(cap);
+        }
+    }
+    let mut removed = 0;
+    for (p, (d, c)) in disparity.iter_mut().zip(confidence.iter_mut()).enumerate() {
+        if !d.is_nan() {
+            let root = find(&mut parent, p as u32) as usize;
+            if (size[root] as usize) < min_region_px {
+                *d = f32::NAN;
+                *c = 0.0;
+                removed += 1;
             }
-            removed += members.len();
         }
     }
     removed

@@ -33,6 +33,8 @@ use std::sync::Mutex;
 
 use serde::{Deserialize, Serialize};
 
+mod sweep;
+
 use super::census::{census_transform, cost_row, CensusWindow};
 use super::refine::{refine_row, remove_speckles, RowRefineParams, RowScratch, Subpixel};
 use super::{validate_input, DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair};
@@ -377,9 +379,12 @@ fn normalised_intensity(pixels: &[f32]) -> Vec<u8> {
     if sample.is_empty() {
         return vec![0; pixels.len()];
     }
-    sample.sort_unstable_by(f32::total_cmp);
-    let low = sample[sample.len() / 100];
-    let high = sample[(sample.len() * 99) / 100];
+    // The two order statistics (as a sort would give them, in linear time).
+    let (low_rank, high_rank) = (sample.len() / 100, (sample.len() * 99) / 100);
+    let high = *sample.select_nth_unstable_by(high_rank, f32::total_cmp).1;
+    let low = *sample[..=high_rank]
+        .select_nth_unstable_by(low_rank, f32::total_cmp)
+        .1;
     let scale = if high > low {
         255.0 / (high - low)
     } else {
@@ -514,8 +519,14 @@ fn parking_volume(bytes: usize) -> Vec<u8> {
 fn match_strip(problem: &StripProblem<'_>, spare: &SpareVolume) -> Vec<RowResult> {
     let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
     let bytes = problem.rows.len() * row_bytes;
-    let mut volume = spare.take(bytes);
-    let results = match_strip_in(problem, &mut volume[..bytes], row_bytes);
+    // 64 bytes more, so that the rows can start on a cache line (streaming stores).
+    let mut volume = spare.take(bytes + 64);
+    let start = volume.as_ptr().align_offset(64).min(64);
+    let rows = &mut volume[start..start + bytes];
+    let results = match sweep::Kernel::detect(problem.config) {
+        Some(kernel) => sweep::match_strip_in(problem, rows, row_bytes, kernel),
+        None => match_strip_in(problem, rows, row_bytes),
+    };
     spare.keep(volume);
     results
 }
@@ -821,7 +832,7 @@ unsafe fn fused_step_u16_avx2<const N: usize>(
     use std::arch::x86_64::*;
     let levels = cost.len();
     assert!(
-        levels % 16 == 0
+        levels.is_multiple_of(16)
             && previous.len() >= N
             && out.len() >= N
             && previous_min.len() >= N
@@ -891,8 +902,8 @@ unsafe fn fused_step_u8_avx2<const N: usize>(
     use std::arch::x86_64::*;
     let levels = cost.len();
     assert!(
-        levels % 32 == 0
-            && N % 2 == 0
+        levels.is_multiple_of(32)
+            && N.is_multiple_of(2)
             && previous.len() >= N
             && out.len() >= N
             && previous_min.len() >= N
@@ -1212,7 +1223,7 @@ fn aggregate_pass_with<E: PathCost, const AVX2: bool>(
             };
             let mut disparity = vec![f32::NAN; width];
             let mut confidence = vec![0.0f32; width];
-            refine_row(
+            refine_row::<false>(
                 &sums,
                 &params,
                 &mut scratch,
@@ -1343,7 +1354,7 @@ mod tests {
     }
 
     /// Noise reference, the target shifted by +3 px, a masked column in the target.
-    fn shifted_noise_pair(w: usize, h: usize) -> RectifiedPair {
+    pub(super) fn shifted_noise_pair(w: usize, h: usize) -> RectifiedPair {
         let mut state = 7u32;
         let mut noise = || {
             state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);

@@ -1,0 +1,1026 @@
+//! The fast aggregation of 4 and 8 paths with `u8` path costs (the defaults), for CPUs with
+//! AVX-512BW and BITALG; [`Kernel::Scalar`] is its plain reference, bit for bit.
+//!
+//! Same two passes as the general code (top-down and bottom-up, run at the same time, each
+//! aggregating half the paths), with less work around the recurrences:
+//! - a pass claims each row before computing it, so it knows whether it comes first (it
+//!   *parks* its partial sum) or second (it adds the parked one and refines the row);
+//! - the first pass parks the sum of its paths directly as a saturating `u8` per level
+//!   (no `u16` sum row, no per-pixel minimum): with `bits + P2 ≤ 127` every path cost is at
+//!   most `bits + P2`, so two paths fit a byte exactly and four saturate only far above the
+//!   pixel's minimum (sum ≥ 255, against a best level that is typically below 100);
+//! - the second pass adds the parked byte and its own paths straight into the `u16` row the
+//!   refinement reads;
+//! - matching costs come from byte planes of the target signatures (`VPOPCNTB`, 64 levels per
+//!   instruction), the recurrences run 64 levels per instruction, and the previous pixels of
+//!   the paths are plain rows with zero sentinels at both ends (no per-pixel bookkeeping).
+
+use std::sync::Mutex;
+
+use super::{RowResult, SgmPaths, StripProblem, LANES};
+use crate::matching::refine::{refine_row, RowRefineParams, RowScratch};
+
+/// Which compiled kernels run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Kernel {
+    /// Plain loops: the reference the SIMD kernels are checked against.
+    #[cfg_attr(not(test), allow(dead_code))]
+    Scalar,
+    /// AVX-512BW + BITALG + VBMI, 64 levels per instruction.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Kernel {
+    /// The fastest kernel for `config` on this CPU, if this aggregation applies to it
+    /// (4 or 8 paths, no MGM, `u8` path costs, an AVX-512BW CPU).
+    pub(super) fn detect(config: &super::SgmConfig) -> Option<Kernel> {
+        if config.mgm
+            || !matches!(config.paths, SgmPaths::Four | SgmPaths::Eight)
+            || !config.fits_u8_paths()
+        {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx512bitalg")
+            && std::arch::is_x86_feature_detected!("avx512vbmi")
+        {
+            return Some(Kernel::Avx512);
+        }
+        None
+    }
+}
+
+/// A row's state between the two passes.
+enum Slot<'a> {
+    /// Reached by neither pass: the row's share of the parking volume.
+    Free(&'a mut [u8]),
+    /// Being computed by the first pass.
+    Parking,
+    /// The first pass's sums, one byte per level.
+    Parked(&'a mut [u8]),
+    /// Being completed by the second pass.
+    Finishing,
+    /// Refined: disparity and confidence.
+    Done(Vec<f32>, Vec<f32>),
+}
+
+/// Matches the rows of `problem` with both passes; `volume` holds `row_bytes` per row.
+pub(super) fn match_strip_in(
+    problem: &StripProblem<'_>,
+    volume: &mut [u8],
+    row_bytes: usize,
+    kernel: Kernel,
+) -> Vec<RowResult> {
+    let slots: Vec<Mutex<Slot>> = volume
+        .chunks_exact_mut(row_bytes.max(1))
+        .take(problem.rows.len())
+        .map(|row| Mutex::new(Slot::Free(row)))
+        .collect();
+    rayon::join(
+        || sweep(problem, false, &slots, kernel),
+        || sweep(problem, true, &slots, kernel),
+    );
+    slots
+        .into_iter()
+        .map(
+            |slot| match slot.into_inner().unwrap_or_else(|p| p.into_inner()) {
+                Slot::Done(d, c) => Some((d, c)),
+                _ => None,
+            },
+        )
+        .collect()
+}
+
+fn sweep(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>], kernel: Kernel) {
+    match kernel {
+        Kernel::Scalar => sweep_with::<false>(problem, backward, slots),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Kernel::Avx512` is only chosen after detecting these features.
+        Kernel::Avx512 => unsafe { sweep_avx512(problem, backward, slots) },
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vbmi,avx512bitalg,avx2,popcnt")]
+unsafe fn sweep_avx512(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>]) {
+    sweep_with::<true>(problem, backward, slots)
+}
+
+/// `count` path vectors of `stride` zeros, each between two pads (255: above any path cost,
+/// saturating when `P1` is added).
+fn padded_vectors(count: usize, stride: usize) -> Vec<u8> {
+    let mut v = vec![0u8; count * (stride + 2)];
+    for chunk in v.chunks_exact_mut(stride + 2) {
+        chunk[0] = u8::MAX;
+        chunk[stride + 1] = u8::MAX;
+    }
+    v
+}
+
+/// The horizontal path's three vectors (the zero vector before a row's first pixel, then
+/// two alternating slots), `stride.next_multiple_of(64)` entries each, the entries from
+/// `stride` on 255 (the pad above the last level).
+fn horizontal_vectors(stride: usize) -> Vec<u8> {
+    let hq = stride.next_multiple_of(64);
+    let mut v = vec![u8::MAX; 3 * hq];
+    for chunk in v.chunks_exact_mut(hq) {
+        chunk[..stride].fill(0);
+    }
+    v
+}
+
+/// Locks a slot, recovering from a poisoned lock (the state is always consistent).
+fn lock<'m, 'a>(slot: &'m Mutex<Slot<'a>>) -> std::sync::MutexGuard<'m, Slot<'a>> {
+    slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Per-pass buffers and constants.
+struct Pass {
+    width: usize,
+    stride: usize,
+    /// Padded vector length, `stride + 2`.
+    q: usize,
+    p1: u8,
+    p2_lut: [u8; 256],
+    /// Scan-x offsets of the paths that come from the previous row (vertical, diagonals).
+    row_offsets: &'static [isize],
+}
+
+#[inline(always)]
+fn sweep_with<const SIMD: bool>(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>]) {
+    let images = problem.images;
+    let config = problem.config;
+    let width = images.width;
+    let levels = problem.levels;
+    let stride = levels.next_multiple_of(LANES);
+    let eight = config.paths == SgmPaths::Eight;
+    let pass = Pass {
+        width,
+        stride,
+        q: stride + 2,
+        p1: config.p1 as u8,
+        p2_lut: config.p2_by_intensity_step().map(|p| p.min(255) as u8),
+        row_offsets: if eight { &[0, -1, 1] } else { &[0] },
+    };
+    let bits = config.census_window.bits();
+    let invalid_cost = bits as u8;
+    let plane_count = bits.div_ceil(8);
+    // Target signatures of the row, reversed and one byte plane per 8 bits, so that the
+    // levels of one reference pixel read them forwards: level k of pixel x is entry
+    // `width − 1 − x + k`, target column `width − 1 − min_disparity − entry`.
+    let plane_len = width + stride + 64;
+    let mut planes = vec![0u8; plane_count * plane_len];
+    let mut invalid = vec![0u8; plane_len];
+    // 0 for real levels, the invalid cost for the padding up to `stride`.
+    let tail: Vec<u8> = (0..stride + 64)
+        .map(|k| if k < levels { 0 } else { invalid_cost })
+        .collect();
+    let mut cost = vec![0u8; width * stride];
+    let mut sums = vec![0u16; width * stride];
+    let zero = padded_vectors(1, stride);
+    let mut horizontal = horizontal_vectors(stride);
+    let row_paths = pass.row_offsets.len();
+    let mut previous_rows: Vec<Vec<u8>> = (0..row_paths)
+        .map(|_| padded_vectors(width + 2, stride))
+        .collect();
+    let mut current_rows = previous_rows.clone();
+    let mut previous_minima = vec![vec![0u8; width + 2]; row_paths];
+    let mut current_minima = previous_minima.clone();
+    let mut scratch = RowScratch::default();
+
+    let rows = problem.rows.clone();
+    let image_y = |step: usize| {
+        if backward {
+            rows.end - 1 - step
+        } else {
+            rows.start + step
+        }
+    };
+    for step in 0..rows.len() {
+        let y = image_y(step);
+        let row = y * width..(y + 1) * width;
+        fill_planes(
+            &images.target_signatures[row.clone()],
+            &images.target_valid[row.clone()],
+            problem.min_disparity,
+            plane_count,
+            invalid_cost,
+            &mut planes,
+            &mut invalid,
+        );
+        let reference_signatures = &images.reference_signatures[row.clone()];
+        let reference_valid = &images.reference_valid[row.clone()];
+        if SIMD {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: SIMD is only true inside `sweep_avx512`.
+            unsafe {
+                cost_row_avx512(
+                    reference_signatures,
+                    reference_valid,
+                    &planes,
+                    plane_len,
+                    plane_count,
+                    &invalid,
+                    &tail,
+                    stride,
+                    &mut cost,
+                );
+            }
+        } else {
+            cost_row_scalar(
+                reference_signatures,
+                reference_valid,
+                &planes,
+                plane_len,
+                plane_count,
+                &invalid,
+                &tail,
+                stride,
+                &mut cost,
+            );
+        }
+
+        // Claim the row: first pass to reach it parks, second completes.
+        let slot = &slots[y - rows.start];
+        let (parked, finish): (&mut [u8], bool) = loop {
+            let mut guard = lock(slot);
+            match std::mem::replace(&mut *guard, Slot::Parking) {
+                Slot::Free(buffer) => break (buffer, false),
+                Slot::Parked(buffer) => {
+                    *guard = Slot::Finishing;
+                    break (buffer, true);
+                }
+                Slot::Parking => {
+                    // The other pass is computing this row right now (where they meet).
+                    drop(guard);
+                    std::thread::yield_now();
+                }
+                other => {
+                    // Each pass visits a row once, so this cannot happen; should it, the
+                    // rows this pass has not completed stay unmatched (NaN).
+                    *guard = other;
+                    return;
+                }
+            }
+        };
+
+        let intensity = &images.reference_intensity;
+        let previous_y = (step > 0).then(|| image_y(step - 1));
+        let buffers = RowBuffers {
+            cost: &cost,
+            zero: &zero,
+            horizontal: &mut horizontal,
+            previous_rows: &previous_rows,
+            current_rows: &mut current_rows,
+            previous_minima: &previous_minima,
+            current_minima: &mut current_minima,
+            parked: &mut *parked,
+            sums: &mut sums,
+            here_intensity: &intensity[row.clone()],
+            previous_intensity: previous_y.map(|py| &intensity[py * width..(py + 1) * width]),
+            backward,
+        };
+        if SIMD {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: SIMD is only true inside `sweep_avx512`.
+            unsafe {
+                match (eight, finish) {
+                    (true, false) => aggregate_row_avx512::<4, false>(&pass, buffers),
+                    (true, true) => aggregate_row_avx512::<4, true>(&pass, buffers),
+                    (false, false) => aggregate_row_avx512::<2, false>(&pass, buffers),
+                    (false, true) => aggregate_row_avx512::<2, true>(&pass, buffers),
+                }
+            }
+        } else {
+            match (eight, finish) {
+                (true, false) => aggregate_row::<false, 4, false>(&pass, buffers),
+                (true, true) => aggregate_row::<false, 4, true>(&pass, buffers),
+                (false, false) => aggregate_row::<false, 2, false>(&pass, buffers),
+                (false, true) => aggregate_row::<false, 2, true>(&pass, buffers),
+            }
+        }
+        std::mem::swap(&mut previous_rows, &mut current_rows);
+        std::mem::swap(&mut previous_minima, &mut current_minima);
+
+        if !finish {
+            #[cfg(target_arch = "x86_64")]
+            if SIMD {
+                // Streaming stores are weakly ordered: make them visible before the row is.
+                // SAFETY: SSE is part of x86-64.
+                unsafe { std::arch::x86_64::_mm_sfence() };
+            }
+            *lock(slot) = Slot::Parked(parked);
+            continue;
+        }
+        let params = RowRefineParams {
+            y,
+            reference: &images.reference,
+            target: &images.target,
+            height: images.height,
+            levels,
+            stride,
+            min_disparity: problem.min_disparity,
+            reference_valid,
+            target_valid: &images.target_valid[row.clone()],
+            uniqueness: config.uniqueness,
+            lr_max_diff_px: config.lr_max_diff_px,
+            subpixel: config.subpixel,
+        };
+        let mut disparity = vec![f32::NAN; width];
+        let mut confidence = vec![0.0f32; width];
+        if SIMD {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: SIMD is only true inside `sweep_avx512`.
+            unsafe {
+                refine_row_avx512(
+                    &sums,
+                    &params,
+                    &mut scratch,
+                    &mut disparity,
+                    &mut confidence,
+                );
+            }
+        } else {
+            refine_row::<false>(
+                &sums,
+                &params,
+                &mut scratch,
+                &mut disparity,
+                &mut confidence,
+            );
+        }
+        *lock(slot) = Slot::Done(disparity, confidence);
+    }
+}
+
+/// [`aggregate_row`] with the AVX-512 kernels (a function of its own: one row is plenty of
+/// work per call, and profiles show it apart).
+///
+/// # Safety
+/// The CPU must support the features below.
+#[cfg(target_arch = "x86_64")]
+#[inline(never)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vbmi,avx512bitalg,avx2,popcnt")]
+unsafe fn aggregate_row_avx512<const N: usize, const FINISH: bool>(
+    pass: &Pass,
+    buffers: RowBuffers<'_>,
+) {
+    aggregate_row::<true, N, FINISH>(pass, buffers)
+}
+
+/// [`refine_row`] with the AVX-512 kernels.
+///
+/// # Safety
+/// The CPU must support the features below.
+#[cfg(target_arch = "x86_64")]
+#[inline(never)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vbmi,avx512bitalg,avx2,popcnt")]
+unsafe fn refine_row_avx512(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    disparity: &mut [f32],
+    confidence: &mut [f32],
+) {
+    refine_row::<true>(sums, params, scratch, disparity, confidence)
+}
+
+/// The target row's signatures as reversed byte planes (see [`sweep_with`]); entries
+/// outside the row or invalid get signature 0 and `invalid[entry] = invalid_cost`, which
+/// the cost takes as its maximum (a Hamming distance is at most `bits`).
+fn fill_planes(
+    target: &[u64],
+    target_valid: &[bool],
+    min_disparity: i32,
+    plane_count: usize,
+    invalid_cost: u8,
+    planes: &mut [u8],
+    invalid: &mut [u8],
+) {
+    let width = target.len() as i64;
+    let plane_len = invalid.len();
+    for (entry, flag) in invalid.iter_mut().enumerate() {
+        let u = width - 1 - min_disparity as i64 - entry as i64;
+        let signature = if (0..width).contains(&u) && target_valid[u as usize] {
+            *flag = 0;
+            target[u as usize]
+        } else {
+            *flag = invalid_cost;
+            0
+        };
+        for p in 0..plane_count {
+            planes[p * plane_len + entry] = (signature >> (8 * p)) as u8;
+        }
+    }
+}
+
+/// Matching costs of a reference row, `out[x·stride + k]` for level `k`: the Hamming
+/// distance to the target pixel of level `k`, the invalid cost outside the target row, at
+/// invalid target pixels and on the padding levels; 0 (then the padding) at invalid
+/// reference pixels. Same values as [`super::cost_row`].
+#[allow(clippy::too_many_arguments)]
+fn cost_row_scalar(
+    reference: &[u64],
+    reference_valid: &[bool],
+    planes: &[u8],
+    plane_len: usize,
+    plane_count: usize,
+    invalid: &[u8],
+    tail: &[u8],
+    stride: usize,
+    out: &mut [u8],
+) {
+    let width = reference.len();
+    for (x, costs) in out.chunks_exact_mut(stride).enumerate().take(width) {
+        if !reference_valid[x] {
+            costs.copy_from_slice(&tail[..stride]);
+            continue;
+        }
+        let first = width - 1 - x;
+        for (k, cost) in costs.iter_mut().enumerate() {
+            let mut distance = 0u8;
+            for p in 0..plane_count {
+                let r = (reference[x] >> (8 * p)) as u8;
+                distance += (r ^ planes[p * plane_len + first + k]).count_ones() as u8;
+            }
+            *cost = distance.max(invalid[first + k]).max(tail[k]);
+        }
+    }
+}
+
+/// [`cost_row_scalar`], 64 levels per instruction.
+///
+/// # Safety
+/// The CPU must support AVX-512F, AVX-512BW and AVX-512BITALG.
+#[cfg(target_arch = "x86_64")]
+#[inline(never)]
+#[target_feature(enable = "avx512f,avx512bw,avx512bitalg")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn cost_row_avx512(
+    reference: &[u64],
+    reference_valid: &[bool],
+    planes: &[u8],
+    plane_len: usize,
+    plane_count: usize,
+    invalid: &[u8],
+    tail: &[u8],
+    stride: usize,
+    out: &mut [u8],
+) {
+    use std::arch::x86_64::*;
+    let width = reference.len();
+    assert!(
+        reference_valid.len() >= width
+            && out.len() >= width * stride
+            && plane_count <= 8
+            && planes.len() >= plane_count * plane_len
+            && invalid.len() >= plane_len
+            && plane_len >= width + stride
+            && tail.len() >= stride
+    );
+    let (pp, ip, tp) = (planes.as_ptr(), invalid.as_ptr(), tail.as_ptr());
+    for x in 0..width {
+        let dst = out.as_mut_ptr().wrapping_add(x * stride);
+        let first = width - 1 - x;
+        let valid = reference_valid[x];
+        let r: [__m512i; 8] =
+            std::array::from_fn(|p| _mm512_set1_epi8((reference[x] >> (8 * (p % 8))) as i8));
+        let mut o = 0;
+        while o < stride {
+            let m = chunk_mask(stride - o);
+            // SAFETY: first + o + 64 ≤ plane_len within each plane for the lanes of `m`
+            // (first + stride ≤ plane_len), o + lanes ≤ stride for `tail` and `dst`.
+            unsafe {
+                let padding = _mm512_maskz_loadu_epi8(m, tp.add(o) as *const i8);
+                let cost = if valid {
+                    let mut distance = _mm512_setzero_si512();
+                    for (p, &rp) in r.iter().enumerate().take(plane_count) {
+                        let t = _mm512_maskz_loadu_epi8(
+                            m,
+                            pp.add(p * plane_len + first + o) as *const i8,
+                        );
+                        distance =
+                            _mm512_add_epi8(distance, _mm512_popcnt_epi8(_mm512_xor_si512(t, rp)));
+                    }
+                    let flag = _mm512_maskz_loadu_epi8(m, ip.add(first + o) as *const i8);
+                    _mm512_max_epu8(_mm512_max_epu8(distance, flag), padding)
+                } else {
+                    padding
+                };
+                _mm512_mask_storeu_epi8(dst.add(o) as *mut i8, m, cost);
+            }
+            o += 64;
+        }
+    }
+}
+
+/// Lanes of a 64-level chunk with `remaining` levels left.
+#[inline(always)]
+fn chunk_mask(remaining: usize) -> u64 {
+    if remaining >= 64 {
+        u64::MAX
+    } else {
+        (1u64 << remaining) - 1
+    }
+}
+
+/// What [`aggregate_row`] reads and writes.
+struct RowBuffers<'b> {
+    cost: &'b [u8],
+    zero: &'b [u8],
+    /// The horizontal path's vectors of the last two pixels.
+    horizontal: &'b mut [u8],
+    /// The row-back paths' vectors of the previous and current rows, `width + 2` padded
+    /// vectors each (zero sentinels at both ends), and their minima.
+    previous_rows: &'b [Vec<u8>],
+    current_rows: &'b mut [Vec<u8>],
+    previous_minima: &'b [Vec<u8>],
+    current_minima: &'b mut [Vec<u8>],
+    /// The row's parked sums (`u8` per level, by image column).
+    parked: &'b mut [u8],
+    /// The completed row's sums (second pass only), by image column.
+    sums: &'b mut [u16],
+    here_intensity: &'b [u8],
+    previous_intensity: Option<&'b [u8]>,
+    backward: bool,
+}
+
+impl RowBuffers<'_> {
+    /// Whether the parked row can be written with streaming stores (whole, aligned cache
+    /// lines): it is read back by the other pass long after, so caching it only evicts
+    /// the rows being worked on.
+    fn streams(&self, stride: usize) -> bool {
+        stride.is_multiple_of(64) && self.parked.as_ptr().align_offset(64) == 0
+    }
+}
+
+/// The `N` path steps of every pixel of a row (horizontal, then the row-back paths in
+/// `pass.row_offsets` order). `FINISH`: add the parked sums and write the row's `u16` sums;
+/// otherwise park this pass's sums.
+#[inline(always)]
+fn aggregate_row<const SIMD: bool, const N: usize, const FINISH: bool>(
+    pass: &Pass,
+    b: RowBuffers<'_>,
+) {
+    let (width, stride, q) = (pass.width, pass.stride, pass.q);
+    assert!(
+        N >= 2
+            && N - 1 == pass.row_offsets.len()
+            && b.cost.len() >= width * stride
+            && b.parked.len() >= width * stride
+            && b.sums.len() >= width * stride
+            && b.zero.len() >= q
+            && b.horizontal.len() >= 3 * stride.next_multiple_of(64)
+            && b.here_intensity.len() >= width
+            && b.previous_intensity.is_none_or(|p| p.len() >= width)
+            && b.previous_rows.len() >= N - 1
+            && b.current_rows.len() >= N - 1
+            && b.previous_minima.len() >= N - 1
+            && b.current_minima.len() >= N - 1
+            && b.previous_rows[..N - 1]
+                .iter()
+                .chain(b.current_rows[..N - 1].iter())
+                .all(|r| r.len() >= (width + 2) * q)
+            && b.previous_minima[..N - 1]
+                .iter()
+                .chain(b.current_minima[..N - 1].iter())
+                .all(|m| m.len() >= width + 2)
+    );
+    let image_x = |scan_x: usize| {
+        if b.backward {
+            width - 1 - scan_x
+        } else {
+            scan_x
+        }
+    };
+    let p2_at = |a: u8, c: u8| pass.p2_lut[a.abs_diff(c) as usize];
+    let horizontal = b.horizontal.as_mut_ptr();
+    let hq = stride.next_multiple_of(64);
+    let previous_rows: [*const u8; N] =
+        std::array::from_fn(|j| b.previous_rows[j.min(N - 2)].as_ptr());
+    let current_rows: [*mut u8; N] = {
+        let mut rows = b.current_rows.iter_mut();
+        std::array::from_fn(|_| rows.next().map_or(std::ptr::null_mut(), |r| r.as_mut_ptr()))
+    };
+    let stream = !FINISH && b.streams(stride);
+    let mut horizontal_min = 0u8;
+    let mut previous_x = 0usize;
+    for scan_x in 0..width {
+        let x = image_x(scan_x);
+        let here = b.here_intensity[x];
+        let mut previous = [b.zero.as_ptr(); N];
+        previous[0] = horizontal;
+        let mut previous_min = [0u8; N];
+        let mut p2 = [pass.p1 + 1; N];
+        let mut out = [std::ptr::null_mut::<u8>(); N];
+        // Horizontal: the pixel just before in scan order.
+        if scan_x > 0 {
+            previous[0] = horizontal.wrapping_add((1 + ((scan_x - 1) & 1)) * hq);
+            previous_min[0] = horizontal_min;
+            p2[0] = p2_at(here, b.here_intensity[previous_x]);
+        }
+        out[0] = horizontal.wrapping_add((1 + (scan_x & 1)) * hq);
+        for j in 1..N {
+            let offset = pass.row_offsets[j - 1];
+            // Index in the padded row: 0 and width + 1 are the zero sentinels.
+            let index = (scan_x as isize + offset + 1) as usize;
+            previous[j] = previous_rows[j - 1].wrapping_add(index * q);
+            previous_min[j] = b.previous_minima[j - 1][index];
+            if let Some(above) = b.previous_intensity {
+                if (1..=width).contains(&index) {
+                    p2[j] = p2_at(here, above[image_x(index - 1)]);
+                }
+            }
+            out[j] = current_rows[j - 1].wrapping_add((scan_x + 1) * q);
+        }
+        if FINISH && scan_x + PREFETCH_AHEAD < width {
+            // The parked sums come from far away (the other pass wrote them rows ago).
+            let ahead = image_x(scan_x + PREFETCH_AHEAD) * stride;
+            for line in (0..stride).step_by(64) {
+                prefetch(b.parked[ahead + line..].as_ptr());
+            }
+        }
+        let cost = &b.cost[x * stride..(x + 1) * stride];
+        let parked = &mut b.parked[x * stride..(x + 1) * stride];
+        let sums = &mut b.sums[x * stride..(x + 1) * stride];
+        // SAFETY: every row-back `previous` and `out` pointer is a padded vector of
+        // `q = stride + 2` entries inside its buffer (checked above: rows of `width + 2`
+        // vectors, indices 0..=width + 1; the zero vector), the horizontal ones vectors of
+        // `hq` entries (three checked above); `out` never aliases a `previous` (other
+        // horizontal slot, other row buffer).
+        let minima = unsafe {
+            if SIMD {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    pixel_avx512::<N, FINISH>(
+                        cost,
+                        &previous,
+                        &previous_min,
+                        pass.p1,
+                        &p2,
+                        &out,
+                        parked,
+                        sums,
+                        stream,
+                    )
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                unreachable!()
+            } else {
+                pixel_scalar::<N, FINISH>(
+                    cost,
+                    &previous,
+                    &previous_min,
+                    pass.p1,
+                    &p2,
+                    &out,
+                    parked,
+                    sums,
+                )
+            }
+        };
+        horizontal_min = minima[0];
+        for (row_minima, &minimum) in b.current_minima.iter_mut().zip(&minima[1..]) {
+            row_minima[scan_x + 1] = minimum;
+        }
+        previous_x = x;
+    }
+}
+
+/// Pixels ahead of the current one whose parked sums are prefetched.
+const PREFETCH_AHEAD: usize = 6;
+
+#[inline(always)]
+fn prefetch(p: *const u8) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint; it never faults.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
+/// The `N` path steps of one pixel: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1,
+/// min L(q) + P2) − min L(q)` for each path's previous pixel `q` (padded vector
+/// `previous[i]`, data from index 1), written to `out[i]` (same layout); the paths' sum,
+/// pairs of paths added in `u8` (exact: each path cost ≤ bits + P2 ≤ 127), parked as a
+/// saturating `u8` or, with `FINISH`, added to the parked one into `sums`. Returns each
+/// path's minimum. Every padded vector holds `cost.len() + 2` entries.
+///
+/// # Safety
+/// `previous[i]` and `out[i]` (i < N) point to padded vectors of `cost.len() + 2` entries,
+/// no `out` overlapping any other vector read or written here.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn pixel_scalar<const N: usize, const FINISH: bool>(
+    cost: &[u8],
+    previous: &[*const u8; N],
+    previous_min: &[u8; N],
+    p1: u8,
+    p2: &[u8; N],
+    out: &[*mut u8; N],
+    parked: &mut [u8],
+    sums: &mut [u16],
+) -> [u8; N] {
+    let stride = cost.len();
+    // SAFETY: forwarded from the caller.
+    let jump: [u8; N] = std::array::from_fn(|i| previous_min[i].saturating_add(p2[i]));
+    let mut minima = [u8::MAX; N];
+    for k in 0..stride {
+        let c = cost[k];
+        let mut pairs = [0u8; 4];
+        for i in 0..N {
+            // SAFETY: the caller's vectors: path 0 (horizontal) holds its data from index
+            // 0 (255 below level 0 and above the last level), the others are padded.
+            let (below, same, above) = unsafe {
+                if i == 0 {
+                    let p = previous[0];
+                    let below = if k == 0 { u8::MAX } else { *p.add(k - 1) };
+                    let above = if k + 1 < stride {
+                        *p.add(k + 1)
+                    } else {
+                        u8::MAX
+                    };
+                    (below, *p.add(k), above)
+                } else {
+                    let p = previous[i];
+                    (*p.add(k), *p.add(k + 1), *p.add(k + 2))
+                }
+            };
+            let smooth = same
+                .min(jump[i])
+                .min(below.saturating_add(p1))
+                .min(above.saturating_add(p1));
+            let l = c.wrapping_add(smooth).wrapping_sub(previous_min[i]);
+            // SAFETY: as above.
+            unsafe { *out[i].add(if i == 0 { k } else { k + 1 }) = l };
+            minima[i] = minima[i].min(l);
+            pairs[i / 2] = pairs[i / 2].wrapping_add(l);
+        }
+        if FINISH {
+            let mut s = parked[k] as u16;
+            for pair in &pairs[..N.div_ceil(2)] {
+                s += *pair as u16;
+            }
+            sums[k] = s;
+        } else {
+            let mut f = 0u8;
+            for pair in &pairs[..N.div_ceil(2)] {
+                f = f.saturating_add(*pair);
+            }
+            parked[k] = f;
+        }
+    }
+    minima
+}
+
+/// [`pixel_scalar`], 64 levels per instruction.
+///
+/// `stream`: park with streaming stores (`parked` 64-byte aligned, `stride.is_multiple_of(64)`).
+///
+/// # Safety
+/// As [`pixel_scalar`]; the CPU must support AVX-512F and AVX-512BW.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vbmi,avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
+    cost: &[u8],
+    previous: &[*const u8; N],
+    previous_min: &[u8; N],
+    p1: u8,
+    p2: &[u8; N],
+    out: &[*mut u8; N],
+    parked: &mut [u8],
+    sums: &mut [u16],
+    stream: bool,
+) -> [u8; N] {
+    use std::arch::x86_64::*;
+    let stride = cost.len();
+    assert!(
+        parked.len() >= stride
+            && sums.len() >= stride
+            && N <= 4
+            && (!stream || (stride.is_multiple_of(64) && parked.as_ptr().align_offset(64) == 0))
+    );
+    let p1 = _mm512_set1_epi8(p1 as i8);
+    let jump: [__m512i; N] =
+        std::array::from_fn(|i| _mm512_set1_epi8(previous_min[i].saturating_add(p2[i]) as i8));
+    let subtract: [__m512i; N] = std::array::from_fn(|i| _mm512_set1_epi8(previous_min[i] as i8));
+    let mut minimum = [_mm512_set1_epi8(-1); N];
+    let (cp, fp, sp) = (cost.as_ptr(), parked.as_mut_ptr(), sums.as_mut_ptr());
+    let pads = _mm512_set1_epi8(-1);
+    // Lane i takes lane i − 1 (lane 0: the previous chunk's lane 63), or lane i + 1 (lane
+    // 63: the next chunk's lane 0).
+    const BELOW: [u8; 64] = {
+        let mut t = [0u8; 64];
+        let mut i = 1;
+        while i < 64 {
+            t[i] = i as u8 - 1;
+            i += 1;
+        }
+        t[0] = 64 + 63;
+        t
+    };
+    const ABOVE: [u8; 64] = {
+        let mut t = [0u8; 64];
+        let mut i = 0;
+        while i < 63 {
+            t[i] = i as u8 + 1;
+            i += 1;
+        }
+        t[63] = 64;
+        t
+    };
+    // SAFETY: 64-byte tables.
+    let (shift_below, shift_above) = unsafe {
+        (
+            _mm512_loadu_si512(BELOW.as_ptr() as *const __m512i),
+            _mm512_loadu_si512(ABOVE.as_ptr() as *const __m512i),
+        )
+    };
+    let mut h_before = pads;
+    // SAFETY: the horizontal vector holds stride.next_multiple_of(64) ≥ 64 entries.
+    let mut h_same = unsafe { _mm512_loadu_si512(previous[0] as *const __m512i) };
+    let mut o = 0;
+    while o < stride {
+        let m = chunk_mask(stride - o);
+        // SAFETY: lanes of `m` lie below `stride` (+ 2 for the padded vectors), as the
+        // caller guarantees.
+        unsafe {
+            let c = _mm512_maskz_loadu_epi8(m, cp.add(o) as *const i8);
+            let mut pairs = [_mm512_setzero_si512(); 2];
+            let h_next = if o + 64 < stride {
+                _mm512_loadu_si512(previous[0].add(o + 64) as *const __m512i)
+            } else {
+                pads
+            };
+            for i in 0..N {
+                let (below, same, above) = if i == 0 {
+                    // The vector just written (the previous pixel): whole aligned chunks,
+                    // shifted by a lane in registers (misaligned loads of a pending store
+                    // would stall on store forwarding).
+                    (
+                        _mm512_permutex2var_epi8(h_same, shift_below, h_before),
+                        h_same,
+                        _mm512_permutex2var_epi8(h_same, shift_above, h_next),
+                    )
+                } else {
+                    let p = previous[i].add(o) as *const i8;
+                    (
+                        _mm512_maskz_loadu_epi8(m, p),
+                        _mm512_maskz_loadu_epi8(m, p.add(1)),
+                        _mm512_maskz_loadu_epi8(m, p.add(2)),
+                    )
+                };
+                let smooth = _mm512_min_epu8(
+                    _mm512_min_epu8(same, jump[i]),
+                    _mm512_min_epu8(_mm512_adds_epu8(below, p1), _mm512_adds_epu8(above, p1)),
+                );
+                let l = _mm512_sub_epi8(_mm512_add_epi8(c, smooth), subtract[i]);
+                if i == 0 {
+                    _mm512_storeu_si512(
+                        out[0].add(o) as *mut __m512i,
+                        _mm512_mask_blend_epi8(m, pads, l),
+                    );
+                } else {
+                    _mm512_mask_storeu_epi8(out[i].add(o + 1) as *mut i8, m, l);
+                }
+                minimum[i] = _mm512_mask_min_epu8(minimum[i], m, minimum[i], l);
+                pairs[i / 2] = if i % 2 == 0 {
+                    l
+                } else {
+                    _mm512_add_epi8(pairs[i / 2], l)
+                };
+            }
+            if FINISH {
+                let f = _mm512_maskz_loadu_epi8(m, fp.add(o) as *const i8);
+                let widen_low = |v: __m512i| _mm512_cvtepu8_epi16(_mm512_castsi512_si256(v));
+                let widen_high =
+                    |v: __m512i| _mm512_cvtepu8_epi16(_mm512_extracti64x4_epi64::<1>(v));
+                let (mut low, mut high) = (widen_low(f), widen_high(f));
+                for pair in &pairs[..N.div_ceil(2)] {
+                    low = _mm512_add_epi16(low, widen_low(*pair));
+                    high = _mm512_add_epi16(high, widen_high(*pair));
+                }
+                _mm512_mask_storeu_epi16(sp.add(o) as *mut i16, m as u32, low);
+                _mm512_mask_storeu_epi16(sp.add(o + 32) as *mut i16, (m >> 32) as u32, high);
+            } else {
+                let f = if N > 2 {
+                    _mm512_adds_epu8(pairs[0], pairs[1])
+                } else {
+                    pairs[0]
+                };
+                if stream {
+                    _mm512_stream_si512(fp.add(o) as *mut __m512i, f);
+                } else {
+                    _mm512_mask_storeu_epi8(fp.add(o) as *mut i8, m, f);
+                }
+            }
+            (h_before, h_same) = (h_same, h_next);
+        }
+        o += 64;
+    }
+    minimum.map(|v| horizontal_min_u8(v))
+}
+
+/// Smallest of 64 `u8` lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2")]
+fn horizontal_min_u8(v: std::arch::x86_64::__m512i) -> u8 {
+    use std::arch::x86_64::*;
+    let y = _mm256_min_epu8(_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64::<1>(v));
+    let x = _mm_min_epu8(_mm256_castsi256_si128(y), _mm256_extracti128_si256::<1>(y));
+    let x = _mm_min_epu8(x, _mm_srli_epi16::<8>(x));
+    let words = _mm_and_si128(x, _mm_set1_epi16(0xff));
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(words)) as u8
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::matching::sgm::tests::shifted_noise_pair;
+    use crate::matching::sgm::{PreparedPair, SgmConfig};
+
+    fn run(problem: &StripProblem<'_>, kernel: Option<Kernel>) -> Vec<RowResult> {
+        let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
+        let mut volume = vec![0u8; problem.rows.len() * row_bytes];
+        match kernel {
+            Some(kernel) => match_strip_in(problem, &mut volume, row_bytes, kernel),
+            None => super::super::match_strip_in(problem, &mut volume, row_bytes),
+        }
+    }
+
+    fn bits(rows: &[RowResult]) -> Vec<u32> {
+        rows.iter()
+            .flat_map(|r| {
+                let (d, c) = r.as_ref().unwrap();
+                d.iter().chain(c).map(|v| v.to_bits()).collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    /// The SIMD kernels give the scalar reference's bits, and both agree with the general
+    /// aggregation (which parks exact sums) on all but a few pixels.
+    #[test]
+    fn simd_kernels_match_the_scalar_reference() {
+        let (w, h) = (61, 23);
+        let pair = shifted_noise_pair(w, h);
+        let simd = Kernel::detect(&SgmConfig::default());
+        if simd.is_none() {
+            eprintln!(
+                "SKIP (SIMD part): no AVX-512BW/BITALG/VBMI; checking the scalar kernel only"
+            );
+        }
+        for paths in [SgmPaths::Eight, SgmPaths::Four] {
+            let config = SgmConfig {
+                paths,
+                ..SgmConfig::default()
+            };
+            let images = PreparedPair::new(&pair, &config);
+            // strides 32, 64, 128 (two chunks) and 160 (a half chunk last)
+            for (min_disparity, levels) in [(-10, 21), (-30, 64), (-50, 100), (-60, 150)] {
+                let problem = StripProblem {
+                    images: &images,
+                    config: &config,
+                    rows: 0..h,
+                    min_disparity,
+                    levels,
+                };
+                let reference = run(&problem, Some(Kernel::Scalar));
+                if let Some(kernel) = simd {
+                    assert_eq!(
+                        bits(&reference),
+                        bits(&run(&problem, Some(kernel))),
+                        "{paths:?} {levels} levels"
+                    );
+                }
+                let general = run(&problem, None);
+                let disparities = |rows: &[RowResult]| -> Vec<f32> {
+                    rows.iter()
+                        .flat_map(|r| r.as_ref().unwrap().0.clone())
+                        .collect()
+                };
+                let (a, b) = (disparities(&reference), disparities(&general));
+                let same = a
+                    .iter()
+                    .zip(&b)
+                    .filter(|(p, q)| p.to_bits() == q.to_bits())
+                    .count();
+                assert!(
+                    same * 100 >= a.len() * 99,
+                    "{paths:?} {levels} levels: {same} of {} as the general code",
+                    a.len()
+                );
+                let found = a.iter().filter(|d| (*d - 3.0).abs() < 0.5).count();
+                assert!(found > w * h / 2, "{paths:?} {levels}: {found} at 3 px");
+            }
+        }
+    }
+}
