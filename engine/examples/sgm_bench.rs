@@ -3,7 +3,8 @@
 //!
 //! `sgm_bench REFERENCE.pgm TARGET.pgm MIN_PX MAX_PX [REPEATS] [THREADS] [OUT.f32]`
 //!
-//! Prints one line per timed run (`run_ms <milliseconds>`) after one untimed warm-up run,
+//! Prints one line per timed run (`run_ms <milliseconds>`, then `cpu_ms <milliseconds>`,
+//! the process's CPU time during the run) after one untimed warm-up run,
 //! and writes the last disparity map as raw little-endian f32 (NaN invalid) to `OUT.f32`.
 //! `SGM_CONFIG` may hold a JSON `SgmConfig` (missing fields default), e.g.
 //! `SGM_CONFIG='{"paths": "four", "subpixel": "equiangular"}'`.
@@ -113,11 +114,14 @@ fn run() -> Result<(), String> {
         .install(|| matcher.match_pair(&pair, range))
         .map_err(|e| e.to_string())?;
     for _ in 0..repeats {
-        let start = Instant::now();
+        let (start, cpu_start) = (Instant::now(), process_cpu_ms());
         map = pool
             .install(|| matcher.match_pair(&pair, range))
             .map_err(|e| e.to_string())?;
         println!("run_ms {:.3}", start.elapsed().as_secs_f64() * 1e3);
+        if let (Some(before), Some(after)) = (cpu_start, process_cpu_ms()) {
+            println!("cpu_ms {:.3}", after - before);
+        }
     }
     if let Some(out) = args.get(7) {
         let bytes: Vec<u8> = map
@@ -129,6 +133,23 @@ fn run() -> Result<(), String> {
         std::fs::write(out, bytes).map_err(|e| format!("{out}: {e}"))?;
     }
     Ok(())
+}
+
+/// CPU time (user + system) of the whole process so far, in milliseconds: on a shared
+/// machine it varies less than the wall time.
+fn process_cpu_ms() -> Option<f64> {
+    #[cfg(unix)]
+    {
+        let mut usage = std::mem::MaybeUninit::<libc::rusage>::zeroed();
+        // SAFETY: getrusage fills the struct it is given.
+        if unsafe { libc::getrusage(libc::RUSAGE_SELF, usage.as_mut_ptr()) } == 0 {
+            // SAFETY: initialised by the successful call.
+            let usage = unsafe { usage.assume_init() };
+            let ms = |t: libc::timeval| t.tv_sec as f64 * 1e3 + t.tv_usec as f64 / 1e3;
+            return Some(ms(usage.ru_utime) + ms(usage.ru_stime));
+        }
+    }
+    None
 }
 
 fn main() {

@@ -53,6 +53,10 @@ pub(crate) struct RowScratch {
     right_level: Vec<u16>,
     /// `0, 1, 2, …`: the level numbers, zipped with the costs so the update vectorises.
     level_numbers: Vec<u16>,
+    /// The row's matched pixels, for the gradient step.
+    matched: Vec<u32>,
+    /// Per pixel: best level, its cost, the second minimum.
+    minima: Vec<(usize, u16, u16)>,
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
@@ -73,15 +77,13 @@ pub(crate) fn refine_row<const SIMD: bool>(
     if params.lr_max_diff_px.is_some() {
         right_winners(sums, params, scratch, width);
     }
+    scratch.matched.clear();
+    // The winner-take-all of every pixel first, in a loop without the decisions' branches.
+    scratch.minima.clear();
     for x in 0..width {
-        disparity_out[x] = f32::NAN;
-        confidence_out[x] = 0.0;
-        if !params.reference_valid[x] {
-            continue;
-        }
         let costs = &sums[x * params.stride..x * params.stride + levels];
         #[cfg(target_arch = "x86_64")]
-        let (best_level, best, second) = if SIMD {
+        let found = if SIMD {
             // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
             // per pixel, a multiple of 32.
             unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
@@ -90,10 +92,20 @@ pub(crate) fn refine_row<const SIMD: bool>(
             (best_level, best, second_minimum(costs, best_level))
         };
         #[cfg(not(target_arch = "x86_64"))]
-        let (best_level, best, second) = {
+        let found = {
             let (best_level, best) = first_minimum(costs);
             (best_level, best, second_minimum(costs, best_level))
         };
+        scratch.minima.push(found);
+    }
+    for x in 0..width {
+        disparity_out[x] = f32::NAN;
+        confidence_out[x] = 0.0;
+        if !params.reference_valid[x] {
+            continue;
+        }
+        let costs = &sums[x * params.stride..x * params.stride + levels];
+        let (best_level, best, second) = scratch.minima[x];
         let u = x as i64 - params.min_disparity as i64 - best_level as i64;
         if u < 0 || u >= width as i64 || !params.target_valid[u as usize] {
             continue;
@@ -116,12 +128,17 @@ pub(crate) fn refine_row<const SIMD: bool>(
             lr_factor = 1.0 - diff as f32 / (max_diff as f32 + 1.0);
         }
         let offset = subpixel_offset(costs, best_level, params.subpixel);
-        let mut disparity = (params.min_disparity as i64 + best_level as i64) as f32 + offset;
-        if params.subpixel == Subpixel::Gradient {
-            disparity = gradient_step::<SIMD>(params, width, x, disparity);
-        }
-        disparity_out[x] = disparity;
+        disparity_out[x] = (params.min_disparity as i64 + best_level as i64) as f32 + offset;
         confidence_out[x] = (margin / FULL_CONFIDENCE_MARGIN).min(1.0) * lr_factor;
+        scratch.matched.push(x as u32);
+    }
+    // The gradient steps in a loop of their own: no branches of the search between them,
+    // so that consecutive steps overlap.
+    if params.subpixel == Subpixel::Gradient {
+        for &x in &scratch.matched {
+            let x = x as usize;
+            disparity_out[x] = gradient_step::<SIMD>(params, width, x, disparity_out[x]);
+        }
     }
 }
 

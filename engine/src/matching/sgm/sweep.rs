@@ -457,7 +457,7 @@ fn cost_row_scalar(
 /// # Safety
 /// The CPU must support AVX-512F, AVX-512BW and AVX-512BITALG.
 #[cfg(target_arch = "x86_64")]
-#[inline(never)]
+#[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512bitalg")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn cost_row_avx512(
@@ -471,13 +471,59 @@ unsafe fn cost_row_avx512(
     stride: usize,
     out: &mut [u8],
 ) {
+    macro_rules! with {
+        ($np:literal) => {
+            // SAFETY: forwarded.
+            unsafe {
+                cost_row_avx512_with::<$np>(
+                    reference,
+                    reference_valid,
+                    planes,
+                    plane_len,
+                    invalid,
+                    tail,
+                    stride,
+                    out,
+                )
+            }
+        };
+    }
+    match plane_count {
+        1 => with!(1),
+        2 => with!(2),
+        3 => with!(3),
+        4 => with!(4),
+        5 => with!(5),
+        6 => with!(6),
+        7 => with!(7),
+        _ => with!(8),
+    }
+}
+
+/// [`cost_row_avx512`] for `NP` byte planes.
+///
+/// # Safety
+/// As [`cost_row_avx512`].
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bitalg")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn cost_row_avx512_with<const NP: usize>(
+    reference: &[u64],
+    reference_valid: &[bool],
+    planes: &[u8],
+    plane_len: usize,
+    invalid: &[u8],
+    tail: &[u8],
+    stride: usize,
+    out: &mut [u8],
+) {
     use std::arch::x86_64::*;
     let width = reference.len();
     assert!(
         reference_valid.len() >= width
             && out.len() >= width * stride
-            && plane_count <= 8
-            && planes.len() >= plane_count * plane_len
+            && planes.len() >= NP * plane_len
             && invalid.len() >= plane_len
             && plane_len >= width + stride
             && tail.len() >= stride
@@ -487,7 +533,7 @@ unsafe fn cost_row_avx512(
         let dst = out.as_mut_ptr().wrapping_add(x * stride);
         let first = width - 1 - x;
         let valid = reference_valid[x];
-        let r: [__m512i; 8] =
+        let r: [__m512i; NP] =
             std::array::from_fn(|p| _mm512_set1_epi8((reference[x] >> (8 * (p % 8))) as i8));
         let mut o = 0;
         while o < stride {
@@ -498,7 +544,7 @@ unsafe fn cost_row_avx512(
                 let padding = _mm512_maskz_loadu_epi8(m, tp.add(o) as *const i8);
                 let cost = if valid {
                     let mut distance = _mm512_setzero_si512();
-                    for (p, &rp) in r.iter().enumerate().take(plane_count) {
+                    for (p, &rp) in r.iter().enumerate() {
                         let t = _mm512_maskz_loadu_epi8(
                             m,
                             pp.add(p * plane_len + first + o) as *const i8,
