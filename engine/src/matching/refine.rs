@@ -135,9 +135,15 @@ pub(crate) fn refine_row<const SIMD: bool>(
     // The gradient steps in a loop of their own: no branches of the search between them,
     // so that consecutive steps overlap.
     if params.subpixel == Subpixel::Gradient {
+        #[cfg(target_arch = "x86_64")]
+        if SIMD && params.height * width < i32::MAX as usize {
+            // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
+            unsafe { gradient_steps_avx512(params, width, &scratch.matched, disparity_out) };
+            return;
+        }
         for &x in &scratch.matched {
             let x = x as usize;
-            disparity_out[x] = gradient_step::<SIMD>(params, width, x, disparity_out[x]);
+            disparity_out[x] = gradient_step(params, width, x, disparity_out[x]);
         }
     }
 }
@@ -319,16 +325,8 @@ fn subpixel_offset(costs: &[u16], level: usize, mode: Subpixel) -> f32 {
 
 /// One Gauss–Newton step from disparity `d` at reference pixel `(x, params.y)` minimising
 /// `Σ (I(p) − J(p − d) − mean difference)²` over the window, the step clamped to ±0.5 px.
-///
-/// The window's sums are accumulated per column (lane) over its rows, then the lanes
-/// added pairwise in a fixed order, so that the AVX-512 twin gives the same bits.
 #[inline(always)]
-fn gradient_step<const SIMD: bool>(
-    params: &RowRefineParams<'_>,
-    width: usize,
-    x: usize,
-    d: f32,
-) -> f32 {
+fn gradient_step(params: &RowRefineParams<'_>, width: usize, x: usize, d: f32) -> f32 {
     let (hx, hy) = GRADIENT_HALF_WINDOW;
     // Every window pixel xx samples the target at xx − d: the same cell offset and fraction.
     let t = x as f32 - d;
@@ -346,27 +344,27 @@ fn gradient_step<const SIMD: bool>(
     let columns = (dx_hi - dx_lo + 1) as usize;
     let x_start = (x as i64 + dx_lo) as usize;
     let u_start = (u_of_x + dx_lo) as usize;
+    let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
     let y0 = params.y.saturating_sub(hy);
     let y1 = (params.y + hy + 1).min(params.height);
-    let window = GradientWindow {
-        reference: params.reference,
-        target: params.target,
-        width,
-        rows: y0..y1,
-        x_start,
-        u_start,
-        columns,
-        fraction,
-    };
-    #[cfg(target_arch = "x86_64")]
-    let [n, sum_r, sum_g, sum_rg, sum_gg] = if SIMD {
-        // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
-        unsafe { window.sums_avx512() }
-    } else {
-        window.sums()
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let [n, sum_r, sum_g, sum_rg, sum_gg] = window.sums();
+    for yy in y0..y1 {
+        let row = yy * width;
+        let reference = &params.reference[row + x_start..row + x_start + columns];
+        let target = &params.target[row + u_start..row + u_start + columns + 1];
+        for (i, &r_value) in reference.iter().enumerate() {
+            let (j0, j1) = (target[i], target[i + 1]);
+            let g = j1 - j0;
+            let r = r_value - (j0 + fraction * g);
+            // NaN (an invalid pixel) drops the sample.
+            if !r.is_nan() {
+                n += 1.0;
+                sum_r += r;
+                sum_g += g;
+                sum_rg += r * g;
+                sum_gg += g * g;
+            }
+        }
+    }
     if n < 3.0 {
         return d;
     }
@@ -379,111 +377,119 @@ fn gradient_step<const SIMD: bool>(
     d + step.clamp(-0.5, 0.5)
 }
 
-/// The samples of one [`gradient_step`]: `columns ≤ 8` reference pixels from `x_start` and
-/// target pixels from `u_start` (and one more) on each of `rows`.
-struct GradientWindow<'a> {
-    reference: &'a [f32],
-    target: &'a [f32],
+/// [`gradient_step`] of the pixels `xs` of row `params.y` (their disparities in and out of
+/// `disparity`), 16 pixels per instruction: the window's samples gathered, summed per pixel
+/// in the same order as the scalar step, so the bits are the same.
+///
+/// # Safety
+/// The CPU must support AVX-512F; the image must have fewer than 2³¹ pixels.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512vl,avx2")]
+unsafe fn gradient_steps_avx512(
+    params: &RowRefineParams<'_>,
     width: usize,
-    rows: std::ops::Range<usize>,
-    x_start: usize,
-    u_start: usize,
-    columns: usize,
-    fraction: f32,
-}
-
-/// Sum of 8 lanes in the order of the AVX-512 reduction: halves, then quarters, then pairs.
-#[inline(always)]
-fn lane_sum(v: [f32; 8]) -> f32 {
-    let h = [v[0] + v[4], v[1] + v[5], v[2] + v[6], v[3] + v[7]];
-    let q = [h[0] + h[2], h[1] + h[3]];
-    q[0] + q[1]
-}
-
-impl GradientWindow<'_> {
-    /// `[n, Σr, Σg, Σrg, Σgg]` over the window's finite samples, `r = I − J(· − d)` and
-    /// `g` the target's gradient.
-    #[inline(always)]
-    fn sums(&self) -> [f32; 5] {
-        let mut acc = [[0.0f32; 8]; 4];
-        let mut n = 0u32;
-        for yy in self.rows.clone() {
-            let row = yy * self.width;
-            let reference = &self.reference[row + self.x_start..row + self.x_start + self.columns];
-            let target = &self.target[row + self.u_start..row + self.u_start + self.columns + 1];
-            for (i, &r_value) in reference.iter().enumerate() {
-                let (j0, j1) = (target[i], target[i + 1]);
-                let g = j1 - j0;
-                let r = r_value - (j0 + self.fraction * g);
-                // NaN (an invalid pixel) drops the sample.
-                if !r.is_nan() {
-                    n += 1;
-                    acc[0][i] += r;
-                    acc[1][i] += g;
-                    acc[2][i] += r * g;
-                    acc[3][i] += g * g;
+    xs: &[u32],
+    disparity: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (hx, hy) = GRADIENT_HALF_WINDOW;
+    let y0 = params.y.saturating_sub(hy);
+    let y1 = (params.y + hy + 1).min(params.height);
+    assert!(
+        params.reference.len() >= y1 * width
+            && params.target.len() >= y1 * width
+            && disparity.len() >= width
+            && y1 * width < i32::MAX as usize
+            && xs.iter().all(|&x| (x as usize) < width)
+    );
+    let w = _mm512_set1_epi32(width as i32);
+    let one = _mm512_set1_ps(1.0);
+    for group in xs.chunks(16) {
+        let lanes: __mmask16 = ((1u32 << group.len()) - 1) as __mmask16;
+        let mut xv = [0i32; 16];
+        for (v, &x) in xv.iter_mut().zip(group) {
+            *v = x as i32;
+        }
+        // SAFETY: 16-entry arrays; gathers read only the active lanes' pixels, inside the
+        // rows y0..y1 (checked bounds: 0 ≤ x + dx < width, 0 ≤ u + dx, u + dx + 1 < width).
+        unsafe {
+            let x = _mm512_loadu_si512(xv.as_ptr() as *const __m512i);
+            let d =
+                _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), lanes, x, disparity.as_ptr());
+            let t = _mm512_sub_ps(_mm512_cvtepi32_ps(x), d);
+            let t0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(t);
+            let fraction = _mm512_sub_ps(t, t0);
+            let u = _mm512_cvttps_epi32(t0);
+            let h = _mm512_set1_epi32(hx as i32);
+            let zero = _mm512_setzero_si512();
+            let dx_lo = _mm512_max_epi32(
+                _mm512_sub_epi32(zero, h),
+                _mm512_max_epi32(_mm512_sub_epi32(zero, x), _mm512_sub_epi32(zero, u)),
+            );
+            let dx_hi = _mm512_min_epi32(
+                h,
+                _mm512_min_epi32(
+                    _mm512_sub_epi32(_mm512_sub_epi32(w, x), _mm512_set1_epi32(1)),
+                    _mm512_sub_epi32(_mm512_sub_epi32(w, u), _mm512_set1_epi32(2)),
+                ),
+            );
+            let active = lanes & _mm512_cmple_epi32_mask(dx_lo, dx_hi);
+            let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+            );
+            for yy in y0..y1 {
+                let row = _mm512_set1_epi32((yy * width) as i32);
+                let reference_index = _mm512_add_epi32(row, x);
+                let target_index = _mm512_add_epi32(row, u);
+                for dx in -(hx as i32)..=(hx as i32) {
+                    let dxv = _mm512_set1_epi32(dx);
+                    let k = active
+                        & _mm512_cmple_epi32_mask(dx_lo, dxv)
+                        & _mm512_cmple_epi32_mask(dxv, dx_hi);
+                    let ri = _mm512_add_epi32(reference_index, dxv);
+                    let ti = _mm512_add_epi32(target_index, dxv);
+                    let none = _mm512_setzero_ps();
+                    let r_value =
+                        _mm512_mask_i32gather_ps::<4>(none, k, ri, params.reference.as_ptr());
+                    let j0 = _mm512_mask_i32gather_ps::<4>(none, k, ti, params.target.as_ptr());
+                    let j1 = _mm512_mask_i32gather_ps::<4>(
+                        none,
+                        k,
+                        _mm512_add_epi32(ti, _mm512_set1_epi32(1)),
+                        params.target.as_ptr(),
+                    );
+                    let g = _mm512_sub_ps(j1, j0);
+                    let r = _mm512_sub_ps(r_value, _mm512_add_ps(j0, _mm512_mul_ps(fraction, g)));
+                    let ok = k & _mm512_cmp_ps_mask::<_CMP_ORD_Q>(r, r);
+                    n = _mm512_mask_add_ps(n, ok, n, one);
+                    sum_r = _mm512_mask_add_ps(sum_r, ok, sum_r, r);
+                    sum_g = _mm512_mask_add_ps(sum_g, ok, sum_g, g);
+                    sum_rg = _mm512_mask_add_ps(sum_rg, ok, sum_rg, _mm512_mul_ps(r, g));
+                    sum_gg = _mm512_mask_add_ps(sum_gg, ok, sum_gg, _mm512_mul_ps(g, g));
                 }
             }
-        }
-        [
-            n as f32,
-            lane_sum(acc[0]),
-            lane_sum(acc[1]),
-            lane_sum(acc[2]),
-            lane_sum(acc[3]),
-        ]
-    }
-
-    /// [`Self::sums`], one row of the window per instruction.
-    ///
-    /// # Safety
-    /// The CPU must support AVX-512F and AVX-512VL.
-    #[cfg(target_arch = "x86_64")]
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512vl,avx2")]
-    unsafe fn sums_avx512(&self) -> [f32; 5] {
-        use std::arch::x86_64::*;
-        let end = self.rows.end * self.width;
-        assert!(
-            self.columns <= 8
-                && self.reference.len() >= end
-                && self.target.len() >= end
-                && self.x_start + self.columns <= self.width
-                && self.u_start + self.columns < self.width
-        );
-        let lanes = ((1u32 << self.columns) - 1) as __mmask8;
-        let fraction = _mm256_set1_ps(self.fraction);
-        let mut acc = [_mm256_setzero_ps(); 4];
-        let mut n = 0u32;
-        for yy in self.rows.clone() {
-            let row = yy * self.width;
-            // SAFETY: the masked lanes lie inside the row (checked above).
-            let (r_value, j0, j1) = unsafe {
-                (
-                    _mm256_maskz_loadu_ps(lanes, self.reference.as_ptr().add(row + self.x_start)),
-                    _mm256_maskz_loadu_ps(lanes, self.target.as_ptr().add(row + self.u_start)),
-                    _mm256_maskz_loadu_ps(lanes, self.target.as_ptr().add(row + self.u_start + 1)),
-                )
-            };
-            let g = _mm256_sub_ps(j1, j0);
-            let r = _mm256_sub_ps(r_value, _mm256_add_ps(j0, _mm256_mul_ps(fraction, g)));
-            let finite = _mm256_cmp_ps_mask::<_CMP_ORD_Q>(r, r) & lanes;
-            n += finite.count_ones();
-            let (r, g) = (
-                _mm256_maskz_mov_ps(finite, r),
-                _mm256_maskz_mov_ps(finite, g),
+            let curvature = _mm512_sub_ps(sum_gg, _mm512_div_ps(_mm512_mul_ps(sum_g, sum_g), n));
+            let stepping = active
+                & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(n, _mm512_set1_ps(3.0))
+                & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(curvature, _mm512_set1_ps(f32::EPSILON));
+            let numerator = _mm512_sub_ps(sum_rg, _mm512_div_ps(_mm512_mul_ps(sum_r, sum_g), n));
+            let step = _mm512_div_ps(_mm512_sub_ps(_mm512_setzero_ps(), numerator), curvature);
+            let step = _mm512_min_ps(
+                _mm512_max_ps(step, _mm512_set1_ps(-0.5)),
+                _mm512_set1_ps(0.5),
             );
-            acc[0] = _mm256_add_ps(acc[0], r);
-            acc[1] = _mm256_add_ps(acc[1], g);
-            acc[2] = _mm256_add_ps(acc[2], _mm256_mul_ps(r, g));
-            acc[3] = _mm256_add_ps(acc[3], _mm256_mul_ps(g, g));
+            let refined = _mm512_mask_add_ps(d, stepping, d, step);
+            let mut out = [0.0f32; 16];
+            _mm512_storeu_ps(out.as_mut_ptr(), refined);
+            for (&x, &v) in group.iter().zip(&out) {
+                disparity[x as usize] = v;
+            }
         }
-        let sum = |v: __m256| {
-            let h = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
-            let q = _mm_add_ps(h, _mm_movehl_ps(h, h));
-            _mm_cvtss_f32(_mm_add_ss(q, _mm_movehdup_ps(q)))
-        };
-        [n as f32, sum(acc[0]), sum(acc[1]), sum(acc[2]), sum(acc[3])]
     }
 }
 

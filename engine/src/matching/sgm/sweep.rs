@@ -475,16 +475,29 @@ unsafe fn cost_row_avx512(
         ($np:literal) => {
             // SAFETY: forwarded.
             unsafe {
-                cost_row_avx512_with::<$np>(
-                    reference,
-                    reference_valid,
-                    planes,
-                    plane_len,
-                    invalid,
-                    tail,
-                    stride,
-                    out,
-                )
+                if stride.is_multiple_of(64) {
+                    cost_row_avx512_with::<$np, true>(
+                        reference,
+                        reference_valid,
+                        planes,
+                        plane_len,
+                        invalid,
+                        tail,
+                        stride,
+                        out,
+                    )
+                } else {
+                    cost_row_avx512_with::<$np, false>(
+                        reference,
+                        reference_valid,
+                        planes,
+                        plane_len,
+                        invalid,
+                        tail,
+                        stride,
+                        out,
+                    )
+                }
             }
         };
     }
@@ -508,7 +521,7 @@ unsafe fn cost_row_avx512(
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512bitalg")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn cost_row_avx512_with<const NP: usize>(
+unsafe fn cost_row_avx512_with<const NP: usize, const FULL: bool>(
     reference: &[u64],
     reference_valid: &[bool],
     planes: &[u8],
@@ -541,23 +554,31 @@ unsafe fn cost_row_avx512_with<const NP: usize>(
             // SAFETY: first + o + 64 ≤ plane_len within each plane for the lanes of `m`
             // (first + stride ≤ plane_len), o + lanes ≤ stride for `tail` and `dst`.
             unsafe {
-                let padding = _mm512_maskz_loadu_epi8(m, tp.add(o) as *const i8);
+                let load = |p: *const u8| {
+                    if FULL {
+                        _mm512_loadu_si512(p as *const __m512i)
+                    } else {
+                        _mm512_maskz_loadu_epi8(m, p as *const i8)
+                    }
+                };
+                let padding = load(tp.add(o));
                 let cost = if valid {
                     let mut distance = _mm512_setzero_si512();
                     for (p, &rp) in r.iter().enumerate() {
-                        let t = _mm512_maskz_loadu_epi8(
-                            m,
-                            pp.add(p * plane_len + first + o) as *const i8,
-                        );
+                        let t = load(pp.add(p * plane_len + first + o));
                         distance =
                             _mm512_add_epi8(distance, _mm512_popcnt_epi8(_mm512_xor_si512(t, rp)));
                     }
-                    let flag = _mm512_maskz_loadu_epi8(m, ip.add(first + o) as *const i8);
+                    let flag = load(ip.add(first + o));
                     _mm512_max_epu8(_mm512_max_epu8(distance, flag), padding)
                 } else {
                     padding
                 };
-                _mm512_mask_storeu_epi8(dst.add(o) as *mut i8, m, cost);
+                if FULL {
+                    _mm512_storeu_si512(dst.add(o) as *mut __m512i, cost);
+                } else {
+                    _mm512_mask_storeu_epi8(dst.add(o) as *mut i8, m, cost);
+                }
             }
             o += 64;
         }
@@ -653,6 +674,7 @@ fn aggregate_row<const SIMD: bool, const N: usize, const FINISH: bool>(
         std::array::from_fn(|_| rows.next().map_or(std::ptr::null_mut(), |r| r.as_mut_ptr()))
     };
     let stream = !FINISH && b.streams(stride);
+    let full = stride.is_multiple_of(64);
     let mut horizontal_min = 0u8;
     let mut previous_x = 0usize;
     for scan_x in 0..width {
@@ -702,17 +724,31 @@ fn aggregate_row<const SIMD: bool, const N: usize, const FINISH: bool>(
             if SIMD {
                 #[cfg(target_arch = "x86_64")]
                 {
-                    pixel_avx512::<N, FINISH>(
-                        cost,
-                        &previous,
-                        &previous_min,
-                        pass.p1,
-                        &p2,
-                        &out,
-                        parked,
-                        sums,
-                        stream,
-                    )
+                    if full {
+                        pixel_avx512::<N, FINISH, true>(
+                            cost,
+                            &previous,
+                            &previous_min,
+                            pass.p1,
+                            &p2,
+                            &out,
+                            parked,
+                            sums,
+                            stream,
+                        )
+                    } else {
+                        pixel_avx512::<N, FINISH, false>(
+                            cost,
+                            &previous,
+                            &previous_min,
+                            pass.p1,
+                            &p2,
+                            &out,
+                            parked,
+                            sums,
+                            stream,
+                        )
+                    }
                 }
                 #[cfg(not(target_arch = "x86_64"))]
                 unreachable!()
@@ -835,7 +871,7 @@ unsafe fn pixel_scalar<const N: usize, const FINISH: bool>(
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vbmi,avx2")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
+unsafe fn pixel_avx512<const N: usize, const FINISH: bool, const FULL: bool>(
     cost: &[u8],
     previous: &[*const u8; N],
     previous_min: &[u8; N],
@@ -853,6 +889,7 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
             && sums.len() >= stride
             && N <= 4
             && (!stream || (stride.is_multiple_of(64) && parked.as_ptr().align_offset(64) == 0))
+            && (!FULL || stride.is_multiple_of(64))
     );
     let p1 = _mm512_set1_epi8(p1 as i8);
     let jump: [__m512i; N] =
@@ -861,6 +898,18 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
     let mut minimum = [_mm512_set1_epi8(-1); N];
     let (cp, fp, sp) = (cost.as_ptr(), parked.as_mut_ptr(), sums.as_mut_ptr());
     let pads = _mm512_set1_epi8(-1);
+    // Masked loads take an ALU slot as well: whole chunks load plainly (`FULL`:
+    // `stride % 64 == 0`).
+    let load = |m: u64, p: *const u8| {
+        // SAFETY: the caller's bounds (lanes of `m` inside the vectors).
+        unsafe {
+            if FULL {
+                _mm512_loadu_si512(p as *const __m512i)
+            } else {
+                _mm512_maskz_loadu_epi8(m, p as *const i8)
+            }
+        }
+    };
     // Lane i takes lane i − 1 (lane 0: the previous chunk's lane 63), or lane i + 1 (lane
     // 63: the next chunk's lane 0).
     const BELOW: [u8; 64] = {
@@ -899,7 +948,7 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
         // SAFETY: lanes of `m` lie below `stride` (+ 2 for the padded vectors), as the
         // caller guarantees.
         unsafe {
-            let c = _mm512_maskz_loadu_epi8(m, cp.add(o) as *const i8);
+            let c = load(m, cp.add(o));
             let mut pairs = [_mm512_setzero_si512(); 2];
             let h_next = if o + 64 < stride {
                 _mm512_loadu_si512(previous[0].add(o + 64) as *const __m512i)
@@ -917,12 +966,8 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
                         _mm512_permutex2var_epi8(h_same, shift_above, h_next),
                     )
                 } else {
-                    let p = previous[i].add(o) as *const i8;
-                    (
-                        _mm512_maskz_loadu_epi8(m, p),
-                        _mm512_maskz_loadu_epi8(m, p.add(1)),
-                        _mm512_maskz_loadu_epi8(m, p.add(2)),
-                    )
+                    let p = previous[i].add(o);
+                    (load(m, p), load(m, p.add(1)), load(m, p.add(2)))
                 };
                 let smooth = _mm512_min_epu8(
                     _mm512_min_epu8(same, jump[i]),
@@ -934,10 +979,16 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
                         out[0].add(o) as *mut __m512i,
                         _mm512_mask_blend_epi8(m, pads, l),
                     );
+                } else if FULL {
+                    _mm512_storeu_si512(out[i].add(o + 1) as *mut __m512i, l);
                 } else {
                     _mm512_mask_storeu_epi8(out[i].add(o + 1) as *mut i8, m, l);
                 }
-                minimum[i] = _mm512_mask_min_epu8(minimum[i], m, minimum[i], l);
+                minimum[i] = if FULL {
+                    _mm512_min_epu8(minimum[i], l)
+                } else {
+                    _mm512_mask_min_epu8(minimum[i], m, minimum[i], l)
+                };
                 pairs[i / 2] = if i % 2 == 0 {
                     l
                 } else {
@@ -945,7 +996,7 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
                 };
             }
             if FINISH {
-                let f = _mm512_maskz_loadu_epi8(m, fp.add(o) as *const i8);
+                let f = load(m, fp.add(o));
                 let widen_low = |v: __m512i| _mm512_cvtepu8_epi16(_mm512_castsi512_si256(v));
                 let widen_high =
                     |v: __m512i| _mm512_cvtepu8_epi16(_mm512_extracti64x4_epi64::<1>(v));
@@ -954,8 +1005,13 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
                     low = _mm512_add_epi16(low, widen_low(*pair));
                     high = _mm512_add_epi16(high, widen_high(*pair));
                 }
-                _mm512_mask_storeu_epi16(sp.add(o) as *mut i16, m as u32, low);
-                _mm512_mask_storeu_epi16(sp.add(o + 32) as *mut i16, (m >> 32) as u32, high);
+                if FULL {
+                    _mm512_storeu_si512(sp.add(o) as *mut __m512i, low);
+                    _mm512_storeu_si512(sp.add(o + 32) as *mut __m512i, high);
+                } else {
+                    _mm512_mask_storeu_epi16(sp.add(o) as *mut i16, m as u32, low);
+                    _mm512_mask_storeu_epi16(sp.add(o + 32) as *mut i16, (m >> 32) as u32, high);
+                }
             } else {
                 let f = if N > 2 {
                     _mm512_adds_epu8(pairs[0], pairs[1])
@@ -964,6 +1020,8 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
                 };
                 if stream {
                     _mm512_stream_si512(fp.add(o) as *mut __m512i, f);
+                } else if FULL {
+                    _mm512_storeu_si512(fp.add(o) as *mut __m512i, f);
                 } else {
                     _mm512_mask_storeu_epi8(fp.add(o) as *mut i8, m, f);
                 }
@@ -972,20 +1030,39 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool>(
         }
         o += 64;
     }
-    minimum.map(|v| horizontal_min_u8(v))
+    // All paths' minima in one reduction (four vectors packed in one).
+    let m: [__m512i; 4] = std::array::from_fn(|i| minimum[if N == 4 { i } else { i % N }]);
+    let found = horizontal_min4_u8(m);
+    std::array::from_fn(|i| found[i])
 }
 
-/// Smallest of 64 `u8` lanes.
+/// The smallest of the 64 `u8` lanes of each of four vectors.
 #[cfg(target_arch = "x86_64")]
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx2")]
-fn horizontal_min_u8(v: std::arch::x86_64::__m512i) -> u8 {
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn horizontal_min4_u8(m: [std::arch::x86_64::__m512i; 4]) -> [u8; 4] {
     use std::arch::x86_64::*;
-    let y = _mm256_min_epu8(_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64::<1>(v));
-    let x = _mm_min_epu8(_mm256_castsi256_si128(y), _mm256_extracti128_si256::<1>(y));
-    let x = _mm_min_epu8(x, _mm_srli_epi16::<8>(x));
-    let words = _mm_and_si128(x, _mm_set1_epi16(0xff));
-    _mm_extract_epi16::<0>(_mm_minpos_epu16(words)) as u8
+    // 128-bit blocks: [a0 a1 b0 b1] ∧ [a2 a3 b2 b3], then [ab0 ab2 cd0 cd2] ∧ [ab1 ab3 cd1 cd3]
+    // holds each vector's four blocks reduced to one, in blocks 0..4.
+    let pair = |a: __m512i, b: __m512i| {
+        _mm512_min_epu8(
+            _mm512_shuffle_i64x2::<0b01_00_01_00>(a, b),
+            _mm512_shuffle_i64x2::<0b11_10_11_10>(a, b),
+        )
+    };
+    let (ab, cd) = (pair(m[0], m[1]), pair(m[2], m[3]));
+    let mut v = _mm512_min_epu8(
+        _mm512_shuffle_i64x2::<0b10_00_10_00>(ab, cd),
+        _mm512_shuffle_i64x2::<0b11_01_11_01>(ab, cd),
+    );
+    v = _mm512_min_epu8(v, _mm512_bsrli_epi128::<8>(v));
+    v = _mm512_min_epu8(v, _mm512_bsrli_epi128::<4>(v));
+    v = _mm512_min_epu8(v, _mm512_bsrli_epi128::<2>(v));
+    v = _mm512_min_epu8(v, _mm512_bsrli_epi128::<1>(v));
+    // Bytes 0, 16, 32, 48 to the bottom.
+    let gather = _mm512_set_epi32(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x30_20_10_00);
+    let bytes = _mm_cvtsi128_si32(_mm512_castsi512_si128(_mm512_permutexvar_epi8(gather, v)));
+    (bytes as u32).to_le_bytes()
 }
 
 #[cfg(test)]
