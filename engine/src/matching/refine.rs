@@ -75,7 +75,16 @@ pub(crate) fn refine_row<const SIMD: bool>(
     let levels = params.levels;
     let width = disparity_out.len();
     if params.lr_max_diff_px.is_some() {
-        right_winners(sums, params, scratch, width);
+        #[cfg(target_arch = "x86_64")]
+        let done = SIMD && {
+            // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
+            unsafe { right_winners_avx512(sums, params, scratch, width) }
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = false;
+        if !done {
+            right_winners(sums, params, scratch, width);
+        }
     }
     scratch.matched.clear();
     // The winner-take-all of every pixel first, in a loop without the decisions' branches.
@@ -191,6 +200,107 @@ fn right_winners(
             let better = c < *b;
             *b = if better { c } else { *b };
             *l = if better { k } else { *l };
+        }
+    }
+}
+
+/// [`right_winners`]' levels (`scratch.right_level`, the same values wherever a valid
+/// reference pixel matches) with the target pixels' running minima kept in registers:
+/// a window of `stride` entries, entry `j` at reference pixel `x` for reversed target index
+/// `width − 1 − x + min_disparity + j`, holding `cost << 16 | level` (one `min` keeps the
+/// smaller cost, then the smaller level, as the scalar loop's first strict minimum does),
+/// shifted by one entry from pixel to pixel; the entry leaving it is final. Target indices
+/// outside the row are computed and dropped. Returns `false` (nothing done) for strides
+/// other than 32, 64, 96 and 128.
+///
+/// # Safety
+/// The CPU must support AVX-512F and AVX-512BW.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2")]
+unsafe fn right_winners_avx512(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+) -> bool {
+    // SAFETY: forwarded.
+    unsafe {
+        match params.stride {
+            32 => right_winners_window::<2>(sums, params, scratch, width),
+            64 => right_winners_window::<4>(sums, params, scratch, width),
+            96 => right_winners_window::<6>(sums, params, scratch, width),
+            128 => right_winners_window::<8>(sums, params, scratch, width),
+            _ => return false,
+        }
+    }
+    true
+}
+
+/// [`right_winners_avx512`] with a window of `V` vectors of 16 entries (`stride = 16·V`).
+///
+/// # Safety
+/// As [`right_winners_avx512`].
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2")]
+unsafe fn right_winners_window<const V: usize>(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+) {
+    use std::arch::x86_64::*;
+    let stride = 16 * V;
+    let levels = params.levels;
+    assert!(params.stride == stride && levels <= stride && sums.len() >= width * stride);
+    scratch.right_level.clear();
+    scratch.right_level.resize(width, 0);
+    let none = _mm512_set1_epi32(-1);
+    // cost << 16 | level for the real levels, all ones (never smaller) for the padding.
+    let level: [__m512i; V] = std::array::from_fn(|v| {
+        let lanes = _mm512_add_epi32(
+            _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0),
+            _mm512_set1_epi32(16 * v as i32),
+        );
+        let real = _mm512_cmplt_epi32_mask(lanes, _mm512_set1_epi32(levels as i32));
+        _mm512_mask_mov_epi32(none, real, lanes)
+    });
+    let mut window = [none; V];
+    // Reversed target index of entry j at pixel x: base(x) + j, base(x) = width − 1 − x + min_d.
+    let base = |x: usize| width as i64 - 1 - x as i64 + params.min_disparity as i64;
+    let mut emit = |r: i64, packed: u32| {
+        if (0..width as i64).contains(&r) {
+            scratch.right_level[r as usize] = packed as u16;
+        }
+    };
+    for x in 0..width {
+        if params.reference_valid[x] {
+            let row = sums.as_ptr().wrapping_add(x * stride);
+            for v in 0..V {
+                // SAFETY: x·stride + 16v + 16 ≤ sums.len() (asserted above).
+                let costs = unsafe { _mm256_loadu_si256(row.add(16 * v) as *const __m256i) };
+                let packed = _mm512_or_si512(
+                    _mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(costs)),
+                    level[v],
+                );
+                window[v] = _mm512_min_epu32(window[v], packed);
+            }
+        }
+        // The last entry leaves the window: no later pixel reaches its target index.
+        let last = _mm_extract_epi32::<3>(_mm512_extracti32x4_epi32::<3>(window[V - 1]));
+        emit(base(x) + stride as i64 - 1, last as u32);
+        for v in (1..V).rev() {
+            window[v] = _mm512_alignr_epi32::<15>(window[v], window[v - 1]);
+        }
+        window[0] = _mm512_alignr_epi32::<15>(window[0], none);
+    }
+    // After the last pixel, entry j (from 1: the shift put a fresh entry at 0) is final.
+    let mut rest = [0u32; 16];
+    for (v, w) in window.iter().enumerate() {
+        _mm512_storeu_si512(rest.as_mut_ptr() as *mut __m512i, *w);
+        for (lane, &packed) in rest.iter().enumerate() {
+            emit(base(width) + (16 * v + lane) as i64, packed);
         }
     }
 }
@@ -507,67 +617,101 @@ pub fn remove_speckles(
     if min_region_px <= 1 || width == 0 || height == 0 {
         return 0;
     }
-    // Union-find over one scan (each pixel joined to its left and upper neighbours), the
-    // same regions as a flood fill from every pixel, without its stack.
+    use rayon::prelude::*;
+    // Union-find (each pixel joined to its left and upper neighbours): the same regions as
+    // a flood fill from every pixel. Bands of rows are joined in parallel, then the seams
+    // between them; then every pixel gets its root and small regions go.
     let n = width * height;
     let mut parent: Vec<u32> = (0..n as u32).collect();
-    #[inline(always)]
-    fn find(parent: &mut [u32], mut p: u32) -> u32 {
-        while parent[p as usize] != p {
-            let grand = parent[parent[p as usize] as usize];
-            parent[p as usize] = grand; // path halving
-            p = grand;
-        }
-        p
-    }
-    #[inline(always)]
-    fn union(parent: &mut [u32], a: u32, b: u32) {
-        let (ra, rb) = (find(parent, a), find(parent, b));
-        // The smaller index becomes the root: roots stay at their region's first pixel.
-        if ra < rb {
-            parent[rb as usize] = ra;
-        } else if rb < ra {
-            parent[ra as usize] = rb;
-        }
-    }
     let joined = |a: f32, b: f32| (a - b).abs() <= max_step_px; // false for NaN
-    for y in 0..height {
-        let row = y * width;
+    let band_rows = height
+        .div_ceil(4 * rayon::current_num_threads().max(1))
+        .max(16);
+    let disparity_ref: &[f32] = disparity;
+    parent
+        .par_chunks_mut(band_rows * width)
+        .enumerate()
+        .for_each(|(band, local)| {
+            // `local` holds the band's parents; its pixels' global indices start at `first`.
+            let first = band * band_rows * width;
+            let rows = local.len() / width;
+            for y in 0..rows {
+                for x in 0..width {
+                    let p = first + y * width + x;
+                    let d = disparity_ref[p];
+                    if d.is_nan() {
+                        continue;
+                    }
+                    if x > 0 && joined(d, disparity_ref[p - 1]) {
+                        union_in(local, first, p as u32, (p - 1) as u32);
+                    }
+                    if y > 0 && joined(d, disparity_ref[p - width]) {
+                        union_in(local, first, p as u32, (p - width) as u32);
+                    }
+                }
+            }
+        });
+    for seam in (band_rows..height).step_by(band_rows) {
         for x in 0..width {
-            let p = row + x;
-            let d = disparity[p];
-            if d.is_nan() {
-                continue;
-            }
-            if x > 0 && joined(d, disparity[p - 1]) {
-                union(&mut parent, p as u32, (p - 1) as u32);
-            }
-            if y > 0 && joined(d, disparity[p - width]) {
-                union(&mut parent, p as u32, (p - width) as u32);
+            let p = seam * width + x;
+            if joined(disparity[p], disparity[p - width]) {
+                union_in(&mut parent, 0, p as u32, (p - width) as u32);
             }
         }
     }
-    // Region sizes at the roots (saturating at the minimum: only "small or not" matters).
-    let mut size = vec![0u32; n];
+    // Every link points to a smaller index (roots are their region's first pixel), so one
+    // pass in index order turns each parent into the root; the sizes come with it
+    // (saturating at the minimum: only "small or not" matters).
     let cap = min_region_px.min(u32::MAX as usize) as u32;
-    for (p, d) in disparity.iter().enumerate() {
-        if !d.is_nan() {
-            let root = find(&mut parent, p as u32) as usize;
-            size[root] = (size[root] + 1).min(cap);
+    let mut size = vec![0u32; n];
+    for p in 0..n {
+        let r = parent[parent[p] as usize];
+        parent[p] = r;
+        if !disparity[p].is_nan() {
+            size[r as usize] = (size[r as usize] + 1).min(cap);
         }
     }
-    let mut removed = 0;
-    for (p, (d, c)) in disparity.iter_mut().zip(confidence.iter_mut()).enumerate() {
-        if !d.is_nan() {
-            let root = find(&mut parent, p as u32) as usize;
-            if (size[root] as usize) < min_region_px {
+    let root = parent;
+    disparity
+        .par_iter_mut()
+        .zip(confidence.par_iter_mut())
+        .zip(root.par_iter())
+        .map(|((d, c), &r)| {
+            if !d.is_nan() && (size[r as usize] as usize) < min_region_px {
                 *d = f32::NAN;
                 *c = 0.0;
-                removed += 1;
+                1
+            } else {
+                0
             }
+        })
+        .sum()
+}
+
+/// The root of `p` in a union-find forest whose entries for global indices `first..` are
+/// `parent` (`parent[i]` for pixel `first + i`; every link stays inside), halving the path.
+#[inline(always)]
+fn find_in(parent: &mut [u32], first: usize, mut p: u32) -> u32 {
+    loop {
+        let up = parent[p as usize - first];
+        if up == p {
+            return p;
         }
+        let grand = parent[up as usize - first];
+        parent[p as usize - first] = grand;
+        p = grand;
     }
-    removed
+}
+
+/// Joins the trees of `a` and `b`; the smaller root index becomes the root.
+#[inline(always)]
+fn union_in(parent: &mut [u32], first: usize, a: u32, b: u32) {
+    let (ra, rb) = (find_in(parent, first, a), find_in(parent, first, b));
+    if ra < rb {
+        parent[rb as usize - first] = ra;
+    } else if rb < ra {
+        parent[ra as usize - first] = rb;
+    }
 }
 
 #[cfg(test)]
@@ -598,6 +742,80 @@ mod tests {
         assert_eq!(first_minimum(&costs), (2, 1));
         assert_eq!(second_minimum(&costs, 2), 5);
         assert_eq!(second_minimum(&[4, 1, 3], 1), u16::MAX);
+    }
+
+    /// Regions by flood fill, the plain definition the union-find must agree with.
+    fn flood_fill_small(disparity: &[f32], w: usize, h: usize, min: usize, step: f32) -> Vec<bool> {
+        let mut seen = vec![false; w * h];
+        let mut small = vec![false; w * h];
+        for start in 0..w * h {
+            if seen[start] || disparity[start].is_nan() {
+                continue;
+            }
+            seen[start] = true;
+            let (mut stack, mut members) = (vec![start], vec![]);
+            while let Some(p) = stack.pop() {
+                members.push(p);
+                let (x, y) = (p % w, p / w);
+                let mut near = vec![];
+                if x > 0 {
+                    near.push(p - 1);
+                }
+                if x + 1 < w {
+                    near.push(p + 1);
+                }
+                if y > 0 {
+                    near.push(p - w);
+                }
+                if y + 1 < h {
+                    near.push(p + w);
+                }
+                for q in near {
+                    if !seen[q] && (disparity[q] - disparity[p]).abs() <= step {
+                        seen[q] = true;
+                        stack.push(q);
+                    }
+                }
+            }
+            if members.len() < min {
+                for p in members {
+                    small[p] = true;
+                }
+            }
+        }
+        small
+    }
+
+    #[test]
+    fn speckle_bands_give_the_flood_fill_regions() {
+        // Tall enough for several bands; blocky random disparities with holes.
+        let (w, h) = (37, 203);
+        let mut state = 99u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 16
+        };
+        let disparity: Vec<f32> = (0..w * h)
+            .map(|_| match next() % 8 {
+                0 => f32::NAN,
+                v => (v % 3) as f32 * 1.5,
+            })
+            .collect();
+        for min in [2, 5, 40] {
+            let expected = flood_fill_small(&disparity, w, h, min, 1.0);
+            let mut d = disparity.clone();
+            let mut c = vec![1.0f32; w * h];
+            let removed = remove_speckles(&mut d, &mut c, w, h, min, 1.0);
+            assert_eq!(
+                removed,
+                expected.iter().filter(|&&s| s).count(),
+                "min {min}"
+            );
+            for p in 0..w * h {
+                let gone = !disparity[p].is_nan() && d[p].is_nan();
+                assert_eq!(gone, expected[p], "min {min}, pixel {p}");
+            }
+        }
     }
 
     #[test]
