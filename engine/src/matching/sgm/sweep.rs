@@ -969,9 +969,10 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool, const FULL: bool>(
                     let p = previous[i].add(o);
                     (load(m, p), load(m, p.add(1)), load(m, p.add(2)))
                 };
+                // min(b + P1, a + P1) = min(b, a) + P1 (saturating: monotonic).
                 let smooth = _mm512_min_epu8(
                     _mm512_min_epu8(same, jump[i]),
-                    _mm512_min_epu8(_mm512_adds_epu8(below, p1), _mm512_adds_epu8(above, p1)),
+                    _mm512_adds_epu8(_mm512_min_epu8(below, above), p1),
                 );
                 let l = _mm512_sub_epi8(_mm512_add_epi8(c, smooth), subtract[i]);
                 if i == 0 {
