@@ -38,7 +38,7 @@ mod sweep;
 use super::census::{census_transform, cost_row, CensusWindow};
 use super::refine::{refine_row, remove_speckles, RowRefineParams, RowScratch, Subpixel};
 use super::{validate_input, DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair};
-use crate::image::Image;
+use crate::image::{Image, Mask};
 
 /// Aggregation paths.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -336,8 +336,6 @@ impl PreparedPair {
                 .map(|(p, &m)| m && p.is_finite())
                 .collect()
         };
-        let reference_valid = valid(&pair.reference.data, &pair.reference_mask.data);
-        let target_valid = valid(&pair.target.data, &pair.target_mask.data);
         let masked = |pixels: &[f32], valid: &[bool]| -> Vec<f32> {
             pixels
                 .iter()
@@ -345,14 +343,25 @@ impl PreparedPair {
                 .map(|(&p, &v)| if v { p } else { f32::NAN })
                 .collect()
         };
-        let reference = masked(&pair.reference.data, &reference_valid);
-        let target = masked(&pair.target.data, &target_valid);
         let window = config.census_window;
-        let (reference_signatures, target_signatures) = rayon::join(
-            || census_transform(&reference, width, height, window),
-            || census_transform(&target, width, height, window),
+        // Each image on its own (both at once with two threads).
+        let prepare = |image: &crate::image::GrayImage, mask: &Mask| {
+            let valid = valid(&image.data, &mask.data);
+            let pixels = masked(&image.data, &valid);
+            let signatures = census_transform(&pixels, width, height, window);
+            (valid, pixels, signatures)
+        };
+        let (
+            ((reference_valid, reference, reference_signatures), reference_intensity),
+            (target_valid, target, target_signatures),
+        ) = rayon::join(
+            || {
+                let prepared = prepare(&pair.reference, &pair.reference_mask);
+                let intensity = normalised_intensity(&prepared.1);
+                (prepared, intensity)
+            },
+            || prepare(&pair.target, &pair.target_mask),
         );
-        let reference_intensity = normalised_intensity(&reference);
         Self {
             width,
             height,
