@@ -18,7 +18,7 @@
 //! loops (auto-vectorised) run. Both give bit-identical results.
 //!
 //! With 4 or 8 paths, no MGM and `u8` path costs (the defaults) on a CPU with AVX-512BW,
-//! BITALG and VBMI, the passes run [`sweep`] instead: same structure, the row claimed
+//! BITALG and VBMI, the passes run `sweep.rs` instead: same structure, the row claimed
 //! before it is computed, the first pass's sum parked as one saturating byte per level,
 //! 64 levels per instruction (its scalar twin is the reference in tests).
 //!
