@@ -403,17 +403,19 @@ fn fill_planes(
 ) {
     let width = target.len() as i64;
     let plane_len = invalid.len();
-    for (entry, flag) in invalid.iter_mut().enumerate() {
-        let u = width - 1 - min_disparity as i64 - entry as i64;
-        let signature = if (0..width).contains(&u) && target_valid[u as usize] {
-            *flag = 0;
-            target[u as usize]
-        } else {
-            *flag = invalid_cost;
-            0
-        };
-        for p in 0..plane_count {
-            planes[p * plane_len + entry] = (signature >> (8 * p)) as u8;
+    invalid.fill(invalid_cost);
+    planes[..plane_count * plane_len].fill(0);
+    // Entries inside the target row: u = width − 1 − min_disparity − entry in 0..width.
+    let first = (-(min_disparity as i64)).clamp(0, plane_len as i64) as usize;
+    let last = (width - 1 - min_disparity as i64).clamp(-1, plane_len as i64 - 1);
+    for entry in first as i64..=last {
+        let u = (width - 1 - min_disparity as i64 - entry) as usize;
+        if target_valid[u] {
+            let entry = entry as usize;
+            invalid[entry] = 0;
+            for p in 0..plane_count {
+                planes[p * plane_len + entry] = (target[u] >> (8 * p)) as u8;
+            }
         }
     }
 }
