@@ -1092,6 +1092,36 @@ mod tests {
             .collect()
     }
 
+    /// Strips (a volume budget far below the image's) give the whole image's matches.
+    #[test]
+    fn strips_match_like_the_whole_image() {
+        use crate::matching::{DisparityRange, Matcher};
+        let (w, h) = (300, 150);
+        let pair = shifted_noise_pair(w, h);
+        let range = DisparityRange {
+            min_px: -60,
+            max_px: 67,
+        };
+        let whole = super::super::SgmMatcher::new(SgmConfig::default())
+            .match_pair(&pair, range)
+            .unwrap();
+        let strips = super::super::SgmMatcher::new(SgmConfig {
+            max_volume_mib: 1,
+            ..SgmConfig::default()
+        })
+        .match_pair(&pair, range)
+        .unwrap();
+        let (a, b) = (&whole.disparity_px.data, &strips.disparity_px.data);
+        let same = a
+            .iter()
+            .zip(b)
+            .filter(|(p, q)| p.to_bits() == q.to_bits())
+            .count();
+        assert!(same * 100 >= a.len() * 99, "{same} of {} as whole", a.len());
+        let found = b.iter().filter(|d| (*d - 3.0).abs() < 0.5).count();
+        assert!(found > w * h / 2, "{found} at 3 px");
+    }
+
     /// The SIMD kernels give the scalar reference's bits, and both agree with the general
     /// aggregation (which parks exact sums) on all but a few pixels.
     #[test]
