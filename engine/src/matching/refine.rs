@@ -53,12 +53,19 @@ pub(crate) struct RowScratch {
     right_level: Vec<u16>,
     /// `0, 1, 2, …`: the level numbers, zipped with the costs so the update vectorises.
     level_numbers: Vec<u16>,
+    /// The row's matched pixels, for the gradient step.
+    matched: Vec<u32>,
+    /// Per pixel: best level, its cost, the second minimum.
+    minima: Vec<(usize, u16, u16)>,
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
 /// `sums[x·stride + k]` (disparity `min_disparity + k`).
+///
+/// `SIMD`: the winner-take-all and the gradient step run AVX-512 kernels (the caller must
+/// have checked AVX-512F/BW/VL); same results as the plain loops, bit for bit.
 #[inline(always)]
-pub(crate) fn refine_row(
+pub(crate) fn refine_row<const SIMD: bool>(
     sums: &[u16],
     params: &RowRefineParams<'_>,
     scratch: &mut RowScratch,
@@ -68,7 +75,37 @@ pub(crate) fn refine_row(
     let levels = params.levels;
     let width = disparity_out.len();
     if params.lr_max_diff_px.is_some() {
-        right_winners(sums, params, scratch, width);
+        #[cfg(target_arch = "x86_64")]
+        let done = SIMD && {
+            // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
+            unsafe { right_winners_avx512(sums, params, scratch, width) }
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = false;
+        if !done {
+            right_winners(sums, params, scratch, width);
+        }
+    }
+    scratch.matched.clear();
+    // The winner-take-all of every pixel first, in a loop without the decisions' branches.
+    scratch.minima.clear();
+    for x in 0..width {
+        let costs = &sums[x * params.stride..x * params.stride + levels];
+        #[cfg(target_arch = "x86_64")]
+        let found = if SIMD {
+            // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
+            // per pixel, a multiple of 32.
+            unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+        } else {
+            let (best_level, best) = first_minimum(costs);
+            (best_level, best, second_minimum(costs, best_level))
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let found = {
+            let (best_level, best) = first_minimum(costs);
+            (best_level, best, second_minimum(costs, best_level))
+        };
+        scratch.minima.push(found);
     }
     for x in 0..width {
         disparity_out[x] = f32::NAN;
@@ -77,12 +114,11 @@ pub(crate) fn refine_row(
             continue;
         }
         let costs = &sums[x * params.stride..x * params.stride + levels];
-        let (best_level, best) = first_minimum(costs);
+        let (best_level, best, second) = scratch.minima[x];
         let u = x as i64 - params.min_disparity as i64 - best_level as i64;
         if u < 0 || u >= width as i64 || !params.target_valid[u as usize] {
             continue;
         }
-        let second = second_minimum(costs, best_level);
         let margin = if second == u16::MAX {
             1.0 // a single level: nothing competes
         } else {
@@ -101,12 +137,23 @@ pub(crate) fn refine_row(
             lr_factor = 1.0 - diff as f32 / (max_diff as f32 + 1.0);
         }
         let offset = subpixel_offset(costs, best_level, params.subpixel);
-        let mut disparity = (params.min_disparity as i64 + best_level as i64) as f32 + offset;
-        if params.subpixel == Subpixel::Gradient {
-            disparity = gradient_step(params, width, x, disparity);
-        }
-        disparity_out[x] = disparity;
+        disparity_out[x] = (params.min_disparity as i64 + best_level as i64) as f32 + offset;
         confidence_out[x] = (margin / FULL_CONFIDENCE_MARGIN).min(1.0) * lr_factor;
+        scratch.matched.push(x as u32);
+    }
+    // The gradient steps in a loop of their own: no branches of the search between them,
+    // so that consecutive steps overlap.
+    if params.subpixel == Subpixel::Gradient {
+        #[cfg(target_arch = "x86_64")]
+        if SIMD && params.height * width < i32::MAX as usize {
+            // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
+            unsafe { gradient_steps_avx512(params, width, &scratch.matched, disparity_out) };
+            return;
+        }
+        for &x in &scratch.matched {
+            let x = x as usize;
+            disparity_out[x] = gradient_step(params, width, x, disparity_out[x]);
+        }
     }
 }
 
@@ -157,6 +204,107 @@ fn right_winners(
     }
 }
 
+/// [`right_winners`]' levels (`scratch.right_level`, the same values wherever a valid
+/// reference pixel matches) with the target pixels' running minima kept in registers:
+/// a window of `stride` entries, entry `j` at reference pixel `x` for reversed target index
+/// `width − 1 − x + min_disparity + j`, holding `cost << 16 | level` (one `min` keeps the
+/// smaller cost, then the smaller level, as the scalar loop's first strict minimum does),
+/// shifted by one entry from pixel to pixel; the entry leaving it is final. Target indices
+/// outside the row are computed and dropped. Returns `false` (nothing done) for strides
+/// other than 32, 64, 96 and 128.
+///
+/// # Safety
+/// The CPU must support AVX-512F and AVX-512BW.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2")]
+unsafe fn right_winners_avx512(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+) -> bool {
+    // SAFETY: forwarded.
+    unsafe {
+        match params.stride {
+            32 => right_winners_window::<2>(sums, params, scratch, width),
+            64 => right_winners_window::<4>(sums, params, scratch, width),
+            96 => right_winners_window::<6>(sums, params, scratch, width),
+            128 => right_winners_window::<8>(sums, params, scratch, width),
+            _ => return false,
+        }
+    }
+    true
+}
+
+/// [`right_winners_avx512`] with a window of `V` vectors of 16 entries (`stride = 16·V`).
+///
+/// # Safety
+/// As [`right_winners_avx512`].
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2")]
+unsafe fn right_winners_window<const V: usize>(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+) {
+    use std::arch::x86_64::*;
+    let stride = 16 * V;
+    let levels = params.levels;
+    assert!(params.stride == stride && levels <= stride && sums.len() >= width * stride);
+    scratch.right_level.clear();
+    scratch.right_level.resize(width, 0);
+    let none = _mm512_set1_epi32(-1);
+    // cost << 16 | level for the real levels, all ones (never smaller) for the padding.
+    let level: [__m512i; V] = std::array::from_fn(|v| {
+        let lanes = _mm512_add_epi32(
+            _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0),
+            _mm512_set1_epi32(16 * v as i32),
+        );
+        let real = _mm512_cmplt_epi32_mask(lanes, _mm512_set1_epi32(levels as i32));
+        _mm512_mask_mov_epi32(none, real, lanes)
+    });
+    let mut window = [none; V];
+    // Reversed target index of entry j at pixel x: base(x) + j, base(x) = width − 1 − x + min_d.
+    let base = |x: usize| width as i64 - 1 - x as i64 + params.min_disparity as i64;
+    let mut emit = |r: i64, packed: u32| {
+        if (0..width as i64).contains(&r) {
+            scratch.right_level[r as usize] = packed as u16;
+        }
+    };
+    for x in 0..width {
+        if params.reference_valid[x] {
+            let row = sums.as_ptr().wrapping_add(x * stride);
+            for v in 0..V {
+                // SAFETY: x·stride + 16v + 16 ≤ sums.len() (asserted above).
+                let costs = unsafe { _mm256_loadu_si256(row.add(16 * v) as *const __m256i) };
+                let packed = _mm512_or_si512(
+                    _mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(costs)),
+                    level[v],
+                );
+                window[v] = _mm512_min_epu32(window[v], packed);
+            }
+        }
+        // The last entry leaves the window: no later pixel reaches its target index.
+        let last = _mm_extract_epi32::<3>(_mm512_extracti32x4_epi32::<3>(window[V - 1]));
+        emit(base(x) + stride as i64 - 1, last as u32);
+        for v in (1..V).rev() {
+            window[v] = _mm512_alignr_epi32::<15>(window[v], window[v - 1]);
+        }
+        window[0] = _mm512_alignr_epi32::<15>(window[0], none);
+    }
+    // After the last pixel, entry j (from 1: the shift put a fresh entry at 0) is final.
+    let mut rest = [0u32; 16];
+    for (v, w) in window.iter().enumerate() {
+        _mm512_storeu_si512(rest.as_mut_ptr() as *mut __m512i, *w);
+        for (lane, &packed) in rest.iter().enumerate() {
+            emit(base(width) + (16 * v + lane) as i64, packed);
+        }
+    }
+}
+
 /// The first level with the smallest cost, and that cost.
 #[inline(always)]
 fn first_minimum(costs: &[u16]) -> (usize, u16) {
@@ -180,6 +328,78 @@ fn second_minimum(costs: &[u16], best_level: usize) -> u16 {
         .get(best_level + 2..)
         .and_then(|rest| rest.iter().copied().min());
     below.unwrap_or(u16::MAX).min(above.unwrap_or(u16::MAX))
+}
+
+/// [`first_minimum`] and [`second_minimum`] of `costs[..levels]` in one AVX-512 sweep (three
+/// passes over the pixel's costs in L1): `(best level, best, second)`.
+///
+/// # Safety
+/// The CPU must support AVX-512F, AVX-512BW and AVX-512VL.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
+unsafe fn minima_avx512(costs: &[u16], levels: usize) -> (usize, u16, u16) {
+    use std::arch::x86_64::*;
+    assert!(costs.len().is_multiple_of(32) && (1..=costs.len()).contains(&levels));
+    let chunks = levels.div_ceil(32);
+    let lanes = |c: usize| -> u32 {
+        let n = levels - 32 * c;
+        if n >= 32 {
+            u32::MAX
+        } else {
+            (1u32 << n) - 1
+        }
+    };
+    let p = costs.as_ptr();
+    // SAFETY: chunk c reads entries 32c..32c + 32 ≤ costs.len().
+    let load = |c: usize| unsafe { _mm512_loadu_si512(p.add(32 * c) as *const __m512i) };
+    let mut minimum = _mm512_set1_epi16(-1);
+    for c in 0..chunks {
+        minimum = _mm512_mask_min_epu16(minimum, lanes(c), minimum, load(c));
+    }
+    let best = horizontal_min_u16(minimum);
+    let target = _mm512_set1_epi16(best as i16);
+    // The first chunk holding the minimum (branch-free over the chunks), then its lane.
+    let mut best_level = usize::MAX;
+    for c in (0..chunks).rev() {
+        let hits = _mm512_cmpeq_epi16_mask(load(c), target) & lanes(c);
+        let level = 32 * c + hits.trailing_zeros() as usize;
+        best_level = if hits != 0 { level } else { best_level };
+    }
+    let best_level = best_level.min(levels - 1);
+    // The second minimum skips best_level − 1 ..= best_level + 1: lanes whose level k has
+    // k − (best_level − 1) in 0..=2 (wrapping).
+    const LANE: [u16; 32] = {
+        let mut t = [0u16; 32];
+        let mut i = 0;
+        while i < 32 {
+            t[i] = i as u16;
+            i += 1;
+        }
+        t
+    };
+    // SAFETY: a 32-entry table.
+    let lane = unsafe { _mm512_loadu_si512(LANE.as_ptr() as *const __m512i) };
+    let below = _mm512_set1_epi16((best_level as u16).wrapping_sub(1) as i16);
+    let two = _mm512_set1_epi16(2);
+    let mut second = _mm512_set1_epi16(-1);
+    for c in 0..chunks {
+        let k = _mm512_add_epi16(lane, _mm512_set1_epi16((32 * c) as i16));
+        let near = _mm512_cmple_epu16_mask(_mm512_sub_epi16(k, below), two);
+        second = _mm512_mask_min_epu16(second, lanes(c) & !near, second, load(c));
+    }
+    (best_level, best, horizontal_min_u16(second))
+}
+
+/// Smallest of 32 `u16` lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx2")]
+fn horizontal_min_u16(v: std::arch::x86_64::__m512i) -> u16 {
+    use std::arch::x86_64::*;
+    let y = _mm256_min_epu16(_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64::<1>(v));
+    let x = _mm_min_epu16(_mm256_castsi256_si128(y), _mm256_extracti128_si256::<1>(y));
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(x)) as u16
 }
 
 /// Sub-pixel offset in (−0.5, 0.5) of the cost minimum around `level`.
@@ -246,7 +466,7 @@ fn gradient_step(params: &RowRefineParams<'_>, width: usize, x: usize, d: f32) -
             let g = j1 - j0;
             let r = r_value - (j0 + fraction * g);
             // NaN (an invalid pixel) drops the sample.
-            if r.is_finite() {
+            if !r.is_nan() {
                 n += 1.0;
                 sum_r += r;
                 sum_g += g;
@@ -267,6 +487,122 @@ fn gradient_step(params: &RowRefineParams<'_>, width: usize, x: usize, d: f32) -
     d + step.clamp(-0.5, 0.5)
 }
 
+/// [`gradient_step`] of the pixels `xs` of row `params.y` (their disparities in and out of
+/// `disparity`), 16 pixels per instruction: the window's samples gathered, summed per pixel
+/// in the same order as the scalar step, so the bits are the same.
+///
+/// # Safety
+/// The CPU must support AVX-512F; the image must have fewer than 2³¹ pixels.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx512vl,avx2")]
+unsafe fn gradient_steps_avx512(
+    params: &RowRefineParams<'_>,
+    width: usize,
+    xs: &[u32],
+    disparity: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (hx, hy) = GRADIENT_HALF_WINDOW;
+    let y0 = params.y.saturating_sub(hy);
+    let y1 = (params.y + hy + 1).min(params.height);
+    assert!(
+        params.reference.len() >= y1 * width
+            && params.target.len() >= y1 * width
+            && disparity.len() >= width
+            && y1 * width < i32::MAX as usize
+            && xs.iter().all(|&x| (x as usize) < width)
+    );
+    let w = _mm512_set1_epi32(width as i32);
+    let one = _mm512_set1_ps(1.0);
+    for group in xs.chunks(16) {
+        let lanes: __mmask16 = ((1u32 << group.len()) - 1) as __mmask16;
+        let mut xv = [0i32; 16];
+        for (v, &x) in xv.iter_mut().zip(group) {
+            *v = x as i32;
+        }
+        // SAFETY: 16-entry arrays; gathers read only the active lanes' pixels, inside the
+        // rows y0..y1 (checked bounds: 0 ≤ x + dx < width, 0 ≤ u + dx, u + dx + 1 < width).
+        unsafe {
+            let x = _mm512_loadu_si512(xv.as_ptr() as *const __m512i);
+            let d =
+                _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), lanes, x, disparity.as_ptr());
+            let t = _mm512_sub_ps(_mm512_cvtepi32_ps(x), d);
+            let t0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(t);
+            let fraction = _mm512_sub_ps(t, t0);
+            let u = _mm512_cvttps_epi32(t0);
+            let h = _mm512_set1_epi32(hx as i32);
+            let zero = _mm512_setzero_si512();
+            let dx_lo = _mm512_max_epi32(
+                _mm512_sub_epi32(zero, h),
+                _mm512_max_epi32(_mm512_sub_epi32(zero, x), _mm512_sub_epi32(zero, u)),
+            );
+            let dx_hi = _mm512_min_epi32(
+                h,
+                _mm512_min_epi32(
+                    _mm512_sub_epi32(_mm512_sub_epi32(w, x), _mm512_set1_epi32(1)),
+                    _mm512_sub_epi32(_mm512_sub_epi32(w, u), _mm512_set1_epi32(2)),
+                ),
+            );
+            let active = lanes & _mm512_cmple_epi32_mask(dx_lo, dx_hi);
+            let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+                _mm512_setzero_ps(),
+            );
+            for yy in y0..y1 {
+                let row = _mm512_set1_epi32((yy * width) as i32);
+                let reference_index = _mm512_add_epi32(row, x);
+                let target_index = _mm512_add_epi32(row, u);
+                for dx in -(hx as i32)..=(hx as i32) {
+                    let dxv = _mm512_set1_epi32(dx);
+                    let k = active
+                        & _mm512_cmple_epi32_mask(dx_lo, dxv)
+                        & _mm512_cmple_epi32_mask(dxv, dx_hi);
+                    let ri = _mm512_add_epi32(reference_index, dxv);
+                    let ti = _mm512_add_epi32(target_index, dxv);
+                    let none = _mm512_setzero_ps();
+                    let r_value =
+                        _mm512_mask_i32gather_ps::<4>(none, k, ri, params.reference.as_ptr());
+                    let j0 = _mm512_mask_i32gather_ps::<4>(none, k, ti, params.target.as_ptr());
+                    let j1 = _mm512_mask_i32gather_ps::<4>(
+                        none,
+                        k,
+                        _mm512_add_epi32(ti, _mm512_set1_epi32(1)),
+                        params.target.as_ptr(),
+                    );
+                    let g = _mm512_sub_ps(j1, j0);
+                    let r = _mm512_sub_ps(r_value, _mm512_add_ps(j0, _mm512_mul_ps(fraction, g)));
+                    let ok = k & _mm512_cmp_ps_mask::<_CMP_ORD_Q>(r, r);
+                    n = _mm512_mask_add_ps(n, ok, n, one);
+                    sum_r = _mm512_mask_add_ps(sum_r, ok, sum_r, r);
+                    sum_g = _mm512_mask_add_ps(sum_g, ok, sum_g, g);
+                    sum_rg = _mm512_mask_add_ps(sum_rg, ok, sum_rg, _mm512_mul_ps(r, g));
+                    sum_gg = _mm512_mask_add_ps(sum_gg, ok, sum_gg, _mm512_mul_ps(g, g));
+                }
+            }
+            let curvature = _mm512_sub_ps(sum_gg, _mm512_div_ps(_mm512_mul_ps(sum_g, sum_g), n));
+            let stepping = active
+                & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(n, _mm512_set1_ps(3.0))
+                & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(curvature, _mm512_set1_ps(f32::EPSILON));
+            let numerator = _mm512_sub_ps(sum_rg, _mm512_div_ps(_mm512_mul_ps(sum_r, sum_g), n));
+            let step = _mm512_div_ps(_mm512_sub_ps(_mm512_setzero_ps(), numerator), curvature);
+            let step = _mm512_min_ps(
+                _mm512_max_ps(step, _mm512_set1_ps(-0.5)),
+                _mm512_set1_ps(0.5),
+            );
+            let refined = _mm512_mask_add_ps(d, stepping, d, step);
+            let mut out = [0.0f32; 16];
+            _mm512_storeu_ps(out.as_mut_ptr(), refined);
+            for (&x, &v) in group.iter().zip(&out) {
+                disparity[x as usize] = v;
+            }
+        }
+    }
+}
+
 /// Invalidates (NaN, confidence 0) every 4-connected region of fewer than
 /// `min_region_px` pixels, neighbours belonging to one region when their disparities
 /// differ by at most `max_step_px`. Returns the number of pixels removed.
@@ -281,57 +617,101 @@ pub fn remove_speckles(
     if min_region_px <= 1 || width == 0 || height == 0 {
         return 0;
     }
-    const UNLABELLED: u32 = u32::MAX;
-    let mut label = vec![UNLABELLED; width * height];
-    let mut region_small: Vec<bool> = Vec::new();
-    let mut stack: Vec<usize> = Vec::new();
-    let mut members: Vec<usize> = Vec::new();
-    let mut removed = 0;
-    for start in 0..width * height {
-        if label[start] != UNLABELLED || disparity[start].is_nan() {
-            continue;
-        }
-        let id = region_small.len() as u32;
-        label[start] = id;
-        stack.push(start);
-        members.clear();
-        while let Some(p) = stack.pop() {
-            members.push(p);
-            let (x, y) = (p % width, p / width);
-            let d = disparity[p];
-            let mut visit = |q: usize| {
-                if label[q] == UNLABELLED
-                    && !disparity[q].is_nan()
-                    && (disparity[q] - d).abs() <= max_step_px
-                {
-                    label[q] = id;
-                    stack.push(q);
+    use rayon::prelude::*;
+    // Union-find (each pixel joined to its left and upper neighbours): the same regions as
+    // a flood fill from every pixel. Bands of rows are joined in parallel, then the seams
+    // between them; then every pixel gets its root and small regions go.
+    let n = width * height;
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    let joined = |a: f32, b: f32| (a - b).abs() <= max_step_px; // false for NaN
+    let band_rows = height
+        .div_ceil(4 * rayon::current_num_threads().max(1))
+        .max(16);
+    let disparity_ref: &[f32] = disparity;
+    parent
+        .par_chunks_mut(band_rows * width)
+        .enumerate()
+        .for_each(|(band, local)| {
+            // `local` holds the band's parents; its pixels' global indices start at `first`.
+            let first = band * band_rows * width;
+            let rows = local.len() / width;
+            for y in 0..rows {
+                for x in 0..width {
+                    let p = first + y * width + x;
+                    let d = disparity_ref[p];
+                    if d.is_nan() {
+                        continue;
+                    }
+                    if x > 0 && joined(d, disparity_ref[p - 1]) {
+                        union_in(local, first, p as u32, (p - 1) as u32);
+                    }
+                    if y > 0 && joined(d, disparity_ref[p - width]) {
+                        union_in(local, first, p as u32, (p - width) as u32);
+                    }
                 }
-            };
-            if x > 0 {
-                visit(p - 1);
             }
-            if x + 1 < width {
-                visit(p + 1);
+        });
+    for seam in (band_rows..height).step_by(band_rows) {
+        for x in 0..width {
+            let p = seam * width + x;
+            if joined(disparity[p], disparity[p - width]) {
+                union_in(&mut parent, 0, p as u32, (p - width) as u32);
             }
-            if y > 0 {
-                visit(p - width);
-            }
-            if y + 1 < height {
-                visit(p + width);
-            }
-        }
-        let small = members.len() < min_region_px;
-        region_small.push(small);
-        if small {
-            for &p in &members {
-                disparity[p] = f32::NAN;
-                confidence[p] = 0.0;
-            }
-            removed += members.len();
         }
     }
-    removed
+    // Every link points to a smaller index (roots are their region's first pixel), so one
+    // pass in index order turns each parent into the root; the sizes come with it
+    // (saturating at the minimum: only "small or not" matters).
+    let cap = min_region_px.min(u32::MAX as usize) as u32;
+    let mut size = vec![0u32; n];
+    for p in 0..n {
+        let r = parent[parent[p] as usize];
+        parent[p] = r;
+        if !disparity[p].is_nan() {
+            size[r as usize] = (size[r as usize] + 1).min(cap);
+        }
+    }
+    let root = parent;
+    disparity
+        .par_iter_mut()
+        .zip(confidence.par_iter_mut())
+        .zip(root.par_iter())
+        .map(|((d, c), &r)| {
+            if !d.is_nan() && (size[r as usize] as usize) < min_region_px {
+                *d = f32::NAN;
+                *c = 0.0;
+                1
+            } else {
+                0
+            }
+        })
+        .sum()
+}
+
+/// The root of `p` in a union-find forest whose entries for global indices `first..` are
+/// `parent` (`parent[i]` for pixel `first + i`; every link stays inside), halving the path.
+#[inline(always)]
+fn find_in(parent: &mut [u32], first: usize, mut p: u32) -> u32 {
+    loop {
+        let up = parent[p as usize - first];
+        if up == p {
+            return p;
+        }
+        let grand = parent[up as usize - first];
+        parent[p as usize - first] = grand;
+        p = grand;
+    }
+}
+
+/// Joins the trees of `a` and `b`; the smaller root index becomes the root.
+#[inline(always)]
+fn union_in(parent: &mut [u32], first: usize, a: u32, b: u32) {
+    let (ra, rb) = (find_in(parent, first, a), find_in(parent, first, b));
+    if ra < rb {
+        parent[rb as usize - first] = ra;
+    } else if rb < ra {
+        parent[ra as usize - first] = rb;
+    }
 }
 
 #[cfg(test)]
@@ -362,6 +742,80 @@ mod tests {
         assert_eq!(first_minimum(&costs), (2, 1));
         assert_eq!(second_minimum(&costs, 2), 5);
         assert_eq!(second_minimum(&[4, 1, 3], 1), u16::MAX);
+    }
+
+    /// Regions by flood fill, the plain definition the union-find must agree with.
+    fn flood_fill_small(disparity: &[f32], w: usize, h: usize, min: usize, step: f32) -> Vec<bool> {
+        let mut seen = vec![false; w * h];
+        let mut small = vec![false; w * h];
+        for start in 0..w * h {
+            if seen[start] || disparity[start].is_nan() {
+                continue;
+            }
+            seen[start] = true;
+            let (mut stack, mut members) = (vec![start], vec![]);
+            while let Some(p) = stack.pop() {
+                members.push(p);
+                let (x, y) = (p % w, p / w);
+                let mut near = vec![];
+                if x > 0 {
+                    near.push(p - 1);
+                }
+                if x + 1 < w {
+                    near.push(p + 1);
+                }
+                if y > 0 {
+                    near.push(p - w);
+                }
+                if y + 1 < h {
+                    near.push(p + w);
+                }
+                for q in near {
+                    if !seen[q] && (disparity[q] - disparity[p]).abs() <= step {
+                        seen[q] = true;
+                        stack.push(q);
+                    }
+                }
+            }
+            if members.len() < min {
+                for p in members {
+                    small[p] = true;
+                }
+            }
+        }
+        small
+    }
+
+    #[test]
+    fn speckle_bands_give_the_flood_fill_regions() {
+        // Tall enough for several bands; blocky random disparities with holes.
+        let (w, h) = (37, 203);
+        let mut state = 99u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 16
+        };
+        let disparity: Vec<f32> = (0..w * h)
+            .map(|_| match next() % 8 {
+                0 => f32::NAN,
+                v => (v % 3) as f32 * 1.5,
+            })
+            .collect();
+        for min in [2, 5, 40] {
+            let expected = flood_fill_small(&disparity, w, h, min, 1.0);
+            let mut d = disparity.clone();
+            let mut c = vec![1.0f32; w * h];
+            let removed = remove_speckles(&mut d, &mut c, w, h, min, 1.0);
+            assert_eq!(
+                removed,
+                expected.iter().filter(|&&s| s).count(),
+                "min {min}"
+            );
+            for p in 0..w * h {
+                let gone = !disparity[p].is_nan() && d[p].is_nan();
+                assert_eq!(gone, expected[p], "min {min}, pixel {p}");
+            }
+        }
     }
 
     #[test]

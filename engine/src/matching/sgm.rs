@@ -17,6 +17,11 @@
 //! with the path recurrences of a pixel fused in one AVX2 kernel; elsewhere the portable
 //! loops (auto-vectorised) run. Both give bit-identical results.
 //!
+//! With 4 or 8 paths, no MGM and `u8` path costs (the defaults) on a CPU with AVX-512BW,
+//! BITALG and VBMI, the passes run `sweep.rs` instead: same structure, the row claimed
+//! before it is computed, the first pass's sum parked as one saturating byte per level,
+//! 64 levels per instruction (its scalar twin is the reference in tests).
+//!
 //! ## Memory
 //! Per pass: a cost row (`W·D` bytes), a sum row (`2·W·D`), and the previous and current
 //! rows of the vertical/diagonal paths (`6 × 2·W·(D+2)`): about 15·W·D bytes. The parked
@@ -33,10 +38,12 @@ use std::sync::Mutex;
 
 use serde::{Deserialize, Serialize};
 
+mod sweep;
+
 use super::census::{census_transform, cost_row, CensusWindow};
 use super::refine::{refine_row, remove_speckles, RowRefineParams, RowScratch, Subpixel};
 use super::{validate_input, DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair};
-use crate::image::Image;
+use crate::image::{Image, Mask};
 
 /// Aggregation paths.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -334,8 +341,6 @@ impl PreparedPair {
                 .map(|(p, &m)| m && p.is_finite())
                 .collect()
         };
-        let reference_valid = valid(&pair.reference.data, &pair.reference_mask.data);
-        let target_valid = valid(&pair.target.data, &pair.target_mask.data);
         let masked = |pixels: &[f32], valid: &[bool]| -> Vec<f32> {
             pixels
                 .iter()
@@ -343,14 +348,25 @@ impl PreparedPair {
                 .map(|(&p, &v)| if v { p } else { f32::NAN })
                 .collect()
         };
-        let reference = masked(&pair.reference.data, &reference_valid);
-        let target = masked(&pair.target.data, &target_valid);
         let window = config.census_window;
-        let (reference_signatures, target_signatures) = rayon::join(
-            || census_transform(&reference, width, height, window),
-            || census_transform(&target, width, height, window),
+        // Each image on its own (both at once with two threads).
+        let prepare = |image: &crate::image::GrayImage, mask: &Mask| {
+            let valid = valid(&image.data, &mask.data);
+            let pixels = masked(&image.data, &valid);
+            let signatures = census_transform(&pixels, width, height, window);
+            (valid, pixels, signatures)
+        };
+        let (
+            ((reference_valid, reference, reference_signatures), reference_intensity),
+            (target_valid, target, target_signatures),
+        ) = rayon::join(
+            || {
+                let prepared = prepare(&pair.reference, &pair.reference_mask);
+                let intensity = normalised_intensity(&prepared.1);
+                (prepared, intensity)
+            },
+            || prepare(&pair.target, &pair.target_mask),
         );
-        let reference_intensity = normalised_intensity(&reference);
         Self {
             width,
             height,
@@ -377,9 +393,12 @@ fn normalised_intensity(pixels: &[f32]) -> Vec<u8> {
     if sample.is_empty() {
         return vec![0; pixels.len()];
     }
-    sample.sort_unstable_by(f32::total_cmp);
-    let low = sample[sample.len() / 100];
-    let high = sample[(sample.len() * 99) / 100];
+    // The two order statistics (as a sort would give them, in linear time).
+    let (low_rank, high_rank) = (sample.len() / 100, (sample.len() * 99) / 100);
+    let high = *sample.select_nth_unstable_by(high_rank, f32::total_cmp).1;
+    let low = *sample[..=high_rank]
+        .select_nth_unstable_by(low_rank, f32::total_cmp)
+        .1;
     let scale = if high > low {
         255.0 / (high - low)
     } else {
@@ -514,8 +533,14 @@ fn parking_volume(bytes: usize) -> Vec<u8> {
 fn match_strip(problem: &StripProblem<'_>, spare: &SpareVolume) -> Vec<RowResult> {
     let row_bytes = problem.images.width * problem.levels.next_multiple_of(LANES);
     let bytes = problem.rows.len() * row_bytes;
-    let mut volume = spare.take(bytes);
-    let results = match_strip_in(problem, &mut volume[..bytes], row_bytes);
+    // 64 bytes more, so that the rows can start on a cache line (streaming stores).
+    let mut volume = spare.take(bytes + 64);
+    let start = volume.as_ptr().align_offset(64).min(64);
+    let rows = &mut volume[start..start + bytes];
+    let results = match sweep::Kernel::detect(problem.config) {
+        Some(kernel) => sweep::match_strip_in(problem, rows, row_bytes, kernel),
+        None => match_strip_in(problem, rows, row_bytes),
+    };
     spare.keep(volume);
     results
 }
@@ -821,7 +846,7 @@ unsafe fn fused_step_u16_avx2<const N: usize>(
     use std::arch::x86_64::*;
     let levels = cost.len();
     assert!(
-        levels % 16 == 0
+        levels.is_multiple_of(16)
             && previous.len() >= N
             && out.len() >= N
             && previous_min.len() >= N
@@ -891,8 +916,8 @@ unsafe fn fused_step_u8_avx2<const N: usize>(
     use std::arch::x86_64::*;
     let levels = cost.len();
     assert!(
-        levels % 32 == 0
-            && N % 2 == 0
+        levels.is_multiple_of(32)
+            && N.is_multiple_of(2)
             && previous.len() >= N
             && out.len() >= N
             && previous_min.len() >= N
@@ -1212,7 +1237,7 @@ fn aggregate_pass_with<E: PathCost, const AVX2: bool>(
             };
             let mut disparity = vec![f32::NAN; width];
             let mut confidence = vec![0.0f32; width];
-            refine_row(
+            refine_row::<false>(
                 &sums,
                 &params,
                 &mut scratch,
@@ -1343,7 +1368,7 @@ mod tests {
     }
 
     /// Noise reference, the target shifted by +3 px, a masked column in the target.
-    fn shifted_noise_pair(w: usize, h: usize) -> RectifiedPair {
+    pub(super) fn shifted_noise_pair(w: usize, h: usize) -> RectifiedPair {
         let mut state = 7u32;
         let mut noise = || {
             state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
