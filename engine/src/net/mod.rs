@@ -20,6 +20,9 @@ pub mod regression;
 pub mod train;
 
 pub use config::{FexVariant, NetConfig, Upsampling};
+pub use matcher::{NetMatcher, Precision, WindowOptions};
+pub use model::{parameter_count, PsmNet};
+pub use regression::Regression;
 
 /// Runs `f` alone among the process's draws from libtorch's one global random generator,
 /// after seeding it when `seed` is given. A seeded initialisation is reproducible only if
@@ -35,9 +38,6 @@ pub fn with_torch_rng<T>(seed: Option<i64>, f: impl FnOnce() -> T) -> T {
     }
     f()
 }
-pub use matcher::{NetMatcher, Precision, WindowOptions};
-pub use model::{parameter_count, PsmNet};
-pub use regression::Regression;
 
 use thiserror::Error;
 

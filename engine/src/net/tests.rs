@@ -11,16 +11,13 @@ use super::regression::{regress, soft_argmin};
 use tch::nn::ModuleT;
 
 fn build(config: &NetConfig) -> (nn::VarStore, PsmNet) {
-    let vs = nn::VarStore::new(Device::Cpu);
-    let net =
-        super::with_torch_rng(None, || PsmNet::new(&vs.root(), config)).expect("valid config");
-    (vs, net)
+    build_seeded(config, None)
 }
 
-fn build_seeded(config: &NetConfig, seed: i64) -> (nn::VarStore, PsmNet) {
+fn build_seeded(config: &NetConfig, seed: Option<i64>) -> (nn::VarStore, PsmNet) {
     let vs = nn::VarStore::new(Device::Cpu);
-    let net = super::with_torch_rng(Some(seed), || PsmNet::new(&vs.root(), config))
-        .expect("valid config");
+    let net =
+        super::with_torch_rng(seed, || PsmNet::new(&vs.root(), config)).expect("valid config");
     (vs, net)
 }
 
@@ -238,9 +235,9 @@ fn weights_save_load_round_trip_through_safetensors() {
     let config = NetConfig::tiny();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("tiny.safetensors");
-    let (vs_a, net_a) = build_seeded(&config, 10);
+    let (vs_a, net_a) = build_seeded(&config, Some(10));
     vs_a.save(&path).unwrap();
-    let (mut vs_b, net_b) = build_seeded(&config, 11);
+    let (mut vs_b, net_b) = build_seeded(&config, Some(11));
     let (l, r) = random_pair(64, 64, 5);
     let da = tch::no_grad(|| net_a.forward_infer(&l, &r, false))
         .unwrap()

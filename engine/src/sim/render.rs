@@ -8,11 +8,11 @@ use serde::{Deserialize, Serialize};
 
 use super::city::{class_code, HeightField};
 use super::noise::{lattice_unit, mix64};
+use super::sensor::SensorModel;
+use crate::image::Image;
 
 /// Seed of the fixed pattern of gaps between leaves (quarter-metre cells).
 const CANOPY_GAP_SEED: u64 = 0x1eaf_6a95;
-use super::sensor::SensorModel;
-use crate::image::Image;
 
 /// Sun azimuth (clockwise from north) and elevation in degrees, NOAA's solar position
 /// equations (accurate to a fraction of a degree, plenty for shading).
@@ -555,12 +555,11 @@ impl Shader<'_> {
         albedo * (cos * self.visibility(k) as f64 + 0.8 * self.light.sky())
     }
 
-    fn radiance(&self, ray: &GridRay) -> f64 {
+    fn solid_radiance(&self, hit: &Hit, ray: &GridRay) -> f64 {
         let f = self.field;
-        let cast = cast_down(f, ray);
-        let solid = match cast.solid.surface {
+        match hit.surface {
             Surface::Top => {
-                let k = cast.solid.j * f.spec.width + cast.solid.i;
+                let k = hit.j * f.spec.width + hit.i;
                 // The ground under a canopy is shaded by it.
                 let under_canopy = f.canopy_m[k].is_finite();
                 let scale = if under_canopy {
@@ -570,29 +569,29 @@ impl Shader<'_> {
                 };
                 self.top_radiance(k, scale)
             }
-            Surface::Wall(n) => self.wall_radiance(&cast.solid, ray, n),
+            Surface::Wall(n) => self.wall_radiance(hit, ray, n),
             Surface::Outside => 0.15 * (self.sun[2] + self.light.sky()),
-        };
-        match cast.canopy {
-            Some((hit, alpha)) => {
-                // Leaves stop a ray or let it through a gap: each ray sees crown or what is
-                // below, never a translucent blend of both (which would carry the ground's
-                // texture, and parallax, into every crown pixel). The gaps are fixed in space,
-                // so two views see the same ones.
-                let p = ray.at(hit.t);
-                let gap = lattice_unit(
-                    CANOPY_GAP_SEED,
-                    (p[0] * 2.0).floor() as i64,
-                    (p[1] * 2.0).floor() as i64,
-                );
-                if gap < f64::from(alpha * self.light.canopy_opacity()) {
-                    self.canopy_radiance(&hit)
-                } else {
-                    solid
-                }
-            }
-            None => solid,
         }
+    }
+
+    fn radiance(&self, ray: &GridRay) -> f64 {
+        let cast = cast_down(self.field, ray);
+        if let Some((hit, alpha)) = cast.canopy {
+            // Leaves stop a ray or let it through a gap: each ray sees crown or what is below,
+            // never a translucent blend of both (which would carry the ground's texture, and
+            // parallax, into every crown pixel). The gaps are fixed in space, so two views see
+            // the same ones.
+            let p = ray.at(hit.t);
+            let gap = lattice_unit(
+                CANOPY_GAP_SEED,
+                (p[0] * 2.0).floor() as i64,
+                (p[1] * 2.0).floor() as i64,
+            );
+            if gap < f64::from(alpha * self.light.canopy_opacity()) {
+                return self.canopy_radiance(&hit);
+            }
+        }
+        self.solid_radiance(&cast.solid, ray)
     }
 }
 
