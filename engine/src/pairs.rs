@@ -249,14 +249,15 @@ fn assess(views: &[ImageView], i: usize, j: usize, cfg: &PairSelectionConfig) ->
 }
 
 /// Parses an ISO 8601 UTC date-time (`2013-06-29T06:43:21.5Z`, `2013-06-29 06:43:21`,
-/// or a bare date) into seconds since 1970-01-01 UTC; `None` when it is not one.
+/// or a bare date), or TIFF's `2013:06:29 06:43:21`, into seconds since 1970-01-01 UTC; `None` when it is not one.
 pub fn parse_datetime_unix_s(text: &str) -> Option<f64> {
     let t = text.trim().trim_end_matches('Z');
     let (date, time) = match t.split_once(['T', ' ']) {
         Some((d, tm)) => (d, Some(tm)),
         None => (t, None),
     };
-    let mut d = date.split('-');
+    // ISO dates use '-', TIFF's DateTime tag ':' (`YYYY:MM:DD HH:MM:SS`).
+    let mut d = date.split(['-', ':']);
     let year: i64 = d.next()?.parse().ok()?;
     let month: i64 = d.next()?.parse().ok()?;
     let day: i64 = d.next()?.parse().ok()?;
@@ -398,5 +399,9 @@ mod tests {
         let t = parse_datetime_unix_s("2013-06-29T06:43:21.5Z").unwrap();
         assert_eq!(t, 1_372_488_201.5);
         assert_eq!(parse_datetime_unix_s("not a date"), None);
+        assert_eq!(
+            parse_datetime_unix_s("2013:06:29 06:43:21"),
+            parse_datetime_unix_s("2013-06-29T06:43:21Z")
+        );
     }
 }

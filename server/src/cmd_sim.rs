@@ -36,7 +36,8 @@ pub struct SimArgs {
     /// Random seed: each seed is a different city, dates and viewpoints [default: 1].
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Number of views (1 … 99), on different dates with different viewpoints [default: 3].
+    /// Number of views (1 … 99), on different dates with different viewpoints (or, with
+    /// --same-pass, along one pass) [default: 3].
     #[arg(long)]
     pub views: Option<usize>,
     /// Width and height of each view in pixels (32 … 8192) [default: 1024].
@@ -57,6 +58,12 @@ pub struct SimArgs {
     /// Largest off-nadir angle of the views, degrees [default: 30].
     #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
     pub max_off_nadir: Option<f64>,
+    /// Acquire the views in one pass, fore to aft along the track, seconds apart (like a
+    /// Pléiades tri-stereo product): the same sun, season and objects in every view, the
+    /// off-nadir angles spread over ±half of --max-off-nadir. Default: revisits on different
+    /// dates, with moving shadows, seasonal vegetation and changed objects.
+    #[arg(long)]
+    pub same_pass: bool,
     /// Also write preview.png, a contact sheet of the views and the truth.
     #[arg(long)]
     pub preview: bool,
@@ -142,6 +149,9 @@ impl SimArgs {
         set(&mut config.centre_lon_deg, self.lon);
         set(&mut config.city.max_tower_height_m, self.max_height);
         set(&mut config.max_off_nadir_deg, self.max_off_nadir);
+        if self.same_pass {
+            config.acquisition = scene::AcquisitionMode::SamePass;
+        }
         Ok(config)
     }
 }

@@ -95,6 +95,30 @@ impl Acquisition {
         }
     }
 
+    /// From the TIFF default-domain items that `dsmtiles sim` writes (`ACQUISITION_DATETIME`,
+    /// `SATELLITE_AZIMUTH_DEG`, …), falling back to the baseline `TIFFTAG_DATETIME`.
+    pub fn from_tiff_items<'a>(items: impl IntoIterator<Item = (&'a str, &'a str)>) -> Acquisition {
+        let mut out = Acquisition::default();
+        let mut tiff_datetime = None;
+        for (key, value) in items {
+            let value = value.trim();
+            let number = value.parse::<f64>().ok().filter(|v| v.is_finite());
+            match key.trim() {
+                "ACQUISITION_DATETIME" if !value.is_empty() => {
+                    out.datetime = Some(value.to_string())
+                }
+                "TIFFTAG_DATETIME" if !value.is_empty() => tiff_datetime = Some(value.to_string()),
+                "SATELLITE_AZIMUTH_DEG" => out.satellite_azimuth_deg = number,
+                "SATELLITE_ELEVATION_DEG" => out.satellite_elevation_deg = number,
+                "SUN_AZIMUTH_DEG" => out.sun_azimuth_deg = number,
+                "SUN_ELEVATION_DEG" => out.sun_elevation_deg = number,
+                _ => {}
+            }
+        }
+        out.datetime = out.datetime.or(tiff_datetime);
+        out
+    }
+
     /// From `key = value;` pairs of a DigitalGlobe `.IMD` file, or of GDAL's `IMD` domain
     /// (keys such as `IMAGE_1.meanSunAz`).
     pub fn from_imd_pairs<'a>(pairs: impl IntoIterator<Item = (&'a str, &'a str)>) -> Acquisition {

@@ -260,12 +260,9 @@ fn read_gdal(path: &Path) -> Result<CameraFile, CameraError> {
     let mut acquisition =
         Acquisition::from_imd_pairs(imd.iter().map(|(k, v)| (k.as_str(), v.as_str())));
     let default = domain("");
-    if let Some((_, dt)) = default.iter().find(|(k, _)| k == "TIFFTAG_DATETIME") {
-        acquisition = acquisition.or(Acquisition {
-            datetime: Some(dt.trim().to_string()),
-            ..Acquisition::default()
-        });
-    }
+    acquisition = acquisition.or(Acquisition::from_tiff_items(
+        default.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+    ));
     if let Some(imd_file) = sidecar_with_extension(path, "IMD") {
         if let Ok(text) = std::fs::read_to_string(&imd_file) {
             acquisition = acquisition.or(Acquisition::from_imd_text(&text));

@@ -39,8 +39,23 @@ pub struct SceneConfig {
     pub max_off_nadir_deg: f64,
     pub altitude_m: f64,
     pub year: i32,
+    /// How the views were acquired: revisits on different dates, or one pass.
+    pub acquisition: AcquisitionMode,
     pub city: CityConfig,
     pub render: RenderConfig,
+}
+
+/// How a scene's views were acquired.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AcquisitionMode {
+    /// Revisits on different dates and times of day (sun, seasons and objects change).
+    #[default]
+    MultiDate,
+    /// One pass of an agile satellite pointing fore, near nadir and aft along its track,
+    /// seconds apart, as a Pléiades or WorldView stereo/tri-stereo product: the same sun,
+    /// season and objects in every view.
+    SamePass,
 }
 
 impl Default for SceneConfig {
@@ -55,6 +70,7 @@ impl Default for SceneConfig {
             max_off_nadir_deg: 30.0,
             altitude_m: 694_000.0,
             year: 2025,
+            acquisition: AcquisitionMode::MultiDate,
             city: CityConfig::default(),
             render: RenderConfig::default(),
         }
@@ -452,6 +468,13 @@ pub struct SceneDescription {
 }
 
 fn plan_views(config: &SceneConfig) -> Vec<ViewPlan> {
+    match config.acquisition {
+        AcquisitionMode::MultiDate => plan_multi_date_views(config),
+        AcquisitionMode::SamePass => plan_same_pass_views(config),
+    }
+}
+
+fn plan_multi_date_views(config: &SceneConfig) -> Vec<ViewPlan> {
     let mut rng =
         ChaCha8Rng::seed_from_u64(config.seed ^ 0x005e_ed0f_u64.wrapping_mul(0x1000_0001));
     let k = config.views;
@@ -492,32 +515,110 @@ fn plan_views(config: &SceneConfig) -> Vec<ViewPlan> {
             };
             let sensor =
                 SensorModel::new(config.size_px, config.size_px, config.gsd_m, &pointing, aim);
-            let (month, dom) = date_from_day_of_year(config.year, day);
-            let secs = (hour_utc * 3600.0).round() as u32;
             ViewPlan {
                 index,
                 file: format!("view_{index:02}.tif"),
-                acquisition: Acquisition {
-                    datetime_utc: format!(
-                        "{:04}-{:02}-{:02}T{:02}:{:02}:{:02}Z",
-                        config.year,
-                        month,
-                        dom,
-                        secs / 3600,
-                        secs / 60 % 60,
-                        secs % 60
-                    ),
-                    day_of_year: day,
+                acquisition: acquisition_at(
+                    config,
+                    day,
                     hour_utc,
-                    sun_azimuth_deg: sun_az,
-                    sun_elevation_deg: sun_el,
-                    leaf_on: leaf_on(day, config.centre_lat_deg),
-                    after_change: k > 1 && index >= change_at,
-                },
+                    sun_az,
+                    sun_el,
+                    k > 1 && index >= change_at,
+                ),
                 sensor,
             }
         })
         .collect()
+}
+
+/// Seconds between consecutive views of one pass (an agile satellite re-pointing fore to aft).
+const SAME_PASS_VIEW_INTERVAL_S: f64 = 45.0;
+
+/// Views of one pass: one date and sun, off-nadir angles spread evenly along the track from
+/// fore (+half the largest angle) to aft (−half), a few degrees of roll between them.
+fn plan_same_pass_views(config: &SceneConfig) -> Vec<ViewPlan> {
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(config.seed ^ 0x5a3e_9a55_u64.wrapping_mul(0x1000_0001));
+    let k = config.views;
+    let day = rng.gen_range(1..=365u32);
+    let local_hour = rng.gen_range(10.0..11.25);
+    let heading = 190.0 + rng.gen_range(-4.0..4.0);
+    let half_span_deg = 0.5 * config.max_off_nadir_deg;
+    let aim = [0.0, 0.0, config.city.ground_height_m];
+    (0..k)
+        .map(|index| {
+            let along = if k == 1 {
+                0.0
+            } else {
+                half_span_deg * (1.0 - 2.0 * index as f64 / (k - 1) as f64)
+            };
+            let roll: f64 = rng.gen_range(-3.0..3.0);
+            let off_nadir = along.hypot(roll).min(config.max_off_nadir_deg);
+            let azimuth = satellite_azimuth_deg(heading, along, roll);
+            let hour_utc = (local_hour - config.centre_lon_deg / 15.0
+                + index as f64 * SAME_PASS_VIEW_INTERVAL_S / 3600.0)
+                .rem_euclid(24.0);
+            let (sun_az, sun_el) =
+                sun_position_deg(config.centre_lat_deg, config.centre_lon_deg, day, hour_utc);
+            let pointing = Pointing {
+                altitude_m: config.altitude_m,
+                off_nadir_deg: off_nadir,
+                satellite_azimuth_deg: azimuth,
+                flight_heading_deg: heading,
+            };
+            let sensor =
+                SensorModel::new(config.size_px, config.size_px, config.gsd_m, &pointing, aim);
+            ViewPlan {
+                index,
+                file: format!("view_{index:02}.tif"),
+                acquisition: acquisition_at(config, day, hour_utc, sun_az, sun_el, false),
+                sensor,
+            }
+        })
+        .collect()
+}
+
+/// Azimuth of the satellite seen from the target, for a view tilted `along_deg` forward
+/// (the satellite still behind the target on its track) and `roll_deg` to the right of it.
+fn satellite_azimuth_deg(heading_deg: f64, along_deg: f64, roll_deg: f64) -> f64 {
+    let (sin_h, cos_h) = heading_deg.to_radians().sin_cos();
+    // Ground offsets of the satellite from the target: behind along the track, left across it.
+    let east = -along_deg * sin_h - roll_deg * cos_h;
+    let north = -along_deg * cos_h + roll_deg * sin_h;
+    if east == 0.0 && north == 0.0 {
+        return heading_deg.rem_euclid(360.0);
+    }
+    east.atan2(north).to_degrees().rem_euclid(360.0)
+}
+
+fn acquisition_at(
+    config: &SceneConfig,
+    day: u32,
+    hour_utc: f64,
+    sun_azimuth_deg: f64,
+    sun_elevation_deg: f64,
+    after_change: bool,
+) -> Acquisition {
+    let (month, dom) = date_from_day_of_year(config.year, day);
+    let secs = (hour_utc * 3600.0).round() as u32;
+    Acquisition {
+        datetime_utc: format!(
+            "{:04}-{:02}-{:02}T{:02}:{:02}:{:02}Z",
+            config.year,
+            month,
+            dom,
+            secs / 3600,
+            secs / 60 % 60,
+            secs % 60
+        ),
+        day_of_year: day,
+        hour_utc,
+        sun_azimuth_deg,
+        sun_elevation_deg,
+        leaf_on: leaf_on(day, config.centre_lat_deg),
+        after_change,
+    }
 }
 
 /// The truth grid: covers every view's footprint (at ground level ± 20 m) with a margin,
