@@ -10,6 +10,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -17,7 +18,9 @@ use crate::camera::{self, Acquisition, CameraError, GroundBox, Rpc};
 use crate::fusion::{fuse, FusionError, FusionOptions};
 use crate::gis::{CrsTransform, GisError};
 use crate::image::{GrayImage, Image};
-use crate::matching::{DisparityMap, MatchError, Matcher};
+use crate::matching::{
+    DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair, SgmConfig, SgmMatcher,
+};
 use crate::pairs::{
     parse_datetime_unix_s, select_pairs, ImageView, PairReport, PairSelectionConfig,
 };
@@ -26,7 +29,7 @@ use crate::rasterize::{
 };
 use crate::rectify::{
     rectify_with, rectifying_transforms, source_window, sparse_matches, PointingCorrection,
-    RectifyConfig, RectifyError, SourceImage,
+    RectifyConfig, RectifyError, SourceImage, SparseMatch,
 };
 use crate::triangulate::{intersect, triangulate, TriangulateConfig, TriangulationStats};
 
@@ -581,7 +584,7 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
             (
                 range,
                 format!(
-                    "coarse pass on {} / {}: sparse heights lowest {lo:.1} m, median {med:.1} m, highest {hi:.1} m (each supported by {HEIGHT_SUPPORT_COUNT} within {HEIGHT_SUPPORT_TOLERANCE_M} m), ±{margin:.0} m margin",
+                    "coarse pass on {} / {}: heights of sparse and 1/{COARSE_BLOCK_PX}-resolution dense matches lowest {lo:.1} m, median {med:.1} m, highest {hi:.1} m (each supported by {HEIGHT_SUPPORT_COUNT} within {HEIGHT_SUPPORT_TOLERANCE_M} m), ±{margin:.0} m margin",
                     images[i].name, images[j].name
                 ),
             )
@@ -822,7 +825,9 @@ fn sparse_points(
             pair: pair.clone(),
             error: e,
         })?;
-    let matches = sparse_matches(&rect, t.disparity, &coarse);
+    let mut matches = sparse_matches(&rect, t.disparity, &coarse);
+    let sparse_count = matches.len();
+    matches.extend(dense_coarse_matches(&rect, t.disparity));
     let (Some(inv_ref), Some(inv_tgt)) = (t.reference.inverse(), t.target.inverse()) else {
         return Err(fail("singular rectification".into()));
     };
@@ -831,18 +836,118 @@ fn sparse_points(
         max_error_m: 5.0,
         ..Default::default()
     };
-    let points: Vec<CoarsePoint> = matches
-        .iter()
-        .filter_map(|m| {
-            let p1 = inv_ref.apply(m.x_ref, m.y_ref);
-            let p2 = inv_tgt.apply(m.x_tgt, m.y_tgt);
-            intersect(&reference.rpc, &target.rpc, p1, p2, &tri)
-        })
-        .filter(|g| g.error_m <= 5.0 && g.h_m >= gbox.h_min_m && g.h_m <= gbox.h_max_m)
-        .filter(|g| near_box(gbox, g.lon_deg, g.lat_deg))
-        .map(|g| [g.lon_deg, g.lat_deg, g.h_m])
-        .collect();
+    let ground = |m: &SparseMatch| -> Option<CoarsePoint> {
+        let p1 = inv_ref.apply(m.x_ref, m.y_ref);
+        let p2 = inv_tgt.apply(m.x_tgt, m.y_tgt);
+        intersect(&reference.rpc, &target.rpc, p1, p2, &tri)
+            .filter(|g| g.error_m <= 5.0 && g.h_m >= gbox.h_min_m && g.h_m <= gbox.h_max_m)
+            .filter(|g| near_box(gbox, g.lon_deg, g.lat_deg))
+            .map(|g| [g.lon_deg, g.lat_deg, g.h_m])
+    };
+    let (sparse, dense) = matches.split_at(sparse_count);
+    let mut points: Vec<CoarsePoint> = sparse.iter().filter_map(ground).collect();
+    let dense: Vec<CoarsePoint> = dense.par_iter().filter_map(ground).collect();
+    let support = DENSE_SUPPORT_COUNT.max(dense.len() / DENSE_SUPPORT_SHARE);
+    points.extend(well_supported(dense, support));
     Ok(points)
+}
+
+/// Side of the pixel blocks averaged before the coarse pass's dense match.
+const COARSE_BLOCK_PX: usize = 4;
+/// Dense coarse heights (themselves included) needed within [`HEIGHT_SUPPORT_TOLERANCE_M`]
+/// for one to join the coarse points, at least: 24 blocks (≈ 100 m² at 0.5 m), or one in
+/// [`DENSE_SUPPORT_SHARE`] of the dense points, so that a tower roof counts and scattered
+/// mismatches do not.
+const DENSE_SUPPORT_COUNT: usize = 24;
+const DENSE_SUPPORT_SHARE: usize = 500;
+
+/// Dense SGM on the pair averaged over blocks of [`COARSE_BLOCK_PX`]: one match per block,
+/// in full-resolution rectified coordinates. Sparse matches are few on small roofs, and a
+/// tower top they miss would fall outside the searched heights; a dense match finds it.
+fn dense_coarse_matches(rect: &RectifiedPair, range: DisparityRange) -> Vec<SparseMatch> {
+    let f = COARSE_BLOCK_PX;
+    let (w, h) = (rect.reference.width / f, rect.reference.height / f);
+    if w < 32 || h < 32 {
+        return Vec::new();
+    }
+    let coarse = RectifiedPair {
+        reference: block_mean(&rect.reference, &rect.reference_mask, f),
+        target: block_mean(&rect.target, &rect.target_mask, f),
+        reference_mask: block_all(&rect.reference_mask, f),
+        target_mask: block_all(&rect.target_mask, f),
+    };
+    let coarse_range = DisparityRange {
+        min_px: range.min_px.div_euclid(f as i32) - 1,
+        max_px: (range.max_px + f as i32 - 1).div_euclid(f as i32) + 1,
+    };
+    let Ok(map) = SgmMatcher::new(SgmConfig::default()).match_pair(&coarse, coarse_range) else {
+        return Vec::new();
+    };
+    let centre = |c: usize| (c * f) as f64 + 0.5 * (f - 1) as f64;
+    let mut out = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let d = *map.disparity_px.get(x, y);
+            if d.is_finite() {
+                let (x_ref, y_ref) = (centre(x), centre(y));
+                out.push(SparseMatch {
+                    x_ref,
+                    y_ref,
+                    x_tgt: x_ref - d as f64 * f as f64,
+                    y_tgt: y_ref,
+                    ncc: f64::NAN,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Mean of each `f`×`f` block's valid pixels (0 where none is valid).
+fn block_mean(img: &GrayImage, mask: &Image<bool>, f: usize) -> GrayImage {
+    let (w, h) = (img.width / f, img.height / f);
+    let mut data = vec![0f32; w * h];
+    for (k, out) in data.iter_mut().enumerate() {
+        let (bx, by) = (k % w * f, k / w * f);
+        let (mut sum, mut n) = (0f32, 0u32);
+        for y in by..by + f {
+            for x in bx..bx + f {
+                if *mask.get(x, y) {
+                    sum += img.get(x, y);
+                    n += 1;
+                }
+            }
+        }
+        if n > 0 {
+            *out = sum / n as f32;
+        }
+    }
+    Image::from_vec(w, h, data).expect("block-sized buffer")
+}
+
+/// Whether every pixel of each `f`×`f` block is valid.
+fn block_all(mask: &Image<bool>, f: usize) -> Image<bool> {
+    let (w, h) = (mask.width / f, mask.height / f);
+    let data = (0..w * h)
+        .map(|k| {
+            let (bx, by) = (k % w * f, k / w * f);
+            (by..by + f).all(|y| (bx..bx + f).all(|x| *mask.get(x, y)))
+        })
+        .collect();
+    Image::from_vec(w, h, data).expect("block-sized buffer")
+}
+
+/// The points with at least `count` heights (themselves included) within
+/// [`HEIGHT_SUPPORT_TOLERANCE_M`].
+fn well_supported(mut points: Vec<CoarsePoint>, count: usize) -> Vec<CoarsePoint> {
+    points.sort_by(|a, b| a[2].total_cmp(&b[2]));
+    let heights: Vec<f64> = points.iter().map(|p| p[2]).collect();
+    let supported = |h: f64| {
+        let lo = heights.partition_point(|&v| v < h - HEIGHT_SUPPORT_TOLERANCE_M);
+        let hi = heights.partition_point(|&v| v <= h + HEIGHT_SUPPORT_TOLERANCE_M);
+        hi - lo >= count
+    };
+    points.into_iter().filter(|p| supported(p[2])).collect()
 }
 
 /// Whether a point lies in `gbox` grown by its own size on every side. The rectified window

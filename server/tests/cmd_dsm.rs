@@ -275,3 +275,105 @@ fn bbox_in_web_mercator() {
     let (lo, hi) = (percentile(&sorted, 0.01), percentile(&sorted, 0.99));
     assert!(lo > 2250.0 && hi < 2400.0, "{lo} … {hi}");
 }
+
+fn simulate(dir: &Path, extra: &[&str]) -> PathBuf {
+    let out = dir.join("scene");
+    let run = Command::new(env!("CARGO_BIN_EXE_dsmtiles"))
+        .args(["--log", "warn", "sim", "--out", out.to_str().unwrap()])
+        .args(["--seed", "5", "--views", "3"])
+        .args(extra)
+        .output()
+        .expect("running dsmtiles sim");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    out
+}
+
+/// The report of a `dsm --report` run on the scene's three views.
+fn dsm_report(dir: &Path, scene: &Path, roi: &str, resolution: &str) -> serde_json::Value {
+    let report = dir.join("report.json");
+    let views: Vec<String> = (0..3)
+        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
+        .collect();
+    let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
+    let (report_arg, out_arg) = (
+        report.display().to_string(),
+        dir.join("dsm.tif").display().to_string(),
+    );
+    args.extend([
+        "--roi",
+        roi,
+        "--resolution",
+        resolution,
+        "--report",
+        &report_arg,
+        "-o",
+        &out_arg,
+    ]);
+    let run = dsmtiles(&args);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
+}
+
+fn pairs_of(report: &serde_json::Value) -> Vec<serde_json::Value> {
+    report["plan"]["pairs"]["pairs"].as_array().unwrap().clone()
+}
+
+/// Pair selection reads the acquisition dates and sun angles that `dsmtiles sim` writes into
+/// its views' TIFF metadata: revisits are weeks apart with different suns, one pass seconds.
+#[test]
+fn pair_report_uses_the_views_acquisition_metadata() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = ["--size", "256", "--gsd", "1"];
+    let revisits = simulate(dir.path(), &small);
+    for pair in pairs_of(&dsm_report(dir.path(), &revisits, "64,64,128,128", "1")) {
+        let days = pair["time_difference_days"].as_f64().expect("time known");
+        assert!(days >= 12.0, "revisits {days} days apart: {pair}");
+        assert!(pair["sun_difference_deg"].as_f64().expect("sun known") > 0.1);
+    }
+    let pass_dir = dir.path().join("pass");
+    std::fs::create_dir(&pass_dir).unwrap();
+    let pass = simulate(&pass_dir, &[&small[..], &["--same-pass"]].concat());
+    let report = dsm_report(&pass_dir, &pass, "64,64,128,128", "1");
+    let pairs = pairs_of(&report);
+    assert_eq!(pairs.len(), 3);
+    for pair in &pairs {
+        let days = pair["time_difference_days"].as_f64().expect("time known");
+        assert!(days * 86_400.0 <= 91.0, "one pass, {days} days apart");
+        assert!(pair["sun_difference_deg"].as_f64().expect("sun known") < 0.5);
+        assert_eq!(pair["chosen"], true, "{pair}");
+    }
+    // Fore and aft views look at the scene from opposite ends of the track.
+    let scene: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(pass.join("scene.json")).unwrap()).unwrap();
+    let azimuth = |k: usize| scene["views"][k]["sensor"]["satellite_azimuth_deg"].as_f64();
+    let turn = (azimuth(0).unwrap() - azimuth(2).unwrap()).rem_euclid(360.0);
+    assert!(
+        (150.0..=210.0).contains(&turn),
+        "fore/aft azimuths differ by {turn}°"
+    );
+}
+
+/// The landmark tower's roof holds few sparse matches; the coarse pass must still search up
+/// to its top (its dense 1/4-resolution match finds it), or the roof would be a void.
+#[test]
+fn coarse_pass_searches_up_to_the_tower_top() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene_dir = simulate(dir.path(), &["--size", "512"]);
+    let report = dsm_report(dir.path(), &scene_dir, "64,64,384,384", "0.5");
+    let scene: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(scene_dir.join("scene.json")).unwrap()).unwrap();
+    let tower_top_m = scene["height_range_m"][1].as_f64().unwrap();
+    let searched = &report["plan"]["height_range_m"];
+    assert!(
+        searched[1].as_f64().unwrap() >= tower_top_m,
+        "searched {searched} m, tower top {tower_top_m} m"
+    );
+}
