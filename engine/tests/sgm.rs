@@ -707,9 +707,13 @@ fn mgm_reduces_streaks_on_weak_texture() {
     for seed in [21, 22, 23] {
         let (pair, truth) = weak_texture_pair(seed);
         for (paths, mgm) in [(SgmPaths::Four, false), (SgmPaths::Four, true)] {
+            // Light penalties, under which 4-path SGM streaks on this texture (the default
+            // 24/100 smooths enough that it barely does).
             let matcher = SgmMatcher::new(SgmConfig {
                 paths,
                 mgm,
+                p1: 6,
+                p2: 48,
                 speckle_min_region_px: 0,
                 uniqueness: 0.0,
                 lr_max_diff_px: None,

@@ -100,8 +100,11 @@ impl Default for SgmConfig {
             census_window: CensusWindow::default(),
             paths: SgmPaths::Eight,
             mgm: false,
-            p1: 6,
-            p2: 48,
+            // Chosen on the Pléiades pair and synthetic seeds 1–3 (ACCURACY.md, 2026-12-18):
+            // 24/100 against 6/48 lifted completeness by 1–12 points and the Pléiades
+            // figures too. `bits + p2 ≤ 127` keeps the u8 path costs of the fast sweep.
+            p1: 24,
+            p2: 100,
             p2_edge_epsilon: 16.0,
             uniqueness: 0.02,
             lr_max_diff_px: Some(1),
