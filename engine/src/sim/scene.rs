@@ -489,7 +489,6 @@ fn plan_multi_date_views(config: &SceneConfig) -> Vec<ViewPlan> {
     days.sort_unstable();
     let change_at = k.div_ceil(2).max(1);
     let az0: f64 = rng.gen_range(0.0..360.0);
-    let aim = [0.0, 0.0, config.city.ground_height_m];
     (0..k)
         .map(|index| {
             let day = days[index];
@@ -507,27 +506,10 @@ fn plan_multi_date_views(config: &SceneConfig) -> Vec<ViewPlan> {
             let azimuth = (az0 + index as f64 * 360.0 / k as f64 + rng.gen_range(-25.0..25.0))
                 .rem_euclid(360.0);
             let heading = 190.0 + rng.gen_range(-4.0..4.0);
-            let pointing = Pointing {
-                altitude_m: config.altitude_m,
-                off_nadir_deg: off_nadir,
-                satellite_azimuth_deg: azimuth,
-                flight_heading_deg: heading,
-            };
-            let sensor =
-                SensorModel::new(config.size_px, config.size_px, config.gsd_m, &pointing, aim);
-            ViewPlan {
-                index,
-                file: format!("view_{index:02}.tif"),
-                acquisition: acquisition_at(
-                    config,
-                    day,
-                    hour_utc,
-                    sun_az,
-                    sun_el,
-                    k > 1 && index >= change_at,
-                ),
-                sensor,
-            }
+            let pointing = pointing(config, off_nadir, azimuth, heading);
+            let after_change = k > 1 && index >= change_at;
+            let acquisition = acquisition_at(config, day, hour_utc, sun_az, sun_el, after_change);
+            view_plan(config, index, &pointing, acquisition)
         })
         .collect()
 }
@@ -545,7 +527,6 @@ fn plan_same_pass_views(config: &SceneConfig) -> Vec<ViewPlan> {
     let local_hour = rng.gen_range(10.0..11.25);
     let heading = 190.0 + rng.gen_range(-4.0..4.0);
     let half_span_deg = 0.5 * config.max_off_nadir_deg;
-    let aim = [0.0, 0.0, config.city.ground_height_m];
     (0..k)
         .map(|index| {
             let along = if k == 1 {
@@ -561,22 +542,41 @@ fn plan_same_pass_views(config: &SceneConfig) -> Vec<ViewPlan> {
                 .rem_euclid(24.0);
             let (sun_az, sun_el) =
                 sun_position_deg(config.centre_lat_deg, config.centre_lon_deg, day, hour_utc);
-            let pointing = Pointing {
-                altitude_m: config.altitude_m,
-                off_nadir_deg: off_nadir,
-                satellite_azimuth_deg: azimuth,
-                flight_heading_deg: heading,
-            };
-            let sensor =
-                SensorModel::new(config.size_px, config.size_px, config.gsd_m, &pointing, aim);
-            ViewPlan {
-                index,
-                file: format!("view_{index:02}.tif"),
-                acquisition: acquisition_at(config, day, hour_utc, sun_az, sun_el, false),
-                sensor,
-            }
+            let pointing = pointing(config, off_nadir, azimuth, heading);
+            let acquisition = acquisition_at(config, day, hour_utc, sun_az, sun_el, false);
+            view_plan(config, index, &pointing, acquisition)
         })
         .collect()
+}
+
+fn pointing(
+    config: &SceneConfig,
+    off_nadir_deg: f64,
+    azimuth_deg: f64,
+    heading_deg: f64,
+) -> Pointing {
+    Pointing {
+        altitude_m: config.altitude_m,
+        off_nadir_deg,
+        satellite_azimuth_deg: azimuth_deg,
+        flight_heading_deg: heading_deg,
+    }
+}
+
+/// View `index` aimed at the scene centre on the ground.
+fn view_plan(
+    config: &SceneConfig,
+    index: usize,
+    pointing: &Pointing,
+    acquisition: Acquisition,
+) -> ViewPlan {
+    let aim = [0.0, 0.0, config.city.ground_height_m];
+    ViewPlan {
+        index,
+        file: format!("view_{index:02}.tif"),
+        acquisition,
+        sensor: SensorModel::new(config.size_px, config.size_px, config.gsd_m, pointing, aim),
+    }
 }
 
 /// Azimuth of the satellite seen from the target, for a view tilted `along_deg` forward
