@@ -4,6 +4,17 @@
 
 use serde::{Deserialize, Serialize};
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
+/// The instructions [`refine_row`]'s kernels use (a const parameter): plain loops, AVX2,
+/// AVX-512.
+pub(crate) const PLAIN: u8 = 0;
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+pub(crate) const AVX2: u8 = 1;
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+pub(crate) const AVX512: u8 = 2;
+
 /// How the winning integer disparity is refined to sub-pixel precision from the aggregated
 /// costs of its two neighbours.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -57,15 +68,19 @@ pub(crate) struct RowScratch {
     matched: Vec<u32>,
     /// Per pixel: best level, its cost, the second minimum.
     minima: Vec<(usize, u16, u16)>,
+    /// AVX2: the target pixels' running minima (`cost << 16 | level`) and the level tags.
+    right_packed: Vec<u32>,
+    level_tags: Vec<u32>,
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
 /// `sums[x·stride + k]` (disparity `min_disparity + k`).
 ///
-/// `SIMD`: the winner-take-all and the gradient step run AVX-512 kernels (the caller must
-/// have checked AVX-512F/BW/VL); same results as the plain loops, bit for bit.
+/// `ISA`: the winner-take-all and the gradient step run [`AVX2`] or [`AVX512`] kernels (the
+/// caller must have checked AVX2, or AVX-512F/BW/VL); same results as the plain loops, bit
+/// for bit.
 #[inline(always)]
-pub(crate) fn refine_row<const SIMD: bool>(
+pub(crate) fn refine_row<const ISA: u8>(
     sums: &[u16],
     params: &RowRefineParams<'_>,
     scratch: &mut RowScratch,
@@ -76,9 +91,15 @@ pub(crate) fn refine_row<const SIMD: bool>(
     let width = disparity_out.len();
     if params.lr_max_diff_px.is_some() {
         #[cfg(target_arch = "x86_64")]
-        let done = SIMD && {
-            // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
-            unsafe { right_winners_avx512(sums, params, scratch, width) }
+        let done = match ISA {
+            // SAFETY: the caller of `refine_row::<ISA>` checked the CPU features.
+            AVX512 => unsafe { right_winners_avx512(sums, params, scratch, width) },
+            AVX2 if params.stride.is_multiple_of(8) => {
+                // SAFETY: as above.
+                unsafe { avx2::right_winners(sums, params, scratch, width) };
+                true
+            }
+            _ => false,
         };
         #[cfg(not(target_arch = "x86_64"))]
         let done = false;
@@ -92,10 +113,13 @@ pub(crate) fn refine_row<const SIMD: bool>(
     for x in 0..width {
         let costs = &sums[x * params.stride..x * params.stride + levels];
         #[cfg(target_arch = "x86_64")]
-        let found = if SIMD {
+        let found = if ISA == AVX512 {
             // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
             // per pixel, a multiple of 32.
             unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+        } else if ISA == AVX2 && params.stride.is_multiple_of(16) {
+            // SAFETY: as above.
+            unsafe { avx2::minima(&sums[x * params.stride..(x + 1) * params.stride], levels) }
         } else {
             let (best_level, best) = first_minimum(costs);
             (best_level, best, second_minimum(costs, best_level))
@@ -145,9 +169,15 @@ pub(crate) fn refine_row<const SIMD: bool>(
     // so that consecutive steps overlap.
     if params.subpixel == Subpixel::Gradient {
         #[cfg(target_arch = "x86_64")]
-        if SIMD && params.height * width < i32::MAX as usize {
-            // SAFETY: the caller of `refine_row::<true>` checked the CPU features.
-            unsafe { gradient_steps_avx512(params, width, &scratch.matched, disparity_out) };
+        if ISA != PLAIN && params.height * width < i32::MAX as usize {
+            // SAFETY: the caller of `refine_row::<ISA>` checked the CPU features.
+            unsafe {
+                if ISA == AVX512 {
+                    gradient_steps_avx512(params, width, &scratch.matched, disparity_out);
+                } else {
+                    avx2::gradient_steps(params, width, &scratch.matched, disparity_out);
+                }
+            }
             return;
         }
         for &x in &scratch.matched {

@@ -1237,7 +1237,7 @@ fn aggregate_pass_with<E: PathCost, const AVX2: bool>(
             };
             let mut disparity = vec![f32::NAN; width];
             let mut confidence = vec![0.0f32; width];
-            refine_row::<false>(
+            refine_row::<{ super::refine::PLAIN }>(
                 &sums,
                 &params,
                 &mut scratch,

@@ -18,7 +18,12 @@
 use std::sync::Mutex;
 
 use super::{RowResult, SgmPaths, StripProblem, LANES};
-use crate::matching::refine::{refine_row, RowRefineParams, RowScratch};
+// `sweep_with`'s kernel choice as a const parameter, the same numbers as the refinement's.
+use crate::matching::refine::PLAIN as SCALAR;
+use crate::matching::refine::{refine_row, RowRefineParams, RowScratch, AVX2, AVX512};
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 
 /// Which compiled kernels run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -29,11 +34,14 @@ pub(super) enum Kernel {
     /// AVX-512BW + BITALG + VBMI, 64 levels per instruction.
     #[cfg(target_arch = "x86_64")]
     Avx512,
+    /// AVX2, 32 levels per instruction.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
 }
 
 impl Kernel {
     /// The fastest kernel for `config` on this CPU, if this aggregation applies to it
-    /// (4 or 8 paths, no MGM, `u8` path costs, an AVX-512BW CPU).
+    /// (4 or 8 paths, no MGM, `u8` path costs, an AVX2 CPU).
     pub(super) fn detect(config: &super::SgmConfig) -> Option<Kernel> {
         if config.mgm
             || !matches!(config.paths, SgmPaths::Four | SgmPaths::Eight)
@@ -41,16 +49,28 @@ impl Kernel {
         {
             return None;
         }
+        Self::simd().last().copied()
+    }
+
+    /// The SIMD kernels this CPU can run, fastest last.
+    pub(super) fn simd() -> Vec<Kernel> {
+        #[allow(unused_mut)]
+        let mut found = Vec::new();
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("avx512bitalg")
-            && std::arch::is_x86_feature_detected!("avx512vbmi")
         {
-            return Some(Kernel::Avx512);
+            if std::arch::is_x86_feature_detected!("avx2") {
+                found.push(Kernel::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+                && std::arch::is_x86_feature_detected!("avx512bitalg")
+                && std::arch::is_x86_feature_detected!("avx512vbmi")
+            {
+                found.push(Kernel::Avx512);
+            }
         }
-        None
+        found
     }
 }
 
@@ -97,17 +117,26 @@ pub(super) fn match_strip_in(
 
 fn sweep(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>], kernel: Kernel) {
     match kernel {
-        Kernel::Scalar => sweep_with::<false>(problem, backward, slots),
+        Kernel::Scalar => sweep_with::<SCALAR>(problem, backward, slots),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Kernel::Avx512` is only chosen after detecting these features.
         Kernel::Avx512 => unsafe { sweep_avx512(problem, backward, slots) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Kernel::Avx2` is only chosen after detecting AVX2.
+        Kernel::Avx2 => unsafe { sweep_avx2(problem, backward, slots) },
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vbmi,avx512bitalg,avx2,popcnt")]
 unsafe fn sweep_avx512(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>]) {
-    sweep_with::<true>(problem, backward, slots)
+    sweep_with::<AVX512>(problem, backward, slots)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn sweep_avx2(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>]) {
+    sweep_with::<AVX2>(problem, backward, slots)
 }
 
 /// `count` path vectors of `stride` zeros, each between two pads (255: above any path cost,
@@ -151,7 +180,7 @@ struct Pass {
 }
 
 #[inline(always)]
-fn sweep_with<const SIMD: bool>(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>]) {
+fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[Mutex<Slot>]) {
     let images = problem.images;
     let config = problem.config;
     let width = images.width;
@@ -168,9 +197,11 @@ fn sweep_with<const SIMD: bool>(problem: &StripProblem<'_>, backward: bool, slot
     };
     let bits = config.census_window.bits();
     let invalid_cost = bits as u8;
-    let plane_count = bits.div_ceil(8);
-    // Target signatures of the row, reversed and one byte plane per 8 bits, so that the
-    // levels of one reference pixel read them forwards: level k of pixel x is entry
+    // AVX2 looks costs up by nibbles (no byte popcount).
+    let plane_bits = if K == AVX2 { 4 } else { 8 };
+    let plane_count = bits.div_ceil(plane_bits);
+    // Target signatures of the row, reversed and one byte plane per 8 (or 4) bits, so that
+    // the levels of one reference pixel read them forwards: level k of pixel x is entry
     // `width − 1 − x + k`, target column `width − 1 − min_disparity − entry`.
     let plane_len = width + stride + 64;
     let mut planes = vec![0u8; plane_count * plane_len];
@@ -207,31 +238,16 @@ fn sweep_with<const SIMD: bool>(problem: &StripProblem<'_>, backward: bool, slot
             &images.target_signatures[row.clone()],
             &images.target_valid[row.clone()],
             problem.min_disparity,
-            plane_count,
+            (plane_count, plane_bits),
             invalid_cost,
             &mut planes,
             &mut invalid,
         );
         let reference_signatures = &images.reference_signatures[row.clone()];
         let reference_valid = &images.reference_valid[row.clone()];
-        if SIMD {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: SIMD is only true inside `sweep_avx512`.
-            unsafe {
-                cost_row_avx512(
-                    reference_signatures,
-                    reference_valid,
-                    &planes,
-                    plane_len,
-                    plane_count,
-                    &invalid,
-                    &tail,
-                    stride,
-                    &mut cost,
-                );
-            }
-        } else {
-            cost_row_scalar(
+        // SAFETY: `sweep_with::<K>` runs inside the function compiled for kernel K.
+        unsafe {
+            cost_row_for::<K>(
                 reference_signatures,
                 reference_valid,
                 &planes,
@@ -284,31 +300,14 @@ fn sweep_with<const SIMD: bool>(problem: &StripProblem<'_>, backward: bool, slot
             previous_intensity: previous_y.map(|py| &intensity[py * width..(py + 1) * width]),
             backward,
         };
-        if SIMD {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: SIMD is only true inside `sweep_avx512`.
-            unsafe {
-                match (eight, finish) {
-                    (true, false) => aggregate_row_avx512::<4, false>(&pass, buffers),
-                    (true, true) => aggregate_row_avx512::<4, true>(&pass, buffers),
-                    (false, false) => aggregate_row_avx512::<2, false>(&pass, buffers),
-                    (false, true) => aggregate_row_avx512::<2, true>(&pass, buffers),
-                }
-            }
-        } else {
-            match (eight, finish) {
-                (true, false) => aggregate_row::<false, 4, false>(&pass, buffers),
-                (true, true) => aggregate_row::<false, 4, true>(&pass, buffers),
-                (false, false) => aggregate_row::<false, 2, false>(&pass, buffers),
-                (false, true) => aggregate_row::<false, 2, true>(&pass, buffers),
-            }
-        }
+        // SAFETY: as above.
+        unsafe { aggregate_row_for::<K>(eight, finish, &pass, buffers) };
         std::mem::swap(&mut previous_rows, &mut current_rows);
         std::mem::swap(&mut previous_minima, &mut current_minima);
 
         if !finish {
             #[cfg(target_arch = "x86_64")]
-            if SIMD {
+            if K != SCALAR {
                 // Streaming stores are weakly ordered: make them visible before the row is.
                 // SAFETY: SSE is part of x86-64.
                 unsafe { std::arch::x86_64::_mm_sfence() };
@@ -332,29 +331,143 @@ fn sweep_with<const SIMD: bool>(problem: &StripProblem<'_>, backward: bool, slot
         };
         let mut disparity = vec![f32::NAN; width];
         let mut confidence = vec![0.0f32; width];
-        if SIMD {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: SIMD is only true inside `sweep_avx512`.
-            unsafe {
-                refine_row_avx512(
-                    &sums,
-                    &params,
-                    &mut scratch,
-                    &mut disparity,
-                    &mut confidence,
-                );
-            }
-        } else {
-            refine_row::<false>(
+        // SAFETY: as above.
+        unsafe {
+            refine_row_for::<K>(
                 &sums,
                 &params,
                 &mut scratch,
                 &mut disparity,
                 &mut confidence,
-            );
-        }
+            )
+        };
         *lock(slot) = Slot::Done(disparity, confidence);
     }
+}
+
+/// [`cost_row_scalar`] with kernel `K`'s instructions (its planes: 4 bits per entry for
+/// AVX2, else 8).
+///
+/// # Safety
+/// The CPU must support kernel `K`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn cost_row_for<const K: u8>(
+    reference: &[u64],
+    reference_valid: &[bool],
+    planes: &[u8],
+    plane_len: usize,
+    plane_count: usize,
+    invalid: &[u8],
+    tail: &[u8],
+    stride: usize,
+    out: &mut [u8],
+) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: forwarded.
+    unsafe {
+        if K == AVX512 {
+            return cost_row_avx512(
+                reference,
+                reference_valid,
+                planes,
+                plane_len,
+                plane_count,
+                invalid,
+                tail,
+                stride,
+                out,
+            );
+        }
+        if K == AVX2 {
+            return avx2::cost_row(
+                reference,
+                reference_valid,
+                planes,
+                plane_len,
+                plane_count,
+                invalid,
+                tail,
+                stride,
+                out,
+            );
+        }
+    }
+    cost_row_scalar(
+        reference,
+        reference_valid,
+        planes,
+        plane_len,
+        plane_count,
+        invalid,
+        tail,
+        stride,
+        out,
+    );
+}
+
+/// [`aggregate_row`] for 8 (`eight`) or 4 paths with kernel `K`.
+///
+/// # Safety
+/// The CPU must support kernel `K`.
+#[inline(always)]
+unsafe fn aggregate_row_for<const K: u8>(
+    eight: bool,
+    finish: bool,
+    pass: &Pass,
+    buffers: RowBuffers<'_>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: forwarded.
+    unsafe {
+        if K == AVX512 {
+            return match (eight, finish) {
+                (true, false) => aggregate_row_avx512::<4, false>(pass, buffers),
+                (true, true) => aggregate_row_avx512::<4, true>(pass, buffers),
+                (false, false) => aggregate_row_avx512::<2, false>(pass, buffers),
+                (false, true) => aggregate_row_avx512::<2, true>(pass, buffers),
+            };
+        }
+        if K == AVX2 {
+            return match (eight, finish) {
+                (true, false) => aggregate_row_avx2::<4, false>(pass, buffers),
+                (true, true) => aggregate_row_avx2::<4, true>(pass, buffers),
+                (false, false) => aggregate_row_avx2::<2, false>(pass, buffers),
+                (false, true) => aggregate_row_avx2::<2, true>(pass, buffers),
+            };
+        }
+    }
+    match (eight, finish) {
+        (true, false) => aggregate_row::<SCALAR, 4, false>(pass, buffers),
+        (true, true) => aggregate_row::<SCALAR, 4, true>(pass, buffers),
+        (false, false) => aggregate_row::<SCALAR, 2, false>(pass, buffers),
+        (false, true) => aggregate_row::<SCALAR, 2, true>(pass, buffers),
+    }
+}
+
+/// [`refine_row`] with kernel `K`'s instructions.
+///
+/// # Safety
+/// The CPU must support kernel `K`.
+#[inline(always)]
+unsafe fn refine_row_for<const K: u8>(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    disparity: &mut [f32],
+    confidence: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: forwarded.
+    unsafe {
+        if K == AVX512 {
+            return refine_row_avx512(sums, params, scratch, disparity, confidence);
+        }
+        if K == AVX2 {
+            return refine_row_avx2(sums, params, scratch, disparity, confidence);
+        }
+    }
+    refine_row::<SCALAR>(sums, params, scratch, disparity, confidence);
 }
 
 /// [`aggregate_row`] with the AVX-512 kernels (a function of its own: one row is plenty of
@@ -369,7 +482,38 @@ unsafe fn aggregate_row_avx512<const N: usize, const FINISH: bool>(
     pass: &Pass,
     buffers: RowBuffers<'_>,
 ) {
-    aggregate_row::<true, N, FINISH>(pass, buffers)
+    aggregate_row::<AVX512, N, FINISH>(pass, buffers)
+}
+
+/// [`aggregate_row`] with the AVX2 kernels.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline(never)]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn aggregate_row_avx2<const N: usize, const FINISH: bool>(
+    pass: &Pass,
+    buffers: RowBuffers<'_>,
+) {
+    aggregate_row::<AVX2, N, FINISH>(pass, buffers)
+}
+
+/// [`refine_row`] with the AVX2 kernels.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline(never)]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn refine_row_avx2(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    disparity: &mut [f32],
+    confidence: &mut [f32],
+) {
+    refine_row::<AVX2>(sums, params, scratch, disparity, confidence)
 }
 
 /// [`refine_row`] with the AVX-512 kernels.
@@ -386,21 +530,23 @@ unsafe fn refine_row_avx512(
     disparity: &mut [f32],
     confidence: &mut [f32],
 ) {
-    refine_row::<true>(sums, params, scratch, disparity, confidence)
+    refine_row::<AVX512>(sums, params, scratch, disparity, confidence)
 }
 
-/// The target row's signatures as reversed byte planes (see [`sweep_with`]); entries
+/// The target row's signatures as reversed planes of `plane_bits` (8 or 4) bits per entry
+/// (see [`sweep_with`]); entries
 /// outside the row or invalid get signature 0 and `invalid[entry] = invalid_cost`, which
 /// the cost takes as its maximum (a Hamming distance is at most `bits`).
 fn fill_planes(
     target: &[u64],
     target_valid: &[bool],
     min_disparity: i32,
-    plane_count: usize,
+    (plane_count, plane_bits): (usize, usize),
     invalid_cost: u8,
     planes: &mut [u8],
     invalid: &mut [u8],
 ) {
+    let plane_mask = (1u64 << plane_bits) - 1;
     let width = target.len() as i64;
     let plane_len = invalid.len();
     invalid.fill(invalid_cost);
@@ -414,7 +560,8 @@ fn fill_planes(
             let entry = entry as usize;
             invalid[entry] = 0;
             for p in 0..plane_count {
-                planes[p * plane_len + entry] = (target[u] >> (8 * p)) as u8;
+                planes[p * plane_len + entry] =
+                    ((target[u] >> (plane_bits * p)) & plane_mask) as u8;
             }
         }
     }
@@ -621,9 +768,9 @@ struct RowBuffers<'b> {
 impl RowBuffers<'_> {
     /// Whether the parked row can be written with streaming stores (whole, aligned cache
     /// lines): it is read back by the other pass long after, so caching it only evicts
-    /// the rows being worked on.
-    fn streams(&self, stride: usize) -> bool {
-        stride.is_multiple_of(64) && self.parked.as_ptr().align_offset(64) == 0
+    /// the rows being worked on. `vector`: the kernel's vector bytes.
+    fn streams(&self, stride: usize, vector: usize) -> bool {
+        stride.is_multiple_of(vector) && self.parked.as_ptr().align_offset(vector) == 0
     }
 }
 
@@ -631,10 +778,7 @@ impl RowBuffers<'_> {
 /// `pass.row_offsets` order). `FINISH`: add the parked sums and write the row's `u16` sums;
 /// otherwise park this pass's sums.
 #[inline(always)]
-fn aggregate_row<const SIMD: bool, const N: usize, const FINISH: bool>(
-    pass: &Pass,
-    b: RowBuffers<'_>,
-) {
+fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b: RowBuffers<'_>) {
     let (width, stride, q) = (pass.width, pass.stride, pass.q);
     assert!(
         N >= 2
@@ -675,7 +819,7 @@ fn aggregate_row<const SIMD: bool, const N: usize, const FINISH: bool>(
         let mut rows = b.current_rows.iter_mut();
         std::array::from_fn(|_| rows.next().map_or(std::ptr::null_mut(), |r| r.as_mut_ptr()))
     };
-    let stream = !FINISH && b.streams(stride);
+    let stream = !FINISH && b.streams(stride, if K == AVX2 { 32 } else { 64 });
     let full = stride.is_multiple_of(64);
     let mut horizontal_min = 0u8;
     let mut previous_x = 0usize;
@@ -723,7 +867,24 @@ fn aggregate_row<const SIMD: bool, const N: usize, const FINISH: bool>(
         // `hq` entries (three checked above); `out` never aliases a `previous` (other
         // horizontal slot, other row buffer).
         let minima = unsafe {
-            if SIMD {
+            if K == AVX2 {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    avx2::pixel::<N, FINISH>(
+                        cost,
+                        &previous,
+                        &previous_min,
+                        pass.p1,
+                        &p2,
+                        &out,
+                        parked,
+                        sums,
+                        stream,
+                    )
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                unreachable!()
+            } else if K == AVX512 {
                 #[cfg(target_arch = "x86_64")]
                 {
                     if full {
@@ -1122,17 +1283,58 @@ mod tests {
         assert!(found > w * h / 2, "{found} at 3 px");
     }
 
+    /// The SIMD kernels give the scalar reference's bits with other census windows (other
+    /// plane counts: 2, 12 and 16 nibbles). One thread, so that the same pass parks every
+    /// row: with larger costs, four parked paths can saturate near the winner, and which
+    /// pass parks a row would then decide its bits.
+    #[test]
+    fn simd_kernels_match_the_scalar_reference_for_other_windows() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        pool.install(other_windows_match);
+    }
+
+    fn other_windows_match() {
+        use crate::matching::census::CensusWindow;
+        let (w, h) = (47, 19);
+        let pair = shifted_noise_pair(w, h);
+        for (width, height) in [(3, 3), (7, 7), (9, 7)] {
+            let config = SgmConfig {
+                census_window: CensusWindow { width, height },
+                p2: 40,
+                ..SgmConfig::default()
+            };
+            assert!(config.fits_u8_paths());
+            let images = PreparedPair::new(&pair, &config);
+            let problem = StripProblem {
+                images: &images,
+                config: &config,
+                rows: 0..h,
+                min_disparity: -20,
+                levels: 40,
+            };
+            let reference = run(&problem, Some(Kernel::Scalar));
+            for kernel in Kernel::simd() {
+                assert_eq!(
+                    bits(&reference),
+                    bits(&run(&problem, Some(kernel))),
+                    "census {width}×{height} {kernel:?}"
+                );
+            }
+        }
+    }
+
     /// The SIMD kernels give the scalar reference's bits, and both agree with the general
     /// aggregation (which parks exact sums) on all but a few pixels.
     #[test]
     fn simd_kernels_match_the_scalar_reference() {
         let (w, h) = (61, 23);
         let pair = shifted_noise_pair(w, h);
-        let simd = Kernel::detect(&SgmConfig::default());
-        if simd.is_none() {
-            eprintln!(
-                "SKIP (SIMD part): no AVX-512BW/BITALG/VBMI; checking the scalar kernel only"
-            );
+        let simd = Kernel::simd();
+        if simd.is_empty() {
+            eprintln!("SKIP (SIMD part): no AVX2; checking the scalar kernel only");
         }
         for paths in [SgmPaths::Eight, SgmPaths::Four] {
             let config = SgmConfig {
@@ -1150,11 +1352,11 @@ mod tests {
                     levels,
                 };
                 let reference = run(&problem, Some(Kernel::Scalar));
-                if let Some(kernel) = simd {
+                for &kernel in &simd {
                     assert_eq!(
                         bits(&reference),
                         bits(&run(&problem, Some(kernel))),
-                        "{paths:?} {levels} levels"
+                        "{paths:?} {levels} levels {kernel:?}"
                     );
                 }
                 let general = run(&problem, None);

@@ -1,0 +1,298 @@
+//! AVX2 kernels of the row refinement, for CPUs without AVX-512: the same results as the
+//! plain loops of [`super`], bit for bit.
+
+use std::arch::x86_64::*;
+
+use super::{RowRefineParams, RowScratch, GRADIENT_HALF_WINDOW};
+
+/// [`super::right_winners`]' levels (`scratch.right_level`, the same values wherever a valid
+/// reference pixel matches) from running minima `cost << 16 | level` per reversed target
+/// index (one `min` keeps the smaller cost, then the smaller level: the scalar loop's first
+/// strict minimum, in any visiting order). The pixels are visited in eight interleaved
+/// classes `x ≡ s (mod 8)`: pixel `x + 8` reads exactly the vectors pixel `x` wrote, one
+/// vector along, which store forwarding serves; consecutive pixels would read misaligned
+/// overlaps of pending stores and stall.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn right_winners(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+) {
+    let (stride, levels) = (params.stride, params.levels);
+    assert!(
+        stride.is_multiple_of(8)
+            && levels <= stride
+            && sums.len() >= width * stride
+            && params.reference_valid.len() >= width
+    );
+    // Entry `width − 1 − x + k` holds level k of pixel x (reversed target index − min_d).
+    let len = width + stride;
+    scratch.right_packed.clear();
+    scratch.right_packed.resize(len, u32::MAX);
+    // The level numbers, all ones (never smaller) on the padding levels.
+    scratch.level_tags.clear();
+    scratch.level_tags.extend((0..stride as u32).map(|k| {
+        if (k as usize) < levels {
+            k
+        } else {
+            u32::MAX
+        }
+    }));
+    let (packed, tags) = (
+        scratch.right_packed.as_mut_ptr(),
+        scratch.level_tags.as_ptr(),
+    );
+    for class in 0..8.min(width) {
+        for x in (class..width).step_by(8) {
+            if !params.reference_valid[x] {
+                continue;
+            }
+            let row = sums.as_ptr().wrapping_add(x * stride);
+            let window = packed.wrapping_add(width - 1 - x);
+            for v in (0..stride).step_by(8) {
+                // SAFETY: x·stride + v + 8 ≤ sums.len(); width − 1 − x + v + 8 ≤ len; v + 8
+                // ≤ stride for the tags.
+                unsafe {
+                    let costs =
+                        _mm256_cvtepu16_epi32(_mm_loadu_si128(row.add(v) as *const __m128i));
+                    let candidate = _mm256_or_si256(
+                        _mm256_slli_epi32::<16>(costs),
+                        _mm256_loadu_si256(tags.add(v) as *const __m256i),
+                    );
+                    let entry = window.add(v) as *mut __m256i;
+                    _mm256_storeu_si256(
+                        entry,
+                        _mm256_min_epu32(_mm256_loadu_si256(entry), candidate),
+                    );
+                }
+            }
+        }
+    }
+    scratch.right_level.clear();
+    scratch.right_level.extend((0..width as i64).map(|r| {
+        let entry = r - params.min_disparity as i64;
+        if (0..len as i64).contains(&entry) {
+            scratch.right_packed[entry as usize] as u16
+        } else {
+            u16::MAX
+        }
+    }));
+}
+
+/// The first level with the smallest cost, that cost and the smallest cost more than one
+/// level away (`u16::MAX` if none): [`super::first_minimum`] and [`super::second_minimum`]
+/// of `costs[..levels]`.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn minima(costs: &[u16], levels: usize) -> (usize, u16, u16) {
+    assert!(costs.len().is_multiple_of(16) && (1..=costs.len()).contains(&levels));
+    let chunks = levels.div_ceil(16);
+    let lane = _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    // All ones on the lanes of chunk c at or beyond `levels`.
+    let padding = |c: usize| {
+        let k = _mm256_add_epi16(lane, _mm256_set1_epi16((16 * c) as i16));
+        let last = _mm256_set1_epi16((levels - 1) as i16);
+        // k > levels − 1 (unsigned): max(k, last) ≠ last.
+        _mm256_xor_si256(
+            _mm256_cmpeq_epi16(_mm256_max_epu16(k, last), last),
+            _mm256_set1_epi16(-1),
+        )
+    };
+    let p = costs.as_ptr();
+    let load = |c: usize| {
+        // SAFETY: chunk c reads entries 16c..16c + 16 ≤ costs.len().
+        let v = unsafe { _mm256_loadu_si256(p.add(16 * c) as *const __m256i) };
+        if 16 * (c + 1) > levels {
+            _mm256_or_si256(v, padding(c))
+        } else {
+            v
+        }
+    };
+    let mut minimum = _mm256_set1_epi16(-1);
+    for c in 0..chunks {
+        minimum = _mm256_min_epu16(minimum, load(c));
+    }
+    let best = horizontal_min_u16(minimum);
+    let target = _mm256_set1_epi16(best as i16);
+    let mut best_level = usize::MAX;
+    for c in (0..chunks).rev() {
+        let hits = _mm256_movemask_epi8(_mm256_cmpeq_epi16(load(c), target)) as u32;
+        let level = 16 * c + hits.trailing_zeros() as usize / 2;
+        best_level = if hits != 0 { level } else { best_level };
+    }
+    let best_level = best_level.min(levels - 1);
+    // Lanes whose level k has k − (best_level − 1) in 0..=2 (wrapping) are left out.
+    let below = _mm256_set1_epi16((best_level as u16).wrapping_sub(1) as i16);
+    let two = _mm256_set1_epi16(2);
+    let mut second = _mm256_set1_epi16(-1);
+    for c in 0..chunks {
+        let k = _mm256_add_epi16(lane, _mm256_set1_epi16((16 * c) as i16));
+        let distance = _mm256_sub_epi16(k, below);
+        let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
+        second = _mm256_min_epu16(second, _mm256_or_si256(load(c), near));
+    }
+    (best_level, best, horizontal_min_u16(second))
+}
+
+/// Smallest of 16 `u16` lanes.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn horizontal_min_u16(v: __m256i) -> u16 {
+    let x = _mm_min_epu16(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
+    _mm_extract_epi16::<0>(_mm_minpos_epu16(x)) as u16
+}
+
+/// [`super::gradient_step`] of the pixels `xs` of row `params.y` (their disparities in and
+/// out of `disparity`), 8 pixels per instruction: the window's samples gathered, summed per
+/// pixel in the scalar step's order, so the bits are the same.
+///
+/// # Safety
+/// The CPU must support AVX2; the image must have fewer than 2³¹ pixels.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn gradient_steps(
+    params: &RowRefineParams<'_>,
+    width: usize,
+    xs: &[u32],
+    disparity: &mut [f32],
+) {
+    let (_, hy) = GRADIENT_HALF_WINDOW;
+    let y0 = params.y.saturating_sub(hy);
+    let y1 = (params.y + hy + 1).min(params.height);
+    assert!(
+        params.reference.len() >= y1 * width
+            && params.target.len() >= y1 * width
+            && disparity.len() >= width
+            && y1 * width < i32::MAX as usize
+            && xs.iter().all(|&x| (x as usize) < width)
+    );
+    for group in xs.chunks(8) {
+        let mut xv = [0i32; 8];
+        let mut dv = [0.0f32; 8];
+        for ((v, d), &x) in xv.iter_mut().zip(dv.iter_mut()).zip(group) {
+            *v = x as i32;
+            *d = disparity[x as usize];
+        }
+        // SAFETY: 8-entry arrays; the gathers read only pixels of lanes inside the window
+        // (0 ≤ x + dx < width, 0 ≤ u + dx, u + dx + 1 < width) in rows y0..y1.
+        let refined = unsafe {
+            let x = _mm256_loadu_si256(xv.as_ptr() as *const __m256i);
+            let d = _mm256_loadu_ps(dv.as_ptr());
+            let lanes = _mm256_cmpgt_epi32(_mm256_set1_epi32(group.len() as i32), lane_numbers());
+            gradient_group(params, width, (y0, y1), x, d, lanes)
+        };
+        let mut out = [0.0f32; 8];
+        // SAFETY: an 8-entry array.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), refined) };
+        for (&x, &v) in group.iter().zip(&out) {
+            disparity[x as usize] = v;
+        }
+    }
+}
+
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lane_numbers() -> __m256i {
+    _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)
+}
+
+/// One Gauss–Newton step for the pixels `x` (lanes where `lanes` is all ones) of rows
+/// `y0..y1` around `params.y`, from disparities `d`.
+///
+/// # Safety
+/// As [`gradient_steps`], whose bounds it relies on.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn gradient_group(
+    params: &RowRefineParams<'_>,
+    width: usize,
+    (y0, y1): (usize, usize),
+    x: __m256i,
+    d: __m256,
+    lanes: __m256i,
+) -> __m256 {
+    let (hx, _) = GRADIENT_HALF_WINDOW;
+    let w = _mm256_set1_epi32(width as i32);
+    let one_i = _mm256_set1_epi32(1);
+    let t = _mm256_sub_ps(_mm256_cvtepi32_ps(x), d);
+    let t0 = _mm256_floor_ps(t);
+    let fraction = _mm256_sub_ps(t, t0);
+    let u = _mm256_cvttps_epi32(t0);
+    let h = _mm256_set1_epi32(hx as i32);
+    let zero = _mm256_setzero_si256();
+    let dx_lo = _mm256_max_epi32(
+        _mm256_sub_epi32(zero, h),
+        _mm256_max_epi32(_mm256_sub_epi32(zero, x), _mm256_sub_epi32(zero, u)),
+    );
+    let dx_hi = _mm256_min_epi32(
+        h,
+        _mm256_min_epi32(
+            _mm256_sub_epi32(_mm256_sub_epi32(w, x), one_i),
+            _mm256_sub_epi32(_mm256_sub_epi32(w, u), _mm256_set1_epi32(2)),
+        ),
+    );
+    // a ≤ b ⇔ !(a > b)
+    let le = |a: __m256i, b: __m256i| _mm256_andnot_si256(_mm256_cmpgt_epi32(a, b), lanes);
+    let active = le(dx_lo, dx_hi);
+    let none = _mm256_setzero_ps();
+    let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (none, none, none, none, none);
+    let masked_add = |sum: __m256, value: __m256, ok: __m256| {
+        _mm256_blendv_ps(sum, _mm256_add_ps(sum, value), ok)
+    };
+    for yy in y0..y1 {
+        let row = _mm256_set1_epi32((yy * width) as i32);
+        let reference_index = _mm256_add_epi32(row, x);
+        let target_index = _mm256_add_epi32(row, u);
+        for dx in -(hx as i32)..=(hx as i32) {
+            let dxv = _mm256_set1_epi32(dx);
+            let k = _mm256_and_si256(_mm256_and_si256(active, le(dx_lo, dxv)), le(dxv, dx_hi));
+            let kf = _mm256_castsi256_ps(k);
+            let ri = _mm256_add_epi32(reference_index, dxv);
+            let ti = _mm256_add_epi32(target_index, dxv);
+            // SAFETY: lanes of `k` index pixels inside the image (the caller's bounds).
+            let (r_value, j0, j1) = unsafe {
+                (
+                    _mm256_mask_i32gather_ps::<4>(none, params.reference.as_ptr(), ri, kf),
+                    _mm256_mask_i32gather_ps::<4>(none, params.target.as_ptr(), ti, kf),
+                    _mm256_mask_i32gather_ps::<4>(
+                        none,
+                        params.target.as_ptr(),
+                        _mm256_add_epi32(ti, one_i),
+                        kf,
+                    ),
+                )
+            };
+            let g = _mm256_sub_ps(j1, j0);
+            let r = _mm256_sub_ps(r_value, _mm256_add_ps(j0, _mm256_mul_ps(fraction, g)));
+            let ok = _mm256_and_ps(kf, _mm256_cmp_ps::<_CMP_ORD_Q>(r, r));
+            n = masked_add(n, _mm256_set1_ps(1.0), ok);
+            sum_r = masked_add(sum_r, r, ok);
+            sum_g = masked_add(sum_g, g, ok);
+            sum_rg = masked_add(sum_rg, _mm256_mul_ps(r, g), ok);
+            sum_gg = masked_add(sum_gg, _mm256_mul_ps(g, g), ok);
+        }
+    }
+    let curvature = _mm256_sub_ps(sum_gg, _mm256_div_ps(_mm256_mul_ps(sum_g, sum_g), n));
+    let stepping = _mm256_and_ps(
+        _mm256_and_ps(
+            _mm256_castsi256_ps(active),
+            _mm256_cmp_ps::<_CMP_GE_OQ>(n, _mm256_set1_ps(3.0)),
+        ),
+        _mm256_cmp_ps::<_CMP_GT_OQ>(curvature, _mm256_set1_ps(f32::EPSILON)),
+    );
+    let numerator = _mm256_sub_ps(sum_rg, _mm256_div_ps(_mm256_mul_ps(sum_r, sum_g), n));
+    let step = _mm256_div_ps(_mm256_sub_ps(none, numerator), curvature);
+    let step = _mm256_min_ps(
+        _mm256_max_ps(step, _mm256_set1_ps(-0.5)),
+        _mm256_set1_ps(0.5),
+    );
+    _mm256_blendv_ps(d, _mm256_add_ps(d, step), stepping)
+}

@@ -1,0 +1,270 @@
+//! The sweep's kernels for CPUs with AVX2 but without AVX-512: 32 levels per instruction,
+//! the same bits as [`super::pixel_scalar`] and [`super::cost_row_scalar`].
+//!
+//! AVX2 has no byte popcount, so the matching costs come from nibble planes of the target
+//! signatures: for a fixed reference nibble `n`, `popcount(n ^ t)` is a 16-entry table of
+//! the target nibble `t`, which `VPSHUFB` looks up for 32 levels at once.
+
+use std::arch::x86_64::*;
+
+/// `popcount(n ^ t)` at byte `t` (and `16 + t`: both 128-bit lanes) of row `n`.
+static NIBBLE_DISTANCES: [[u8; 32]; 16] = {
+    let mut table = [[0u8; 32]; 16];
+    let mut n = 0;
+    while n < 16 {
+        let mut t = 0;
+        while t < 32 {
+            table[n][t] = ((n ^ (t % 16)) as u8).count_ones() as u8;
+            t += 1;
+        }
+        n += 1;
+    }
+    table
+};
+
+/// [`super::cost_row_scalar`] from nibble planes (`planes` as [`super::fill_planes`]
+/// fills them with 4 bits per plane), for `plane_count` nibble planes.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn cost_row(
+    reference: &[u64],
+    reference_valid: &[bool],
+    planes: &[u8],
+    plane_len: usize,
+    plane_count: usize,
+    invalid: &[u8],
+    tail: &[u8],
+    stride: usize,
+    out: &mut [u8],
+) {
+    macro_rules! with {
+        ($np:literal) => {
+            // SAFETY: forwarded.
+            unsafe {
+                cost_row_with::<$np>(
+                    reference,
+                    reference_valid,
+                    planes,
+                    plane_len,
+                    invalid,
+                    tail,
+                    stride,
+                    out,
+                )
+            }
+        };
+    }
+    match plane_count {
+        ..=2 => with!(2),
+        3..=4 => with!(4),
+        5..=6 => with!(6),
+        7..=8 => with!(8),
+        9..=10 => with!(10),
+        11..=12 => with!(12),
+        13..=14 => with!(14),
+        _ => with!(16),
+    }
+}
+
+/// [`cost_row`] for `NP` nibble planes.
+///
+/// # Safety
+/// As [`cost_row`].
+#[inline]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn cost_row_with<const NP: usize>(
+    reference: &[u64],
+    reference_valid: &[bool],
+    planes: &[u8],
+    plane_len: usize,
+    invalid: &[u8],
+    tail: &[u8],
+    stride: usize,
+    out: &mut [u8],
+) {
+    let width = reference.len();
+    assert!(
+        stride.is_multiple_of(32)
+            && reference_valid.len() >= width
+            && out.len() >= width * stride
+            && planes.len() >= NP * plane_len
+            && invalid.len() >= plane_len
+            && plane_len >= width + stride
+            && tail.len() >= stride
+    );
+    let (pp, ip, tp) = (planes.as_ptr(), invalid.as_ptr(), tail.as_ptr());
+    let load = |p: *const u8| {
+        // SAFETY: every caller's `p + 32` lies inside its buffer (bounds above).
+        unsafe { _mm256_loadu_si256(p as *const __m256i) }
+    };
+    for x in 0..width {
+        let dst = out.as_mut_ptr().wrapping_add(x * stride);
+        if !reference_valid[x] {
+            out[x * stride..(x + 1) * stride].copy_from_slice(&tail[..stride]);
+            continue;
+        }
+        let first = width - 1 - x;
+        let tables: [__m256i; NP] = std::array::from_fn(|n| {
+            let nibble = (reference[x] >> (4 * (n % 16))) as usize & 15;
+            load(NIBBLE_DISTANCES[nibble].as_ptr())
+        });
+        let mut o = 0;
+        while o < stride {
+            // SAFETY: first + o + 32 ≤ first + stride ≤ plane_len in every plane, o + 32 ≤
+            // stride for `tail` and this pixel's `dst`.
+            unsafe {
+                let mut distance = _mm256_setzero_si256();
+                for (n, &table) in tables.iter().enumerate() {
+                    let t = load(pp.add(n * plane_len + first + o));
+                    distance = _mm256_add_epi8(distance, _mm256_shuffle_epi8(table, t));
+                }
+                let flagged = _mm256_max_epu8(distance, load(ip.add(first + o)));
+                let cost = _mm256_max_epu8(flagged, load(tp.add(o)));
+                _mm256_storeu_si256(dst.add(o) as *mut __m256i, cost);
+            }
+            o += 32;
+        }
+    }
+}
+
+/// [`super::pixel_scalar`], 32 levels per instruction (`cost.len()` a multiple of 32).
+///
+/// `stream`: park with streaming stores (`parked` 32-byte aligned).
+///
+/// # Safety
+/// As [`super::pixel_scalar`]; the CPU must support AVX2.
+#[inline]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn pixel<const N: usize, const FINISH: bool>(
+    cost: &[u8],
+    previous: &[*const u8; N],
+    previous_min: &[u8; N],
+    p1: u8,
+    p2: &[u8; N],
+    out: &[*mut u8; N],
+    parked: &mut [u8],
+    sums: &mut [u16],
+    stream: bool,
+) -> [u8; N] {
+    let stride = cost.len();
+    assert!(
+        stride.is_multiple_of(32)
+            && parked.len() >= stride
+            && sums.len() >= stride
+            && N <= 4
+            && (!stream || parked.as_ptr().align_offset(32) == 0)
+    );
+    let p1 = _mm256_set1_epi8(p1 as i8);
+    let jump: [__m256i; N] =
+        std::array::from_fn(|i| _mm256_set1_epi8(previous_min[i].saturating_add(p2[i]) as i8));
+    let subtract: [__m256i; N] = std::array::from_fn(|i| _mm256_set1_epi8(previous_min[i] as i8));
+    let mut minimum = [_mm256_set1_epi8(-1); N];
+    let (cp, fp, sp) = (cost.as_ptr(), parked.as_mut_ptr(), sums.as_mut_ptr());
+    let pads = _mm256_set1_epi8(-1);
+    let load = |p: *const u8| {
+        // SAFETY: the caller's bounds (32 entries from `p` inside a vector).
+        unsafe { _mm256_loadu_si256(p as *const __m256i) }
+    };
+    let mut h_before = pads;
+    // The horizontal vector holds stride.next_multiple_of(64) ≥ 32 entries.
+    let mut h_same = load(previous[0]);
+    let mut o = 0;
+    while o < stride {
+        // SAFETY: o + 32 ≤ stride (+ 2 for the padded vectors), as the caller guarantees.
+        unsafe {
+            let c = load(cp.add(o));
+            let h_next = if o + 32 < stride {
+                load(previous[0].add(o + 32))
+            } else {
+                pads
+            };
+            let mut pairs = [_mm256_setzero_si256(); 2];
+            for i in 0..N {
+                let (neighbours, same) = if i == 0 {
+                    // The vector just written (the previous pixel), shifted by a lane in
+                    // registers: misaligned loads of a pending store would stall.
+                    let below = _mm256_alignr_epi8::<15>(
+                        h_same,
+                        _mm256_permute2x128_si256::<0x03>(h_same, h_before),
+                    );
+                    let above = _mm256_alignr_epi8::<1>(
+                        _mm256_permute2x128_si256::<0x21>(h_same, h_next),
+                        h_same,
+                    );
+                    (_mm256_min_epu8(below, above), h_same)
+                } else {
+                    let p = previous[i].add(o);
+                    (_mm256_min_epu8(load(p), load(p.add(2))), load(p.add(1)))
+                };
+                // min(b + P1, a + P1) = min(b, a) + P1 (saturating: monotonic).
+                let smooth = _mm256_min_epu8(
+                    _mm256_min_epu8(same, jump[i]),
+                    _mm256_adds_epu8(neighbours, p1),
+                );
+                let l = _mm256_sub_epi8(_mm256_add_epi8(c, smooth), subtract[i]);
+                let at = if i == 0 { o } else { o + 1 };
+                _mm256_storeu_si256(out[i].add(at) as *mut __m256i, l);
+                minimum[i] = _mm256_min_epu8(minimum[i], l);
+                pairs[i / 2] = if i % 2 == 0 {
+                    l
+                } else {
+                    _mm256_add_epi8(pairs[i / 2], l)
+                };
+            }
+            if FINISH {
+                let widen = |v: __m128i| _mm256_cvtepu8_epi16(v);
+                let (mut low, mut high) = (
+                    widen(_mm_loadu_si128(fp.add(o) as *const __m128i)),
+                    widen(_mm_loadu_si128(fp.add(o + 16) as *const __m128i)),
+                );
+                for pair in &pairs[..N.div_ceil(2)] {
+                    low = _mm256_add_epi16(low, widen(_mm256_castsi256_si128(*pair)));
+                    high = _mm256_add_epi16(high, widen(_mm256_extracti128_si256::<1>(*pair)));
+                }
+                _mm256_storeu_si256(sp.add(o) as *mut __m256i, low);
+                _mm256_storeu_si256(sp.add(o + 16) as *mut __m256i, high);
+            } else {
+                let f = if N > 2 {
+                    _mm256_adds_epu8(pairs[0], pairs[1])
+                } else {
+                    pairs[0]
+                };
+                if stream {
+                    _mm256_stream_si256(fp.add(o) as *mut __m256i, f);
+                } else {
+                    _mm256_storeu_si256(fp.add(o) as *mut __m256i, f);
+                }
+            }
+            (h_before, h_same) = (h_same, h_next);
+        }
+        o += 32;
+    }
+    let m: [__m256i; 4] = std::array::from_fn(|i| minimum[if N == 4 { i } else { i % N }]);
+    let found = horizontal_min4_u8(m);
+    std::array::from_fn(|i| found[i])
+}
+
+/// The smallest of the 32 `u8` lanes of each of four vectors.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn horizontal_min4_u8(m: [__m256i; 4]) -> [u8; 4] {
+    let half =
+        |v: __m256i| _mm_min_epu8(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
+    let [a, b, c, d] = m.map(half);
+    // Quadwords [a0 a1] [b0 b1] → [a b] with each side's two quadwords reduced, then dwords.
+    let ab = _mm_min_epu8(_mm_unpacklo_epi64(a, b), _mm_unpackhi_epi64(a, b));
+    let cd = _mm_min_epu8(_mm_unpacklo_epi64(c, d), _mm_unpackhi_epi64(c, d));
+    // ab = [A0 A1 B0 B1], cd = [C0 C1 D0 D1] (dwords) → [A C B D], each reduced.
+    let (low, high) = (_mm_unpacklo_epi32(ab, cd), _mm_unpackhi_epi32(ab, cd));
+    let mut v = _mm_min_epu8(_mm_unpacklo_epi64(low, high), _mm_unpackhi_epi64(low, high));
+    v = _mm_min_epu8(v, _mm_srli_epi32::<16>(v));
+    v = _mm_min_epu8(v, _mm_srli_epi32::<8>(v));
+    // Byte 0 of each dword, in the order A, B, C, D.
+    let gather = _mm_setr_epi8(0, 8, 4, 12, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1);
+    (_mm_cvtsi128_si32(_mm_shuffle_epi8(v, gather)) as u32).to_le_bytes()
+}
