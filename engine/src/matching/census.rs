@@ -56,10 +56,24 @@ pub fn census_transform(
     height: usize,
     window: CensusWindow,
 ) -> Vec<u64> {
+    let mut signatures = Vec::new();
+    census_transform_into(pixels, width, height, window, &mut signatures);
+    signatures
+}
+
+/// [`census_transform`] into `signatures` (resized to `width·height`, its memory reused).
+pub fn census_transform_into(
+    pixels: &[f32],
+    width: usize,
+    height: usize,
+    window: CensusWindow,
+    signatures: &mut Vec<u64>,
+) {
     use rayon::prelude::*;
-    let mut signatures = vec![0u64; width * height];
+    signatures.clear();
+    signatures.resize(width * height, 0);
     if width == 0 || height == 0 {
-        return signatures;
+        return;
     }
     let rx = window.width / 2;
     #[cfg(target_arch = "x86_64")]
@@ -76,7 +90,6 @@ pub fn census_transform(
             census_row(pixels, width, height, window, y, padded, out);
         },
     );
-    signatures
 }
 
 /// [`census_row`] compiled for AVX2 (the comparisons and bit updates vectorise 8 pixels wide).

@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 
 mod sweep;
 
-use super::census::{census_transform, cost_row, CensusWindow};
+use super::census::{census_transform_into, cost_row, CensusWindow};
 use super::refine::{refine_row, remove_speckles, RowRefineParams, RowScratch, Subpixel};
 use super::{validate_input, DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair};
 use crate::image::{Image, Mask};
@@ -181,6 +181,7 @@ impl SgmConfig {
 pub struct SgmMatcher {
     pub config: SgmConfig,
     spare: SpareVolume,
+    prepared: Kept<PreparedPair>,
 }
 
 impl SgmMatcher {
@@ -188,7 +189,46 @@ impl SgmMatcher {
         Self {
             config,
             spare: SpareVolume::default(),
+            prepared: Kept::default(),
         }
+    }
+}
+
+/// A value of this matcher's last match kept for its next one, so that its buffers' pages
+/// stay mapped (each fresh page costs a page fault and its zeroing); clones share it.
+struct Kept<T>(std::sync::Arc<Mutex<Option<T>>>);
+
+impl<T> Clone for Kept<T> {
+    fn clone(&self) -> Self {
+        Self(self.0.clone())
+    }
+}
+
+impl<T> Default for Kept<T> {
+    fn default() -> Self {
+        Self(Default::default())
+    }
+}
+
+impl<T> std::fmt::Debug for Kept<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Kept")
+    }
+}
+
+impl<T> Kept<T> {
+    fn take(&self) -> Option<T> {
+        self.0
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .take()
+    }
+
+    fn keep(&self, value: T) {
+        *self
+            .0
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(value);
     }
 }
 
@@ -271,7 +311,7 @@ impl Matcher for SgmMatcher {
                 confidence,
             });
         }
-        let images = PreparedPair::new(pair, &self.config);
+        let images = PreparedPair::new(pair, &self.config, self.prepared.take());
         let bytes_per_row = width * (levels.next_multiple_of(LANES) + 2);
         let budget_rows = (self.config.max_volume_mib << 20) / bytes_per_row;
         let strips = plan_strips(height, budget_rows, self.config.strip_overlap_rows);
@@ -309,6 +349,7 @@ impl Matcher for SgmMatcher {
             self.config.speckle_min_region_px,
             self.config.speckle_max_step_px,
         );
+        self.prepared.keep(images);
         Ok(DisparityMap {
             disparity_px: disparity,
             confidence,
@@ -317,6 +358,7 @@ impl Matcher for SgmMatcher {
 }
 
 /// Census signatures, validity and normalised intensity of both images.
+#[derive(Default)]
 struct PreparedPair {
     width: usize,
     height: usize,
@@ -332,40 +374,48 @@ struct PreparedPair {
 }
 
 impl PreparedPair {
-    fn new(pair: &RectifiedPair, config: &SgmConfig) -> Self {
+    /// The pair prepared in the buffers of `reuse` (a previous match's) where given.
+    fn new(pair: &RectifiedPair, config: &SgmConfig, reuse: Option<PreparedPair>) -> Self {
         let (width, height) = (pair.reference.width, pair.reference.height);
-        let valid = |pixels: &[f32], mask: &[bool]| -> Vec<bool> {
-            pixels
-                .iter()
-                .zip(mask)
-                .map(|(p, &m)| m && p.is_finite())
-                .collect()
-        };
-        let masked = |pixels: &[f32], valid: &[bool]| -> Vec<f32> {
-            pixels
-                .iter()
-                .zip(valid)
-                .map(|(&p, &v)| if v { p } else { f32::NAN })
-                .collect()
-        };
         let window = config.census_window;
         // Each image on its own (both at once with two threads).
-        let prepare = |image: &crate::image::GrayImage, mask: &Mask| {
-            let valid = valid(&image.data, &mask.data);
-            let pixels = masked(&image.data, &valid);
-            let signatures = census_transform(&pixels, width, height, window);
-            (valid, pixels, signatures)
-        };
+        let prepare =
+            |image: &crate::image::GrayImage,
+             mask: &Mask,
+             (mut valid, mut pixels, mut signatures): (Vec<bool>, Vec<f32>, Vec<u64>)| {
+                valid.clear();
+                valid.extend(
+                    image
+                        .data
+                        .iter()
+                        .zip(&mask.data)
+                        .map(|(p, &m)| m && p.is_finite()),
+                );
+                pixels.clear();
+                pixels.extend(
+                    image
+                        .data
+                        .iter()
+                        .zip(&valid)
+                        .map(|(&p, &v)| if v { p } else { f32::NAN }),
+                );
+                census_transform_into(&pixels, width, height, window, &mut signatures);
+                (valid, pixels, signatures)
+            };
+        let old = reuse.unwrap_or_default();
+        let reference_buffers = (old.reference_valid, old.reference, old.reference_signatures);
+        let target_buffers = (old.target_valid, old.target, old.target_signatures);
+        let old_intensity = old.reference_intensity;
         let (
             ((reference_valid, reference, reference_signatures), reference_intensity),
             (target_valid, target, target_signatures),
         ) = rayon::join(
             || {
-                let prepared = prepare(&pair.reference, &pair.reference_mask);
-                let intensity = normalised_intensity(&prepared.1);
+                let prepared = prepare(&pair.reference, &pair.reference_mask, reference_buffers);
+                let intensity = normalised_intensity(&prepared.1, old_intensity);
                 (prepared, intensity)
             },
-            || prepare(&pair.target, &pair.target_mask),
+            || prepare(&pair.target, &pair.target_mask, target_buffers),
         );
         Self {
             width,
@@ -381,8 +431,10 @@ impl PreparedPair {
     }
 }
 
-/// `pixels` (NaN invalid) mapped linearly from their 1st–99th percentile to 0–255.
-fn normalised_intensity(pixels: &[f32]) -> Vec<u8> {
+/// `pixels` (NaN invalid) mapped linearly from their 1st–99th percentile to 0–255, in the
+/// buffer `out`.
+fn normalised_intensity(pixels: &[f32], mut out: Vec<u8>) -> Vec<u8> {
+    out.clear();
     let step = (pixels.len() / 100_000).max(1);
     let mut sample: Vec<f32> = pixels
         .iter()
@@ -391,7 +443,8 @@ fn normalised_intensity(pixels: &[f32]) -> Vec<u8> {
         .filter(|p| p.is_finite())
         .collect();
     if sample.is_empty() {
-        return vec![0; pixels.len()];
+        out.resize(pixels.len(), 0);
+        return out;
     }
     // The two order statistics (as a sort would give them, in linear time).
     let (low_rank, high_rank) = (sample.len() / 100, (sample.len() * 99) / 100);
@@ -404,16 +457,14 @@ fn normalised_intensity(pixels: &[f32]) -> Vec<u8> {
     } else {
         1.0
     };
-    pixels
-        .iter()
-        .map(|&p| {
-            if p.is_finite() {
-                ((p - low) * scale).clamp(0.0, 255.0) as u8
-            } else {
-                0
-            }
-        })
-        .collect()
+    out.extend(pixels.iter().map(|&p| {
+        if p.is_finite() {
+            ((p - low) * scale).clamp(0.0, 255.0) as u8
+        } else {
+            0
+        }
+    }));
+    out
 }
 
 /// Rows matched together (`computed`) and the rows of the result taken from them (`kept`).
@@ -1427,7 +1478,7 @@ mod tests {
                 ..SgmConfig::default()
             };
             assert!(config.fits_u8_paths());
-            let images = PreparedPair::new(&pair, &config);
+            let images = PreparedPair::new(&pair, &config, None);
             // 21 levels: padded to 32, exercising the padding too
             let problem = StripProblem {
                 images: &images,

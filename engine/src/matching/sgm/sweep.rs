@@ -215,10 +215,12 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
     let zero = padded_vectors(1, stride);
     let mut horizontal = horizontal_vectors(stride);
     let row_paths = pass.row_offsets.len();
-    let mut previous_rows: Vec<Vec<u8>> = (0..row_paths)
-        .map(|_| padded_vectors(width + 2, stride))
+    let mut previous_rows: Vec<PathRow> = (0..row_paths)
+        .map(|j| PathRow::new(width, stride, j))
         .collect();
-    let mut current_rows = previous_rows.clone();
+    let mut current_rows: Vec<PathRow> = (0..row_paths)
+        .map(|j| PathRow::new(width, stride, row_paths + j))
+        .collect();
     let mut previous_minima = vec![vec![0u8; width + 2]; row_paths];
     let mut current_minima = previous_minima.clone();
     let mut scratch = RowScratch::default();
@@ -554,15 +556,32 @@ fn fill_planes(
     // Entries inside the target row: u = width − 1 − min_disparity − entry in 0..width.
     let first = (-(min_disparity as i64)).clamp(0, plane_len as i64) as usize;
     let last = (width - 1 - min_disparity as i64).clamp(-1, plane_len as i64 - 1);
-    for entry in first as i64..=last {
-        let u = (width - 1 - min_disparity as i64 - entry) as usize;
-        if target_valid[u] {
-            let entry = entry as usize;
-            invalid[entry] = 0;
-            for p in 0..plane_count {
-                planes[p * plane_len + entry] =
-                    ((target[u] >> (plane_bits * p)) & plane_mask) as u8;
-            }
+    let count = (last + 1 - first as i64).max(0) as usize;
+    if count == 0 {
+        return;
+    }
+    // The target pixels of entries first..=last, in entry order (plane by plane: the loops
+    // vectorise).
+    let u_high = (width - 1 - min_disparity as i64 - first as i64) as usize;
+    let u_low = u_high + 1 - count;
+    let row = || {
+        target[u_low..=u_high]
+            .iter()
+            .rev()
+            .zip(target_valid[u_low..=u_high].iter().rev())
+    };
+    for (flag, (_, &valid)) in invalid[first..first + count].iter_mut().zip(row()) {
+        *flag = if valid { 0 } else { invalid_cost };
+    }
+    for p in 0..plane_count {
+        let shift = plane_bits * p;
+        let plane = &mut planes[p * plane_len + first..p * plane_len + first + count];
+        for (entry, (&signature, &valid)) in plane.iter_mut().zip(row()) {
+            *entry = if valid {
+                ((signature >> shift) & plane_mask) as u8
+            } else {
+                0
+            };
         }
     }
 }
@@ -744,6 +763,33 @@ fn chunk_mask(remaining: usize) -> u64 {
     }
 }
 
+/// A row-back path's padded vectors of one row (`width + 2`, zero sentinels at both ends),
+/// starting `576·slot` bytes into the allocation: each row buffer of a pass at its own
+/// offset modulo 4 KiB. Large allocations start at the same offset of a page, and a path's
+/// load of its previous vector would then look (4K aliasing) like a store of the same
+/// path's current vector at the same index, and wait for it.
+struct PathRow {
+    data: Vec<u8>,
+    skew: usize,
+}
+
+impl PathRow {
+    fn new(width: usize, stride: usize, slot: usize) -> Self {
+        let skew = (576 * slot) % 4096;
+        let mut data = vec![0u8; skew];
+        data.extend(padded_vectors(width + 2, stride));
+        Self { data, skew }
+    }
+
+    fn vectors(&self) -> &[u8] {
+        &self.data[self.skew..]
+    }
+
+    fn vectors_mut(&mut self) -> &mut [u8] {
+        &mut self.data[self.skew..]
+    }
+}
+
 /// What [`aggregate_row`] reads and writes.
 struct RowBuffers<'b> {
     cost: &'b [u8],
@@ -752,8 +798,8 @@ struct RowBuffers<'b> {
     horizontal: &'b mut [u8],
     /// The row-back paths' vectors of the previous and current rows, `width + 2` padded
     /// vectors each (zero sentinels at both ends), and their minima.
-    previous_rows: &'b [Vec<u8>],
-    current_rows: &'b mut [Vec<u8>],
+    previous_rows: &'b [PathRow],
+    current_rows: &'b mut [PathRow],
     previous_minima: &'b [Vec<u8>],
     current_minima: &'b mut [Vec<u8>],
     /// The row's parked sums (`u8` per level, by image column).
@@ -797,7 +843,7 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
             && b.previous_rows[..N - 1]
                 .iter()
                 .chain(b.current_rows[..N - 1].iter())
-                .all(|r| r.len() >= (width + 2) * q)
+                .all(|r| r.vectors().len() >= (width + 2) * q)
             && b.previous_minima[..N - 1]
                 .iter()
                 .chain(b.current_minima[..N - 1].iter())
@@ -814,10 +860,13 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
     let horizontal = b.horizontal.as_mut_ptr();
     let hq = stride.next_multiple_of(64);
     let previous_rows: [*const u8; N] =
-        std::array::from_fn(|j| b.previous_rows[j.min(N - 2)].as_ptr());
+        std::array::from_fn(|j| b.previous_rows[j.min(N - 2)].vectors().as_ptr());
     let current_rows: [*mut u8; N] = {
         let mut rows = b.current_rows.iter_mut();
-        std::array::from_fn(|_| rows.next().map_or(std::ptr::null_mut(), |r| r.as_mut_ptr()))
+        std::array::from_fn(|_| {
+            rows.next()
+                .map_or(std::ptr::null_mut(), |r| r.vectors_mut().as_mut_ptr())
+        })
     };
     let stream = !FINISH && b.streams(stride, if K == AVX2 { 32 } else { 64 });
     let full = stride.is_multiple_of(64);
@@ -1307,7 +1356,7 @@ mod tests {
                 ..SgmConfig::default()
             };
             assert!(config.fits_u8_paths());
-            let images = PreparedPair::new(&pair, &config);
+            let images = PreparedPair::new(&pair, &config, None);
             let problem = StripProblem {
                 images: &images,
                 config: &config,
@@ -1341,7 +1390,7 @@ mod tests {
                 paths,
                 ..SgmConfig::default()
             };
-            let images = PreparedPair::new(&pair, &config);
+            let images = PreparedPair::new(&pair, &config, None);
             // strides 32, 64, 128 (two chunks) and 160 (a half chunk last)
             for (min_disparity, levels) in [(-10, 21), (-30, 64), (-50, 100), (-60, 150)] {
                 let problem = StripProblem {
