@@ -187,7 +187,9 @@ pub(super) unsafe fn gradient_steps(
             let x = _mm256_loadu_si256(xv.as_ptr() as *const __m256i);
             let d = _mm256_loadu_ps(dv.as_ptr());
             let lanes = _mm256_cmpgt_epi32(_mm256_set1_epi32(group.len() as i32), lane_numbers());
-            gradient_group(params, width, (y0, y1), x, d, lanes)
+            // Pixels x₀ … x₀ + 7 read their reference samples with one (masked) load.
+            let consecutive = group.len() == 8 && group[7] - group[0] == 7;
+            gradient_group(params, width, (y0, y1), x, d, lanes, consecutive)
         };
         let mut out = [0.0f32; 8];
         // SAFETY: an 8-entry array.
@@ -204,6 +206,35 @@ fn lane_numbers() -> __m256i {
     _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)
 }
 
+/// Reference samples `I(x + dx)` of the lanes `lanes` in the row starting at pixel `row`;
+/// `consecutive`: `x` holds 8 consecutive pixels.
+///
+/// # Safety
+/// The lanes' pixels lie inside the reference image.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn reference_at(
+    params: &RowRefineParams<'_>,
+    row: i32,
+    x: __m256i,
+    consecutive: bool,
+    dx: i32,
+    lanes: __m256,
+) -> __m256 {
+    let base = params.reference.as_ptr();
+    // SAFETY: forwarded; masked-off lanes are not read (no fault either).
+    unsafe {
+        if consecutive {
+            let x0 = _mm256_cvtsi256_si32(x);
+            let at = base.wrapping_offset((row + x0 + dx) as isize);
+            _mm256_maskload_ps(at, _mm256_castps_si256(lanes))
+        } else {
+            let index = _mm256_add_epi32(_mm256_set1_epi32(row + dx), x);
+            _mm256_mask_i32gather_ps::<4>(_mm256_setzero_ps(), base, index, lanes)
+        }
+    }
+}
+
 /// One Gauss–Newton step for the pixels `x` (lanes where `lanes` is all ones) of rows
 /// `y0..y1` around `params.y`, from disparities `d`.
 ///
@@ -218,6 +249,7 @@ unsafe fn gradient_group(
     x: __m256i,
     d: __m256,
     lanes: __m256i,
+    consecutive: bool,
 ) -> __m256 {
     let (hx, _) = GRADIENT_HALF_WINDOW;
     let w = _mm256_set1_epi32(width as i32);
@@ -247,29 +279,33 @@ unsafe fn gradient_group(
     let masked_add = |sum: __m256, value: __m256, ok: __m256| {
         _mm256_blendv_ps(sum, _mm256_add_ps(sum, value), ok)
     };
+    // The lanes whose window holds column offset dx.
+    let window = |dx: i32| {
+        let dxv = _mm256_set1_epi32(dx);
+        _mm256_castsi256_ps(_mm256_and_si256(
+            _mm256_and_si256(active, le(dx_lo, dxv)),
+            le(dxv, dx_hi),
+        ))
+    };
+    let (first, last) = (-(hx as i32), hx as i32);
     for yy in y0..y1 {
-        let row = _mm256_set1_epi32((yy * width) as i32);
-        let reference_index = _mm256_add_epi32(row, x);
-        let target_index = _mm256_add_epi32(row, u);
-        for dx in -(hx as i32)..=(hx as i32) {
-            let dxv = _mm256_set1_epi32(dx);
-            let k = _mm256_and_si256(_mm256_and_si256(active, le(dx_lo, dxv)), le(dxv, dx_hi));
-            let kf = _mm256_castsi256_ps(k);
-            let ri = _mm256_add_epi32(reference_index, dxv);
-            let ti = _mm256_add_epi32(target_index, dxv);
-            // SAFETY: lanes of `k` index pixels inside the image (the caller's bounds).
-            let (r_value, j0, j1) = unsafe {
-                (
-                    _mm256_mask_i32gather_ps::<4>(none, params.reference.as_ptr(), ri, kf),
-                    _mm256_mask_i32gather_ps::<4>(none, params.target.as_ptr(), ti, kf),
-                    _mm256_mask_i32gather_ps::<4>(
-                        none,
-                        params.target.as_ptr(),
-                        _mm256_add_epi32(ti, one_i),
-                        kf,
-                    ),
-                )
-            };
+        let row = (yy * width) as i32;
+        let target_index = _mm256_add_epi32(_mm256_set1_epi32(row), u);
+        // Target samples at u + e, e = dx and dx + 1: J(u + dx + 1) is the next column's
+        // J(u + dx), gathered once for the lanes of either.
+        let target_at = |e: i32, lanes: __m256| {
+            let index = _mm256_add_epi32(target_index, _mm256_set1_epi32(e));
+            // SAFETY: lanes of `lanes` index pixels of row yy (the caller's bounds).
+            unsafe { _mm256_mask_i32gather_ps::<4>(none, params.target.as_ptr(), index, lanes) }
+        };
+        let mut k = window(first);
+        let mut j0 = target_at(first, k);
+        for dx in first..=last {
+            let k_next = if dx < last { window(dx + 1) } else { none };
+            let j1 = target_at(dx + 1, _mm256_or_ps(k, k_next));
+            let kf = k;
+            // SAFETY: as above, for the reference row.
+            let r_value = unsafe { reference_at(params, row, x, consecutive, dx, kf) };
             let g = _mm256_sub_ps(j1, j0);
             let r = _mm256_sub_ps(r_value, _mm256_add_ps(j0, _mm256_mul_ps(fraction, g)));
             let ok = _mm256_and_ps(kf, _mm256_cmp_ps::<_CMP_ORD_Q>(r, r));
@@ -278,6 +314,7 @@ unsafe fn gradient_group(
             sum_g = masked_add(sum_g, g, ok);
             sum_rg = masked_add(sum_rg, _mm256_mul_ps(r, g), ok);
             sum_gg = masked_add(sum_gg, _mm256_mul_ps(g, g), ok);
+            (k, j0) = (k_next, j1);
         }
     }
     let curvature = _mm256_sub_ps(sum_gg, _mm256_div_ps(_mm256_mul_ps(sum_g, sum_g), n));
