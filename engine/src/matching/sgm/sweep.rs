@@ -538,7 +538,9 @@ unsafe fn refine_row_avx512(
 /// The target row's signatures as reversed planes of `plane_bits` (8 or 4) bits per entry
 /// (see [`sweep_with`]); entries
 /// outside the row or invalid get signature 0 and `invalid[entry] = invalid_cost`, which
-/// the cost takes as its maximum (a Hamming distance is at most `bits`).
+/// the cost takes as its maximum (a Hamming distance is at most `bits`). Inlined: compiled
+/// with the calling kernel's instructions.
+#[inline(always)]
 fn fill_planes(
     target: &[u64],
     target_valid: &[bool],
@@ -564,24 +566,32 @@ fn fill_planes(
     // vectorise).
     let u_high = (width - 1 - min_disparity as i64 - first as i64) as usize;
     let u_low = u_high + 1 - count;
-    let row = || {
-        target[u_low..=u_high]
-            .iter()
-            .rev()
-            .zip(target_valid[u_low..=u_high].iter().rev())
-    };
-    for (flag, (_, &valid)) in invalid[first..first + count].iter_mut().zip(row()) {
+    let row = target[u_low..=u_high]
+        .iter()
+        .rev()
+        .zip(target_valid[u_low..=u_high].iter().rev());
+    for (flag, (_, &valid)) in invalid[first..first + count].iter_mut().zip(row) {
         *flag = if valid { 0 } else { invalid_cost };
     }
-    for p in 0..plane_count {
-        let shift = plane_bits * p;
-        let plane = &mut planes[p * plane_len + first..p * plane_len + first + count];
-        for (entry, (&signature, &valid)) in plane.iter_mut().zip(row()) {
-            *entry = if valid {
-                ((signature >> shift) & plane_mask) as u8
-            } else {
-                0
-            };
+    // Blocks of the entries' signatures (0 where invalid), then each plane's bits of them.
+    const BLOCK: usize = 64;
+    let mut block = [0u64; BLOCK];
+    for start in (0..count).step_by(BLOCK) {
+        let n = BLOCK.min(count - start);
+        let (high, low) = (u_high - start, u_high + 1 - start - n);
+        let entries = target[low..=high]
+            .iter()
+            .rev()
+            .zip(target_valid[low..=high].iter().rev());
+        for (b, (&signature, &valid)) in block.iter_mut().zip(entries) {
+            *b = if valid { signature } else { 0 };
+        }
+        for p in 0..plane_count {
+            let shift = plane_bits * p;
+            let at = p * plane_len + first + start;
+            for (entry, &signature) in planes[at..at + n].iter_mut().zip(&block) {
+                *entry = ((signature >> shift) & plane_mask) as u8;
+            }
         }
     }
 }
