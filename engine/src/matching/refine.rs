@@ -644,6 +644,34 @@ pub fn remove_speckles(
     min_region_px: usize,
     max_step_px: f32,
 ) -> usize {
+    let mut buffers = SpeckleBuffers::default();
+    remove_speckles_in(
+        disparity,
+        confidence,
+        (width, height),
+        min_region_px,
+        max_step_px,
+        &mut buffers,
+    )
+}
+
+/// The union-find forest and region sizes of [`remove_speckles`], kept between calls so
+/// that their pages stay mapped.
+#[derive(Default)]
+pub(crate) struct SpeckleBuffers {
+    parent: Vec<u32>,
+    size: Vec<u32>,
+}
+
+/// [`remove_speckles`] in `buffers`.
+pub(crate) fn remove_speckles_in(
+    disparity: &mut [f32],
+    confidence: &mut [f32],
+    (width, height): (usize, usize),
+    min_region_px: usize,
+    max_step_px: f32,
+    buffers: &mut SpeckleBuffers,
+) -> usize {
     if min_region_px <= 1 || width == 0 || height == 0 {
         return 0;
     }
@@ -652,7 +680,9 @@ pub fn remove_speckles(
     // a flood fill from every pixel. Bands of rows are joined in parallel, then the seams
     // between them; then every pixel gets its root and small regions go.
     let n = width * height;
-    let mut parent: Vec<u32> = (0..n as u32).collect();
+    let parent = &mut buffers.parent;
+    parent.clear();
+    parent.extend(0..n as u32);
     let joined = |a: f32, b: f32| (a - b).abs() <= max_step_px; // false for NaN
     let band_rows = height
         .div_ceil(4 * rayon::current_num_threads().max(1))
@@ -685,7 +715,7 @@ pub fn remove_speckles(
         for x in 0..width {
             let p = seam * width + x;
             if joined(disparity[p], disparity[p - width]) {
-                union_in(&mut parent, 0, p as u32, (p - width) as u32);
+                union_in(parent, 0, p as u32, (p - width) as u32);
             }
         }
     }
@@ -693,7 +723,9 @@ pub fn remove_speckles(
     // pass in index order turns each parent into the root; the sizes come with it
     // (saturating at the minimum: only "small or not" matters).
     let cap = min_region_px.min(u32::MAX as usize) as u32;
-    let mut size = vec![0u32; n];
+    let size = &mut buffers.size;
+    size.clear();
+    size.resize(n, 0);
     for p in 0..n {
         let r = parent[parent[p] as usize];
         parent[p] = r;

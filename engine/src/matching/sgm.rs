@@ -41,7 +41,9 @@ use serde::{Deserialize, Serialize};
 mod sweep;
 
 use super::census::{census_transform_into, cost_row, CensusWindow};
-use super::refine::{refine_row, remove_speckles, RowRefineParams, RowScratch, Subpixel};
+use super::refine::{
+    refine_row, remove_speckles_in, RowRefineParams, RowScratch, SpeckleBuffers, Subpixel,
+};
 use super::{validate_input, DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair};
 use crate::image::{Image, Mask};
 
@@ -182,6 +184,7 @@ pub struct SgmMatcher {
     pub config: SgmConfig,
     spare: SpareVolume,
     prepared: Kept<PreparedPair>,
+    speckles: Kept<SpeckleBuffers>,
 }
 
 impl SgmMatcher {
@@ -190,6 +193,7 @@ impl SgmMatcher {
             config,
             spare: SpareVolume::default(),
             prepared: Kept::default(),
+            speckles: Kept::default(),
         }
     }
 }
@@ -341,14 +345,16 @@ impl Matcher for SgmMatcher {
                 }
             }
         }
-        remove_speckles(
+        let mut speckles = self.speckles.take().unwrap_or_default();
+        remove_speckles_in(
             &mut disparity.data,
             &mut confidence.data,
-            width,
-            height,
+            (width, height),
             self.config.speckle_min_region_px,
             self.config.speckle_max_step_px,
+            &mut speckles,
         );
+        self.speckles.keep(speckles);
         self.prepared.keep(images);
         Ok(DisparityMap {
             disparity_px: disparity,

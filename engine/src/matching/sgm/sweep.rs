@@ -210,16 +210,15 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
     let tail: Vec<u8> = (0..stride + 64)
         .map(|k| if k < levels { 0 } else { invalid_cost })
         .collect();
-    let mut cost = vec![0u8; width * stride];
-    let mut sums = vec![0u16; width * stride];
+    let mut cost = Skewed::<u8>::zeroed(width * stride, 6);
+    let mut sums = Skewed::<u16>::zeroed(width * stride, 7);
     let zero = padded_vectors(1, stride);
     let mut horizontal = horizontal_vectors(stride);
     let row_paths = pass.row_offsets.len();
-    let mut previous_rows: Vec<PathRow> = (0..row_paths)
-        .map(|j| PathRow::new(width, stride, j))
-        .collect();
-    let mut current_rows: Vec<PathRow> = (0..row_paths)
-        .map(|j| PathRow::new(width, stride, row_paths + j))
+    let mut previous_rows: Vec<Skewed<u8>> =
+        (0..row_paths).map(|j| path_row(width, stride, j)).collect();
+    let mut current_rows: Vec<Skewed<u8>> = (0..row_paths)
+        .map(|j| path_row(width, stride, row_paths + j))
         .collect();
     let mut previous_minima = vec![vec![0u8; width + 2]; row_paths];
     let mut current_minima = previous_minima.clone();
@@ -258,7 +257,7 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
                 &invalid,
                 &tail,
                 stride,
-                &mut cost,
+                cost.as_mut_slice(),
             );
         }
 
@@ -289,7 +288,7 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
         let intensity = &images.reference_intensity;
         let previous_y = (step > 0).then(|| image_y(step - 1));
         let buffers = RowBuffers {
-            cost: &cost,
+            cost: cost.as_slice(),
             zero: &zero,
             horizontal: &mut horizontal,
             previous_rows: &previous_rows,
@@ -297,7 +296,7 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
             previous_minima: &previous_minima,
             current_minima: &mut current_minima,
             parked: &mut *parked,
-            sums: &mut sums,
+            sums: sums.as_mut_slice(),
             here_intensity: &intensity[row.clone()],
             previous_intensity: previous_y.map(|py| &intensity[py * width..(py + 1) * width]),
             backward,
@@ -336,7 +335,7 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
         // SAFETY: as above.
         unsafe {
             refine_row_for::<K>(
-                &sums,
+                sums.as_slice(),
                 &params,
                 &mut scratch,
                 &mut disparity,
@@ -773,31 +772,41 @@ fn chunk_mask(remaining: usize) -> u64 {
     }
 }
 
-/// A row-back path's padded vectors of one row (`width + 2`, zero sentinels at both ends),
-/// starting `576·slot` bytes into the allocation: each row buffer of a pass at its own
-/// offset modulo 4 KiB. Large allocations start at the same offset of a page, and a path's
-/// load of its previous vector would then look (4K aliasing) like a store of the same
-/// path's current vector at the same index, and wait for it.
-struct PathRow {
-    data: Vec<u8>,
+/// A buffer of `len` entries starting at `512·slot` bytes modulo 4 KiB (slots 0–7): a
+/// pass's buffers at distinct offsets of a page. Large allocations start at the same offset
+/// of a page, and a load from one buffer would then look (4K aliasing) like a store to
+/// another at the same index and wait for it: +40 % aggregation time with the row-back
+/// paths' rows.
+struct Skewed<T> {
+    data: Vec<T>,
     skew: usize,
 }
 
-impl PathRow {
-    fn new(width: usize, stride: usize, slot: usize) -> Self {
-        let skew = (576 * slot) % 4096;
-        let mut data = vec![0u8; skew];
-        data.extend(padded_vectors(width + 2, stride));
+impl<T: Copy + Default> Skewed<T> {
+    fn zeroed(len: usize, slot: usize) -> Self {
+        let size = std::mem::size_of::<T>();
+        let data = vec![T::default(); len + 4096 / size];
+        let want = (512 * slot) % 4096;
+        let skew = (want + 4096 - data.as_ptr() as usize % 4096) % 4096 / size;
         Self { data, skew }
     }
 
-    fn vectors(&self) -> &[u8] {
+    fn as_slice(&self) -> &[T] {
         &self.data[self.skew..]
     }
 
-    fn vectors_mut(&mut self) -> &mut [u8] {
+    fn as_mut_slice(&mut self) -> &mut [T] {
         &mut self.data[self.skew..]
     }
+}
+
+/// A row-back path's padded vectors of one row (`width + 2`, zero sentinels at both ends)
+/// at page offset slot `slot` (see [`Skewed`]).
+fn path_row(width: usize, stride: usize, slot: usize) -> Skewed<u8> {
+    let vectors = padded_vectors(width + 2, stride);
+    let mut row = Skewed::zeroed(vectors.len(), slot);
+    row.as_mut_slice()[..vectors.len()].copy_from_slice(&vectors);
+    row
 }
 
 /// What [`aggregate_row`] reads and writes.
@@ -808,8 +817,8 @@ struct RowBuffers<'b> {
     horizontal: &'b mut [u8],
     /// The row-back paths' vectors of the previous and current rows, `width + 2` padded
     /// vectors each (zero sentinels at both ends), and their minima.
-    previous_rows: &'b [PathRow],
-    current_rows: &'b mut [PathRow],
+    previous_rows: &'b [Skewed<u8>],
+    current_rows: &'b mut [Skewed<u8>],
     previous_minima: &'b [Vec<u8>],
     current_minima: &'b mut [Vec<u8>],
     /// The row's parked sums (`u8` per level, by image column).
@@ -853,7 +862,7 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
             && b.previous_rows[..N - 1]
                 .iter()
                 .chain(b.current_rows[..N - 1].iter())
-                .all(|r| r.vectors().len() >= (width + 2) * q)
+                .all(|r| r.as_slice().len() >= (width + 2) * q)
             && b.previous_minima[..N - 1]
                 .iter()
                 .chain(b.current_minima[..N - 1].iter())
@@ -870,12 +879,12 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
     let horizontal = b.horizontal.as_mut_ptr();
     let hq = stride.next_multiple_of(64);
     let previous_rows: [*const u8; N] =
-        std::array::from_fn(|j| b.previous_rows[j.min(N - 2)].vectors().as_ptr());
+        std::array::from_fn(|j| b.previous_rows[j.min(N - 2)].as_slice().as_ptr());
     let current_rows: [*mut u8; N] = {
         let mut rows = b.current_rows.iter_mut();
         std::array::from_fn(|_| {
             rows.next()
-                .map_or(std::ptr::null_mut(), |r| r.vectors_mut().as_mut_ptr())
+                .map_or(std::ptr::null_mut(), |r| r.as_mut_slice().as_mut_ptr())
         })
     };
     let stream = !FINISH && b.streams(stride, if K == AVX2 { 32 } else { 64 });
