@@ -17,10 +17,10 @@
 //! with the path recurrences of a pixel fused in one AVX2 kernel; elsewhere the portable
 //! loops (auto-vectorised) run. Both give bit-identical results.
 //!
-//! With 4 or 8 paths, no MGM and `u8` path costs (the defaults) on a CPU with AVX-512BW,
-//! BITALG and VBMI, the passes run `sweep.rs` instead: same structure, the row claimed
-//! before it is computed, the first pass's sum parked as one saturating byte per level,
-//! 64 levels per instruction (its scalar twin is the reference in tests).
+//! With 4 or 8 paths, no MGM and `u8` path costs (the defaults) on a CPU with AVX2 (or
+//! AVX-512BW, BITALG and VBMI), the passes run `sweep.rs` instead: same structure, the row
+//! claimed before it is computed, the first pass's sum parked as one saturating byte per
+//! level, 32 (64) levels per instruction (its scalar twin is the reference in tests).
 //!
 //! ## Memory
 //! Per pass: a cost row (`W·D` bytes), a sum row (`2·W·D`), and the previous and current

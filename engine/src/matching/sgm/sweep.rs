@@ -1,5 +1,6 @@
 //! The fast aggregation of 4 and 8 paths with `u8` path costs (the defaults), for CPUs with
-//! AVX-512BW and BITALG; [`Kernel::Scalar`] is its plain reference, bit for bit.
+//! AVX-512BW, BITALG and VBMI or with AVX2 (`avx2.rs`); [`Kernel::Scalar`] is its plain
+//! reference, bit for bit.
 //!
 //! Same two passes as the general code (top-down and bottom-up, run at the same time, each
 //! aggregating half the paths), with less work around the recurrences:
