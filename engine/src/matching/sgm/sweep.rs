@@ -10,8 +10,10 @@
 //!   (no `u16` sum row, no per-pixel minimum): with `bits + P2 ≤ 127` every path cost is at
 //!   most `bits + P2`, so two paths fit a byte exactly and four saturate only far above the
 //!   pixel's minimum (sum ≥ 255, against a best level that is typically below 100);
-//! - the second pass adds the parked byte and its own paths straight into the `u16` row the
-//!   refinement reads;
+//! - the second pass saturates its own paths' sum to a byte the same way and adds the two
+//!   into the `u16` row the refinement reads: `sat(A) + sat(B)` does not depend on which pass
+//!   parked (the passes race for rows), so the output is the same in every run and with any
+//!   number of threads;
 //! - matching costs come from byte planes of the target signatures (`VPOPCNTB`, 64 levels per
 //!   instruction), the recurrences run 64 levels per instruction, and the previous pixels of
 //!   the paths are plain rows with zero sentinels at both ends (no per-pixel bookkeeping).
@@ -1022,8 +1024,8 @@ fn prefetch(p: *const u8) {
 /// The `N` path steps of one pixel: `L(p, d) = C(p, d) + min(L(q, d), L(q, d ± 1) + P1,
 /// min L(q) + P2) − min L(q)` for each path's previous pixel `q` (padded vector
 /// `previous[i]`, data from index 1), written to `out[i]` (same layout); the paths' sum,
-/// pairs of paths added in `u8` (exact: each path cost ≤ bits + P2 ≤ 127), parked as a
-/// saturating `u8` or, with `FINISH`, added to the parked one into `sums`. Returns each
+/// pairs of paths added in `u8` (exact: each path cost ≤ bits + P2 ≤ 127), then the pairs
+/// with saturation, parked as a `u8` or, with `FINISH`, added to the parked one into `sums`. Returns each
 /// path's minimum. Every padded vector holds `cost.len() + 2` entries.
 ///
 /// # Safety
@@ -1076,18 +1078,14 @@ unsafe fn pixel_scalar<const N: usize, const FINISH: bool>(
             minima[i] = minima[i].min(l);
             pairs[i / 2] = pairs[i / 2].wrapping_add(l);
         }
+        let mut own = 0u8;
+        for pair in &pairs[..N.div_ceil(2)] {
+            own = own.saturating_add(*pair);
+        }
         if FINISH {
-            let mut s = parked[k] as u16;
-            for pair in &pairs[..N.div_ceil(2)] {
-                s += *pair as u16;
-            }
-            sums[k] = s;
+            sums[k] = parked[k] as u16 + own as u16;
         } else {
-            let mut f = 0u8;
-            for pair in &pairs[..N.div_ceil(2)] {
-                f = f.saturating_add(*pair);
-            }
-            parked[k] = f;
+            parked[k] = own;
         }
     }
     minima
@@ -1228,16 +1226,18 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool, const FULL: bool>(
                     _mm512_add_epi8(pairs[i / 2], l)
                 };
             }
+            let own = if N > 2 {
+                _mm512_adds_epu8(pairs[0], pairs[1])
+            } else {
+                pairs[0]
+            };
             if FINISH {
                 let f = load(m, fp.add(o));
                 let widen_low = |v: __m512i| _mm512_cvtepu8_epi16(_mm512_castsi512_si256(v));
                 let widen_high =
                     |v: __m512i| _mm512_cvtepu8_epi16(_mm512_extracti64x4_epi64::<1>(v));
-                let (mut low, mut high) = (widen_low(f), widen_high(f));
-                for pair in &pairs[..N.div_ceil(2)] {
-                    low = _mm512_add_epi16(low, widen_low(*pair));
-                    high = _mm512_add_epi16(high, widen_high(*pair));
-                }
+                let low = _mm512_add_epi16(widen_low(f), widen_low(own));
+                let high = _mm512_add_epi16(widen_high(f), widen_high(own));
                 if FULL {
                     _mm512_storeu_si512(sp.add(o) as *mut __m512i, low);
                     _mm512_storeu_si512(sp.add(o + 32) as *mut __m512i, high);
@@ -1245,19 +1245,12 @@ unsafe fn pixel_avx512<const N: usize, const FINISH: bool, const FULL: bool>(
                     _mm512_mask_storeu_epi16(sp.add(o) as *mut i16, m as u32, low);
                     _mm512_mask_storeu_epi16(sp.add(o + 32) as *mut i16, (m >> 32) as u32, high);
                 }
+            } else if stream {
+                _mm512_stream_si512(fp.add(o) as *mut __m512i, own);
+            } else if FULL {
+                _mm512_storeu_si512(fp.add(o) as *mut __m512i, own);
             } else {
-                let f = if N > 2 {
-                    _mm512_adds_epu8(pairs[0], pairs[1])
-                } else {
-                    pairs[0]
-                };
-                if stream {
-                    _mm512_stream_si512(fp.add(o) as *mut __m512i, f);
-                } else if FULL {
-                    _mm512_storeu_si512(fp.add(o) as *mut __m512i, f);
-                } else {
-                    _mm512_mask_storeu_epi8(fp.add(o) as *mut i8, m, f);
-                }
+                _mm512_mask_storeu_epi8(fp.add(o) as *mut i8, m, own);
             }
             (h_before, h_same) = (h_same, h_next);
         }
@@ -1352,10 +1345,51 @@ mod tests {
         assert!(found > w * h / 2, "{found} at 3 px");
     }
 
+    /// One pixel's four paths of each pass: every path `previous_level_cost` at all levels
+    /// (minimum 0), matching cost 24: each path costs `24 + min(previous, P2)`.
+    fn pass_sums<const FINISH: bool>(previous_level_cost: u8, parked: &mut [u8]) -> Vec<u16> {
+        let stride = 64;
+        let cost = vec![24u8; stride];
+        let previous: Vec<Vec<u8>> = (0..4)
+            .map(|_| vec![previous_level_cost; stride + 2])
+            .collect();
+        let mut out: Vec<Vec<u8>> = (0..4).map(|_| vec![0u8; stride + 2]).collect();
+        let previous_ptr: [*const u8; 4] = std::array::from_fn(|i| previous[i].as_ptr());
+        let out_ptr: [*mut u8; 4] = std::array::from_fn(|i| out[i].as_mut_ptr());
+        let mut sums = vec![0u16; stride];
+        // SAFETY: every vector holds stride + 2 entries and none overlaps another.
+        unsafe {
+            pixel_scalar::<4, FINISH>(
+                &cost,
+                &previous_ptr,
+                &[0; 4],
+                24,
+                &[100; 4],
+                &out_ptr,
+                parked,
+                &mut sums,
+            );
+        }
+        sums
+    }
+
+    /// The passes race for rows, so the sum must not depend on which of them parked: here
+    /// one pass's four paths cost 124 each (their byte sum saturates), the other's 24.
+    #[test]
+    fn a_row_sums_the_same_whichever_pass_parks_it() {
+        let (high, low) = (100, 0);
+        let mut parked = vec![0u8; 64];
+        pass_sums::<false>(high, &mut parked);
+        let high_parked = pass_sums::<true>(low, &mut parked);
+        pass_sums::<false>(low, &mut parked);
+        let low_parked = pass_sums::<true>(high, &mut parked);
+        assert_eq!(high_parked, low_parked);
+        assert_eq!(high_parked[0], 255 + 96);
+    }
+
     /// The SIMD kernels give the scalar reference's bits with other census windows (other
-    /// plane counts: 2, 12 and 16 nibbles). One thread, so that the same pass parks every
-    /// row: with larger costs, four parked paths can saturate near the winner, and which
-    /// pass parks a row would then decide its bits.
+    /// plane counts: 2, 12 and 16 nibbles). One thread, as the reference is compared row by
+    /// row in the same pass order.
     #[test]
     fn simd_kernels_match_the_scalar_reference_for_other_windows() {
         let pool = rayon::ThreadPoolBuilder::new()

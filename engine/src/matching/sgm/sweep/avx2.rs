@@ -216,29 +216,27 @@ pub(super) unsafe fn pixel<const N: usize, const FINISH: bool>(
                     _mm256_add_epi8(pairs[i / 2], l)
                 };
             }
+            let own = if N > 2 {
+                _mm256_adds_epu8(pairs[0], pairs[1])
+            } else {
+                pairs[0]
+            };
             if FINISH {
                 let widen = |v: __m128i| _mm256_cvtepu8_epi16(v);
-                let (mut low, mut high) = (
+                let low = _mm256_add_epi16(
                     widen(_mm_loadu_si128(fp.add(o) as *const __m128i)),
-                    widen(_mm_loadu_si128(fp.add(o + 16) as *const __m128i)),
+                    widen(_mm256_castsi256_si128(own)),
                 );
-                for pair in &pairs[..N.div_ceil(2)] {
-                    low = _mm256_add_epi16(low, widen(_mm256_castsi256_si128(*pair)));
-                    high = _mm256_add_epi16(high, widen(_mm256_extracti128_si256::<1>(*pair)));
-                }
+                let high = _mm256_add_epi16(
+                    widen(_mm_loadu_si128(fp.add(o + 16) as *const __m128i)),
+                    widen(_mm256_extracti128_si256::<1>(own)),
+                );
                 _mm256_storeu_si256(sp.add(o) as *mut __m256i, low);
                 _mm256_storeu_si256(sp.add(o + 16) as *mut __m256i, high);
+            } else if stream {
+                _mm256_stream_si256(fp.add(o) as *mut __m256i, own);
             } else {
-                let f = if N > 2 {
-                    _mm256_adds_epu8(pairs[0], pairs[1])
-                } else {
-                    pairs[0]
-                };
-                if stream {
-                    _mm256_stream_si256(fp.add(o) as *mut __m256i, f);
-                } else {
-                    _mm256_storeu_si256(fp.add(o) as *mut __m256i, f);
-                }
+                _mm256_storeu_si256(fp.add(o) as *mut __m256i, own);
             }
             (h_before, h_same) = (h_same, h_next);
         }
