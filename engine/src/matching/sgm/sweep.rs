@@ -202,7 +202,12 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
     let invalid_cost = bits as u8;
     // AVX2 looks costs up by nibbles (no byte popcount).
     let plane_bits = if K == AVX2 { 4 } else { 8 };
-    let plane_count = bits.div_ceil(plane_bits);
+    // The AVX2 kernel reads nibble planes in pairs; the extra plane of an odd count holds the
+    // signatures' zero bits above `bits` and adds nothing to a cost.
+    let plane_count = match K {
+        AVX2 => bits.div_ceil(plane_bits).next_multiple_of(2),
+        _ => bits.div_ceil(plane_bits),
+    };
     // Target signatures of the row, reversed and one byte plane per 8 (or 4) bits, so that
     // the levels of one reference pixel read them forwards: level k of pixel x is entry
     // `width − 1 − x + k`, target column `width − 1 − min_disparity − entry`.
@@ -1388,7 +1393,7 @@ mod tests {
     }
 
     /// The SIMD kernels give the scalar reference's bits with other census windows (other
-    /// plane counts: 2, 12 and 16 nibbles). One thread, as the reference is compared row by
+    /// plane counts: 2, 12, 16, 9 and 5 nibbles). One thread, as the reference is compared row by
     /// row in the same pass order.
     #[test]
     fn simd_kernels_match_the_scalar_reference_for_other_windows() {
@@ -1403,7 +1408,8 @@ mod tests {
         use crate::matching::census::CensusWindow;
         let (w, h) = (47, 19);
         let pair = shifted_noise_pair(w, h);
-        for (width, height) in [(3, 3), (7, 7), (9, 7)] {
+        // 7×5 and 7×3: an odd number of nibble planes (9 and 5).
+        for (width, height) in [(3, 3), (7, 7), (9, 7), (7, 5), (7, 3)] {
             let config = SgmConfig {
                 census_window: CensusWindow { width, height },
                 p2: 40,
