@@ -28,8 +28,8 @@ use crate::rasterize::{
     rasterize, GridSpec, MapPoint, RasterDsm, RasterizeError, RasterizeOptions,
 };
 use crate::rectify::{
-    rectify_with, rectifying_transforms, source_window, sparse_matches, PointingCorrection,
-    RectifyConfig, RectifyError, SourceImage, SparseMatch,
+    box_downsample, rectify_with, rectifying_transforms, source_window, sparse_matches,
+    PointingCorrection, RectifyConfig, RectifyError, SourceImage, SparseMatch,
 };
 use crate::triangulate::{intersect, triangulate, TriangulateConfig, TriangulationStats};
 
@@ -769,12 +769,7 @@ const HEIGHT_SUPPORT_COUNT: usize = 3;
 /// kept, which a percentile would cut. Falls back to the 2nd/98th percentiles when no
 /// height is supported.
 pub fn robust_height_extremes(heights: &[f64]) -> (f64, f64) {
-    let supported = |i: usize| {
-        let h = heights[i];
-        let lo = heights.partition_point(|&v| v < h - HEIGHT_SUPPORT_TOLERANCE_M);
-        let hi = heights.partition_point(|&v| v <= h + HEIGHT_SUPPORT_TOLERANCE_M);
-        hi - lo >= HEIGHT_SUPPORT_COUNT
-    };
+    let supported = |i: usize| heights_near(heights, heights[i]) >= HEIGHT_SUPPORT_COUNT;
     let q = |f: f64| heights[((heights.len() - 1) as f64 * f).round() as usize];
     let low = (0..heights.len()).find(|&i| supported(i));
     let high = (0..heights.len()).rev().find(|&i| supported(i));
@@ -825,9 +820,6 @@ fn sparse_points(
             pair: pair.clone(),
             error: e,
         })?;
-    let mut matches = sparse_matches(&rect, t.disparity, &coarse);
-    let sparse_count = matches.len();
-    matches.extend(dense_coarse_matches(&rect, t.disparity));
     let (Some(inv_ref), Some(inv_tgt)) = (t.reference.inverse(), t.target.inverse()) else {
         return Err(fail("singular rectification".into()));
     };
@@ -844,8 +836,9 @@ fn sparse_points(
             .filter(|g| near_box(gbox, g.lon_deg, g.lat_deg))
             .map(|g| [g.lon_deg, g.lat_deg, g.h_m])
     };
-    let (sparse, dense) = matches.split_at(sparse_count);
+    let sparse = sparse_matches(&rect, t.disparity, &coarse);
     let mut points: Vec<CoarsePoint> = sparse.iter().filter_map(ground).collect();
+    let dense = dense_coarse_matches(&rect, t.disparity);
     let dense: Vec<CoarsePoint> = dense.par_iter().filter_map(ground).collect();
     let support = DENSE_SUPPORT_COUNT.max(dense.len() / DENSE_SUPPORT_SHARE);
     points.extend(well_supported(dense, support));
@@ -861,6 +854,16 @@ const COARSE_BLOCK_PX: usize = 4;
 const DENSE_SUPPORT_COUNT: usize = 24;
 const DENSE_SUPPORT_SHARE: usize = 500;
 
+/// The dense coarse match's SGM: lighter penalties than the full-resolution defaults, which
+/// at 1/4 resolution smooth a tower roof (16 blocks across) into the ground around it.
+fn coarse_sgm() -> SgmConfig {
+    SgmConfig {
+        p1: 6,
+        p2: 48,
+        ..SgmConfig::default()
+    }
+}
+
 /// Dense SGM on the pair averaged over blocks of [`COARSE_BLOCK_PX`]: one match per block,
 /// in full-resolution rectified coordinates. Sparse matches are few on small roofs, and a
 /// tower top they miss would fall outside the searched heights; a dense match finds it.
@@ -871,8 +874,8 @@ fn dense_coarse_matches(rect: &RectifiedPair, range: DisparityRange) -> Vec<Spar
         return Vec::new();
     }
     let coarse = RectifiedPair {
-        reference: block_mean(&rect.reference, &rect.reference_mask, f),
-        target: block_mean(&rect.target, &rect.target_mask, f),
+        reference: box_downsample(&rect.reference, f),
+        target: box_downsample(&rect.target, f),
         reference_mask: block_all(&rect.reference_mask, f),
         target_mask: block_all(&rect.target_mask, f),
     };
@@ -880,7 +883,7 @@ fn dense_coarse_matches(rect: &RectifiedPair, range: DisparityRange) -> Vec<Spar
         min_px: range.min_px.div_euclid(f as i32) - 1,
         max_px: (range.max_px + f as i32 - 1).div_euclid(f as i32) + 1,
     };
-    let Ok(map) = SgmMatcher::new(SgmConfig::default()).match_pair(&coarse, coarse_range) else {
+    let Ok(map) = SgmMatcher::new(coarse_sgm()).match_pair(&coarse, coarse_range) else {
         return Vec::new();
     };
     let centre = |c: usize| (c * f) as f64 + 0.5 * (f - 1) as f64;
@@ -903,28 +906,6 @@ fn dense_coarse_matches(rect: &RectifiedPair, range: DisparityRange) -> Vec<Spar
     out
 }
 
-/// Mean of each `f`×`f` block's valid pixels (0 where none is valid).
-fn block_mean(img: &GrayImage, mask: &Image<bool>, f: usize) -> GrayImage {
-    let (w, h) = (img.width / f, img.height / f);
-    let mut data = vec![0f32; w * h];
-    for (k, out) in data.iter_mut().enumerate() {
-        let (bx, by) = (k % w * f, k / w * f);
-        let (mut sum, mut n) = (0f32, 0u32);
-        for y in by..by + f {
-            for x in bx..bx + f {
-                if *mask.get(x, y) {
-                    sum += img.get(x, y);
-                    n += 1;
-                }
-            }
-        }
-        if n > 0 {
-            *out = sum / n as f32;
-        }
-    }
-    Image::from_vec(w, h, data).expect("block-sized buffer")
-}
-
 /// Whether every pixel of each `f`×`f` block is valid.
 fn block_all(mask: &Image<bool>, f: usize) -> Image<bool> {
     let (w, h) = (mask.width / f, mask.height / f);
@@ -942,12 +923,17 @@ fn block_all(mask: &Image<bool>, f: usize) -> Image<bool> {
 fn well_supported(mut points: Vec<CoarsePoint>, count: usize) -> Vec<CoarsePoint> {
     points.sort_by(|a, b| a[2].total_cmp(&b[2]));
     let heights: Vec<f64> = points.iter().map(|p| p[2]).collect();
-    let supported = |h: f64| {
-        let lo = heights.partition_point(|&v| v < h - HEIGHT_SUPPORT_TOLERANCE_M);
-        let hi = heights.partition_point(|&v| v <= h + HEIGHT_SUPPORT_TOLERANCE_M);
-        hi - lo >= count
-    };
-    points.into_iter().filter(|p| supported(p[2])).collect()
+    points
+        .into_iter()
+        .filter(|p| heights_near(&heights, p[2]) >= count)
+        .collect()
+}
+
+/// How many of the sorted `heights` lie within [`HEIGHT_SUPPORT_TOLERANCE_M`] of `h`.
+fn heights_near(heights: &[f64], h: f64) -> usize {
+    let lo = heights.partition_point(|&v| v < h - HEIGHT_SUPPORT_TOLERANCE_M);
+    let hi = heights.partition_point(|&v| v <= h + HEIGHT_SUPPORT_TOLERANCE_M);
+    hi - lo
 }
 
 /// Whether a point lies in `gbox` grown by its own size on every side. The rectified window

@@ -249,7 +249,8 @@ fn assess(views: &[ImageView], i: usize, j: usize, cfg: &PairSelectionConfig) ->
 }
 
 /// Parses an ISO 8601 UTC date-time (`2013-06-29T06:43:21.5Z`, `2013-06-29 06:43:21`,
-/// or a bare date), or TIFF's `2013:06:29 06:43:21`, into seconds since 1970-01-01 UTC; `None` when it is not one.
+/// or a bare date), or TIFF's `2013:06:29 06:43:21`, into seconds since 1970-01-01 UTC;
+/// `None` when it is not one.
 pub fn parse_datetime_unix_s(text: &str) -> Option<f64> {
     let t = text.trim().trim_end_matches('Z');
     let (date, time) = match t.split_once(['T', ' ']) {

@@ -577,7 +577,8 @@ impl Integral {
     }
 }
 
-fn box_downsample(img: &GrayImage, f: usize) -> GrayImage {
+/// Mean of each `f`×`f` block of `img`.
+pub(crate) fn box_downsample(img: &GrayImage, f: usize) -> GrayImage {
     let (w, h) = (img.width / f, img.height / f);
     let mut out = GrayImage::filled(w.max(1), h.max(1), 0.0);
     for y in 0..h {
