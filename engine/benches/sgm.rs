@@ -1,14 +1,18 @@
 //! SGM matcher throughput in pixel-disparities per second (width · height · levels / time),
 //! 8, 4 and 16 paths and 8-path MGM, on a synthetic rectified pair: blurred random texture,
 //! the target shifted by a smooth disparity field. The side-by-side comparison with OpenCV's
-//! StereoSGBM on real imagery is `scripts/bench-sgm` (see BENCHMARKS.md).
+//! StereoSGBM on real imagery is `scripts/bench-sgm` (see BENCHMARKS.md). Also the
+//! pipeline's disparity post-filter (`guided_median`) on the 8-path result, in pixels per
+//! second.
 
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use engine::image::Image;
 use engine::matching::sgm::SgmPaths;
-use engine::matching::{DisparityRange, Matcher, RectifiedPair, SgmConfig, SgmMatcher};
+use engine::matching::{
+    guided_median, DisparityRange, GuidedMedian, Matcher, RectifiedPair, SgmConfig, SgmMatcher,
+};
 
 /// Blurred white noise from a fixed linear congruential sequence.
 fn texture(width: usize, height: usize) -> Vec<f32> {
@@ -102,5 +106,35 @@ fn bench_sgm(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_sgm);
+fn bench_guided_median(c: &mut Criterion) {
+    let mut group = c.benchmark_group("guided_median");
+    group.sample_size(10);
+    let (width, height, levels) = (1024, 1024, 64);
+    let pair = pair(width, height, levels);
+    let range = DisparityRange {
+        min_px: 0,
+        max_px: levels as i32 - 1,
+    };
+    let matched = SgmMatcher::new(SgmConfig::default())
+        .match_pair(&pair, range)
+        .expect("valid input");
+    group.throughput(Throughput::Elements((width * height) as u64));
+    group.bench_function(
+        BenchmarkId::new("default", format!("{width}x{height}")),
+        |b| {
+            b.iter(|| {
+                let mut map = matched.clone();
+                black_box(guided_median(
+                    &mut map,
+                    &pair.reference,
+                    &pair.reference_mask,
+                    &GuidedMedian::default(),
+                ))
+            })
+        },
+    );
+    group.finish();
+}
+
+criterion_group!(benches, bench_sgm, bench_guided_median);
 criterion_main!(benches);

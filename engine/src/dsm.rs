@@ -19,7 +19,8 @@ use crate::fusion::{fuse, FusionError, FusionOptions};
 use crate::gis::{CrsTransform, GisError};
 use crate::image::{GrayImage, Image};
 use crate::matching::{
-    DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair, SgmConfig, SgmMatcher,
+    guided_median, DisparityMap, DisparityRange, GuidedMedian, MatchError, Matcher, RectifiedPair,
+    SgmConfig, SgmMatcher,
 };
 use crate::pairs::{
     parse_datetime_unix_s, select_pairs, ImageView, PairReport, PairSelectionConfig,
@@ -64,6 +65,9 @@ pub struct DsmOptions {
     pub tile_overlap_cells: usize,
     pub pair_selection: PairSelectionConfig,
     pub rectify: RectifyConfig,
+    /// Intensity-guided weighted median of every matcher's disparities before triangulation
+    /// (`radius_px` 0: off).
+    pub disparity_median: GuidedMedian,
     pub triangulate: TriangulateConfig,
     pub rasterize: RasterizeOptions,
     pub fusion: FusionOptions,
@@ -79,6 +83,7 @@ impl Default for DsmOptions {
             tile_overlap_cells: 24,
             pair_selection: PairSelectionConfig::default(),
             rectify: RectifyConfig::default(),
+            disparity_median: GuidedMedian::default(),
             triangulate: TriangulateConfig::default(),
             // A 1 m Gaussian footprint at 0.5 m cells: closes sampling gaps, averages noise.
             rasterize: RasterizeOptions {
@@ -121,6 +126,8 @@ pub enum DsmError {
     NoPairs(String),
     #[error("height range [{0}, {1}] m is invalid: need finite h_min < h_max")]
     BadHeightRange(f64, f64),
+    #[error("{0}")]
+    BadDisparityMedian(String),
     #[error("could not estimate the scene's heights from {pair}: {problem} (give the height range explicitly)")]
     HeightEstimate { pair: String, problem: String },
     #[error(transparent)]
@@ -512,6 +519,10 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
             return Err(DsmError::BadHeightRange(lo, hi));
         }
     }
+    options
+        .disparity_median
+        .validate()
+        .map_err(DsmError::BadDisparityMedian)?;
     let validity = common_validity(images);
     let first = &images[0];
     let mut aoi = match area {
@@ -1156,6 +1167,12 @@ pub fn process_tile(
                     error,
                 })?;
         mask_disparities(&mut disparity, &rect);
+        guided_median(
+            &mut disparity,
+            &rect.reference,
+            &rect.reference_mask,
+            &options.disparity_median,
+        );
         drop(rect);
         add(Stage::Match, t0);
 

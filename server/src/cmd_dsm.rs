@@ -80,6 +80,13 @@ pub struct DsmArgs {
     #[arg(long, default_value_t = 1.0)]
     pub sigma: f64,
 
+    /// Disparity post-filter: each disparity becomes the weighted median of its neighbours
+    /// within this radius (pixels of the rectified pair; weights favour similar intensity and
+    /// nearby pixels). Removes matching noise and keeps depth steps on intensity edges;
+    /// fills nothing. 0: off.
+    #[arg(long, value_name = "PX", default_value_t = 4)]
+    pub disparity_median: usize,
+
     /// Fill nodata holes of at most this many cells (0: off; large voids are never filled).
     #[arg(long, default_value_t = 0)]
     pub fill_holes: usize,
@@ -199,6 +206,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
     options.fusion.max_hole_cells = args.fill_holes;
     options.rasterize.radius_px = args.radius;
     options.rasterize.sigma_px = Some(args.sigma);
+    options.disparity_median.radius_px = args.disparity_median;
     let matcher =
         MatcherSpec::new(&args.matcher, args.weights.as_deref(), Some(&args.device))?.build()?;
 

@@ -44,7 +44,10 @@ use super::census::{census_transform_into, cost_row, CensusWindow};
 use super::refine::{
     refine_row, remove_speckles_in, RowRefineParams, RowScratch, SpeckleBuffers, Subpixel,
 };
-use super::{validate_input, DisparityMap, DisparityRange, MatchError, Matcher, RectifiedPair};
+use super::{
+    normalised_intensity, validate_input, DisparityMap, DisparityRange, MatchError, Matcher,
+    RectifiedPair,
+};
 use crate::image::{Image, Mask};
 
 /// Aggregation paths.
@@ -438,42 +441,6 @@ impl PreparedPair {
             reference_intensity,
         }
     }
-}
-
-/// `pixels` (NaN invalid) mapped linearly from their 1st–99th percentile to 0–255, in the
-/// buffer `out`.
-fn normalised_intensity(pixels: &[f32], mut out: Vec<u8>) -> Vec<u8> {
-    out.clear();
-    let step = (pixels.len() / 100_000).max(1);
-    let mut sample: Vec<f32> = pixels
-        .iter()
-        .step_by(step)
-        .copied()
-        .filter(|p| p.is_finite())
-        .collect();
-    if sample.is_empty() {
-        out.resize(pixels.len(), 0);
-        return out;
-    }
-    // The two order statistics (as a sort would give them, in linear time).
-    let (low_rank, high_rank) = (sample.len() / 100, (sample.len() * 99) / 100);
-    let high = *sample.select_nth_unstable_by(high_rank, f32::total_cmp).1;
-    let low = *sample[..=high_rank]
-        .select_nth_unstable_by(low_rank, f32::total_cmp)
-        .1;
-    let scale = if high > low {
-        255.0 / (high - low)
-    } else {
-        1.0
-    };
-    out.extend(pixels.iter().map(|&p| {
-        if p.is_finite() {
-            ((p - low) * scale).clamp(0.0, 255.0) as u8
-        } else {
-            0
-        }
-    }));
-    out
 }
 
 /// Rows matched together (`computed`) and the rows of the result taken from them (`kept`).
