@@ -133,6 +133,9 @@ fn parse_range(s: &str) -> Result<[f64; 2], String> {
 struct Report<'a> {
     images: Vec<String>,
     area: Area,
+    /// The dense matcher (`sgm`, `net`) and every processing option, for reproducing the run.
+    matcher: &'a str,
+    options: &'a DsmOptions,
     plan: &'a DsmPlan,
     tiles: Vec<TileReport>,
     totals: &'a RunTotals,
@@ -294,6 +297,8 @@ pub fn run(args: DsmArgs) -> Result<()> {
             .map(|p| p.display().to_string())
             .collect(),
         area,
+        matcher: &args.matcher,
+        options: &options,
         plan: &plan,
         tiles: tile_reports,
         totals: &totals,

@@ -292,8 +292,14 @@ fn simulate(dir: &Path, extra: &[&str]) -> PathBuf {
     out
 }
 
-/// The report of a `dsm --report` run on the scene's three views.
-fn dsm_report(dir: &Path, scene: &Path, roi: &str, resolution: &str) -> serde_json::Value {
+/// The report of a `dsm --report` run on the scene's three views (DSM `dsm.tif` in `dir`).
+fn dsm_report(
+    dir: &Path,
+    scene: &Path,
+    roi: &str,
+    resolution: &str,
+    extra: &[&str],
+) -> serde_json::Value {
     let report = dir.join("report.json");
     let views: Vec<String> = (0..3)
         .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
@@ -313,6 +319,7 @@ fn dsm_report(dir: &Path, scene: &Path, roi: &str, resolution: &str) -> serde_js
         "-o",
         &out_arg,
     ]);
+    args.extend(extra);
     let run = dsmtiles(&args);
     assert!(
         run.status.success(),
@@ -320,6 +327,52 @@ fn dsm_report(dir: &Path, scene: &Path, roi: &str, resolution: &str) -> serde_js
         String::from_utf8_lossy(&run.stderr)
     );
     serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap()
+}
+
+/// The report names the matcher and every option of the run, and `--disparity-median 0`
+/// really turns the post-filter off (the DSM differs from the default run's).
+#[test]
+fn report_records_the_options_and_the_disparity_median_is_wired() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1"]);
+    let (on_dir, off_dir) = (dir.path().join("on"), dir.path().join("off"));
+    std::fs::create_dir(&on_dir).unwrap();
+    std::fs::create_dir(&off_dir).unwrap();
+    let on = dsm_report(&on_dir, &scene, "64,64,128,128", "1", &[]);
+    let off = dsm_report(
+        &off_dir,
+        &scene,
+        "64,64,128,128",
+        "1",
+        &["--disparity-median", "0", "--radius", "1.5"],
+    );
+    assert_eq!(on["matcher"], "sgm");
+    assert_eq!(on["options"]["disparity_median"]["radius_px"], 4);
+    assert_eq!(on["options"]["rasterize"]["radius_px"], 2.0);
+    assert_eq!(off["options"]["disparity_median"]["radius_px"], 0);
+    assert_eq!(off["options"]["rasterize"]["radius_px"], 1.5);
+    let (with, _, _, _) = read_band(&on_dir.join("dsm.tif"));
+    let (_, w, h, _) = read_band(&off_dir.join("dsm.tif"));
+    // Same radius as the default run, only the filter off.
+    let plain = dsm_report(
+        &off_dir,
+        &scene,
+        "64,64,128,128",
+        "1",
+        &["--disparity-median", "0"],
+    );
+    assert_eq!(plain["options"]["disparity_median"]["radius_px"], 0);
+    let (without, pw, ph, _) = read_band(&off_dir.join("dsm.tif"));
+    assert_eq!((w, h), (pw, ph));
+    let moved = with
+        .iter()
+        .zip(&without)
+        .filter(|(a, b)| a.is_finite() && b.is_finite() && (*a - *b).abs() > 0.01)
+        .count();
+    assert!(
+        moved * 20 > with.iter().filter(|v| v.is_finite()).count(),
+        "the post-filter moved only {moved} cells"
+    );
 }
 
 fn pairs_of(report: &serde_json::Value) -> Vec<serde_json::Value> {
@@ -333,7 +386,13 @@ fn pair_report_uses_the_views_acquisition_metadata() {
     let dir = tempfile::tempdir().unwrap();
     let small = ["--size", "256", "--gsd", "1"];
     let revisits = simulate(dir.path(), &small);
-    for pair in pairs_of(&dsm_report(dir.path(), &revisits, "64,64,128,128", "1")) {
+    for pair in pairs_of(&dsm_report(
+        dir.path(),
+        &revisits,
+        "64,64,128,128",
+        "1",
+        &[],
+    )) {
         let days = pair["time_difference_days"].as_f64().expect("time known");
         assert!(days >= 12.0, "revisits {days} days apart: {pair}");
         assert!(pair["sun_difference_deg"].as_f64().expect("sun known") > 0.1);
@@ -341,7 +400,7 @@ fn pair_report_uses_the_views_acquisition_metadata() {
     let pass_dir = dir.path().join("pass");
     std::fs::create_dir(&pass_dir).unwrap();
     let pass = simulate(&pass_dir, &[&small[..], &["--same-pass"]].concat());
-    let report = dsm_report(&pass_dir, &pass, "64,64,128,128", "1");
+    let report = dsm_report(&pass_dir, &pass, "64,64,128,128", "1", &[]);
     let pairs = pairs_of(&report);
     assert_eq!(pairs.len(), 3);
     for pair in &pairs {
@@ -367,7 +426,7 @@ fn pair_report_uses_the_views_acquisition_metadata() {
 fn coarse_pass_searches_up_to_the_tower_top() {
     let dir = tempfile::tempdir().unwrap();
     let scene_dir = simulate(dir.path(), &["--size", "512"]);
-    let report = dsm_report(dir.path(), &scene_dir, "64,64,384,384", "0.5");
+    let report = dsm_report(dir.path(), &scene_dir, "64,64,384,384", "0.5", &[]);
     let scene: serde_json::Value =
         serde_json::from_slice(&std::fs::read(scene_dir.join("scene.json")).unwrap()).unwrap();
     let tower_top_m = scene["height_range_m"][1].as_f64().unwrap();
