@@ -55,6 +55,9 @@ pub(crate) struct RowRefineParams<'a> {
     pub uniqueness: f32,
     pub lr_max_diff_px: Option<u32>,
     pub subpixel: Subpixel,
+    /// Every sum is below 512 (the fast sweep's: two saturated bytes), which narrower
+    /// kernels use.
+    pub sums_below_512: bool,
 }
 
 /// Scratch buffers reused from row to row (right-image winner-take-all).
@@ -68,9 +71,26 @@ pub(crate) struct RowScratch {
     matched: Vec<u32>,
     /// Per pixel: best level, its cost, the second minimum.
     minima: Vec<(usize, u16, u16)>,
+    /// `minima` holds the next row's, found by the caller ([`RowScratch::given_minima`]).
+    minima_given: bool,
     /// AVX2: the target pixels' running minima (`cost << 16 | level`) and the level tags.
     right_packed: Vec<u32>,
     level_tags: Vec<u32>,
+    /// The same as `cost << 7 | level` in `u16` (sums below 512, at most 128 levels).
+    right_narrow: Vec<u16>,
+    narrow_tags: Vec<u16>,
+}
+
+impl RowScratch {
+    /// Where the caller puts the next row's winner-take-all, `width` entries (best level, its
+    /// cost, second minimum: what [`first_minimum`] and [`second_minimum`] give), which
+    /// [`refine_row`] then takes instead of finding it.
+    pub(crate) fn given_minima(&mut self, width: usize) -> &mut [(usize, u16, u16)] {
+        self.minima.clear();
+        self.minima.resize(width, (0, 0, 0));
+        self.minima_given = true;
+        &mut self.minima
+    }
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
@@ -94,6 +114,14 @@ pub(crate) fn refine_row<const ISA: u8>(
         let done = match ISA {
             // SAFETY: the caller of `refine_row::<ISA>` checked the CPU features.
             AVX512 => unsafe { right_winners_avx512(sums, params, scratch, width) },
+            AVX2 if params.sums_below_512
+                && params.stride.is_multiple_of(16)
+                && params.stride <= 128 =>
+            {
+                // SAFETY: as above; the caller vouches for the sums.
+                unsafe { avx2::right_winners_narrow(sums, params, scratch, width) };
+                true
+            }
             AVX2 if params.stride.is_multiple_of(8) => {
                 // SAFETY: as above.
                 unsafe { avx2::right_winners(sums, params, scratch, width) };
@@ -109,27 +137,31 @@ pub(crate) fn refine_row<const ISA: u8>(
     }
     scratch.matched.clear();
     // The winner-take-all of every pixel first, in a loop without the decisions' branches.
-    scratch.minima.clear();
-    for x in 0..width {
-        let costs = &sums[x * params.stride..x * params.stride + levels];
-        #[cfg(target_arch = "x86_64")]
-        let found = if ISA == AVX512 {
-            // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
-            // per pixel, a multiple of 32.
-            unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
-        } else if ISA == AVX2 && params.stride.is_multiple_of(16) {
-            // SAFETY: as above.
-            unsafe { avx2::minima(&sums[x * params.stride..(x + 1) * params.stride], levels) }
-        } else {
-            let (best_level, best) = first_minimum(costs);
-            (best_level, best, second_minimum(costs, best_level))
-        };
-        #[cfg(not(target_arch = "x86_64"))]
-        let found = {
-            let (best_level, best) = first_minimum(costs);
-            (best_level, best, second_minimum(costs, best_level))
-        };
-        scratch.minima.push(found);
+    let given = std::mem::take(&mut scratch.minima_given);
+    assert!(!given || scratch.minima.len() == width);
+    if !given {
+        scratch.minima.clear();
+        for x in 0..width {
+            let costs = &sums[x * params.stride..x * params.stride + levels];
+            #[cfg(target_arch = "x86_64")]
+            let found = if ISA == AVX512 {
+                // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
+                // per pixel, a multiple of 32.
+                unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+            } else if ISA == AVX2 && params.stride.is_multiple_of(16) {
+                // SAFETY: as above.
+                unsafe { avx2::minima(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+            } else {
+                let (best_level, best) = first_minimum(costs);
+                (best_level, best, second_minimum(costs, best_level))
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let found = {
+                let (best_level, best) = first_minimum(costs);
+                (best_level, best, second_minimum(costs, best_level))
+            };
+            scratch.minima.push(found);
+        }
     }
     for x in 0..width {
         disparity_out[x] = f32::NAN;
@@ -337,7 +369,7 @@ unsafe fn right_winners_window<const V: usize>(
 
 /// The first level with the smallest cost, and that cost.
 #[inline(always)]
-fn first_minimum(costs: &[u16]) -> (usize, u16) {
+pub(crate) fn first_minimum(costs: &[u16]) -> (usize, u16) {
     let best = costs.iter().copied().min().unwrap_or(u16::MAX);
     // Find the chunk holding it with branch-free (vectorised) tests, then the level.
     const CHUNK: usize = 32;
@@ -352,7 +384,7 @@ fn first_minimum(costs: &[u16]) -> (usize, u16) {
 
 /// The smallest cost more than one level away from `best_level` (`u16::MAX` if none).
 #[inline(always)]
-fn second_minimum(costs: &[u16], best_level: usize) -> u16 {
+pub(crate) fn second_minimum(costs: &[u16], best_level: usize) -> u16 {
     let below = costs[..best_level.saturating_sub(1)].iter().copied().min();
     let above = costs
         .get(best_level + 2..)

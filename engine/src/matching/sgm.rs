@@ -1261,6 +1261,7 @@ fn aggregate_pass_with<E: PathCost, const AVX2: bool>(
                 uniqueness: config.uniqueness,
                 lr_max_diff_px: config.lr_max_diff_px,
                 subpixel: config.subpixel,
+                sums_below_512: false,
             };
             let mut disparity = vec![f32::NAN; width];
             let mut confidence = vec![0.0f32; width];

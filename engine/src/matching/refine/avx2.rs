@@ -84,6 +84,86 @@ pub(super) unsafe fn right_winners(
     }));
 }
 
+/// [`right_winners`] for sums below 512 and at most 128 levels per pixel (`stride ≤ 128`):
+/// running minima `cost << 7 | level` in `u16`, 16 per instruction, the pixels visited in
+/// sixteen interleaved classes (pixel `x + 16` reads exactly the vectors pixel `x` wrote, one
+/// vector along). The same order as `cost << 16 | level` (smaller cost, then smaller level),
+/// so the same levels.
+///
+/// # Safety
+/// The CPU must support AVX2; every sum in `sums` is below 512.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn right_winners_narrow(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+) {
+    let (stride, levels) = (params.stride, params.levels);
+    assert!(
+        stride.is_multiple_of(16)
+            && levels <= stride
+            && stride <= 128
+            && sums.len() >= width * stride
+            && params.reference_valid.len() >= width
+    );
+    // Entry `width − 1 − x + k` holds level k of pixel x (reversed target index − min_d).
+    let len = width + stride;
+    scratch.right_narrow.clear();
+    scratch.right_narrow.resize(len, u16::MAX);
+    // The level numbers, all ones (never smaller) on the padding levels.
+    scratch.narrow_tags.clear();
+    scratch.narrow_tags.extend((0..stride as u16).map(|k| {
+        if (k as usize) < levels {
+            k
+        } else {
+            u16::MAX
+        }
+    }));
+    let (packed, tags) = (
+        scratch.right_narrow.as_mut_ptr(),
+        scratch.narrow_tags.as_ptr(),
+    );
+    for class in 0..16.min(width) {
+        for x in (class..width).step_by(16) {
+            if !params.reference_valid[x] {
+                continue;
+            }
+            let row = sums.as_ptr().wrapping_add(x * stride);
+            let window = packed.wrapping_add(width - 1 - x);
+            for v in (0..stride).step_by(16) {
+                // SAFETY: x·stride + v + 16 ≤ sums.len(); width − 1 − x + v + 16 ≤ len; v + 16
+                // ≤ stride for the tags.
+                unsafe {
+                    let costs = _mm256_loadu_si256(row.add(v) as *const __m256i);
+                    let candidate = _mm256_or_si256(
+                        _mm256_slli_epi16::<7>(costs),
+                        _mm256_loadu_si256(tags.add(v) as *const __m256i),
+                    );
+                    let entry = window.add(v) as *mut __m256i;
+                    _mm256_storeu_si256(
+                        entry,
+                        _mm256_min_epu16(_mm256_loadu_si256(entry), candidate),
+                    );
+                }
+            }
+        }
+    }
+    scratch.right_level.clear();
+    scratch.right_level.extend((0..width as i64).map(|r| {
+        let entry = r - params.min_disparity as i64;
+        if (0..len as i64).contains(&entry) {
+            match scratch.right_narrow[entry as usize] {
+                u16::MAX => u16::MAX,
+                packed => packed & 0x7f,
+            }
+        } else {
+            u16::MAX
+        }
+    }));
+}
+
 /// The first level with the smallest cost, that cost and the smallest cost more than one
 /// level away (`u16::MAX` if none): [`super::first_minimum`] and [`super::second_minimum`]
 /// of `costs[..levels]`.
