@@ -356,9 +356,6 @@ unsafe fn gradient_group(
     let active = le(dx_lo, dx_hi);
     let none = _mm256_setzero_ps();
     let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (none, none, none, none, none);
-    let masked_add = |sum: __m256, value: __m256, ok: __m256| {
-        _mm256_blendv_ps(sum, _mm256_add_ps(sum, value), ok)
-    };
     // The lanes whose window holds column offset dx.
     let window = |dx: i32| {
         let dxv = _mm256_set1_epi32(dx);
@@ -389,11 +386,14 @@ unsafe fn gradient_group(
             let g = _mm256_sub_ps(j1, j0);
             let r = _mm256_sub_ps(r_value, _mm256_add_ps(j0, _mm256_mul_ps(fraction, g)));
             let ok = _mm256_and_ps(kf, _mm256_cmp_ps::<_CMP_ORD_Q>(r, r));
-            n = masked_add(n, _mm256_set1_ps(1.0), ok);
-            sum_r = masked_add(sum_r, r, ok);
-            sum_g = masked_add(sum_g, g, ok);
-            sum_rg = masked_add(sum_rg, _mm256_mul_ps(r, g), ok);
-            sum_gg = masked_add(sum_gg, _mm256_mul_ps(g, g), ok);
+            // The other lanes add +0.0 (r, g and their products zeroed), which leaves a sum
+            // as it is: a sum from +0.0 is never −0.0. Where r is a number, so is g.
+            let (r, g) = (_mm256_and_ps(r, ok), _mm256_and_ps(g, ok));
+            n = _mm256_add_ps(n, _mm256_and_ps(_mm256_set1_ps(1.0), ok));
+            sum_r = _mm256_add_ps(sum_r, r);
+            sum_g = _mm256_add_ps(sum_g, g);
+            sum_rg = _mm256_add_ps(sum_rg, _mm256_mul_ps(r, g));
+            sum_gg = _mm256_add_ps(sum_gg, _mm256_mul_ps(g, g));
             (k, j0) = (k_next, j1);
         }
     }

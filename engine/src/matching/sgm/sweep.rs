@@ -1431,7 +1431,9 @@ mod tests {
             state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             state >> 8
         };
-        for levels in [1usize, 2, 3, 15, 16, 17, 21, 32, 33, 64, 100, 128, 150] {
+        for levels in [
+            1usize, 2, 3, 15, 16, 17, 21, 32, 33, 64, 65, 96, 100, 128, 129, 150,
+        ] {
             let stride = levels.next_multiple_of(32);
             let padding: [u16; 32] =
                 std::array::from_fn(|i| if stride - 32 + i < levels { 0 } else { 0x7fff });

@@ -279,6 +279,16 @@ pub(crate) unsafe fn winner_of(
     stride: usize,
     padding: *const u16,
 ) -> (usize, u16, u16) {
+    // SAFETY: forwarded.
+    unsafe {
+        match stride {
+            32 => return winner_narrow::<2>(sums, padding),
+            64 => return winner_narrow::<4>(sums, padding),
+            96 => return winner_narrow::<6>(sums, padding),
+            128 => return winner_narrow::<8>(sums, padding),
+            _ => {}
+        }
+    }
     // Per lane (levels ≡ lane mod 16) the smallest sum, its first level, and the smallest sum
     // at the lane's other levels (every sum ≤ 510 < 0x7fff: signed compares).
     let none = _mm256_set1_epi16(NO_SUM as i16);
@@ -303,6 +313,65 @@ pub(crate) unsafe fn winner_of(
         o += 16;
     }
     lane_minima(lane_min, lane_second, lane_level)
+}
+
+/// [`winner_of`] for `stride = 16·C ≤ 128`: per lane the two smallest keys `sum << 7 |
+/// level` (levels below 128, sums below 512: one `u16`; the smaller sum, then the smaller
+/// level, as the first minimum), the padding levels' keys (`0x7fff << 7 | level`) above every
+/// real one.
+///
+/// # Safety
+/// As [`winner_of`].
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn winner_narrow<const C: usize>(
+    sums: *const u16,
+    padding: *const u16,
+) -> (usize, u16, u16) {
+    const LEVELS: [u16; 128] = {
+        let mut t = [0u16; 128];
+        let mut k = 0;
+        while k < 128 {
+            t[k] = k as u16;
+            k += 1;
+        }
+        t
+    };
+    let mut first = _mm256_set1_epi16(-1);
+    let mut second = first;
+    for c in 0..C {
+        // SAFETY: 16c + 16 ≤ stride = 16·C; the padding's 16(c + 2 − C) + 16 ≤ 32.
+        unsafe {
+            let mut v = _mm256_loadu_si256(sums.add(16 * c) as *const __m256i);
+            if c + 2 >= C {
+                // The padding levels (last 32 only) never win.
+                let pad = padding.add(16 * (c + 2 - C)) as *const __m256i;
+                v = _mm256_or_si256(v, _mm256_loadu_si256(pad));
+            }
+            let key = _mm256_or_si256(
+                _mm256_slli_epi16::<7>(v),
+                _mm256_loadu_si256(LEVELS.as_ptr().add(16 * c) as *const __m256i),
+            );
+            second = _mm256_min_epu16(second, _mm256_max_epu16(first, key));
+            first = _mm256_min_epu16(first, key);
+        }
+    }
+    let best = horizontal_min_u16(first);
+    let best_level = best & 0x7f;
+    // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
+    // whose smallest key sits on one of them gives its second smallest (at another level).
+    let below = _mm256_set1_epi16(best_level.wrapping_sub(1) as i16);
+    let distance = _mm256_sub_epi16(_mm256_and_si256(first, _mm256_set1_epi16(0x7f)), below);
+    let two = _mm256_set1_epi16(2);
+    let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
+    let second = horizontal_min_u16(_mm256_blendv_epi8(first, second, near));
+    // Padding keys are at least `NO_SUM << 7` (0xff80 in 16 bits).
+    let second = if second >= NO_SUM << 7 {
+        u16::MAX
+    } else {
+        second >> 7
+    };
+    (best_level as usize, best >> 7, second)
 }
 
 /// The pixel's minima from its lanes' (levels `≡ lane mod 16`): smallest sum, its first
