@@ -71,26 +71,12 @@ pub(crate) struct RowScratch {
     matched: Vec<u32>,
     /// Per pixel: best level, its cost, the second minimum.
     minima: Vec<(usize, u16, u16)>,
-    /// `minima` holds the next row's, found by the caller ([`RowScratch::given_minima`]).
-    minima_given: bool,
     /// AVX2: the target pixels' running minima (`cost << 16 | level`) and the level tags.
     right_packed: Vec<u32>,
     level_tags: Vec<u32>,
     /// The same as `cost << 7 | level` in `u16` (sums below 512, at most 128 levels).
     right_narrow: Vec<u16>,
     narrow_tags: Vec<u16>,
-}
-
-impl RowScratch {
-    /// Where the caller puts the next row's winner-take-all, `width` entries (best level, its
-    /// cost, second minimum: what [`first_minimum`] and [`second_minimum`] give), which
-    /// [`refine_row`] then takes instead of finding it.
-    pub(crate) fn given_minima(&mut self, width: usize) -> &mut [(usize, u16, u16)] {
-        self.minima.clear();
-        self.minima.resize(width, (0, 0, 0));
-        self.minima_given = true;
-        &mut self.minima
-    }
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
@@ -137,31 +123,40 @@ pub(crate) fn refine_row<const ISA: u8>(
     }
     scratch.matched.clear();
     // The winner-take-all of every pixel first, in a loop without the decisions' branches.
-    let given = std::mem::take(&mut scratch.minima_given);
-    assert!(!given || scratch.minima.len() == width);
-    if !given {
-        scratch.minima.clear();
-        for x in 0..width {
-            let costs = &sums[x * params.stride..x * params.stride + levels];
-            #[cfg(target_arch = "x86_64")]
-            let found = if ISA == AVX512 {
-                // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
-                // per pixel, a multiple of 32.
-                unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
-            } else if ISA == AVX2 && params.stride.is_multiple_of(16) {
-                // SAFETY: as above.
-                unsafe { avx2::minima(&sums[x * params.stride..(x + 1) * params.stride], levels) }
-            } else {
-                let (best_level, best) = first_minimum(costs);
-                (best_level, best, second_minimum(costs, best_level))
-            };
-            #[cfg(not(target_arch = "x86_64"))]
-            let found = {
-                let (best_level, best) = first_minimum(costs);
-                (best_level, best, second_minimum(costs, best_level))
-            };
-            scratch.minima.push(found);
+    scratch.minima.clear();
+    // The last 32 levels of a pixel: which are padding (`stride` is a multiple of 32 where
+    // it is used).
+    #[cfg(target_arch = "x86_64")]
+    let padding: [u16; 32] = std::array::from_fn(|i| {
+        if params.stride + i < 32 + levels {
+            0
+        } else {
+            avx2::NO_SUM
         }
+    });
+    for x in 0..width {
+        let costs = &sums[x * params.stride..x * params.stride + levels];
+        #[cfg(target_arch = "x86_64")]
+        let found = if ISA == AVX512 {
+            // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
+            // per pixel, a multiple of 32.
+            unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+        } else if ISA == AVX2 && params.sums_below_512 && params.stride.is_multiple_of(32) {
+            // SAFETY: the caller checked AVX2 and vouches for the sums.
+            unsafe { avx2::winner(&sums[x * params.stride..(x + 1) * params.stride], &padding) }
+        } else if ISA == AVX2 && params.stride.is_multiple_of(16) {
+            // SAFETY: as above.
+            unsafe { avx2::minima(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+        } else {
+            let (best_level, best) = first_minimum(costs);
+            (best_level, best, second_minimum(costs, best_level))
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let found = {
+            let (best_level, best) = first_minimum(costs);
+            (best_level, best, second_minimum(costs, best_level))
+        };
+        scratch.minima.push(found);
     }
     for x in 0..width {
         disparity_out[x] = f32::NAN;
@@ -369,7 +364,7 @@ unsafe fn right_winners_window<const V: usize>(
 
 /// The first level with the smallest cost, and that cost.
 #[inline(always)]
-pub(crate) fn first_minimum(costs: &[u16]) -> (usize, u16) {
+fn first_minimum(costs: &[u16]) -> (usize, u16) {
     let best = costs.iter().copied().min().unwrap_or(u16::MAX);
     // Find the chunk holding it with branch-free (vectorised) tests, then the level.
     const CHUNK: usize = 32;
@@ -384,7 +379,7 @@ pub(crate) fn first_minimum(costs: &[u16]) -> (usize, u16) {
 
 /// The smallest cost more than one level away from `best_level` (`u16::MAX` if none).
 #[inline(always)]
-pub(crate) fn second_minimum(costs: &[u16], best_level: usize) -> u16 {
+fn second_minimum(costs: &[u16], best_level: usize) -> u16 {
     let below = costs[..best_level.saturating_sub(1)].iter().copied().min();
     let above = costs
         .get(best_level + 2..)
@@ -836,6 +831,52 @@ mod tests {
         assert_eq!(first_minimum(&costs), (2, 1));
         assert_eq!(second_minimum(&costs, 2), 5);
         assert_eq!(second_minimum(&[4, 1, 3], 1), u16::MAX);
+    }
+
+    /// The AVX2 one-pass winner-take-all of sums below 512 is [`first_minimum`] and
+    /// [`second_minimum`], ties and padding levels included.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_winner_is_the_first_and_second_minimum() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("SKIP: no AVX2");
+            return;
+        }
+        let mut state = 7u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 8
+        };
+        for levels in [
+            1usize, 2, 3, 15, 16, 17, 21, 32, 33, 64, 65, 96, 100, 128, 129, 150,
+        ] {
+            let stride = levels.next_multiple_of(32);
+            let padding: [u16; 32] = std::array::from_fn(|i| {
+                if stride + i < 32 + levels {
+                    0
+                } else {
+                    avx2::NO_SUM
+                }
+            });
+            for trial in 0..400 {
+                // Few distinct values (many ties), or the whole range below 512.
+                let range = [3, 20, 512][trial % 3];
+                let mut sums: Vec<u16> = (0..stride).map(|_| (next() % range) as u16).collect();
+                if trial % 7 == 0 {
+                    // Padding levels below every real sum must not count.
+                    sums[levels..].fill(0);
+                }
+                let (best_level, best) = first_minimum(&sums[..levels]);
+                let expected = (
+                    best_level,
+                    best,
+                    second_minimum(&sums[..levels], best_level),
+                );
+                // SAFETY: AVX2 checked; every sum is below 512.
+                let found = unsafe { avx2::winner(&sums, &padding) };
+                assert_eq!(found, expected, "{levels} levels, trial {trial}: {sums:?}");
+            }
+        }
     }
 
     /// Regions by flood fill, the plain definition the union-find must agree with.

@@ -230,6 +230,140 @@ fn horizontal_min_u16(v: __m256i) -> u16 {
     _mm_extract_epi16::<0>(_mm_minpos_epu16(x)) as u16
 }
 
+/// Above every sum of the fast sweep (at most 2·255), below `i16::MAX` + 1: the padding
+/// levels' sum in [`winner`].
+pub(super) const NO_SUM: u16 = 0x7fff;
+
+/// [`minima`] in one pass over a pixel's sums, for sums below 512 (the fast sweep's): per
+/// lane (levels `≡ lane mod 16`) the smallest sum, its first level and the smallest sum at
+/// the lane's other levels; a lane whose smallest sum sits next to the winner gives its
+/// second smallest. `sums`: the pixel's `stride` entries (a multiple of 32); `padding`: the
+/// last 32 levels' [`NO_SUM`] on the padding ones, else 0.
+///
+/// # Safety
+/// The CPU must support AVX2; every sum is below 512.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn winner(sums: &[u16], padding: &[u16; 32]) -> (usize, u16, u16) {
+    let stride = sums.len();
+    assert!(stride.is_multiple_of(32) && stride >= 32);
+    let (sums, padding) = (sums.as_ptr(), padding.as_ptr());
+    // SAFETY: `stride` sums, 32 padding entries.
+    unsafe {
+        match stride {
+            32 => return winner_narrow::<2>(sums, padding),
+            64 => return winner_narrow::<4>(sums, padding),
+            96 => return winner_narrow::<6>(sums, padding),
+            128 => return winner_narrow::<8>(sums, padding),
+            _ => {}
+        }
+    }
+    // Per lane (levels ≡ lane mod 16) the smallest sum, its first level, and the smallest sum
+    // at the lane's other levels (every sum ≤ 510 < 0x7fff: signed compares).
+    let none = _mm256_set1_epi16(NO_SUM as i16);
+    let (mut lane_min, mut lane_second, mut lane_level) = (none, none, _mm256_set1_epi16(-1));
+    let mut level = _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let sixteen = _mm256_set1_epi16(16);
+    let mut o = 0;
+    while o < stride {
+        // SAFETY: o + 16 ≤ stride; the padding's o + 32 − stride + 16 ≤ 32.
+        let mut v = unsafe { _mm256_loadu_si256(sums.add(o) as *const __m256i) };
+        if o + 32 >= stride {
+            // The padding levels (last chunk only) never win.
+            v = _mm256_or_si256(v, unsafe {
+                _mm256_loadu_si256(padding.add(o + 32 - stride) as *const __m256i)
+            });
+        }
+        let smaller = _mm256_cmpgt_epi16(lane_min, v);
+        lane_second = _mm256_min_epu16(lane_second, _mm256_max_epu16(lane_min, v));
+        lane_min = _mm256_min_epu16(lane_min, v);
+        lane_level = _mm256_blendv_epi8(lane_level, level, smaller);
+        level = _mm256_add_epi16(level, sixteen);
+        o += 16;
+    }
+    lane_minima(lane_min, lane_second, lane_level)
+}
+
+/// [`winner`] for `stride = 16·C ≤ 128`: per lane the two smallest keys `sum << 7 |
+/// level` (levels below 128, sums below 512: one `u16`; the smaller sum, then the smaller
+/// level, as the first minimum), the padding levels' keys (`0x7fff << 7 | level`) above every
+/// real one.
+///
+/// # Safety
+/// As [`winner`]; `sums` and `padding` hold `16·C` and 32 entries.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn winner_narrow<const C: usize>(
+    sums: *const u16,
+    padding: *const u16,
+) -> (usize, u16, u16) {
+    const LEVELS: [u16; 128] = {
+        let mut t = [0u16; 128];
+        let mut k = 0;
+        while k < 128 {
+            t[k] = k as u16;
+            k += 1;
+        }
+        t
+    };
+    let mut first = _mm256_set1_epi16(-1);
+    let mut second = first;
+    for c in 0..C {
+        // SAFETY: 16c + 16 ≤ stride = 16·C; the padding's 16(c + 2 − C) + 16 ≤ 32.
+        unsafe {
+            let mut v = _mm256_loadu_si256(sums.add(16 * c) as *const __m256i);
+            if c + 2 >= C {
+                // The padding levels (last 32 only) never win.
+                let pad = padding.add(16 * (c + 2 - C)) as *const __m256i;
+                v = _mm256_or_si256(v, _mm256_loadu_si256(pad));
+            }
+            let key = _mm256_or_si256(
+                _mm256_slli_epi16::<7>(v),
+                _mm256_loadu_si256(LEVELS.as_ptr().add(16 * c) as *const __m256i),
+            );
+            second = _mm256_min_epu16(second, _mm256_max_epu16(first, key));
+            first = _mm256_min_epu16(first, key);
+        }
+    }
+    let best = horizontal_min_u16(first);
+    let best_level = best & 0x7f;
+    // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
+    // whose smallest key sits on one of them gives its second smallest (at another level).
+    let below = _mm256_set1_epi16(best_level.wrapping_sub(1) as i16);
+    let distance = _mm256_sub_epi16(_mm256_and_si256(first, _mm256_set1_epi16(0x7f)), below);
+    let two = _mm256_set1_epi16(2);
+    let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
+    let second = horizontal_min_u16(_mm256_blendv_epi8(first, second, near));
+    // Padding keys are at least `NO_SUM << 7` (0xff80 in 16 bits).
+    let second = if second >= NO_SUM << 7 {
+        u16::MAX
+    } else {
+        second >> 7
+    };
+    (best_level as usize, best >> 7, second)
+}
+
+/// The pixel's minima from its lanes' (levels `≡ lane mod 16`): smallest sum, its first
+/// level, smallest sum at the lane's other levels.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lane_minima(lane_min: __m256i, lane_second: __m256i, lane_level: __m256i) -> (usize, u16, u16) {
+    let best = horizontal_min_u16(lane_min);
+    let best_v = _mm256_set1_epi16(best as i16);
+    // The first level: the smallest of the lanes' first levels with the best sum.
+    let other = _mm256_xor_si256(_mm256_cmpeq_epi16(lane_min, best_v), _mm256_set1_epi16(-1));
+    let best_level = horizontal_min_u16(_mm256_or_si256(lane_level, other));
+    // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
+    // whose smallest sum sits on one of them gives its second smallest (at another level).
+    let below = _mm256_set1_epi16(best_level.wrapping_sub(1) as i16);
+    let distance = _mm256_sub_epi16(lane_level, below);
+    let two = _mm256_set1_epi16(2);
+    let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
+    let second = horizontal_min_u16(_mm256_blendv_epi8(lane_min, lane_second, near));
+    let second = if second >= NO_SUM { u16::MAX } else { second };
+    (best_level as usize, best, second)
+}
+
 /// [`super::gradient_step`] of the pixels `xs` of row `params.y` (their disparities in and
 /// out of `disparity`), 8 pixels per instruction: the window's samples gathered, summed per
 /// pixel in the scalar step's order, so the bits are the same.

@@ -180,9 +180,6 @@ struct Pass {
     p2_lut: [u8; 256],
     /// Scan-x offsets of the paths that come from the previous row (vertical, diagonals).
     row_offsets: &'static [isize],
-    /// The last 32 levels of a pixel: 0x7fff on the padding ones (`levels..stride`), else
-    /// 0 (the AVX2 kernel's winner-take-all).
-    padding: [u16; 32],
 }
 
 #[inline(always)]
@@ -200,7 +197,6 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
         p1: config.p1 as u8,
         p2_lut: config.p2_by_intensity_step().map(|p| p.min(255) as u8),
         row_offsets: if eight { &[0, -1, 1] } else { &[0] },
-        padding: std::array::from_fn(|i| if stride - 32 + i < levels { 0 } else { 0x7fff }),
     };
     let bits = config.census_window.bits();
     let invalid_cost = bits as u8;
@@ -309,11 +305,6 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
             current_minima: &mut current_minima,
             parked: &mut *parked,
             sums: sums.as_mut_slice(),
-            minima: if finish && K == AVX2 {
-                scratch.given_minima(width)
-            } else {
-                &mut []
-            },
             here_intensity: &intensity[row.clone()],
             previous_intensity: previous_y.map(|py| &intensity[py * width..(py + 1) * width]),
             backward,
@@ -844,9 +835,6 @@ struct RowBuffers<'b> {
     parked: &'b mut [u8],
     /// The completed row's sums (second pass only), by image column.
     sums: &'b mut [u16],
-    /// The completed row's winner-take-all by image column (second pass, AVX2 kernel only;
-    /// else empty): best level, its sum, second minimum.
-    minima: &'b mut [(usize, u16, u16)],
     here_intensity: &'b [u8],
     previous_intensity: Option<&'b [u8]>,
     backward: bool,
@@ -873,7 +861,6 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
             && b.cost.len() >= width * stride
             && b.parked.len() >= width * stride
             && b.sums.len() >= width * stride
-            && (!FINISH || K != AVX2 || b.minima.len() >= width)
             && b.zero.len() >= q
             && b.horizontal.len() >= 3 * stride.next_multiple_of(64)
             && b.here_intensity.len() >= width
@@ -961,11 +948,7 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
             if K == AVX2 {
                 #[cfg(target_arch = "x86_64")]
                 {
-                    let mut winner = avx2::Winner {
-                        padding: &pass.padding,
-                        minima: (0, 0, 0),
-                    };
-                    let minima = avx2::pixel::<N, FINISH>(
+                    avx2::pixel::<N, FINISH>(
                         cost,
                         &previous,
                         &previous_min,
@@ -975,12 +958,7 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
                         parked,
                         sums,
                         stream,
-                        &mut winner,
-                    );
-                    if FINISH {
-                        b.minima[x] = winner.minima;
-                    }
-                    minima
+                    )
                 }
                 #[cfg(not(target_arch = "x86_64"))]
                 unreachable!()
@@ -1414,50 +1392,6 @@ mod tests {
         let low_parked = pass_sums::<true>(high, &mut parked);
         assert_eq!(high_parked, low_parked);
         assert_eq!(high_parked[0], 255 + 96);
-    }
-
-    /// The AVX2 completing kernel's winner-take-all is the refinement's, ties and padding
-    /// levels included.
-    #[cfg(target_arch = "x86_64")]
-    #[test]
-    fn avx2_winner_is_the_first_and_second_minimum() {
-        use crate::matching::refine::{first_minimum, second_minimum};
-        if !std::arch::is_x86_feature_detected!("avx2") {
-            eprintln!("SKIP: no AVX2");
-            return;
-        }
-        let mut state = 7u32;
-        let mut next = || {
-            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            state >> 8
-        };
-        for levels in [
-            1usize, 2, 3, 15, 16, 17, 21, 32, 33, 64, 65, 96, 100, 128, 129, 150,
-        ] {
-            let stride = levels.next_multiple_of(32);
-            let padding: [u16; 32] =
-                std::array::from_fn(|i| if stride - 32 + i < levels { 0 } else { 0x7fff });
-            for trial in 0..400 {
-                // Few distinct values (many ties), or the whole range up to 510.
-                let range = [3, 20, 511][trial % 3];
-                let mut sums: Vec<u16> = (0..stride).map(|_| (next() % range) as u16).collect();
-                if trial % 7 == 0 {
-                    // the padding levels hold anything
-                    for s in &mut sums[levels..] {
-                        *s = 0;
-                    }
-                }
-                let (best_level, best) = first_minimum(&sums[..levels]);
-                let expected = (
-                    best_level,
-                    best,
-                    second_minimum(&sums[..levels], best_level),
-                );
-                // SAFETY: AVX2 checked; `stride` sums and 32 padding entries.
-                let found = unsafe { avx2::winner_of(sums.as_ptr(), stride, padding.as_ptr()) };
-                assert_eq!(found, expected, "{levels} levels, trial {trial}: {sums:?}");
-            }
-        }
     }
 
     /// The SIMD kernels give the scalar reference's bits with other census windows (other

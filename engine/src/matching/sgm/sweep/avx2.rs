@@ -150,7 +150,6 @@ pub(super) unsafe fn pixel<const N: usize, const FINISH: bool>(
     parked: &mut [u8],
     sums: &mut [u16],
     stream: bool,
-    finish: &mut Winner,
 ) -> [u8; N] {
     let stride = cost.len();
     assert!(
@@ -159,7 +158,6 @@ pub(super) unsafe fn pixel<const N: usize, const FINISH: bool>(
             && sums.len() >= stride
             && N <= 4
             && (!stream || parked.as_ptr().align_offset(32) == 0)
-            && (!FINISH || finish.padding.len() >= 32)
     );
     let p1 = _mm256_set1_epi8(p1 as i8);
     let jump: [__m256i; N] =
@@ -244,163 +242,9 @@ pub(super) unsafe fn pixel<const N: usize, const FINISH: bool>(
         }
         o += 32;
     }
-    if FINISH {
-        // SAFETY: `sums` holds `stride` entries, `padding` 32.
-        finish.minima = unsafe { winner_of(sp, stride, finish.padding.as_ptr()) };
-    }
     let m: [__m256i; 4] = std::array::from_fn(|i| minimum[if N == 4 { i } else { i % N }]);
     let found = horizontal_min4_u8(m);
     std::array::from_fn(|i| found[i])
-}
-
-/// Above every completed sum (at most 2·255), below `i16::MAX` + 1: the padding levels'
-/// sum in the lane minima of [`pixel`].
-const NO_SUM: u16 = 0x7fff;
-
-/// What the completing pass's [`pixel`] finds besides the sums.
-pub(in crate::matching::sgm) struct Winner<'a> {
-    /// [`NO_SUM`] on the padding levels of a pixel's last 32-level chunk, else 0.
-    pub padding: &'a [u16],
-    /// The winner-take-all of the pixel's sums: the first level with the smallest sum, that
-    /// sum and the smallest sum more than one level away (`u16::MAX` if none), as the
-    /// refinement's `first_minimum` and `second_minimum` find them.
-    pub minima: (usize, u16, u16),
-}
-
-/// [`Winner::minima`] of the `stride` sums at `sums` (just written: in L1), `padding` the
-/// last 32 levels' [`Winner::padding`].
-///
-/// # Safety
-/// `sums` and `padding` hold `stride` and 32 entries; the CPU must support AVX2.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(crate) unsafe fn winner_of(
-    sums: *const u16,
-    stride: usize,
-    padding: *const u16,
-) -> (usize, u16, u16) {
-    // SAFETY: forwarded.
-    unsafe {
-        match stride {
-            32 => return winner_narrow::<2>(sums, padding),
-            64 => return winner_narrow::<4>(sums, padding),
-            96 => return winner_narrow::<6>(sums, padding),
-            128 => return winner_narrow::<8>(sums, padding),
-            _ => {}
-        }
-    }
-    // Per lane (levels ≡ lane mod 16) the smallest sum, its first level, and the smallest sum
-    // at the lane's other levels (every sum ≤ 510 < 0x7fff: signed compares).
-    let none = _mm256_set1_epi16(NO_SUM as i16);
-    let (mut lane_min, mut lane_second, mut lane_level) = (none, none, _mm256_set1_epi16(-1));
-    let mut level = _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-    let sixteen = _mm256_set1_epi16(16);
-    let mut o = 0;
-    while o < stride {
-        // SAFETY: o + 16 ≤ stride; the padding's o + 32 − stride + 16 ≤ 32.
-        let mut v = unsafe { _mm256_loadu_si256(sums.add(o) as *const __m256i) };
-        if o + 32 >= stride {
-            // The padding levels (last chunk only) never win.
-            v = _mm256_or_si256(v, unsafe {
-                _mm256_loadu_si256(padding.add(o + 32 - stride) as *const __m256i)
-            });
-        }
-        let smaller = _mm256_cmpgt_epi16(lane_min, v);
-        lane_second = _mm256_min_epu16(lane_second, _mm256_max_epu16(lane_min, v));
-        lane_min = _mm256_min_epu16(lane_min, v);
-        lane_level = _mm256_blendv_epi8(lane_level, level, smaller);
-        level = _mm256_add_epi16(level, sixteen);
-        o += 16;
-    }
-    lane_minima(lane_min, lane_second, lane_level)
-}
-
-/// [`winner_of`] for `stride = 16·C ≤ 128`: per lane the two smallest keys `sum << 7 |
-/// level` (levels below 128, sums below 512: one `u16`; the smaller sum, then the smaller
-/// level, as the first minimum), the padding levels' keys (`0x7fff << 7 | level`) above every
-/// real one.
-///
-/// # Safety
-/// As [`winner_of`].
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn winner_narrow<const C: usize>(
-    sums: *const u16,
-    padding: *const u16,
-) -> (usize, u16, u16) {
-    const LEVELS: [u16; 128] = {
-        let mut t = [0u16; 128];
-        let mut k = 0;
-        while k < 128 {
-            t[k] = k as u16;
-            k += 1;
-        }
-        t
-    };
-    let mut first = _mm256_set1_epi16(-1);
-    let mut second = first;
-    for c in 0..C {
-        // SAFETY: 16c + 16 ≤ stride = 16·C; the padding's 16(c + 2 − C) + 16 ≤ 32.
-        unsafe {
-            let mut v = _mm256_loadu_si256(sums.add(16 * c) as *const __m256i);
-            if c + 2 >= C {
-                // The padding levels (last 32 only) never win.
-                let pad = padding.add(16 * (c + 2 - C)) as *const __m256i;
-                v = _mm256_or_si256(v, _mm256_loadu_si256(pad));
-            }
-            let key = _mm256_or_si256(
-                _mm256_slli_epi16::<7>(v),
-                _mm256_loadu_si256(LEVELS.as_ptr().add(16 * c) as *const __m256i),
-            );
-            second = _mm256_min_epu16(second, _mm256_max_epu16(first, key));
-            first = _mm256_min_epu16(first, key);
-        }
-    }
-    let best = horizontal_min_u16(first);
-    let best_level = best & 0x7f;
-    // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
-    // whose smallest key sits on one of them gives its second smallest (at another level).
-    let below = _mm256_set1_epi16(best_level.wrapping_sub(1) as i16);
-    let distance = _mm256_sub_epi16(_mm256_and_si256(first, _mm256_set1_epi16(0x7f)), below);
-    let two = _mm256_set1_epi16(2);
-    let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
-    let second = horizontal_min_u16(_mm256_blendv_epi8(first, second, near));
-    // Padding keys are at least `NO_SUM << 7` (0xff80 in 16 bits).
-    let second = if second >= NO_SUM << 7 {
-        u16::MAX
-    } else {
-        second >> 7
-    };
-    (best_level as usize, best >> 7, second)
-}
-
-/// The pixel's minima from its lanes' (levels `≡ lane mod 16`): smallest sum, its first
-/// level, smallest sum at the lane's other levels.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn lane_minima(lane_min: __m256i, lane_second: __m256i, lane_level: __m256i) -> (usize, u16, u16) {
-    let best = horizontal_min_u16(lane_min);
-    let best_v = _mm256_set1_epi16(best as i16);
-    // The first level: the smallest of the lanes' first levels with the best sum.
-    let other = _mm256_xor_si256(_mm256_cmpeq_epi16(lane_min, best_v), _mm256_set1_epi16(-1));
-    let best_level = horizontal_min_u16(_mm256_or_si256(lane_level, other));
-    // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
-    // whose smallest sum sits on one of them gives its second smallest (at another level).
-    let below = _mm256_set1_epi16(best_level.wrapping_sub(1) as i16);
-    let distance = _mm256_sub_epi16(lane_level, below);
-    let two = _mm256_set1_epi16(2);
-    let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
-    let second = horizontal_min_u16(_mm256_blendv_epi8(lane_min, lane_second, near));
-    let second = if second >= NO_SUM { u16::MAX } else { second };
-    (best_level as usize, best, second)
-}
-
-/// Smallest of 16 `u16` lanes.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn horizontal_min_u16(v: __m256i) -> u16 {
-    let x = _mm_min_epu16(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
-    _mm_extract_epi16::<0>(_mm_minpos_epu16(x)) as u16
 }
 
 /// The smallest of the 32 `u8` lanes of each of four vectors.
