@@ -449,6 +449,53 @@ unsafe fn reference_at(
     }
 }
 
+/// `J(start + u[i] + e)` for e in 0..8 as vector e, lane i: one load per lane, transposed.
+///
+/// # Safety
+/// The CPU must support AVX2; `base + start + u[i] .. + 8` lie inside one allocation.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn transposed_samples(base: *const f32, start: i32, u: &[i32; 8]) -> [__m256; 8] {
+    // SAFETY: the caller's bounds.
+    let v: [__m256; 8] =
+        std::array::from_fn(|i| unsafe { _mm256_loadu_ps(base.offset((start + u[i]) as isize)) });
+    // Pairs of lanes interleaved, then quadruples: s_e holds sample e of lanes 0–3 (low half)
+    // and sample e + 4 of them (high half), s_{e+4} the same of lanes 4–7.
+    let t: [__m256; 8] = std::array::from_fn(|i| {
+        let (a, b) = (v[2 * (i / 2)], v[2 * (i / 2) + 1]);
+        if i % 2 == 0 {
+            _mm256_unpacklo_ps(a, b)
+        } else {
+            _mm256_unpackhi_ps(a, b)
+        }
+    });
+    // t0 = lo(v0, v1), t1 = hi(v0, v1), t2 = lo(v2, v3), …
+    let quad = |p: __m256, q: __m256, high: bool| {
+        if high {
+            _mm256_shuffle_ps::<0xee>(p, q)
+        } else {
+            _mm256_shuffle_ps::<0x44>(p, q)
+        }
+    };
+    let s = [
+        quad(t[0], t[2], false),
+        quad(t[0], t[2], true),
+        quad(t[1], t[3], false),
+        quad(t[1], t[3], true),
+        quad(t[4], t[6], false),
+        quad(t[4], t[6], true),
+        quad(t[5], t[7], false),
+        quad(t[5], t[7], true),
+    ];
+    std::array::from_fn(|e| {
+        if e < 4 {
+            _mm256_permute2f128_ps::<0x20>(s[e], s[e + 4])
+        } else {
+            _mm256_permute2f128_ps::<0x31>(s[e - 4], s[e])
+        }
+    })
+}
+
 /// One Gauss–Newton step for the pixels `x` (lanes where `lanes` is all ones) of rows
 /// `y0..y1` around `params.y`, from disparities `d`.
 ///
@@ -499,6 +546,26 @@ unsafe fn gradient_group(
         ))
     };
     let (first, last) = (-(hx as i32), hx as i32);
+    // Where every active lane's 8 target samples from u − hx lie inside the image in every
+    // row, they come by one load per lane and a transpose instead of gathers (the lanes of a
+    // window read the same samples either way; the others are not summed). The inactive
+    // lanes load an active lane's samples.
+    let mut lane_u = [0i32; 8];
+    // SAFETY: an 8-entry array.
+    unsafe { _mm256_storeu_si256(lane_u.as_mut_ptr() as *mut __m256i, u) };
+    let act = _mm256_movemask_ps(_mm256_castsi256_ps(active)) as u32;
+    let loads = act != 0 && hx <= 3 && {
+        let some = lane_u[act.trailing_zeros() as usize];
+        for (i, lane) in lane_u.iter_mut().enumerate() {
+            if act >> i & 1 == 0 {
+                *lane = some;
+            }
+        }
+        let (lo, hi) = (lane_u.iter().min(), lane_u.iter().max());
+        let (lo, hi) = (*lo.unwrap_or(&0) as i64, *hi.unwrap_or(&0) as i64);
+        (y0 * width) as i64 + lo - hx as i64 >= 0
+            && ((y1 - 1) * width) as i64 + hi - hx as i64 + 8 <= params.target.len() as i64
+    };
     for yy in y0..y1 {
         let row = (yy * width) as i32;
         let target_index = _mm256_add_epi32(_mm256_set1_epi32(row), u);
@@ -509,11 +576,16 @@ unsafe fn gradient_group(
             // SAFETY: lanes of `lanes` index pixels of row yy (the caller's bounds).
             unsafe { _mm256_mask_i32gather_ps::<4>(none, params.target.as_ptr(), index, lanes) }
         };
+        // SAFETY: `loads` checked that every lane's 8 samples lie inside the target image.
+        let samples = loads.then(|| unsafe {
+            transposed_samples(params.target.as_ptr(), row - hx as i32, &lane_u)
+        });
+        let sample = |e: i32| samples.as_ref().map(|t| t[(e + hx as i32) as usize]);
         let mut k = window(first);
-        let mut j0 = target_at(first, k);
+        let mut j0 = sample(first).unwrap_or_else(|| target_at(first, k));
         for dx in first..=last {
             let k_next = if dx < last { window(dx + 1) } else { none };
-            let j1 = target_at(dx + 1, _mm256_or_ps(k, k_next));
+            let j1 = sample(dx + 1).unwrap_or_else(|| target_at(dx + 1, _mm256_or_ps(k, k_next)));
             let kf = k;
             // SAFETY: as above, for the reference row.
             let r_value = unsafe { reference_at(params, row, x, consecutive, dx, kf) };
@@ -546,4 +618,35 @@ unsafe fn gradient_group(
         _mm256_set1_ps(0.5),
     );
     _mm256_blendv_ps(d, _mm256_add_ps(d, step), stepping)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Lane i of vector e is sample `start + u[i] + e`.
+    #[test]
+    fn transposed_samples_are_the_lanes_samples() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("SKIP: no AVX2");
+            return;
+        }
+        let image: Vec<f32> = (0..200).map(|i| i as f32 * 1.5 - 7.0).collect();
+        let u = [3, 0, 17, 17, 90, 41, 5, 150];
+        let start = 20;
+        // SAFETY: AVX2 checked; every lane reads 8 samples inside `image`.
+        let vectors = unsafe { transposed_samples(image.as_ptr(), start, &u) };
+        for (e, v) in vectors.iter().enumerate() {
+            let mut lanes = [0.0f32; 8];
+            // SAFETY: an 8-entry array.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *v) };
+            for (i, &lane) in lanes.iter().enumerate() {
+                assert_eq!(
+                    lane,
+                    image[(start + u[i]) as usize + e],
+                    "sample {e}, lane {i}"
+                );
+            }
+        }
+    }
 }
