@@ -55,6 +55,9 @@ pub(crate) struct RowRefineParams<'a> {
     pub uniqueness: f32,
     pub lr_max_diff_px: Option<u32>,
     pub subpixel: Subpixel,
+    /// Every sum is below 512 (the fast sweep's: two saturated bytes), which narrower
+    /// kernels use.
+    pub sums_below_512: bool,
 }
 
 /// Scratch buffers reused from row to row (right-image winner-take-all).
@@ -71,6 +74,9 @@ pub(crate) struct RowScratch {
     /// AVX2: the target pixels' running minima (`cost << 16 | level`) and the level tags.
     right_packed: Vec<u32>,
     level_tags: Vec<u32>,
+    /// The same as `cost << 7 | level` in `u16` (sums below 512, at most 128 levels).
+    right_narrow: Vec<u16>,
+    narrow_tags: Vec<u16>,
 }
 
 /// Disparity and confidence of one reference row from its aggregated costs
@@ -94,6 +100,14 @@ pub(crate) fn refine_row<const ISA: u8>(
         let done = match ISA {
             // SAFETY: the caller of `refine_row::<ISA>` checked the CPU features.
             AVX512 => unsafe { right_winners_avx512(sums, params, scratch, width) },
+            AVX2 if params.sums_below_512
+                && params.stride.is_multiple_of(16)
+                && params.stride <= 128 =>
+            {
+                // SAFETY: as above; the caller vouches for the sums.
+                unsafe { avx2::right_winners_narrow(sums, params, scratch, width) };
+                true
+            }
             AVX2 if params.stride.is_multiple_of(8) => {
                 // SAFETY: as above.
                 unsafe { avx2::right_winners(sums, params, scratch, width) };
@@ -110,6 +124,16 @@ pub(crate) fn refine_row<const ISA: u8>(
     scratch.matched.clear();
     // The winner-take-all of every pixel first, in a loop without the decisions' branches.
     scratch.minima.clear();
+    // The last 32 levels of a pixel: which are padding (`stride` is a multiple of 32 where
+    // it is used).
+    #[cfg(target_arch = "x86_64")]
+    let padding: [u16; 32] = std::array::from_fn(|i| {
+        if params.stride + i < 32 + levels {
+            0
+        } else {
+            avx2::NO_SUM
+        }
+    });
     for x in 0..width {
         let costs = &sums[x * params.stride..x * params.stride + levels];
         #[cfg(target_arch = "x86_64")]
@@ -117,6 +141,9 @@ pub(crate) fn refine_row<const ISA: u8>(
             // SAFETY: the caller checked the CPU features; `sums` holds `stride` entries
             // per pixel, a multiple of 32.
             unsafe { minima_avx512(&sums[x * params.stride..(x + 1) * params.stride], levels) }
+        } else if ISA == AVX2 && params.sums_below_512 && params.stride.is_multiple_of(32) {
+            // SAFETY: the caller checked AVX2 and vouches for the sums.
+            unsafe { avx2::winner(&sums[x * params.stride..(x + 1) * params.stride], &padding) }
         } else if ISA == AVX2 && params.stride.is_multiple_of(16) {
             // SAFETY: as above.
             unsafe { avx2::minima(&sums[x * params.stride..(x + 1) * params.stride], levels) }
@@ -804,6 +831,52 @@ mod tests {
         assert_eq!(first_minimum(&costs), (2, 1));
         assert_eq!(second_minimum(&costs, 2), 5);
         assert_eq!(second_minimum(&[4, 1, 3], 1), u16::MAX);
+    }
+
+    /// The AVX2 one-pass winner-take-all of sums below 512 is [`first_minimum`] and
+    /// [`second_minimum`], ties and padding levels included.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_winner_is_the_first_and_second_minimum() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("SKIP: no AVX2");
+            return;
+        }
+        let mut state = 7u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 8
+        };
+        for levels in [
+            1usize, 2, 3, 15, 16, 17, 21, 32, 33, 64, 65, 96, 100, 128, 129, 150,
+        ] {
+            let stride = levels.next_multiple_of(32);
+            let padding: [u16; 32] = std::array::from_fn(|i| {
+                if stride + i < 32 + levels {
+                    0
+                } else {
+                    avx2::NO_SUM
+                }
+            });
+            for trial in 0..400 {
+                // Few distinct values (many ties), or the whole range below 512.
+                let range = [3, 20, 512][trial % 3];
+                let mut sums: Vec<u16> = (0..stride).map(|_| (next() % range) as u16).collect();
+                if trial % 7 == 0 {
+                    // Padding levels below every real sum must not count.
+                    sums[levels..].fill(0);
+                }
+                let (best_level, best) = first_minimum(&sums[..levels]);
+                let expected = (
+                    best_level,
+                    best,
+                    second_minimum(&sums[..levels], best_level),
+                );
+                // SAFETY: AVX2 checked; every sum is below 512.
+                let found = unsafe { avx2::winner(&sums, &padding) };
+                assert_eq!(found, expected, "{levels} levels, trial {trial}: {sums:?}");
+            }
+        }
     }
 
     /// Regions by flood fill, the plain definition the union-find must agree with.

@@ -84,6 +84,86 @@ pub(super) unsafe fn right_winners(
     }));
 }
 
+/// [`right_winners`] for sums below 512 and at most 128 levels per pixel (`stride ≤ 128`):
+/// running minima `cost << 7 | level` in `u16`, 16 per instruction, the pixels visited in
+/// sixteen interleaved classes (pixel `x + 16` reads exactly the vectors pixel `x` wrote, one
+/// vector along). The same order as `cost << 16 | level` (smaller cost, then smaller level),
+/// so the same levels.
+///
+/// # Safety
+/// The CPU must support AVX2; every sum in `sums` is below 512.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn right_winners_narrow(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+) {
+    let (stride, levels) = (params.stride, params.levels);
+    assert!(
+        stride.is_multiple_of(16)
+            && levels <= stride
+            && stride <= 128
+            && sums.len() >= width * stride
+            && params.reference_valid.len() >= width
+    );
+    // Entry `width − 1 − x + k` holds level k of pixel x (reversed target index − min_d).
+    let len = width + stride;
+    scratch.right_narrow.clear();
+    scratch.right_narrow.resize(len, u16::MAX);
+    // The level numbers, all ones (never smaller) on the padding levels.
+    scratch.narrow_tags.clear();
+    scratch.narrow_tags.extend((0..stride as u16).map(|k| {
+        if (k as usize) < levels {
+            k
+        } else {
+            u16::MAX
+        }
+    }));
+    let (packed, tags) = (
+        scratch.right_narrow.as_mut_ptr(),
+        scratch.narrow_tags.as_ptr(),
+    );
+    for class in 0..16.min(width) {
+        for x in (class..width).step_by(16) {
+            if !params.reference_valid[x] {
+                continue;
+            }
+            let row = sums.as_ptr().wrapping_add(x * stride);
+            let window = packed.wrapping_add(width - 1 - x);
+            for v in (0..stride).step_by(16) {
+                // SAFETY: x·stride + v + 16 ≤ sums.len(); width − 1 − x + v + 16 ≤ len; v + 16
+                // ≤ stride for the tags.
+                unsafe {
+                    let costs = _mm256_loadu_si256(row.add(v) as *const __m256i);
+                    let candidate = _mm256_or_si256(
+                        _mm256_slli_epi16::<7>(costs),
+                        _mm256_loadu_si256(tags.add(v) as *const __m256i),
+                    );
+                    let entry = window.add(v) as *mut __m256i;
+                    _mm256_storeu_si256(
+                        entry,
+                        _mm256_min_epu16(_mm256_loadu_si256(entry), candidate),
+                    );
+                }
+            }
+        }
+    }
+    scratch.right_level.clear();
+    scratch.right_level.extend((0..width as i64).map(|r| {
+        let entry = r - params.min_disparity as i64;
+        if (0..len as i64).contains(&entry) {
+            match scratch.right_narrow[entry as usize] {
+                u16::MAX => u16::MAX,
+                packed => packed & 0x7f,
+            }
+        } else {
+            u16::MAX
+        }
+    }));
+}
+
 /// The first level with the smallest cost, that cost and the smallest cost more than one
 /// level away (`u16::MAX` if none): [`super::first_minimum`] and [`super::second_minimum`]
 /// of `costs[..levels]`.
@@ -148,6 +228,140 @@ pub(super) unsafe fn minima(costs: &[u16], levels: usize) -> (usize, u16, u16) {
 fn horizontal_min_u16(v: __m256i) -> u16 {
     let x = _mm_min_epu16(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
     _mm_extract_epi16::<0>(_mm_minpos_epu16(x)) as u16
+}
+
+/// Above every sum of the fast sweep (at most 2·255), below `i16::MAX` + 1: the padding
+/// levels' sum in [`winner`].
+pub(super) const NO_SUM: u16 = 0x7fff;
+
+/// [`minima`] in one pass over a pixel's sums, for sums below 512 (the fast sweep's): per
+/// lane (levels `≡ lane mod 16`) the smallest sum, its first level and the smallest sum at
+/// the lane's other levels; a lane whose smallest sum sits next to the winner gives its
+/// second smallest. `sums`: the pixel's `stride` entries (a multiple of 32); `padding`: the
+/// last 32 levels' [`NO_SUM`] on the padding ones, else 0.
+///
+/// # Safety
+/// The CPU must support AVX2; every sum is below 512.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn winner(sums: &[u16], padding: &[u16; 32]) -> (usize, u16, u16) {
+    let stride = sums.len();
+    assert!(stride.is_multiple_of(32) && stride >= 32);
+    let (sums, padding) = (sums.as_ptr(), padding.as_ptr());
+    // SAFETY: `stride` sums, 32 padding entries.
+    unsafe {
+        match stride {
+            32 => return winner_narrow::<2>(sums, padding),
+            64 => return winner_narrow::<4>(sums, padding),
+            96 => return winner_narrow::<6>(sums, padding),
+            128 => return winner_narrow::<8>(sums, padding),
+            _ => {}
+        }
+    }
+    // Per lane (levels ≡ lane mod 16) the smallest sum, its first level, and the smallest sum
+    // at the lane's other levels (every sum ≤ 510 < 0x7fff: signed compares).
+    let none = _mm256_set1_epi16(NO_SUM as i16);
+    let (mut lane_min, mut lane_second, mut lane_level) = (none, none, _mm256_set1_epi16(-1));
+    let mut level = _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let sixteen = _mm256_set1_epi16(16);
+    let mut o = 0;
+    while o < stride {
+        // SAFETY: o + 16 ≤ stride; the padding's o + 32 − stride + 16 ≤ 32.
+        let mut v = unsafe { _mm256_loadu_si256(sums.add(o) as *const __m256i) };
+        if o + 32 >= stride {
+            // The padding levels (last chunk only) never win.
+            v = _mm256_or_si256(v, unsafe {
+                _mm256_loadu_si256(padding.add(o + 32 - stride) as *const __m256i)
+            });
+        }
+        let smaller = _mm256_cmpgt_epi16(lane_min, v);
+        lane_second = _mm256_min_epu16(lane_second, _mm256_max_epu16(lane_min, v));
+        lane_min = _mm256_min_epu16(lane_min, v);
+        lane_level = _mm256_blendv_epi8(lane_level, level, smaller);
+        level = _mm256_add_epi16(level, sixteen);
+        o += 16;
+    }
+    lane_minima(lane_min, lane_second, lane_level)
+}
+
+/// [`winner`] for `stride = 16·C ≤ 128`: per lane the two smallest keys `sum << 7 |
+/// level` (levels below 128, sums below 512: one `u16`; the smaller sum, then the smaller
+/// level, as the first minimum), the padding levels' keys (`0x7fff << 7 | level`) above every
+/// real one.
+///
+/// # Safety
+/// As [`winner`]; `sums` and `padding` hold `16·C` and 32 entries.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn winner_narrow<const C: usize>(
+    sums: *const u16,
+    padding: *const u16,
+) -> (usize, u16, u16) {
+    const LEVELS: [u16; 128] = {
+        let mut t = [0u16; 128];
+        let mut k = 0;
+        while k < 128 {
+            t[k] = k as u16;
+            k += 1;
+        }
+        t
+    };
+    let mut first = _mm256_set1_epi16(-1);
+    let mut second = first;
+    for c in 0..C {
+        // SAFETY: 16c + 16 ≤ stride = 16·C; the padding's 16(c + 2 − C) + 16 ≤ 32.
+        unsafe {
+            let mut v = _mm256_loadu_si256(sums.add(16 * c) as *const __m256i);
+            if c + 2 >= C {
+                // The padding levels (last 32 only) never win.
+                let pad = padding.add(16 * (c + 2 - C)) as *const __m256i;
+                v = _mm256_or_si256(v, _mm256_loadu_si256(pad));
+            }
+            let key = _mm256_or_si256(
+                _mm256_slli_epi16::<7>(v),
+                _mm256_loadu_si256(LEVELS.as_ptr().add(16 * c) as *const __m256i),
+            );
+            second = _mm256_min_epu16(second, _mm256_max_epu16(first, key));
+            first = _mm256_min_epu16(first, key);
+        }
+    }
+    let best = horizontal_min_u16(first);
+    let best_level = best & 0x7f;
+    // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
+    // whose smallest key sits on one of them gives its second smallest (at another level).
+    let below = _mm256_set1_epi16(best_level.wrapping_sub(1) as i16);
+    let distance = _mm256_sub_epi16(_mm256_and_si256(first, _mm256_set1_epi16(0x7f)), below);
+    let two = _mm256_set1_epi16(2);
+    let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
+    let second = horizontal_min_u16(_mm256_blendv_epi8(first, second, near));
+    // Padding keys are at least `NO_SUM << 7` (0xff80 in 16 bits).
+    let second = if second >= NO_SUM << 7 {
+        u16::MAX
+    } else {
+        second >> 7
+    };
+    (best_level as usize, best >> 7, second)
+}
+
+/// The pixel's minima from its lanes' (levels `≡ lane mod 16`): smallest sum, its first
+/// level, smallest sum at the lane's other levels.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lane_minima(lane_min: __m256i, lane_second: __m256i, lane_level: __m256i) -> (usize, u16, u16) {
+    let best = horizontal_min_u16(lane_min);
+    let best_v = _mm256_set1_epi16(best as i16);
+    // The first level: the smallest of the lanes' first levels with the best sum.
+    let other = _mm256_xor_si256(_mm256_cmpeq_epi16(lane_min, best_v), _mm256_set1_epi16(-1));
+    let best_level = horizontal_min_u16(_mm256_or_si256(lane_level, other));
+    // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
+    // whose smallest sum sits on one of them gives its second smallest (at another level).
+    let below = _mm256_set1_epi16(best_level.wrapping_sub(1) as i16);
+    let distance = _mm256_sub_epi16(lane_level, below);
+    let two = _mm256_set1_epi16(2);
+    let near = _mm256_cmpeq_epi16(_mm256_min_epu16(distance, two), distance);
+    let second = horizontal_min_u16(_mm256_blendv_epi8(lane_min, lane_second, near));
+    let second = if second >= NO_SUM { u16::MAX } else { second };
+    (best_level as usize, best, second)
 }
 
 /// [`super::gradient_step`] of the pixels `xs` of row `params.y` (their disparities in and
@@ -235,6 +449,53 @@ unsafe fn reference_at(
     }
 }
 
+/// `J(start + u[i] + e)` for e in 0..8 as vector e, lane i: one load per lane, transposed.
+///
+/// # Safety
+/// The CPU must support AVX2; `base + start + u[i] .. + 8` lie inside one allocation.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn transposed_samples(base: *const f32, start: i32, u: &[i32; 8]) -> [__m256; 8] {
+    // SAFETY: the caller's bounds.
+    let v: [__m256; 8] =
+        std::array::from_fn(|i| unsafe { _mm256_loadu_ps(base.offset((start + u[i]) as isize)) });
+    // Pairs of lanes interleaved, then quadruples: s_e holds sample e of lanes 0–3 (low half)
+    // and sample e + 4 of them (high half), s_{e+4} the same of lanes 4–7.
+    let t: [__m256; 8] = std::array::from_fn(|i| {
+        let (a, b) = (v[2 * (i / 2)], v[2 * (i / 2) + 1]);
+        if i % 2 == 0 {
+            _mm256_unpacklo_ps(a, b)
+        } else {
+            _mm256_unpackhi_ps(a, b)
+        }
+    });
+    // t0 = lo(v0, v1), t1 = hi(v0, v1), t2 = lo(v2, v3), …
+    let quad = |p: __m256, q: __m256, high: bool| {
+        if high {
+            _mm256_shuffle_ps::<0xee>(p, q)
+        } else {
+            _mm256_shuffle_ps::<0x44>(p, q)
+        }
+    };
+    let s = [
+        quad(t[0], t[2], false),
+        quad(t[0], t[2], true),
+        quad(t[1], t[3], false),
+        quad(t[1], t[3], true),
+        quad(t[4], t[6], false),
+        quad(t[4], t[6], true),
+        quad(t[5], t[7], false),
+        quad(t[5], t[7], true),
+    ];
+    std::array::from_fn(|e| {
+        if e < 4 {
+            _mm256_permute2f128_ps::<0x20>(s[e], s[e + 4])
+        } else {
+            _mm256_permute2f128_ps::<0x31>(s[e - 4], s[e])
+        }
+    })
+}
+
 /// One Gauss–Newton step for the pixels `x` (lanes where `lanes` is all ones) of rows
 /// `y0..y1` around `params.y`, from disparities `d`.
 ///
@@ -276,9 +537,6 @@ unsafe fn gradient_group(
     let active = le(dx_lo, dx_hi);
     let none = _mm256_setzero_ps();
     let (mut n, mut sum_r, mut sum_g, mut sum_rg, mut sum_gg) = (none, none, none, none, none);
-    let masked_add = |sum: __m256, value: __m256, ok: __m256| {
-        _mm256_blendv_ps(sum, _mm256_add_ps(sum, value), ok)
-    };
     // The lanes whose window holds column offset dx.
     let window = |dx: i32| {
         let dxv = _mm256_set1_epi32(dx);
@@ -288,6 +546,26 @@ unsafe fn gradient_group(
         ))
     };
     let (first, last) = (-(hx as i32), hx as i32);
+    // Where every active lane's 8 target samples from u − hx lie inside the image in every
+    // row, they come by one load per lane and a transpose instead of gathers (the lanes of a
+    // window read the same samples either way; the others are not summed). The inactive
+    // lanes load an active lane's samples.
+    let mut lane_u = [0i32; 8];
+    // SAFETY: an 8-entry array.
+    unsafe { _mm256_storeu_si256(lane_u.as_mut_ptr() as *mut __m256i, u) };
+    let act = _mm256_movemask_ps(_mm256_castsi256_ps(active)) as u32;
+    let loads = act != 0 && hx <= 3 && {
+        let some = lane_u[act.trailing_zeros() as usize];
+        for (i, lane) in lane_u.iter_mut().enumerate() {
+            if act >> i & 1 == 0 {
+                *lane = some;
+            }
+        }
+        let (lo, hi) = (lane_u.iter().min(), lane_u.iter().max());
+        let (lo, hi) = (*lo.unwrap_or(&0) as i64, *hi.unwrap_or(&0) as i64);
+        (y0 * width) as i64 + lo - hx as i64 >= 0
+            && ((y1 - 1) * width) as i64 + hi - hx as i64 + 8 <= params.target.len() as i64
+    };
     for yy in y0..y1 {
         let row = (yy * width) as i32;
         let target_index = _mm256_add_epi32(_mm256_set1_epi32(row), u);
@@ -298,22 +576,30 @@ unsafe fn gradient_group(
             // SAFETY: lanes of `lanes` index pixels of row yy (the caller's bounds).
             unsafe { _mm256_mask_i32gather_ps::<4>(none, params.target.as_ptr(), index, lanes) }
         };
+        // SAFETY: `loads` checked that every lane's 8 samples lie inside the target image.
+        let samples = loads.then(|| unsafe {
+            transposed_samples(params.target.as_ptr(), row - hx as i32, &lane_u)
+        });
+        let sample = |e: i32| samples.as_ref().map(|t| t[(e + hx as i32) as usize]);
         let mut k = window(first);
-        let mut j0 = target_at(first, k);
+        let mut j0 = sample(first).unwrap_or_else(|| target_at(first, k));
         for dx in first..=last {
             let k_next = if dx < last { window(dx + 1) } else { none };
-            let j1 = target_at(dx + 1, _mm256_or_ps(k, k_next));
+            let j1 = sample(dx + 1).unwrap_or_else(|| target_at(dx + 1, _mm256_or_ps(k, k_next)));
             let kf = k;
             // SAFETY: as above, for the reference row.
             let r_value = unsafe { reference_at(params, row, x, consecutive, dx, kf) };
             let g = _mm256_sub_ps(j1, j0);
             let r = _mm256_sub_ps(r_value, _mm256_add_ps(j0, _mm256_mul_ps(fraction, g)));
             let ok = _mm256_and_ps(kf, _mm256_cmp_ps::<_CMP_ORD_Q>(r, r));
-            n = masked_add(n, _mm256_set1_ps(1.0), ok);
-            sum_r = masked_add(sum_r, r, ok);
-            sum_g = masked_add(sum_g, g, ok);
-            sum_rg = masked_add(sum_rg, _mm256_mul_ps(r, g), ok);
-            sum_gg = masked_add(sum_gg, _mm256_mul_ps(g, g), ok);
+            // The other lanes add +0.0 (r, g and their products zeroed), which leaves a sum
+            // as it is: a sum from +0.0 is never −0.0. Where r is a number, so is g.
+            let (r, g) = (_mm256_and_ps(r, ok), _mm256_and_ps(g, ok));
+            n = _mm256_add_ps(n, _mm256_and_ps(_mm256_set1_ps(1.0), ok));
+            sum_r = _mm256_add_ps(sum_r, r);
+            sum_g = _mm256_add_ps(sum_g, g);
+            sum_rg = _mm256_add_ps(sum_rg, _mm256_mul_ps(r, g));
+            sum_gg = _mm256_add_ps(sum_gg, _mm256_mul_ps(g, g));
             (k, j0) = (k_next, j1);
         }
     }
@@ -332,4 +618,35 @@ unsafe fn gradient_group(
         _mm256_set1_ps(0.5),
     );
     _mm256_blendv_ps(d, _mm256_add_ps(d, step), stepping)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Lane i of vector e is sample `start + u[i] + e`.
+    #[test]
+    fn transposed_samples_are_the_lanes_samples() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("SKIP: no AVX2");
+            return;
+        }
+        let image: Vec<f32> = (0..200).map(|i| i as f32 * 1.5 - 7.0).collect();
+        let u = [3, 0, 17, 17, 90, 41, 5, 150];
+        let start = 20;
+        // SAFETY: AVX2 checked; every lane reads 8 samples inside `image`.
+        let vectors = unsafe { transposed_samples(image.as_ptr(), start, &u) };
+        for (e, v) in vectors.iter().enumerate() {
+            let mut lanes = [0.0f32; 8];
+            // SAFETY: an 8-entry array.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *v) };
+            for (i, &lane) in lanes.iter().enumerate() {
+                assert_eq!(
+                    lane,
+                    image[(start + u[i]) as usize + e],
+                    "sample {e}, lane {i}"
+                );
+            }
+        }
+    }
 }

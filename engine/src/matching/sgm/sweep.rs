@@ -337,6 +337,8 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
             uniqueness: config.uniqueness,
             lr_max_diff_px: config.lr_max_diff_px,
             subpixel: config.subpixel,
+            // sat(A) + sat(B) ≤ 510.
+            sums_below_512: true,
         };
         let mut disparity = vec![f32::NAN; width];
         let mut confidence = vec![0.0f32; width];
