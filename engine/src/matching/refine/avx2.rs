@@ -34,15 +34,7 @@ pub(super) unsafe fn right_winners(
     let len = width + stride;
     scratch.right_packed.clear();
     scratch.right_packed.resize(len, u32::MAX);
-    // The level numbers, all ones (never smaller) on the padding levels.
-    scratch.level_tags.clear();
-    scratch.level_tags.extend((0..stride as u32).map(|k| {
-        if (k as usize) < levels {
-            k
-        } else {
-            u32::MAX
-        }
-    }));
+    level_tags(&mut scratch.level_tags, stride, levels, u32::MAX);
     let (packed, tags) = (
         scratch.right_packed.as_mut_ptr(),
         scratch.level_tags.as_ptr(),
@@ -112,15 +104,7 @@ pub(super) unsafe fn right_winners_narrow(
     let len = width + stride;
     scratch.right_narrow.clear();
     scratch.right_narrow.resize(len, u16::MAX);
-    // The level numbers, all ones (never smaller) on the padding levels.
-    scratch.narrow_tags.clear();
-    scratch.narrow_tags.extend((0..stride as u16).map(|k| {
-        if (k as usize) < levels {
-            k
-        } else {
-            u16::MAX
-        }
-    }));
+    level_tags(&mut scratch.narrow_tags, stride, levels, u16::MAX);
     let (packed, tags) = (
         scratch.right_narrow.as_mut_ptr(),
         scratch.narrow_tags.as_ptr(),
@@ -618,6 +602,24 @@ unsafe fn gradient_group(
         _mm256_set1_ps(0.5),
     );
     _mm256_blendv_ps(d, _mm256_add_ps(d, step), stepping)
+}
+
+/// The level numbers `0..levels` in `tags`, then `all_ones` (never smaller) on the padding
+/// levels up to `stride`.
+fn level_tags<T: Copy + TryFrom<usize>>(
+    tags: &mut Vec<T>,
+    stride: usize,
+    levels: usize,
+    all_ones: T,
+) {
+    tags.clear();
+    tags.extend((0..stride).map(|k| {
+        if k < levels {
+            T::try_from(k).unwrap_or(all_ones)
+        } else {
+            all_ones
+        }
+    }));
 }
 
 #[cfg(test)]
