@@ -226,9 +226,10 @@ unsafe fn filter_row_avx2(filter: &Filter, image: &Guide<'_>, y: usize, row: &mu
         return filter_row(filter, image, y, row);
     }
     let mut changed = 0;
+    let mut samples = Vec::with_capacity(filter.offsets.len());
     let mut x = 0;
     while x < r {
-        changed += filter_pixel(filter, image, x, y, &mut row[x]) as usize;
+        changed += filter_pixel(filter, image, (x, y), &mut samples, &mut row[x]) as usize;
         x += 1;
     }
     while x + LANES <= width - r {
@@ -236,7 +237,7 @@ unsafe fn filter_row_avx2(filter: &Filter, image: &Guide<'_>, y: usize, row: &mu
         x += LANES;
     }
     while x < width {
-        changed += filter_pixel(filter, image, x, y, &mut row[x]) as usize;
+        changed += filter_pixel(filter, image, (x, y), &mut samples, &mut row[x]) as usize;
         x += 1;
     }
     changed
@@ -244,8 +245,9 @@ unsafe fn filter_row_avx2(filter: &Filter, image: &Guide<'_>, y: usize, row: &mu
 
 /// Filters row `y` into `row` pixel by pixel; returns how many pixels changed.
 fn filter_row(filter: &Filter, image: &Guide<'_>, y: usize, row: &mut [f32]) -> usize {
+    let mut samples = Vec::with_capacity(filter.offsets.len());
     (0..image.width)
-        .map(|x| filter_pixel(filter, image, x, y, &mut row[x]) as usize)
+        .map(|x| filter_pixel(filter, image, (x, y), &mut samples, &mut row[x]) as usize)
         .sum()
 }
 
@@ -357,13 +359,19 @@ fn decide(own: f32, lo: f32, hi: f32, median: f32, min_step_px: f32, out: &mut f
 }
 
 /// One pixel, with its window clipped to the image. Returns whether it changed.
-fn filter_pixel(filter: &Filter, image: &Guide<'_>, x: usize, y: usize, out: &mut f32) -> bool {
+fn filter_pixel(
+    filter: &Filter,
+    image: &Guide<'_>,
+    (x, y): (usize, usize),
+    samples: &mut Vec<(f32, f32)>,
+    out: &mut f32,
+) -> bool {
     let own = image.disparity[y * image.width + x];
     if own.is_nan() {
         return false;
     }
     let own_intensity = image.intensity[y * image.width + x] as i32;
-    let mut samples: Vec<(f32, f32)> = Vec::with_capacity(filter.offsets.len());
+    samples.clear();
     let (mut lo, mut hi) = (own, own);
     for &(dy, dx, w) in &filter.offsets {
         let (qy, qx) = (y as isize + dy, x as isize + dx);
@@ -380,14 +388,27 @@ fn filter_pixel(filter: &Filter, image: &Guide<'_>, x: usize, y: usize, out: &mu
         let di = (image.intensity[q] as i32 - own_intensity).unsigned_abs() as usize;
         samples.push((d, w * filter.intensity_weight[di]));
     }
-    let median = weighted_median(&samples);
+    let median = weighted_median(samples);
     decide(own, lo, hi, median, filter.min_step_px, out)
 }
 
 /// The weighted median: the sample with less than half the total weight below it (equal
-/// values ordered by index) and at least half with its own. NaN for no samples.
-fn weighted_median(samples: &[(f32, f32)]) -> f32 {
+/// values ordered by index) and at least half with its own. NaN for no samples. Windows of
+/// the eight-pixel path's size are ranked exactly as it ranks them (the same sums in the same
+/// order); wider ones are sorted.
+fn weighted_median(samples: &mut [(f32, f32)]) -> f32 {
     let half = 0.5 * samples.iter().fold(0.0f32, |sum, s| sum + s.1);
+    if samples.len() > MAX_SAMPLES {
+        samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut below = 0.0f32;
+        for &(value, weight) in samples.iter() {
+            if below + weight >= half && weight > 0.0 {
+                return value;
+            }
+            below += weight;
+        }
+        return f32::NAN;
+    }
     let mut median = f32::NEG_INFINITY;
     for (i, &(vi, wi)) in samples.iter().enumerate() {
         let below = samples
@@ -495,6 +516,28 @@ mod tests {
             assert_eq!(row[29], 20.0, "row {y}: the roof's last column stays roof");
             assert_eq!(row[30], 10.0, "row {y}: the fattened columns become ground");
             assert_eq!(row[31], 10.0, "row {y}");
+        }
+    }
+
+    #[test]
+    fn wide_windows_take_the_sorting_path_and_agree() {
+        // 21×21 samples: more than the eight-pixel path holds; same step as above.
+        let (w, h) = (64, 48);
+        let intensity: Vec<u8> = (0..w * h)
+            .map(|i| if i % w < 30 { 200 } else { 60 })
+            .collect();
+        let mut disparity: Vec<f32> = (0..w * h)
+            .map(|i| if i % w < 32 { 20.0 } else { 10.0 })
+            .collect();
+        let params = GuidedMedian {
+            radius_px: 10,
+            stride_px: 1,
+            ..GuidedMedian::default()
+        };
+        filter_disparity(&mut disparity, &intensity, (w, h), &params);
+        for y in 12..h - 12 {
+            let row = &disparity[y * w..(y + 1) * w];
+            assert_eq!((row[29], row[30], row[31]), (20.0, 10.0, 10.0), "row {y}");
         }
     }
 
