@@ -497,17 +497,22 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_fattened_step_moves_to_the_intensity_edge() {
-        // Bright roof (intensity 200, disparity 20) left of column 30, dark ground (60,
-        // disparity 10) right of it; the matcher fattened the roof 2 px into the ground.
-        let (w, h) = (64, 32);
-        let intensity: Vec<u8> = (0..w * h)
+    /// Bright roof (intensity 200, disparity 20) left of column 30, dark ground (60, disparity
+    /// 10) right of it; the matcher fattened the roof 2 px into the ground.
+    fn fattened_step(w: usize, h: usize) -> (Vec<u8>, Vec<f32>) {
+        let intensity = (0..w * h)
             .map(|i| if i % w < 30 { 200 } else { 60 })
             .collect();
-        let mut disparity: Vec<f32> = (0..w * h)
+        let disparity = (0..w * h)
             .map(|i| if i % w < 32 { 20.0 } else { 10.0 })
             .collect();
+        (intensity, disparity)
+    }
+
+    #[test]
+    fn a_fattened_step_moves_to_the_intensity_edge() {
+        let (w, h) = (64, 32);
+        let (intensity, mut disparity) = fattened_step(w, h);
         let changed =
             filter_disparity(&mut disparity, &intensity, (w, h), &GuidedMedian::default());
         assert!(changed > 0);
@@ -523,12 +528,7 @@ mod tests {
     fn wide_windows_take_the_sorting_path_and_agree() {
         // 21×21 samples: more than the eight-pixel path holds; same step as above.
         let (w, h) = (64, 48);
-        let intensity: Vec<u8> = (0..w * h)
-            .map(|i| if i % w < 30 { 200 } else { 60 })
-            .collect();
-        let mut disparity: Vec<f32> = (0..w * h)
-            .map(|i| if i % w < 32 { 20.0 } else { 10.0 })
-            .collect();
+        let (intensity, mut disparity) = fattened_step(w, h);
         let params = GuidedMedian {
             radius_px: 10,
             stride_px: 1,
