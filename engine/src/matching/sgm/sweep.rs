@@ -157,12 +157,18 @@ fn padded_vectors(count: usize, stride: usize) -> Vec<u8> {
 /// two alternating slots), `stride.next_multiple_of(64)` entries each, the entries from
 /// `stride` on 255 (the pad above the last level).
 fn horizontal_vectors(stride: usize) -> Vec<u8> {
-    let hq = stride.next_multiple_of(64);
+    let hq = horizontal_len(stride);
     let mut v = vec![u8::MAX; 3 * hq];
     for chunk in v.chunks_exact_mut(hq) {
         chunk[..stride].fill(0);
     }
     v
+}
+
+/// Entries per horizontal vector: whole 64-entry vectors, and at least 32 pads above the
+/// last level, so that a kernel may read a chunk past `stride`.
+fn horizontal_len(stride: usize) -> usize {
+    stride.next_multiple_of(64) + 64
 }
 
 /// Locks a slot, recovering from a poisoned lock (the state is always consistent).
@@ -231,6 +237,8 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
     let mut previous_minima = vec![vec![0u8; width + 2]; row_paths];
     let mut current_minima = previous_minima.clone();
     let mut scratch = RowScratch::default();
+    let mut p2_rows = vec![0u8; (row_paths + 1) * width];
+    let mut p2_intensity = vec![0u8; 2 * width + 2];
 
     let rows = problem.rows.clone();
     let image_y = |step: usize| {
@@ -243,7 +251,7 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
     for step in 0..rows.len() {
         let y = image_y(step);
         let row = y * width..(y + 1) * width;
-        fill_planes(
+        fill_planes::<K>(
             &images.target_signatures[row.clone()],
             &images.target_valid[row.clone()],
             problem.min_disparity,
@@ -307,6 +315,8 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
             sums: sums.as_mut_slice(),
             here_intensity: &intensity[row.clone()],
             previous_intensity: previous_y.map(|py| &intensity[py * width..(py + 1) * width]),
+            p2: &mut p2_rows,
+            p2_intensity: &mut p2_intensity,
             backward,
         };
         // SAFETY: as above.
@@ -550,7 +560,7 @@ unsafe fn refine_row_avx512(
 /// the cost takes as its maximum (a Hamming distance is at most `bits`). Inlined: compiled
 /// with the calling kernel's instructions.
 #[inline(always)]
-fn fill_planes(
+fn fill_planes<const K: u8>(
     target: &[u64],
     target_valid: &[bool],
     min_disparity: i32,
@@ -595,10 +605,23 @@ fn fill_planes(
         for (b, (&signature, &valid)) in block.iter_mut().zip(entries) {
             *b = if valid { signature } else { 0 };
         }
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if K == AVX2 && plane_bits == 4 && plane_count <= 8 {
+            // Nibble planes of signatures of at most 32 bits, 32 entries at a time.
+            while done + 32 <= n {
+                let at = first + start + done;
+                let chunk: &[u64; 32] = block[done..done + 32].try_into().expect("32 entries");
+                // SAFETY: `K == AVX2` runs inside the function compiled for AVX2 (see
+                // `sweep_with`).
+                unsafe { avx2::nibble_planes(chunk, planes, plane_len, plane_count, at) };
+                done += 32;
+            }
+        }
         for p in 0..plane_count {
             let shift = plane_bits * p;
             let at = p * plane_len + first + start;
-            for (entry, &signature) in planes[at..at + n].iter_mut().zip(&block) {
+            for (entry, &signature) in planes[at + done..at + n].iter_mut().zip(&block[done..n]) {
                 *entry = ((signature >> shift) & plane_mask) as u8;
             }
         }
@@ -837,6 +860,10 @@ struct RowBuffers<'b> {
     sums: &'b mut [u16],
     here_intensity: &'b [u8],
     previous_intensity: Option<&'b [u8]>,
+    /// Scratch for the paths' P2 along the row, `N · width` entries, and for the row's and
+    /// the previous row's intensities in scan order, `2 · width + 2`.
+    p2: &'b mut [u8],
+    p2_intensity: &'b mut [u8],
     backward: bool,
 }
 
@@ -854,17 +881,86 @@ impl RowBuffers<'_> {
 /// otherwise park this pass's sums.
 #[inline(always)]
 fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b: RowBuffers<'_>) {
+    if b.backward {
+        aggregate_row_in::<K, N, FINISH, true>(pass, b)
+    } else {
+        aggregate_row_in::<K, N, FINISH, false>(pass, b)
+    }
+}
+
+/// The row-back paths' scan-x offsets, `ROW_OFFSETS[..N - 1]` (the vertical path, then the
+/// diagonals from the previous and the next scan position).
+const ROW_OFFSETS: [isize; 3] = [0, -1, 1];
+
+/// Each path's P2 at every scan position of the row, `p2[j·width + scan_x]` (path 0 the
+/// horizontal one): the edge-adapted P2 of the intensity step from the path's previous
+/// pixel, `P1 + 1` where there is none (the row's first pixel, the image's first row, a
+/// previous pixel outside the row: there the previous vector is the zero sentinel, on which
+/// any P2 gives the same step). One pass over the row instead of lookups between the
+/// recurrences.
+fn fill_p2_rows<const N: usize, const BACKWARD: bool>(pass: &Pass, b: &mut RowBuffers<'_>) {
+    let width = pass.width;
+    let default = pass.p1 + 1;
+    let lut = &pass.p2_lut;
+    // The row and the one above in scan order, the latter between two pads.
+    let (here, above) = b.p2_intensity.split_at_mut(width);
+    let above = &mut above[..width + 2];
+    let in_scan_order = |row: &[u8], out: &mut [u8]| {
+        if BACKWARD {
+            for (o, &v) in out.iter_mut().zip(row[..width].iter().rev()) {
+                *o = v;
+            }
+        } else {
+            out.copy_from_slice(&row[..width]);
+        }
+    };
+    in_scan_order(b.here_intensity, here);
+    let (horizontal, row_back) = b.p2[..N * width].split_at_mut(width);
+    horizontal[0] = default;
+    for ((p, &h), &before) in horizontal[1..].iter_mut().zip(&here[1..]).zip(&*here) {
+        *p = lut[h.abs_diff(before) as usize];
+    }
+    let Some(above_row) = b.previous_intensity else {
+        row_back.fill(default);
+        return;
+    };
+    in_scan_order(above_row, &mut above[1..=width]);
+    for (p2, &offset) in row_back.chunks_exact_mut(width).zip(&ROW_OFFSETS) {
+        let from = &above[(offset + 1) as usize..];
+        for ((p, &h), &a) in p2.iter_mut().zip(&*here).zip(from) {
+            *p = lut[h.abs_diff(a) as usize];
+        }
+        // The previous pixel of the row's first (−1) or last (+1) scan position lies
+        // outside the row.
+        match offset {
+            -1 => p2[0] = default,
+            1 => p2[width - 1] = default,
+            _ => {}
+        }
+    }
+}
+
+/// [`aggregate_row`] for one scan direction.
+#[inline(always)]
+fn aggregate_row_in<const K: u8, const N: usize, const FINISH: bool, const BACKWARD: bool>(
+    pass: &Pass,
+    mut b: RowBuffers<'_>,
+) {
     let (width, stride, q) = (pass.width, pass.stride, pass.q);
+    let hq = horizontal_len(stride);
     assert!(
-        N >= 2
+        (2..=4).contains(&N)
             && N - 1 == pass.row_offsets.len()
+            && pass.row_offsets == &ROW_OFFSETS[..N - 1]
             && b.cost.len() >= width * stride
             && b.parked.len() >= width * stride
             && b.sums.len() >= width * stride
             && b.zero.len() >= q
-            && b.horizontal.len() >= 3 * stride.next_multiple_of(64)
+            && b.horizontal.len() >= 3 * hq
             && b.here_intensity.len() >= width
             && b.previous_intensity.is_none_or(|p| p.len() >= width)
+            && b.p2.len() >= N * width
+            && b.p2_intensity.len() >= 2 * width + 2
             && b.previous_rows.len() >= N - 1
             && b.current_rows.len() >= N - 1
             && b.previous_minima.len() >= N - 1
@@ -878,18 +974,18 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
                 .chain(b.current_minima[..N - 1].iter())
                 .all(|m| m.len() >= width + 2)
     );
-    let image_x = |scan_x: usize| {
-        if b.backward {
-            width - 1 - scan_x
-        } else {
-            scan_x
-        }
-    };
-    let p2_at = |a: u8, c: u8| pass.p2_lut[a.abs_diff(c) as usize];
+    fill_p2_rows::<N, BACKWARD>(pass, &mut b);
     let horizontal = b.horizontal.as_mut_ptr();
-    let hq = stride.next_multiple_of(64);
-    let previous_rows: [*const u8; N] =
-        std::array::from_fn(|j| b.previous_rows[j.min(N - 2)].as_slice().as_ptr());
+    // Row-back path j's previous vectors and minima, shifted so that scan position
+    // `scan_x` reads index `scan_x` (padded index `scan_x + offset + 1`).
+    let previous_rows: [*const u8; N] = std::array::from_fn(|j| {
+        let row = b.previous_rows[j.min(N - 2)].as_slice().as_ptr();
+        row.wrapping_offset((ROW_OFFSETS[j.min(N - 2)] + 1) * q as isize)
+    });
+    let previous_minima: [*const u8; N] = std::array::from_fn(|j| {
+        let minima = b.previous_minima[j.min(N - 2)].as_ptr();
+        minima.wrapping_offset(ROW_OFFSETS[j.min(N - 2)] + 1)
+    });
     let current_rows: [*mut u8; N] = {
         let mut rows = b.current_rows.iter_mut();
         std::array::from_fn(|_| {
@@ -897,48 +993,95 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
                 .map_or(std::ptr::null_mut(), |r| r.as_mut_slice().as_mut_ptr())
         })
     };
+    let current_minima: [*mut u8; N] = {
+        let mut minima = b.current_minima.iter_mut();
+        std::array::from_fn(|_| {
+            minima
+                .next()
+                .map_or(std::ptr::null_mut(), |m| m.as_mut_ptr())
+        })
+    };
+    let p2_rows = b.p2.as_ptr();
     let stream = !FINISH && b.streams(stride, if K == AVX2 { 32 } else { 64 });
+    #[cfg(target_arch = "x86_64")]
+    if K == AVX2 {
+        let r = avx2::Row {
+            width,
+            stride,
+            q,
+            hq,
+            p1: pass.p1,
+            cost: b.cost.as_ptr(),
+            parked: b.parked.as_mut_ptr(),
+            sums: b.sums.as_mut_ptr(),
+            horizontal,
+            previous: std::array::from_fn(|j| previous_rows[j.min(N - 2)]),
+            current: std::array::from_fn(|j| current_rows[j.min(N - 2)]),
+            previous_minima: std::array::from_fn(|j| previous_minima[j.min(N - 2)]),
+            current_minima: std::array::from_fn(|j| current_minima[j.min(N - 2)]),
+            p2: p2_rows,
+        };
+        // SAFETY: `K == AVX2` runs inside the function compiled for AVX2; the buffers are
+        // laid out as `avx2::Row` says (checked above), `stride` a multiple of 32 (the
+        // kernel's `LANES`).
+        unsafe {
+            if stream {
+                avx2::row::<N, FINISH, BACKWARD, true>(&r)
+            } else {
+                avx2::row::<N, FINISH, BACKWARD, false>(&r)
+            }
+        };
+        return;
+    }
     let full = stride.is_multiple_of(64);
     let mut horizontal_min = 0u8;
-    let mut previous_x = 0usize;
     for scan_x in 0..width {
-        let x = image_x(scan_x);
-        let here = b.here_intensity[x];
+        let x = if BACKWARD { width - 1 - scan_x } else { scan_x };
         let mut previous = [b.zero.as_ptr(); N];
-        previous[0] = horizontal;
         let mut previous_min = [0u8; N];
-        let mut p2 = [pass.p1 + 1; N];
+        let mut p2 = [0u8; N];
         let mut out = [std::ptr::null_mut::<u8>(); N];
-        // Horizontal: the pixel just before in scan order.
-        if scan_x > 0 {
-            previous[0] = horizontal.wrapping_add((1 + ((scan_x - 1) & 1)) * hq);
-            previous_min[0] = horizontal_min;
-            p2[0] = p2_at(here, b.here_intensity[previous_x]);
-        }
+        // Horizontal: the pixel just before in scan order (the zero vector, slot 0, before
+        // the first).
+        previous[0] = if scan_x > 0 {
+            horizontal.wrapping_add((1 + ((scan_x - 1) & 1)) * hq)
+        } else {
+            horizontal
+        };
+        previous_min[0] = horizontal_min;
         out[0] = horizontal.wrapping_add((1 + (scan_x & 1)) * hq);
-        for j in 1..N {
-            let offset = pass.row_offsets[j - 1];
-            // Index in the padded row: 0 and width + 1 are the zero sentinels.
-            let index = (scan_x as isize + offset + 1) as usize;
-            previous[j] = previous_rows[j - 1].wrapping_add(index * q);
-            previous_min[j] = b.previous_minima[j - 1][index];
-            if let Some(above) = b.previous_intensity {
-                if (1..=width).contains(&index) {
-                    p2[j] = p2_at(here, above[image_x(index - 1)]);
-                }
+        // SAFETY: scan_x < width; the p2 rows hold N·width entries, the minima rows
+        // width + 2 (padded index scan_x + offset + 1 ≤ width + 1), all checked above.
+        unsafe {
+            p2[0] = *p2_rows.add(scan_x);
+            for j in 1..N {
+                previous[j] = previous_rows[j - 1].wrapping_add(scan_x * q);
+                previous_min[j] = *previous_minima[j - 1].add(scan_x);
+                p2[j] = *p2_rows.add(j * width + scan_x);
+                out[j] = current_rows[j - 1].wrapping_add((scan_x + 1) * q);
             }
-            out[j] = current_rows[j - 1].wrapping_add((scan_x + 1) * q);
         }
         if FINISH && scan_x + PREFETCH_AHEAD < width {
             // The parked sums come from far away (the other pass wrote them rows ago).
-            let ahead = image_x(scan_x + PREFETCH_AHEAD) * stride;
+            let ahead_x = if BACKWARD {
+                x - PREFETCH_AHEAD
+            } else {
+                x + PREFETCH_AHEAD
+            };
+            let ahead = b.parked.as_ptr().wrapping_add(ahead_x * stride);
             for line in (0..stride).step_by(64) {
-                prefetch(b.parked[ahead + line..].as_ptr());
+                prefetch(ahead.wrapping_add(line));
             }
         }
-        let cost = &b.cost[x * stride..(x + 1) * stride];
-        let parked = &mut b.parked[x * stride..(x + 1) * stride];
-        let sums = &mut b.sums[x * stride..(x + 1) * stride];
+        let at = x * stride..(x + 1) * stride;
+        // SAFETY: x < width; cost, parked and sums hold width · stride entries (checked).
+        let (cost, parked, sums) = unsafe {
+            (
+                b.cost.get_unchecked(at.clone()),
+                b.parked.get_unchecked_mut(at.clone()),
+                b.sums.get_unchecked_mut(at),
+            )
+        };
         // SAFETY: every row-back `previous` and `out` pointer is a padded vector of
         // `q = stride + 2` entries inside its buffer (checked above: rows of `width + 2`
         // vectors, indices 0..=width + 1; the zero vector), the horizontal ones vectors of
@@ -1007,13 +1150,12 @@ fn aggregate_row<const K: u8, const N: usize, const FINISH: bool>(pass: &Pass, b
             }
         };
         horizontal_min = minima[0];
-        for (row_minima, &minimum) in b.current_minima.iter_mut().zip(&minima[1..]) {
-            row_minima[scan_x + 1] = minimum;
+        for j in 1..N {
+            // SAFETY: scan_x + 1 ≤ width < width + 2, the minima rows' length (checked).
+            unsafe { *current_minima[j - 1].add(scan_x + 1) = minima[j] };
         }
-        previous_x = x;
     }
 }
-
 /// Pixels ahead of the current one whose parked sums are prefetched.
 const PREFETCH_AHEAD: usize = 6;
 
