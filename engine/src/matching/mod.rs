@@ -100,17 +100,28 @@ pub fn validate_input(pair: &RectifiedPair, range: DisparityRange) -> Result<(),
 
 /// `pixels` (NaN invalid) mapped linearly from their 1st–99th percentile to 0–255, in the
 /// buffer `out`.
-pub(crate) fn normalised_intensity(pixels: &[f32], mut out: Vec<u8>) -> Vec<u8> {
+pub(crate) fn normalised_intensity(pixels: &[f32], out: Vec<u8>) -> Vec<u8> {
+    normalised_intensity_of(pixels.len(), |i| pixels[i], out)
+}
+
+/// [`normalised_intensity`] of `pixels` with those outside `mask` taken as invalid.
+pub(crate) fn masked_normalised_intensity(pixels: &[f32], mask: &[bool], out: Vec<u8>) -> Vec<u8> {
+    let len = pixels.len().min(mask.len());
+    normalised_intensity_of(len, |i| if mask[i] { pixels[i] } else { f32::NAN }, out)
+}
+
+/// [`normalised_intensity`] of the `len` pixels `pixel(0..len)`.
+#[inline(always)]
+fn normalised_intensity_of(len: usize, pixel: impl Fn(usize) -> f32, mut out: Vec<u8>) -> Vec<u8> {
     out.clear();
-    let step = (pixels.len() / 100_000).max(1);
-    let mut sample: Vec<f32> = pixels
-        .iter()
+    let step = (len / 100_000).max(1);
+    let mut sample: Vec<f32> = (0..len)
         .step_by(step)
-        .copied()
+        .map(&pixel)
         .filter(|p| p.is_finite())
         .collect();
     if sample.is_empty() {
-        out.resize(pixels.len(), 0);
+        out.resize(len, 0);
         return out;
     }
     // The two order statistics (as a sort would give them, in linear time).
@@ -124,7 +135,8 @@ pub(crate) fn normalised_intensity(pixels: &[f32], mut out: Vec<u8>) -> Vec<u8> 
     } else {
         1.0
     };
-    out.extend(pixels.iter().map(|&p| {
+    out.extend((0..len).map(|i| {
+        let p = pixel(i);
         if p.is_finite() {
             ((p - low) * scale).clamp(0.0, 255.0) as u8
         } else {

@@ -729,11 +729,21 @@ pub(crate) fn remove_speckles_in(
                     if d.is_nan() {
                         continue;
                     }
+                    // Nothing links to `p` before it is visited (links point to smaller
+                    // indices), so it is still its own root: joining it to the left
+                    // neighbour is one find, and its root is known for the upper one.
+                    let mut root = p as u32;
                     if x > 0 && joined(d, disparity_ref[p - 1]) {
-                        union_in(local, first, p as u32, (p - 1) as u32);
+                        root = find_in(local, first, (p - 1) as u32);
+                        local[p - first] = root;
                     }
                     if y > 0 && joined(d, disparity_ref[p - width]) {
-                        union_in(local, first, p as u32, (p - width) as u32);
+                        let up = find_in(local, first, (p - width) as u32);
+                        if up < root {
+                            local[root as usize - first] = up;
+                        } else if root < up {
+                            local[up as usize - first] = root;
+                        }
                     }
                 }
             }

@@ -45,7 +45,7 @@ use super::refine::{
     refine_row, remove_speckles_in, RowRefineParams, RowScratch, SpeckleBuffers, Subpixel,
 };
 use super::{
-    normalised_intensity, validate_input, DisparityMap, DisparityRange, MatchError, Matcher,
+    masked_normalised_intensity, validate_input, DisparityMap, DisparityRange, MatchError, Matcher,
     RectifiedPair,
 };
 use crate::image::{Image, Mask};
@@ -418,16 +418,27 @@ impl PreparedPair {
         let reference_buffers = (old.reference_valid, old.reference, old.reference_signatures);
         let target_buffers = (old.target_valid, old.target, old.target_signatures);
         let old_intensity = old.reference_intensity;
+        // The intensity beside the census transforms, not after them (a serial tail).
         let (
-            ((reference_valid, reference, reference_signatures), reference_intensity),
-            (target_valid, target, target_signatures),
+            (
+                (reference_valid, reference, reference_signatures),
+                (target_valid, target, target_signatures),
+            ),
+            reference_intensity,
         ) = rayon::join(
             || {
-                let prepared = prepare(&pair.reference, &pair.reference_mask, reference_buffers);
-                let intensity = normalised_intensity(&prepared.1, old_intensity);
-                (prepared, intensity)
+                rayon::join(
+                    || prepare(&pair.reference, &pair.reference_mask, reference_buffers),
+                    || prepare(&pair.target, &pair.target_mask, target_buffers),
+                )
             },
-            || prepare(&pair.target, &pair.target_mask, target_buffers),
+            || {
+                masked_normalised_intensity(
+                    &pair.reference.data,
+                    &pair.reference_mask.data,
+                    old_intensity,
+                )
+            },
         );
         Self {
             width,

@@ -917,8 +917,12 @@ fn fill_p2_rows<const N: usize, const BACKWARD: bool>(pass: &Pass, b: &mut RowBu
     in_scan_order(b.here_intensity, here);
     let (horizontal, row_back) = b.p2[..N * width].split_at_mut(width);
     horizontal[0] = default;
+    // Intensity steps first (a loop that vectorises), then the table.
     for ((p, &h), &before) in horizontal[1..].iter_mut().zip(&here[1..]).zip(&*here) {
-        *p = lut[h.abs_diff(before) as usize];
+        *p = h.abs_diff(before);
+    }
+    for p in &mut horizontal[1..] {
+        *p = lut[*p as usize];
     }
     let Some(above_row) = b.previous_intensity else {
         row_back.fill(default);
@@ -928,7 +932,10 @@ fn fill_p2_rows<const N: usize, const BACKWARD: bool>(pass: &Pass, b: &mut RowBu
     for (p2, &offset) in row_back.chunks_exact_mut(width).zip(&ROW_OFFSETS) {
         let from = &above[(offset + 1) as usize..];
         for ((p, &h), &a) in p2.iter_mut().zip(&*here).zip(from) {
-            *p = lut[h.abs_diff(a) as usize];
+            *p = h.abs_diff(a);
+        }
+        for p in p2.iter_mut() {
+            *p = lut[*p as usize];
         }
         // The previous pixel of the row's first (−1) or last (+1) scan position lies
         // outside the row.

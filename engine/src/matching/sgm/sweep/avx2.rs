@@ -40,20 +40,35 @@ pub(super) unsafe fn cost_row(
     stride: usize,
     out: &mut [u8],
 ) {
+    // Without padding levels (`levels == stride`) the tail adds nothing.
+    let padded = tail[..stride].iter().any(|&t| t != 0);
     macro_rules! with {
         ($np:literal) => {
             // SAFETY: forwarded.
             unsafe {
-                cost_row_with::<$np>(
-                    reference,
-                    reference_valid,
-                    planes,
-                    plane_len,
-                    invalid,
-                    tail,
-                    stride,
-                    out,
-                )
+                if padded {
+                    cost_row_with::<$np, true>(
+                        reference,
+                        reference_valid,
+                        planes,
+                        plane_len,
+                        invalid,
+                        tail,
+                        stride,
+                        out,
+                    )
+                } else {
+                    cost_row_with::<$np, false>(
+                        reference,
+                        reference_valid,
+                        planes,
+                        plane_len,
+                        invalid,
+                        tail,
+                        stride,
+                        out,
+                    )
+                }
             }
         };
     }
@@ -69,14 +84,14 @@ pub(super) unsafe fn cost_row(
     }
 }
 
-/// [`cost_row`] for `NP` nibble planes.
+/// [`cost_row`] for `NP` nibble planes; `PADDED`: some of `tail[..stride]` are not 0.
 ///
 /// # Safety
 /// As [`cost_row`].
 #[inline]
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn cost_row_with<const NP: usize>(
+unsafe fn cost_row_with<const NP: usize, const PADDED: bool>(
     reference: &[u64],
     reference_valid: &[bool],
     planes: &[u8],
@@ -123,7 +138,11 @@ unsafe fn cost_row_with<const NP: usize>(
                     distance = _mm256_add_epi8(distance, _mm256_shuffle_epi8(table, t));
                 }
                 let flagged = _mm256_max_epu8(distance, load(ip.add(first + o)));
-                let cost = _mm256_max_epu8(flagged, load(tp.add(o)));
+                let cost = if PADDED {
+                    _mm256_max_epu8(flagged, load(tp.add(o)))
+                } else {
+                    flagged
+                };
                 _mm256_storeu_si256(dst.add(o) as *mut __m256i, cost);
             }
             o += 32;
