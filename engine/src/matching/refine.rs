@@ -95,7 +95,26 @@ pub(crate) fn refine_row<const ISA: u8>(
 ) {
     let levels = params.levels;
     let width = disparity_out.len();
-    if params.lr_max_diff_px.is_some() {
+    // The last 32 levels of a pixel: which are padding (`stride` is a multiple of 32 where
+    // it is used).
+    #[cfg(target_arch = "x86_64")]
+    let padding: [u16; 32] = std::array::from_fn(|i| {
+        if params.stride + i < 32 + levels {
+            0
+        } else {
+            avx2::NO_SUM
+        }
+    });
+    // Both winner-take-alls in one pass where the fast sweep's sums allow it.
+    #[cfg(target_arch = "x86_64")]
+    let both = ISA == AVX2
+        && params.lr_max_diff_px.is_some()
+        && params.sums_below_512
+        // SAFETY: the caller checked AVX2 and vouches for the sums.
+        && unsafe { avx2::winners_narrow(sums, params, scratch, width, &padding) };
+    #[cfg(not(target_arch = "x86_64"))]
+    let both = false;
+    if params.lr_max_diff_px.is_some() && !both {
         #[cfg(target_arch = "x86_64")]
         let done = match ISA {
             // SAFETY: the caller of `refine_row::<ISA>` checked the CPU features.
@@ -123,18 +142,11 @@ pub(crate) fn refine_row<const ISA: u8>(
     }
     scratch.matched.clear();
     // The winner-take-all of every pixel first, in a loop without the decisions' branches.
-    scratch.minima.clear();
-    // The last 32 levels of a pixel: which are padding (`stride` is a multiple of 32 where
-    // it is used).
-    #[cfg(target_arch = "x86_64")]
-    let padding: [u16; 32] = std::array::from_fn(|i| {
-        if params.stride + i < 32 + levels {
-            0
-        } else {
-            avx2::NO_SUM
-        }
-    });
-    for x in 0..width {
+    let unfound = if both { 0..0 } else { 0..width };
+    if !both {
+        scratch.minima.clear();
+    }
+    for x in unfound {
         let costs = &sums[x * params.stride..x * params.stride + levels];
         #[cfg(target_arch = "x86_64")]
         let found = if ISA == AVX512 {

@@ -148,6 +148,135 @@ pub(super) unsafe fn right_winners_narrow(
     }));
 }
 
+/// [`right_winners_narrow`] and [`winner`] of every pixel in one pass over the sums (each
+/// key `sum << 7 | level` made once for both): the target pixels' levels in
+/// `scratch.right_level`, every reference pixel's `(best level, best, second)` in
+/// `scratch.minima`. `padding` as for [`winner`]. Returns `false` (nothing done) for strides
+/// other than 32, 64, 96 and 128.
+///
+/// # Safety
+/// The CPU must support AVX2; every sum in `sums` is below 512.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn winners_narrow(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+    padding: &[u16; 32],
+) -> bool {
+    // SAFETY: forwarded.
+    unsafe {
+        match params.stride {
+            32 => winners_with::<2>(sums, params, scratch, width, padding),
+            64 => winners_with::<4>(sums, params, scratch, width, padding),
+            96 => winners_with::<6>(sums, params, scratch, width, padding),
+            128 => winners_with::<8>(sums, params, scratch, width, padding),
+            _ => return false,
+        }
+    }
+    true
+}
+
+/// [`winners_narrow`] for a stride of `16·C` levels.
+///
+/// # Safety
+/// As [`winners_narrow`].
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn winners_with<const C: usize>(
+    sums: &[u16],
+    params: &RowRefineParams<'_>,
+    scratch: &mut RowScratch,
+    width: usize,
+    padding: &[u16; 32],
+) {
+    let stride = 16 * C;
+    assert!(
+        params.stride == stride
+            && params.levels <= stride
+            && sums.len() >= width * stride
+            && params.reference_valid.len() >= width
+    );
+    let len = width + stride;
+    scratch.right_narrow.clear();
+    scratch.right_narrow.resize(len, u16::MAX);
+    scratch.minima.clear();
+    scratch.minima.resize(width, (0, 0, 0));
+    let packed = scratch.right_narrow.as_mut_ptr();
+    let load = |p: *const u16| {
+        // SAFETY: every caller's `p + 16` lies inside its buffer.
+        unsafe { _mm256_loadu_si256(p as *const __m256i) }
+    };
+    // The last 32 levels' padding: `NO_SUM << 7` for the winner (never wins, see [`winner`]),
+    // all ones for the target pixels' minima (never smaller, see `level_tags`).
+    let winner_pad = [0, 1].map(|i| _mm256_slli_epi16::<7>(load(padding.as_ptr().wrapping_add(16 * i))));
+    let right_pad =
+        [0, 1].map(|i| _mm256_cmpgt_epi16(load(padding.as_ptr().wrapping_add(16 * i)), _mm256_setzero_si256()));
+    let levels = LEVEL_NUMBERS.as_ptr();
+    for class in 0..16.min(width) {
+        for x in (class..width).step_by(16) {
+            let row = sums.as_ptr().wrapping_add(x * stride);
+            let window = packed.wrapping_add(width - 1 - x);
+            let matched = params.reference_valid[x];
+            let mut first = _mm256_set1_epi16(-1);
+            let mut second = first;
+            for c in 0..C {
+                // SAFETY: x·stride + 16c + 16 ≤ sums.len(); width − 1 − x + 16c + 16 ≤ len;
+                // 16c + 16 ≤ 128 level numbers.
+                unsafe {
+                    let key = _mm256_or_si256(
+                        _mm256_slli_epi16::<7>(load(row.add(16 * c))),
+                        load(levels.add(16 * c)),
+                    );
+                    let (winner_key, right_key) = if c + 2 >= C {
+                        let i = c + 2 - C;
+                        (
+                            _mm256_or_si256(key, winner_pad[i]),
+                            _mm256_or_si256(key, right_pad[i]),
+                        )
+                    } else {
+                        (key, key)
+                    };
+                    second = _mm256_min_epu16(second, _mm256_max_epu16(first, winner_key));
+                    first = _mm256_min_epu16(first, winner_key);
+                    if matched {
+                        let entry = window.add(16 * c) as *mut __m256i;
+                        _mm256_storeu_si256(
+                            entry,
+                            _mm256_min_epu16(_mm256_loadu_si256(entry), right_key),
+                        );
+                    }
+                }
+            }
+            scratch.minima[x] = winner_of_keys(first, second);
+        }
+    }
+    scratch.right_level.clear();
+    scratch.right_level.extend((0..width as i64).map(|r| {
+        let entry = r - params.min_disparity as i64;
+        if (0..len as i64).contains(&entry) {
+            match scratch.right_narrow[entry as usize] {
+                u16::MAX => u16::MAX,
+                packed => packed & 0x7f,
+            }
+        } else {
+            u16::MAX
+        }
+    }));
+}
+
+/// `0, 1, …, 127`.
+const LEVEL_NUMBERS: [u16; 128] = {
+    let mut t = [0u16; 128];
+    let mut k = 0;
+    while k < 128 {
+        t[k] = k as u16;
+        k += 1;
+    }
+    t
+};
+
 /// The first level with the smallest cost, that cost and the smallest cost more than one
 /// level away (`u16::MAX` if none): [`super::first_minimum`] and [`super::second_minimum`]
 /// of `costs[..levels]`.
@@ -309,6 +438,13 @@ unsafe fn winner_narrow<const C: usize>(
             first = _mm256_min_epu16(first, key);
         }
     }
+    winner_of_keys(first, second)
+}
+
+/// The winner from the lanes' smallest and second smallest keys `sum << 7 | level`.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn winner_of_keys(first: __m256i, second: __m256i) -> (usize, u16, u16) {
     let best = horizontal_min_u16(first);
     let best_level = best & 0x7f;
     // Levels best − 1, best, best + 1 lie in three different lanes, one level in each; a lane
