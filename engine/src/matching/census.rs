@@ -70,7 +70,8 @@ pub fn census_transform_into(
     signatures: &mut Vec<u64>,
 ) {
     use rayon::prelude::*;
-    signatures.clear();
+    // Every signature is written (the rows start from zero themselves): no zeroing here
+    // where the buffer already has the size.
     signatures.resize(width * height, 0);
     if width == 0 || height == 0 {
         return;
@@ -87,6 +88,7 @@ pub fn census_transform_into(
                 unsafe { census_row_avx2(pixels, width, height, window, y, padded, out) };
                 return;
             }
+            out.fill(0);
             census_row(pixels, width, height, window, y, padded, out);
         },
     );
@@ -107,7 +109,110 @@ unsafe fn census_row_avx2(
     padded: &mut [f32],
     out: &mut [u64],
 ) {
-    census_row(pixels, width, height, window, y, padded, out)
+    if window.bits() > 32 {
+        out.fill(0);
+        return census_row(pixels, width, height, window, y, padded, out);
+    }
+    match (window.width, window.height) {
+        // SAFETY (both): AVX2 as the caller guarantees.
+        (5, 5) => unsafe { census_row_narrow::<5, 5>(pixels, width, height, y, out) },
+        (w, h) => unsafe { census_row_narrow_any(pixels, (width, height), (w, h), y, out) },
+    }
+}
+
+/// [`census_row_narrow_any`] for a `W × H` window known at compile time (the loops unroll).
+///
+/// # Safety
+/// As [`census_row_narrow_any`].
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn census_row_narrow<const W: usize, const H: usize>(
+    pixels: &[f32],
+    width: usize,
+    height: usize,
+    y: usize,
+    out: &mut [u64],
+) {
+    // SAFETY: forwarded.
+    unsafe { census_row_narrow_any(pixels, (width, height), (W, H), y, out) }
+}
+
+/// The signatures of row `y` for a window of at most 32 bits, 8 pixels per instruction
+/// where the window lies inside the row (the bits in the scalar code's order: the first
+/// neighbour ends in bit 0), one at a time near the ends (edge pixels replicated).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn census_row_narrow_any(
+    pixels: &[f32],
+    (width, height): (usize, usize),
+    (window_width, window_height): (usize, usize),
+    y: usize,
+    out: &mut [u64],
+) {
+    use std::arch::x86_64::*;
+    let (rx, ry) = (window_width / 2, window_height / 2);
+    assert!(
+        pixels.len() >= width * height
+            && out.len() >= width
+            && y < height
+            && window_width * window_height <= 33
+    );
+    let row_start = |dy: usize| (y + dy).saturating_sub(ry).min(height - 1) * width;
+    let centre = y * width;
+    // Pixels x with x − rx ≥ 0 and x + rx < width, 8 at a time.
+    let mut x0 = rx;
+    while x0 + 8 + rx <= width {
+        // SAFETY: every neighbour index row_start(dy) + x0 − rx + dx + 8 ≤ row_start(dy) +
+        // width; out holds width entries.
+        unsafe {
+            let p = pixels.as_ptr();
+            let c = _mm256_loadu_ps(p.add(centre + x0));
+            let mut signature = _mm256_setzero_si256();
+            // Last neighbour first: each shifts the earlier ones up a bit.
+            for dy in (0..window_height).rev() {
+                let row = p.add(row_start(dy) + x0 - rx);
+                for dx in (0..window_width).rev() {
+                    if dy == ry && dx == rx {
+                        continue;
+                    }
+                    // n < c, false for NaN (as the scalar comparison); all ones is −1.
+                    let darker = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_loadu_ps(row.add(dx)), c);
+                    signature = _mm256_sub_epi32(
+                        _mm256_add_epi32(signature, signature),
+                        _mm256_castps_si256(darker),
+                    );
+                }
+            }
+            let o = out.as_mut_ptr().add(x0) as *mut __m256i;
+            _mm256_storeu_si256(o, _mm256_cvtepu32_epi64(_mm256_castsi256_si128(signature)));
+            _mm256_storeu_si256(
+                o.add(1),
+                _mm256_cvtepu32_epi64(_mm256_extracti128_si256::<1>(signature)),
+            );
+        }
+        x0 += 8;
+    }
+    for x in (0..rx.min(width)).chain(x0.max(rx.min(width))..width) {
+        let c = pixels[centre + x];
+        let mut signature = 0u64;
+        let mut bit = 0;
+        for dy in 0..window_height {
+            let row = &pixels[row_start(dy)..row_start(dy) + width];
+            for dx in 0..window_width {
+                if dy == ry && dx == rx {
+                    continue;
+                }
+                let n = row[(x + dx).saturating_sub(rx).min(width - 1)];
+                signature |= ((n < c) as u64) << bit;
+                bit += 1;
+            }
+        }
+        out[x] = signature;
+    }
 }
 
 /// The signatures of row `y`; `padded` holds `width + window.width − 1` entries.
@@ -296,6 +401,45 @@ mod tests {
             height: 9,
         };
         assert!(big.validate().unwrap_err().contains("80 comparison bits"));
+    }
+
+    /// The transform as the plain row loop computes it.
+    fn scalar_census(
+        pixels: &[f32],
+        width: usize,
+        height: usize,
+        window: CensusWindow,
+    ) -> Vec<u64> {
+        let mut out = vec![0u64; width * height];
+        let mut padded = vec![0.0f32; width + window.width - 1];
+        for (y, row) in out.chunks_exact_mut(width).enumerate() {
+            census_row(pixels, width, height, window, y, &mut padded, row);
+        }
+        out
+    }
+
+    #[test]
+    fn the_vector_rows_match_the_plain_loop() {
+        // Ties, NaNs, rows shorter and longer than a vector plus the window.
+        for (width, height) in [(3, 4), (12, 5), (29, 9), (64, 3)] {
+            let pixels: Vec<f32> = (0..width * height)
+                .map(|i| match (i * 7919) % 23 {
+                    0 => f32::NAN,
+                    v => (v % 9) as f32,
+                })
+                .collect();
+            for (w, h) in [(5, 5), (3, 3), (9, 3), (7, 5), (9, 7)] {
+                let window = CensusWindow {
+                    width: w,
+                    height: h,
+                };
+                assert_eq!(
+                    census_transform(&pixels, width, height, window),
+                    scalar_census(&pixels, width, height, window),
+                    "{width}×{height}, window {w}×{h}"
+                );
+            }
+        }
     }
 
     #[test]

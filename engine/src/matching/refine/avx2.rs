@@ -210,9 +210,14 @@ unsafe fn winners_with<const C: usize>(
     };
     // The last 32 levels' padding: `NO_SUM << 7` for the winner (never wins, see [`winner`]),
     // all ones for the target pixels' minima (never smaller, see `level_tags`).
-    let winner_pad = [0, 1].map(|i| _mm256_slli_epi16::<7>(load(padding.as_ptr().wrapping_add(16 * i))));
-    let right_pad =
-        [0, 1].map(|i| _mm256_cmpgt_epi16(load(padding.as_ptr().wrapping_add(16 * i)), _mm256_setzero_si256()));
+    let winner_pad =
+        [0, 1].map(|i| _mm256_slli_epi16::<7>(load(padding.as_ptr().wrapping_add(16 * i))));
+    let right_pad = [0, 1].map(|i| {
+        _mm256_cmpgt_epi16(
+            load(padding.as_ptr().wrapping_add(16 * i)),
+            _mm256_setzero_si256(),
+        )
+    });
     let levels = LEVEL_NUMBERS.as_ptr();
     for class in 0..16.min(width) {
         for x in (class..width).step_by(16) {
