@@ -716,12 +716,15 @@ pub(crate) fn remove_speckles_in(
     }
     use rayon::prelude::*;
     // Union-find (each pixel joined to its left and upper neighbours): the same regions as
-    // a flood fill from every pixel. Bands of rows are joined in parallel, then the seams
-    // between them; then every pixel gets its root and small regions go.
+    // a flood fill from every pixel. Bands of rows are joined, flattened and counted in
+    // parallel, then the seams between them joined (their roots' sizes added); then every
+    // pixel finds its root and small regions go, in parallel again.
     let n = width * height;
-    let parent = &mut buffers.parent;
-    parent.clear();
-    parent.extend(0..n as u32);
+    let cap = min_region_px.min(u32::MAX as usize) as u32;
+    let (parent, size) = (&mut buffers.parent, &mut buffers.size);
+    // Every entry is written below before it is read.
+    parent.resize(n, 0);
+    size.resize(n, 0);
     let joined = |a: f32, b: f32| (a - b).abs() <= max_step_px; // false for NaN
     let band_rows = height
         .div_ceil(4 * rayon::current_num_threads().max(1))
@@ -729,11 +732,16 @@ pub(crate) fn remove_speckles_in(
     let disparity_ref: &[f32] = disparity;
     parent
         .par_chunks_mut(band_rows * width)
+        .zip(size.par_chunks_mut(band_rows * width))
         .enumerate()
-        .for_each(|(band, local)| {
+        .for_each(|(band, (local, local_size))| {
             // `local` holds the band's parents; its pixels' global indices start at `first`.
             let first = band * band_rows * width;
             let rows = local.len() / width;
+            for (i, p) in local.iter_mut().enumerate() {
+                *p = (first + i) as u32;
+            }
+            local_size.fill(0);
             for y in 0..rows {
                 for x in 0..width {
                     let p = first + y * width + x;
@@ -759,36 +767,48 @@ pub(crate) fn remove_speckles_in(
                     }
                 }
             }
+            // Links point to smaller indices inside the band, so one pass in index order
+            // turns each parent into its root, and the sizes come with it (saturating at
+            // the minimum: only "small or not" matters).
+            for i in 0..local.len() {
+                let root = local[local[i] as usize - first];
+                local[i] = root;
+                if !disparity_ref[first + i].is_nan() {
+                    let count = &mut local_size[root as usize - first];
+                    *count = (*count + 1).min(cap);
+                }
+            }
         });
     for seam in (band_rows..height).step_by(band_rows) {
         for x in 0..width {
             let p = seam * width + x;
             if joined(disparity[p], disparity[p - width]) {
-                union_in(parent, 0, p as u32, (p - width) as u32);
+                let (a, b) = (
+                    find_in(parent, 0, p as u32),
+                    find_in(parent, 0, (p - width) as u32),
+                );
+                let (keep, link) = (a.min(b), a.max(b));
+                if keep != link {
+                    parent[link as usize] = keep;
+                    size[keep as usize] = (size[keep as usize] + size[link as usize]).min(cap);
+                }
             }
         }
     }
-    // Every link points to a smaller index (roots are their region's first pixel), so one
-    // pass in index order turns each parent into the root; the sizes come with it
-    // (saturating at the minimum: only "small or not" matters).
-    let cap = min_region_px.min(u32::MAX as usize) as u32;
-    let size = &mut buffers.size;
-    size.clear();
-    size.resize(n, 0);
-    for p in 0..n {
-        let r = parent[parent[p] as usize];
-        parent[p] = r;
-        if !disparity[p].is_nan() {
-            size[r as usize] = (size[r as usize] + 1).min(cap);
+    let (parent, size): (&[u32], &[u32]) = (parent, size);
+    let root_of = |p: usize| {
+        let mut r = parent[p];
+        while parent[r as usize] != r {
+            r = parent[r as usize];
         }
-    }
-    let root = parent;
+        r
+    };
     disparity
         .par_iter_mut()
         .zip(confidence.par_iter_mut())
-        .zip(root.par_iter())
-        .map(|((d, c), &r)| {
-            if !d.is_nan() && (size[r as usize] as usize) < min_region_px {
+        .enumerate()
+        .map(|(p, (d, c))| {
+            if !d.is_nan() && (size[root_of(p) as usize] as usize) < min_region_px {
                 *d = f32::NAN;
                 *c = 0.0;
                 1
@@ -811,17 +831,6 @@ fn find_in(parent: &mut [u32], first: usize, mut p: u32) -> u32 {
         let grand = parent[up as usize - first];
         parent[p as usize - first] = grand;
         p = grand;
-    }
-}
-
-/// Joins the trees of `a` and `b`; the smaller root index becomes the root.
-#[inline(always)]
-fn union_in(parent: &mut [u32], first: usize, a: u32, b: u32) {
-    let (ra, rb) = (find_in(parent, first, a), find_in(parent, first, b));
-    if ra < rb {
-        parent[rb as usize - first] = ra;
-    } else if rb < ra {
-        parent[ra as usize - first] = rb;
     }
 }
 

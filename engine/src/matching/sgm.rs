@@ -313,12 +313,10 @@ impl Matcher for SgmMatcher {
                 range.min_px, range.max_px
             )));
         }
-        let mut disparity = Image::filled(width, height, f32::NAN);
-        let mut confidence = Image::filled(width, height, 0.0f32);
         if width == 0 || height == 0 {
             return Ok(DisparityMap {
-                disparity_px: disparity,
-                confidence,
+                disparity_px: Image::filled(width, height, f32::NAN),
+                confidence: Image::filled(width, height, 0.0f32),
             });
         }
         let images = PreparedPair::new(pair, &self.config, self.prepared.take());
@@ -333,6 +331,8 @@ impl Matcher for SgmMatcher {
             "sgm: matching {} pixel-disparities",
             width * height * levels
         );
+        // The strips' kept rows partition 0..height in order.
+        let mut kept_rows: Vec<RowResult> = Vec::with_capacity(height);
         for strip in &strips {
             let problem = StripProblem {
                 images: &images,
@@ -342,15 +342,31 @@ impl Matcher for SgmMatcher {
                 levels,
             };
             let rows = match_strip(&problem, &self.spare);
-            for (y, row) in strip.computed.clone().zip(rows) {
-                if strip.kept.contains(&y) {
-                    if let Some((d, c)) = row {
-                        disparity.data[y * width..(y + 1) * width].copy_from_slice(&d);
-                        confidence.data[y * width..(y + 1) * width].copy_from_slice(&c);
-                    }
-                }
-            }
+            kept_rows.extend(
+                strip
+                    .computed
+                    .clone()
+                    .zip(rows)
+                    .filter(|(y, _)| strip.kept.contains(y))
+                    .map(|(_, row)| row),
+            );
         }
+        let (disparity, confidence) = rayon::join(
+            || {
+                Image::from_vec(
+                    width,
+                    height,
+                    joined_rows(&kept_rows, width, f32::NAN, |r| &r.0),
+                )
+            },
+            || Image::from_vec(width, height, joined_rows(&kept_rows, width, 0.0, |r| &r.1)),
+        );
+        let (Some(mut disparity), Some(mut confidence)) = (disparity, confidence) else {
+            return Err(fail(format!(
+                "{} of {height} rows matched (strip plan)",
+                kept_rows.len()
+            )));
+        };
         let mut speckles = self.speckles.take().unwrap_or_default();
         remove_speckles_in(
             &mut disparity.data,
@@ -367,6 +383,37 @@ impl Matcher for SgmMatcher {
             confidence,
         })
     }
+}
+
+/// One image of `rows` (`missing` where a row was not matched), written in parallel: fresh
+/// pages are faulted in by both threads, and nothing is written twice.
+fn joined_rows(
+    rows: &[RowResult],
+    width: usize,
+    missing: f32,
+    part: impl Fn(&(Vec<f32>, Vec<f32>)) -> &Vec<f32> + Sync,
+) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut data: Vec<f32> = Vec::with_capacity(rows.len() * width);
+    data.spare_capacity_mut()[..rows.len() * width]
+        .par_chunks_mut(width.max(1))
+        .zip(rows)
+        .for_each(|(out, row)| match row.as_ref().map(&part) {
+            Some(values) if values.len() == out.len() => {
+                for (o, &v) in out.iter_mut().zip(values) {
+                    o.write(v);
+                }
+            }
+            _ => {
+                for o in out.iter_mut() {
+                    o.write(missing);
+                }
+            }
+        });
+    // SAFETY: every one of the rows.len() · width entries was written above (each chunk
+    // wholly, in either arm).
+    unsafe { data.set_len(rows.len() * width) };
+    data
 }
 
 /// Census signatures, validity and normalised intensity of both images.
