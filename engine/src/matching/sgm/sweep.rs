@@ -1009,7 +1009,9 @@ fn aggregate_row_in<const K: u8, const N: usize, const FINISH: bool, const BACKW
         })
     };
     let p2_rows = b.p2.as_ptr();
-    let stream = !FINISH && b.streams(stride, if K == AVX2 { 32 } else { 64 });
+    // Streaming stores for the parked sums on AVX-512 only: on the AVX2-only AMD EPYC of
+    // BENCHMARKS.md plain stores made the whole match 6 % faster.
+    let stream = !FINISH && K == AVX512 && b.streams(stride, 64);
     #[cfg(target_arch = "x86_64")]
     if K == AVX2 {
         let r = avx2::Row {
@@ -1031,13 +1033,7 @@ fn aggregate_row_in<const K: u8, const N: usize, const FINISH: bool, const BACKW
         // SAFETY: `K == AVX2` runs inside the function compiled for AVX2; the buffers are
         // laid out as `avx2::Row` says (checked above), `stride` a multiple of 32 (the
         // kernel's `LANES`).
-        unsafe {
-            if stream {
-                avx2::row::<N, FINISH, BACKWARD, true>(&r)
-            } else {
-                avx2::row::<N, FINISH, BACKWARD, false>(&r)
-            }
-        };
+        unsafe { avx2::row::<N, FINISH, BACKWARD>(&r) };
         return;
     }
     let full = stride.is_multiple_of(64);
@@ -1095,24 +1091,7 @@ fn aggregate_row_in<const K: u8, const N: usize, const FINISH: bool, const BACKW
         // `hq` entries (three checked above); `out` never aliases a `previous` (other
         // horizontal slot, other row buffer).
         let minima = unsafe {
-            if K == AVX2 {
-                #[cfg(target_arch = "x86_64")]
-                {
-                    avx2::pixel::<N, FINISH>(
-                        cost,
-                        &previous,
-                        &previous_min,
-                        pass.p1,
-                        &p2,
-                        &out,
-                        parked,
-                        sums,
-                        stream,
-                    )
-                }
-                #[cfg(not(target_arch = "x86_64"))]
-                unreachable!()
-            } else if K == AVX512 {
+            if K == AVX512 {
                 #[cfg(target_arch = "x86_64")]
                 {
                     if full {

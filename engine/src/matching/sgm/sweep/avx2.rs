@@ -216,122 +216,6 @@ pub(super) unsafe fn nibble_planes(
     }
 }
 
-/// [`super::pixel_scalar`], 32 levels per instruction (`cost.len()` a multiple of 32).
-///
-/// `stream`: park with streaming stores (`parked` 32-byte aligned).
-///
-/// # Safety
-/// As [`super::pixel_scalar`]; the CPU must support AVX2.
-#[inline]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn pixel<const N: usize, const FINISH: bool>(
-    cost: &[u8],
-    previous: &[*const u8; N],
-    previous_min: &[u8; N],
-    p1: u8,
-    p2: &[u8; N],
-    out: &[*mut u8; N],
-    parked: &mut [u8],
-    sums: &mut [u16],
-    stream: bool,
-) -> [u8; N] {
-    let stride = cost.len();
-    assert!(
-        stride.is_multiple_of(32)
-            && parked.len() >= stride
-            && sums.len() >= stride
-            && N <= 4
-            && (!stream || parked.as_ptr().align_offset(32) == 0)
-    );
-    let p1 = _mm256_set1_epi8(p1 as i8);
-    let jump: [__m256i; N] =
-        std::array::from_fn(|i| _mm256_set1_epi8(previous_min[i].saturating_add(p2[i]) as i8));
-    let subtract: [__m256i; N] = std::array::from_fn(|i| _mm256_set1_epi8(previous_min[i] as i8));
-    let mut minimum = [_mm256_set1_epi8(-1); N];
-    let (cp, fp, sp) = (cost.as_ptr(), parked.as_mut_ptr(), sums.as_mut_ptr());
-    let pads = _mm256_set1_epi8(-1);
-    let load = |p: *const u8| {
-        // SAFETY: the caller's bounds (32 entries from `p` inside a vector).
-        unsafe { _mm256_loadu_si256(p as *const __m256i) }
-    };
-    let mut h_before = pads;
-    // The horizontal vector holds stride.next_multiple_of(64) ≥ 32 entries.
-    let mut h_same = load(previous[0]);
-    let mut o = 0;
-    while o < stride {
-        // SAFETY: o + 32 ≤ stride (+ 2 for the padded vectors), as the caller guarantees.
-        unsafe {
-            let c = load(cp.add(o));
-            let h_next = if o + 32 < stride {
-                load(previous[0].add(o + 32))
-            } else {
-                pads
-            };
-            let mut pairs = [_mm256_setzero_si256(); 2];
-            for i in 0..N {
-                let (neighbours, same) = if i == 0 {
-                    // The vector just written (the previous pixel), shifted by a lane in
-                    // registers: misaligned loads of a pending store would stall.
-                    let below = _mm256_alignr_epi8::<15>(
-                        h_same,
-                        _mm256_permute2x128_si256::<0x03>(h_same, h_before),
-                    );
-                    let above = _mm256_alignr_epi8::<1>(
-                        _mm256_permute2x128_si256::<0x21>(h_same, h_next),
-                        h_same,
-                    );
-                    (_mm256_min_epu8(below, above), h_same)
-                } else {
-                    let p = previous[i].add(o);
-                    (_mm256_min_epu8(load(p), load(p.add(2))), load(p.add(1)))
-                };
-                // min(b + P1, a + P1) = min(b, a) + P1 (saturating: monotonic).
-                let smooth = _mm256_min_epu8(
-                    _mm256_min_epu8(same, jump[i]),
-                    _mm256_adds_epu8(neighbours, p1),
-                );
-                let l = _mm256_sub_epi8(_mm256_add_epi8(c, smooth), subtract[i]);
-                let at = if i == 0 { o } else { o + 1 };
-                _mm256_storeu_si256(out[i].add(at) as *mut __m256i, l);
-                minimum[i] = _mm256_min_epu8(minimum[i], l);
-                pairs[i / 2] = if i % 2 == 0 {
-                    l
-                } else {
-                    _mm256_add_epi8(pairs[i / 2], l)
-                };
-            }
-            let own = if N > 2 {
-                _mm256_adds_epu8(pairs[0], pairs[1])
-            } else {
-                pairs[0]
-            };
-            if FINISH {
-                let widen = |v: __m128i| _mm256_cvtepu8_epi16(v);
-                let low = _mm256_add_epi16(
-                    widen(_mm_loadu_si128(fp.add(o) as *const __m128i)),
-                    widen(_mm256_castsi256_si128(own)),
-                );
-                let high = _mm256_add_epi16(
-                    widen(_mm_loadu_si128(fp.add(o + 16) as *const __m128i)),
-                    widen(_mm256_extracti128_si256::<1>(own)),
-                );
-                _mm256_storeu_si256(sp.add(o) as *mut __m256i, low);
-                _mm256_storeu_si256(sp.add(o + 16) as *mut __m256i, high);
-            } else if stream {
-                _mm256_stream_si256(fp.add(o) as *mut __m256i, own);
-            } else {
-                _mm256_storeu_si256(fp.add(o) as *mut __m256i, own);
-            }
-            (h_before, h_same) = (h_same, h_next);
-        }
-        o += 32;
-    }
-    let m: [__m256i; 4] = std::array::from_fn(|i| minimum[if N == 4 { i } else { i % N }]);
-    let found = horizontal_min4_u8(m);
-    std::array::from_fn(|i| found[i])
-}
-
 /// A row of [`row`]'s work as raw pointers, laid out as `super::aggregate_row_in` checks:
 /// at scan position `s` (image column `x`), the cost, parked and sums vectors of `x` at
 /// `x·stride`; the horizontal path's three slots of `hq` entries (slot 0 the zero vector,
@@ -356,23 +240,16 @@ pub(super) struct Row {
     pub p2: *const u8,
 }
 
-/// The `N` path steps of every pixel of a row, the same as [`pixel`] for each in turn with
-/// the setup between pixels kept to pointer arithmetic. `STREAM`: park with streaming
-/// stores (`parked` and `stride` multiples of 32).
+/// The `N` path steps of every pixel of a row, the same as [`super::pixel_scalar`] for each
+/// in turn, 32 levels per instruction, with the setup between pixels kept to pointer
+/// arithmetic (and the parked sums written with plain stores).
 ///
 /// # Safety
 /// The CPU must support AVX2; `r` must describe buffers as [`Row`] says, `stride` a
 /// multiple of 32.
 #[inline]
 #[target_feature(enable = "avx2")]
-pub(super) unsafe fn row<
-    const N: usize,
-    const FINISH: bool,
-    const BACKWARD: bool,
-    const STREAM: bool,
->(
-    r: &Row,
-) {
+pub(super) unsafe fn row<const N: usize, const FINISH: bool, const BACKWARD: bool>(r: &Row) {
     let (width, stride, q, hq) = (r.width, r.stride, r.q, r.hq);
     assert!((2..=4).contains(&N) && stride.is_multiple_of(32) && hq >= stride + 32);
     let p1 = _mm256_set1_epi8(r.p1 as i8);
@@ -487,8 +364,6 @@ pub(super) unsafe fn row<
                     );
                     _mm256_storeu_si256(sp.add(o) as *mut __m256i, low);
                     _mm256_storeu_si256(sp.add(o + 16) as *mut __m256i, high);
-                } else if STREAM {
-                    _mm256_stream_si256(fp.add(o) as *mut __m256i, own);
                 } else {
                     _mm256_storeu_si256(fp.add(o) as *mut __m256i, own);
                 }
