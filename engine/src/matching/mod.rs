@@ -101,25 +101,31 @@ pub fn validate_input(pair: &RectifiedPair, range: DisparityRange) -> Result<(),
 /// `pixels` (NaN invalid) mapped linearly from their 1st–99th percentile to 0–255, in the
 /// buffer `out`.
 pub(crate) fn normalised_intensity(pixels: &[f32], out: Vec<u8>) -> Vec<u8> {
-    normalised_intensity_of(pixels.len(), |i| pixels[i], out)
+    normalised_intensity_of(pixels.len(), || pixels.iter().copied(), out)
 }
 
 /// [`normalised_intensity`] of `pixels` with those outside `mask` taken as invalid.
 pub(crate) fn masked_normalised_intensity(pixels: &[f32], mask: &[bool], out: Vec<u8>) -> Vec<u8> {
-    let len = pixels.len().min(mask.len());
-    normalised_intensity_of(len, |i| if mask[i] { pixels[i] } else { f32::NAN }, out)
+    let masked = || {
+        pixels
+            .iter()
+            .zip(mask)
+            .map(|(&p, &m)| if m { p } else { f32::NAN })
+    };
+    normalised_intensity_of(pixels.len().min(mask.len()), masked, out)
 }
 
-/// [`normalised_intensity`] of the `len` pixels `pixel(0..len)`.
+/// [`normalised_intensity`] of the `len` pixels that `pixels()` yields (each call from the
+/// first).
 #[inline(always)]
-fn normalised_intensity_of(len: usize, pixel: impl Fn(usize) -> f32, mut out: Vec<u8>) -> Vec<u8> {
+fn normalised_intensity_of<I: Iterator<Item = f32>>(
+    len: usize,
+    pixels: impl Fn() -> I,
+    mut out: Vec<u8>,
+) -> Vec<u8> {
     out.clear();
     let step = (len / 100_000).max(1);
-    let mut sample: Vec<f32> = (0..len)
-        .step_by(step)
-        .map(&pixel)
-        .filter(|p| p.is_finite())
-        .collect();
+    let mut sample: Vec<f32> = pixels().step_by(step).filter(|p| p.is_finite()).collect();
     if sample.is_empty() {
         out.resize(len, 0);
         return out;
@@ -135,8 +141,7 @@ fn normalised_intensity_of(len: usize, pixel: impl Fn(usize) -> f32, mut out: Ve
     } else {
         1.0
     };
-    out.extend((0..len).map(|i| {
-        let p = pixel(i);
+    out.extend(pixels().map(|p| {
         if p.is_finite() {
             ((p - low) * scale).clamp(0.0, 255.0) as u8
         } else {

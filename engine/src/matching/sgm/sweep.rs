@@ -184,6 +184,8 @@ struct Pass {
     q: usize,
     p1: u8,
     p2_lut: [u8; 256],
+    /// The table is constant from entry `16 · p2_tables` on.
+    p2_tables: usize,
     /// Scan-x offsets of the paths that come from the previous row (vertical, diagonals).
     row_offsets: &'static [isize],
 }
@@ -196,12 +198,20 @@ fn sweep_with<const K: u8>(problem: &StripProblem<'_>, backward: bool, slots: &[
     let levels = problem.levels;
     let stride = levels.next_multiple_of(LANES);
     let eight = config.paths == SgmPaths::Eight;
+    let p2_lut = config.p2_by_intensity_step().map(|p| p.min(255) as u8);
     let pass = Pass {
         width,
         stride,
         q: stride + 2,
         p1: config.p1 as u8,
-        p2_lut: config.p2_by_intensity_step().map(|p| p.min(255) as u8),
+        p2_lut,
+        p2_tables: (0..=16)
+            .find(|&t| {
+                p2_lut[(16 * t).min(255)..]
+                    .iter()
+                    .all(|&p| p == p2_lut[255])
+            })
+            .unwrap_or(16),
         row_offsets: if eight { &[0, -1, 1] } else { &[0] },
     };
     let bits = config.census_window.bits();
@@ -898,10 +908,12 @@ const ROW_OFFSETS: [isize; 3] = [0, -1, 1];
 /// previous pixel outside the row: there the previous vector is the zero sentinel, on which
 /// any P2 gives the same step). One pass over the row instead of lookups between the
 /// recurrences.
-fn fill_p2_rows<const N: usize, const BACKWARD: bool>(pass: &Pass, b: &mut RowBuffers<'_>) {
+fn fill_p2_rows<const K: u8, const N: usize, const BACKWARD: bool>(
+    pass: &Pass,
+    b: &mut RowBuffers<'_>,
+) {
     let width = pass.width;
     let default = pass.p1 + 1;
-    let lut = &pass.p2_lut;
     // The row and the one above in scan order, the latter between two pads.
     let (here, above) = b.p2_intensity.split_at_mut(width);
     let above = &mut above[..width + 2];
@@ -921,9 +933,7 @@ fn fill_p2_rows<const N: usize, const BACKWARD: bool>(pass: &Pass, b: &mut RowBu
     for ((p, &h), &before) in horizontal[1..].iter_mut().zip(&here[1..]).zip(&*here) {
         *p = h.abs_diff(before);
     }
-    for p in &mut horizontal[1..] {
-        *p = lut[*p as usize];
-    }
+    look_up::<K>(pass, &mut horizontal[1..]);
     let Some(above_row) = b.previous_intensity else {
         row_back.fill(default);
         return;
@@ -934,9 +944,7 @@ fn fill_p2_rows<const N: usize, const BACKWARD: bool>(pass: &Pass, b: &mut RowBu
         for ((p, &h), &a) in p2.iter_mut().zip(&*here).zip(from) {
             *p = h.abs_diff(a);
         }
-        for p in p2.iter_mut() {
-            *p = lut[*p as usize];
-        }
+        look_up::<K>(pass, p2);
         // The previous pixel of the row's first (−1) or last (+1) scan position lies
         // outside the row.
         match offset {
@@ -944,6 +952,21 @@ fn fill_p2_rows<const N: usize, const BACKWARD: bool>(pass: &Pass, b: &mut RowBu
             1 => p2[width - 1] = default,
             _ => {}
         }
+    }
+}
+
+/// `values[i] = pass.p2_lut[values[i]]`: with AVX2, 32 at a time from the table's first
+/// `16 · p2_tables` entries (`VPSHUFB`, 16 entries per lookup; the rest is constant).
+#[inline(always)]
+fn look_up<const K: u8>(pass: &Pass, values: &mut [u8]) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if K == AVX2 && pass.p2_tables <= 8 {
+        // SAFETY: `K == AVX2` runs inside the function compiled for AVX2.
+        done = unsafe { avx2::look_up(&pass.p2_lut, pass.p2_tables, values) };
+    }
+    for v in &mut values[done..] {
+        *v = pass.p2_lut[*v as usize];
     }
 }
 
@@ -981,7 +1004,7 @@ fn aggregate_row_in<const K: u8, const N: usize, const FINISH: bool, const BACKW
                 .chain(b.current_minima[..N - 1].iter())
                 .all(|m| m.len() >= width + 2)
     );
-    fill_p2_rows::<N, BACKWARD>(pass, &mut b);
+    fill_p2_rows::<K, N, BACKWARD>(pass, &mut b);
     let horizontal = b.horizontal.as_mut_ptr();
     // Row-back path j's previous vectors and minima, shifted so that scan position
     // `scan_x` reads index `scan_x` (padded index `scan_x + offset + 1`).
@@ -1429,6 +1452,53 @@ fn horizontal_min4_u8(m: [std::arch::x86_64::__m512i; 4]) -> [u8; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn p2_lookups_by_nibble_tables_match_the_table() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("SKIP: no AVX2");
+            return;
+        }
+        for (p1, p2, epsilon) in [
+            (24, 100, 16.0),
+            (6, 48, 16.0),
+            (8, 120, 4.0),
+            (2, 90, 200.0),
+        ] {
+            let config = SgmConfig {
+                p1,
+                p2,
+                p2_edge_epsilon: epsilon,
+                ..SgmConfig::default()
+            };
+            let p2_lut = config.p2_by_intensity_step().map(|p| p.min(255) as u8);
+            let p2_tables = (0..=16)
+                .find(|&t| {
+                    p2_lut[(16 * t).min(255)..]
+                        .iter()
+                        .all(|&p| p == p2_lut[255])
+                })
+                .unwrap_or(16);
+            let pass = Pass {
+                width: 1,
+                stride: 32,
+                q: 34,
+                p1: p1 as u8,
+                p2_lut,
+                p2_tables,
+                row_offsets: &[0],
+            };
+            // Every step twice, and a tail that is not a whole vector.
+            let steps: Vec<u8> = (0..300).map(|i| (i * 37 % 256) as u8).collect();
+            let mut looked_up = steps.clone();
+            look_up::<AVX2>(&pass, &mut looked_up);
+            let expected: Vec<u8> = steps.iter().map(|&d| p2_lut[d as usize]).collect();
+            assert_eq!(
+                looked_up, expected,
+                "P1 {p1}, P2 {p2}, ε {epsilon}: {p2_tables} tables"
+            );
+        }
+    }
     use crate::matching::sgm::tests::shifted_noise_pair;
     use crate::matching::sgm::{PreparedPair, SgmConfig};
 

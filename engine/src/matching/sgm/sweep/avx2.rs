@@ -216,6 +216,45 @@ pub(super) unsafe fn nibble_planes(
     }
 }
 
+/// `values[i] = table[values[i]]` for the first multiple of 32 values, `table` constant from
+/// entry `16 · tables` on (`tables ≤ 8`); returns how many were done.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn look_up(table: &[u8; 256], tables: usize, values: &mut [u8]) -> usize {
+    assert!(tables <= 8);
+    let rest = _mm256_set1_epi8(table[255] as i8);
+    // Entries 16t..16t + 16 in both 128-bit lanes.
+    let parts: [__m256i; 8] = std::array::from_fn(|t| {
+        // SAFETY: 16t + 16 ≤ 128 ≤ 256 entries.
+        unsafe {
+            _mm256_broadcastsi128_si256(_mm_loadu_si128(
+                table.as_ptr().add(16 * t) as *const __m128i
+            ))
+        }
+    });
+    let nibble = _mm256_set1_epi8(15);
+    let full = values.len() / 32 * 32;
+    for at in (0..full).step_by(32) {
+        // SAFETY: at + 32 ≤ values.len().
+        unsafe {
+            let p = values.as_mut_ptr().add(at) as *mut __m256i;
+            let v = _mm256_loadu_si256(p);
+            let high = _mm256_and_si256(_mm256_srli_epi16::<4>(v), nibble);
+            let low = _mm256_and_si256(v, nibble);
+            let mut out = rest;
+            for (t, &part) in parts.iter().enumerate().take(tables) {
+                let here = _mm256_cmpeq_epi8(high, _mm256_set1_epi8(t as i8));
+                out = _mm256_blendv_epi8(out, _mm256_shuffle_epi8(part, low), here);
+            }
+            _mm256_storeu_si256(p, out);
+        }
+    }
+    full
+}
+
 /// A row of [`row`]'s work as raw pointers, laid out as `super::aggregate_row_in` checks:
 /// at scan position `s` (image column `x`), the cost, parked and sums vectors of `x` at
 /// `x·stride`; the horizontal path's three slots of `hq` entries (slot 0 the zero vector,
