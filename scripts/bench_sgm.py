@@ -138,18 +138,25 @@ def main():
     for name, sgbm in matchers:
         cv_out[name] = sgbm.compute(reference, target)  # warm-up
     ours_ms = []
+    # Per round, the median of each matcher's runs: the paired ratios cancel the host's
+    # slow drifts (a shared machine's speed changes by tens of percent within minutes).
+    round_ms = {name: [] for name, _ in matchers}
+    round_ms["ours"] = []
     for _ in range(args.rounds):
         for name, sgbm in matchers:
             for _ in range(args.repeats):
                 start = time.perf_counter()
                 cv_out[name] = sgbm.compute(reference, target)
                 cv_ms[name].append((time.perf_counter() - start) * 1e3)
+            round_ms[name].append(statistics.median(cv_ms[name][-args.repeats:]))
         result = subprocess.run(
             [args.runner, ref_path, tgt_path, "0", str(args.levels - 1), str(args.repeats),
              str(args.threads), out_path],
             check=True, capture_output=True, text=True,
         )
-        ours_ms += [float(line.split()[1]) for line in result.stdout.splitlines() if line.startswith("run_ms")]
+        runs = [float(line.split()[1]) for line in result.stdout.splitlines() if line.startswith("run_ms")]
+        ours_ms += runs
+        round_ms["ours"].append(statistics.median(runs))
 
     ours = np.fromfile(out_path, dtype="<f4").reshape(h, w)
     work_pd = w * h * args.levels
@@ -172,7 +179,12 @@ def main():
               f"|err| < 1 px {within1:.3f}")
     ours_med = statistics.median(ours_ms)
     for name, _ in matchers:
-        print(f"ratio dsmtiles / {name} throughput: {statistics.median(cv_ms[name]) / ours_med:.2f}")
+        paired = sorted(c / o for c, o in zip(round_ms[name], round_ms["ours"]))
+        low, high = np.percentile(paired, [25, 75])
+        print(f"ratio dsmtiles / {name} throughput: {statistics.median(cv_ms[name]) / ours_med:.2f} "
+              f"(medians of all runs); per round {statistics.median(paired):.2f} "
+              f"(quartiles {low:.2f}–{high:.2f}, {len(paired)} rounds); "
+              f"of the fastest runs {min(cv_ms[name]) / min(ours_ms):.2f}")
     print(f"opencv {cv2.__version__}")
 
 

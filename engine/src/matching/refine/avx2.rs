@@ -671,6 +671,15 @@ unsafe fn gradient_group(
         ))
     };
     let (first, last) = (-(hx as i32), hx as i32);
+    // The windows of dx = first..=last (the same in every row), then none.
+    let windows: [__m256; 2 * GRADIENT_HALF_WINDOW.0 + 2] = std::array::from_fn(|i| {
+        let dx = first + i as i32;
+        if dx <= last {
+            window(dx)
+        } else {
+            none
+        }
+    });
     // Where every active lane's 8 target samples from u − hx lie inside the image in every
     // row, they come by one load per lane and a transpose instead of gathers (the lanes of a
     // window read the same samples either way; the others are not summed). The inactive
@@ -706,10 +715,10 @@ unsafe fn gradient_group(
             transposed_samples(params.target.as_ptr(), row - hx as i32, &lane_u)
         });
         let sample = |e: i32| samples.as_ref().map(|t| t[(e + hx as i32) as usize]);
-        let mut k = window(first);
+        let mut k = windows[0];
         let mut j0 = sample(first).unwrap_or_else(|| target_at(first, k));
         for dx in first..=last {
-            let k_next = if dx < last { window(dx + 1) } else { none };
+            let k_next = windows[(dx + 1 - first) as usize];
             let j1 = sample(dx + 1).unwrap_or_else(|| target_at(dx + 1, _mm256_or_ps(k, k_next)));
             let kf = k;
             // SAFETY: as above, for the reference row.

@@ -412,8 +412,8 @@ pub(super) unsafe fn row<const N: usize, const FINISH: bool, const BACKWARD: boo
             let m: [__m256i; 4] = std::array::from_fn(|i| minimum[if N == 4 { i } else { i % N }]);
             let found = horizontal_min4_u8(m);
             horizontal_min = found[0];
-            for j in 1..N {
-                *r.current_minima[j - 1].add(s + 1) = found[j];
+            for (j, &min) in found.iter().enumerate().take(N).skip(1) {
+                *r.current_minima[j - 1].add(s + 1) = min;
             }
         }
     }
