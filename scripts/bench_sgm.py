@@ -74,6 +74,32 @@ def make_pair(source, size, levels):
     return reference, target, truth
 
 
+def rectified_pair(info_path):
+    """A pair that `dsmtiles dsm --keep-rectified DIR` wrote: both images scaled to 8 bits by
+    the same linear map (the reference's 1st–99th percentiles; NaN, outside the source images,
+    as 0) and the searched disparity range widened to a multiple of 16 levels for OpenCV.
+    No known disparity: the matchers' accuracy is then their agreement with each other."""
+    import json
+
+    import tifffile
+
+    folder = os.path.dirname(os.path.abspath(info_path))
+    with open(info_path) as f:
+        info = json.load(f)
+    reference, target = (tifffile.imread(os.path.join(folder, info[k])).astype(np.float64)
+                         for k in ("reference_image", "target_image"))
+    low, high = np.nanpercentile(reference, [1, 99])
+    scale = lambda image: np.nan_to_num(
+        np.clip((image - low) * 255.0 / max(high - low, 1e-9), 0, 255), nan=0.0).astype(np.uint8)
+    searched = info["disparity_max_px"] - info["disparity_min_px"] + 1
+    levels = -(-searched // 16) * 16
+    min_px = info["disparity_min_px"] - (levels - searched) // 2
+    description = (f"{info['reference']} / {info['target']} rectified by dsmtiles (tile {info['tile']}), "
+                   f"searched {info['disparity_min_px']}…{info['disparity_max_px']} px, "
+                   f"benchmarked {min_px}…{min_px + levels - 1} px")
+    return scale(reference), scale(target), min_px, levels, description
+
+
 def write_pgm(path, image):
     with open(path, "wb") as f:
         f.write(f"P5\n{image.shape[1]} {image.shape[0]}\n255\n".encode())
@@ -87,11 +113,11 @@ def accuracy(disparity, truth):
     return found.sum() / known.sum(), float(np.median(error)), float(np.mean(error < 1.0))
 
 
-def opencv_sgbm(levels, threads, mode):
+def opencv_sgbm(min_px, levels, threads, mode):
     cv2.setNumThreads(threads)
     block = 5
     sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
+        minDisparity=min_px,
         numDisparities=levels,
         blockSize=block,
         P1=8 * block * block,
@@ -116,12 +142,20 @@ def main():
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per matcher per round")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--with-hh", action="store_true", help="also time OpenCV's 8-path MODE_HH")
+    parser.add_argument("--rectified", metavar="PAIR_JSON",
+                        help="benchmark on a pair written by `dsmtiles dsm --keep-rectified DIR` "
+                             "(its *_pair.json) instead of the warped crop; --size/--levels ignored")
     args = parser.parse_args()
     if args.levels % 16:
         sys.exit("--levels must be a multiple of 16 (OpenCV's numDisparities)")
 
-    source, description = source_image(args.data, args.size)
-    reference, target, truth = make_pair(source, args.size, args.levels)
+    if args.rectified:
+        reference, target, min_px, levels, description = rectified_pair(args.rectified)
+        truth = None
+    else:
+        source, description = source_image(args.data, args.size)
+        min_px, levels = 0, args.levels
+        reference, target, truth = make_pair(source, args.size, levels)
     h, w = reference.shape
     work = tempfile.mkdtemp(prefix="bench-sgm-")
     ref_path, tgt_path = os.path.join(work, "reference.pgm"), os.path.join(work, "target.pgm")
@@ -132,7 +166,7 @@ def main():
     opencv = [("OpenCV SGBM_3WAY (5 paths, bs 5)", cv2.STEREO_SGBM_MODE_SGBM_3WAY)]
     if args.with_hh:
         opencv.append(("OpenCV MODE_HH (8 paths, bs 5)", cv2.STEREO_SGBM_MODE_HH))
-    matchers = [(name, opencv_sgbm(args.levels, args.threads, mode)) for name, mode in opencv]
+    matchers = [(name, opencv_sgbm(min_px, levels, args.threads, mode)) for name, mode in opencv]
     cv_ms = {name: [] for name, _ in matchers}
     cv_out = {}
     for name, sgbm in matchers:
@@ -150,7 +184,7 @@ def main():
                 cv_ms[name].append((time.perf_counter() - start) * 1e3)
             round_ms[name].append(statistics.median(cv_ms[name][-args.repeats:]))
         result = subprocess.run(
-            [args.runner, ref_path, tgt_path, "0", str(args.levels - 1), str(args.repeats),
+            [args.runner, ref_path, tgt_path, str(min_px), str(min_px + levels - 1), str(args.repeats),
              str(args.threads), out_path],
             check=True, capture_output=True, text=True,
         )
@@ -159,8 +193,8 @@ def main():
         round_ms["ours"].append(statistics.median(runs))
 
     ours = np.fromfile(out_path, dtype="<f4").reshape(h, w)
-    work_pd = w * h * args.levels
-    print(f"pair: {description}; {w}×{h}, {args.levels} levels ({work_pd / 1e6:.1f} M pixel-disparities), "
+    work_pd = w * h * levels
+    print(f"pair: {description}; {w}×{h}, {levels} levels ({work_pd / 1e6:.1f} M pixel-disparities), "
           f"{args.threads} threads, {len(ours_ms)} runs each, alternating")
     label = "dsmtiles sgm (8 paths, census 5×5)"
     if os.environ.get("SGM_CONFIG"):
@@ -169,14 +203,20 @@ def main():
     for name, _ in matchers:
         raw = cv_out[name]
         disparity = raw.astype(np.float64) / 16.0
-        disparity[raw < 0] = np.nan  # invalid: (minDisparity − 1)·16
+        disparity[raw < (min_px - 0.5) * 16] = np.nan  # invalid: (minDisparity − 1)·16
         rows.append((name, cv_ms[name], disparity))
     for name, times, disp in rows:
         med = statistics.median(times)
-        valid, med_err, within1 = accuracy(disp, truth)
-        print(f"{name:36s} median {med:7.1f} ms (min {min(times):6.1f}) "
-              f"{work_pd / (med / 1e3) / 1e9:6.3f} G pd/s | valid {valid:.3f}, median |err| {med_err:.3f} px, "
-              f"|err| < 1 px {within1:.3f}")
+        speed = f"{name:36s} median {med:7.1f} ms (min {min(times):6.1f}) {work_pd / (med / 1e3) / 1e9:6.3f} G pd/s"
+        if truth is None:
+            # Against the other matcher: no truth on a real pair.
+            other = rows[1][2] if disp is ours else ours
+            both = np.isfinite(disp) & np.isfinite(other)
+            agree = np.mean(np.abs(disp[both] - other[both]) < 1.0)
+            print(f"{speed} | valid {np.isfinite(disp).mean():.3f}, within 1 px of the other {agree:.3f}")
+        else:
+            valid, med_err, within1 = accuracy(disp, truth)
+            print(f"{speed} | valid {valid:.3f}, median |err| {med_err:.3f} px, |err| < 1 px {within1:.3f}")
     ours_med = statistics.median(ours_ms)
     for name, _ in matchers:
         paired = sorted(c / o for c, o in zip(round_ms[name], round_ms["ours"]))

@@ -30,7 +30,8 @@ use crate::rasterize::{
 };
 use crate::rectify::{
     box_downsample, rectify_with, rectifying_transforms, source_window, sparse_matches,
-    PointingCorrection, RectifyConfig, RectifyError, SourceImage, SparseMatch,
+    PointingCorrection, RectifyConfig, RectifyError, RectifyingTransforms, SourceImage,
+    SparseMatch,
 };
 use crate::triangulate::{intersect, triangulate, TriangulateConfig, TriangulationStats};
 
@@ -71,6 +72,10 @@ pub struct DsmOptions {
     pub triangulate: TriangulateConfig,
     pub rasterize: RasterizeOptions,
     pub fusion: FusionOptions,
+    /// Folder that receives every pair's rectified images and disparity range, per tile
+    /// ([`write_rectified_pair`]); `None`: nothing written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keep_rectified: Option<PathBuf>,
 }
 
 impl Default for DsmOptions {
@@ -91,6 +96,7 @@ impl Default for DsmOptions {
                 sigma_px: Some(1.0),
             },
             fusion: FusionOptions::default(),
+            keep_rectified: None,
         }
     }
 }
@@ -146,6 +152,8 @@ pub enum DsmError {
     Projection { crs: String, residual_m: f64 },
     #[error("writing tile: {0}")]
     Sink(String),
+    #[error("writing '{path}': {message}")]
+    Write { path: String, message: String },
 }
 
 /// One input image: its file, RPC, size and acquisition metadata.
@@ -1156,6 +1164,9 @@ pub fn process_tile(
             error,
         })?;
         drop((src_ref, src_tgt));
+        if let Some(dir) = &options.keep_rectified {
+            write_rectified_pair(dir, tile, reference, target, &rect, &t)?;
+        }
         add(Stage::Rectify, t0);
 
         let t0 = Instant::now();
@@ -1237,6 +1248,92 @@ pub fn process_tile(
         pairs: reports,
         timings,
     })
+}
+
+/// What [`write_rectified_pair`] writes beside the two images.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RectifiedPairInfo {
+    pub tile: usize,
+    pub reference: String,
+    pub target: String,
+    pub width_px: usize,
+    pub height_px: usize,
+    /// The disparity range searched: `target column = reference column − d`.
+    pub disparity_min_px: i32,
+    pub disparity_max_px: i32,
+    pub reference_image: String,
+    pub target_image: String,
+}
+
+/// Writes a pair's rectified images as one-band Float32 TIFFs (NaN outside the source
+/// images) and its disparity range as JSON, named `tileNNN_<reference>_<target>_*` in `dir`
+/// (created when missing): the exact input of the matcher, for inspection or for running
+/// another matcher on the same pair.
+pub fn write_rectified_pair(
+    dir: &Path,
+    tile: &TileSpec,
+    reference: &InputImage,
+    target: &InputImage,
+    rect: &RectifiedPair,
+    transforms: &RectifyingTransforms,
+) -> Result<RectifiedPairInfo, DsmError> {
+    let write_error = |path: &Path, message: String| DsmError::Write {
+        path: path.display().to_string(),
+        message,
+    };
+    std::fs::create_dir_all(dir).map_err(|e| write_error(dir, e.to_string()))?;
+    let safe = |name: &str| -> String {
+        let stem = Path::new(name).file_stem().and_then(|s| s.to_str());
+        stem.unwrap_or(name)
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect()
+    };
+    let stem = format!(
+        "tile{:03}_{}_{}",
+        tile.index,
+        safe(&reference.name),
+        safe(&target.name)
+    );
+    let masked = |image: &Image<f32>, mask: &Image<bool>| Image {
+        width: image.width,
+        height: image.height,
+        data: image
+            .data
+            .iter()
+            .zip(&mask.data)
+            .map(|(&v, &inside)| if inside { v } else { f32::NAN })
+            .collect(),
+    };
+    let images = [
+        ("reference", masked(&rect.reference, &rect.reference_mask)),
+        ("target", masked(&rect.target, &rect.target_mask)),
+    ];
+    for (which, image) in &images {
+        let path = dir.join(format!("{stem}_{which}.tif"));
+        crate::gt::write_f32_tiff(&path, image).map_err(|e| write_error(&path, e.to_string()))?;
+    }
+    let info = RectifiedPairInfo {
+        tile: tile.index,
+        reference: reference.name.clone(),
+        target: target.name.clone(),
+        width_px: rect.reference.width,
+        height_px: rect.reference.height,
+        disparity_min_px: transforms.disparity.min_px,
+        disparity_max_px: transforms.disparity.max_px,
+        reference_image: format!("{stem}_reference.tif"),
+        target_image: format!("{stem}_target.tif"),
+    };
+    let path = dir.join(format!("{stem}_pair.json"));
+    let json = serde_json::to_vec_pretty(&info).map_err(|e| write_error(&path, e.to_string()))?;
+    std::fs::write(&path, json).map_err(|e| write_error(&path, e.to_string()))?;
+    Ok(info)
 }
 
 /// Computes the DSM of one given grid (e.g. a web map tile's EPSG:3857 pixel grid) from

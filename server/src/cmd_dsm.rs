@@ -95,6 +95,14 @@ pub struct DsmArgs {
     #[arg(long)]
     pub report: Option<PathBuf>,
 
+    /// Also write every pair's rectified images into this folder (created if missing):
+    /// `tileNNN_<reference>_<target>_reference.tif` / `_target.tif` (Float32, NaN outside
+    /// the source images) and `_pair.json` (size and disparity range searched, with
+    /// reference(x, y) ≈ target(x − d, y)): the matcher's exact input, to inspect the
+    /// rectification or run another matcher on the same pair.
+    #[arg(long, value_name = "DIR")]
+    pub keep_rectified: Option<PathBuf>,
+
     /// Output DSM (Cloud Optimized GeoTIFF).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -210,6 +218,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
     options.rasterize.radius_px = args.radius;
     options.rasterize.sigma_px = Some(args.sigma);
     options.disparity_median.radius_px = args.disparity_median;
+    options.keep_rectified = args.keep_rectified.clone();
     let matcher =
         MatcherSpec::new(&args.matcher, args.weights.as_deref(), Some(&args.device))?.build()?;
 

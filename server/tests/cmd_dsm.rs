@@ -145,6 +145,15 @@ fn read_band(path: &Path) -> (Vec<f32>, usize, usize, [f64; 6]) {
     )
 }
 
+/// A raster without georeferencing (the rectified images): its pixels and size.
+fn read_pixels(path: &Path) -> (Vec<f32>, usize, usize) {
+    let ds = gdal::Dataset::open(path).unwrap();
+    let (w, h) = ds.raster_size();
+    let band = ds.rasterband(1).unwrap();
+    let data = band.read_as::<f32>((0, 0), (w, h), (w, h), None).unwrap();
+    (data.into_shape_and_vec().1, w, h)
+}
+
 fn percentile(sorted: &[f32], q: f64) -> f32 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
@@ -435,4 +444,87 @@ fn coarse_pass_searches_up_to_the_tower_top() {
         searched[1].as_f64().unwrap() >= tower_top_m,
         "searched {searched} m, tower top {tower_top_m} m"
     );
+}
+
+/// `--keep-rectified` writes each chosen pair's rectified images (GDAL-readable, the size
+/// the report gives) and the disparity range the matcher searched; a folder that cannot be
+/// created is a clear error that leaves no DSM behind.
+#[test]
+fn keep_rectified_writes_each_pairs_matcher_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1"]);
+    let kept = dir.path().join("rectified");
+    let kept_arg = kept.display().to_string();
+    let report = dsm_report(
+        dir.path(),
+        &scene,
+        "64,64,128,128",
+        "1",
+        &["--keep-rectified", &kept_arg],
+    );
+    let pairs = report["tiles"][0]["pairs"].as_array().unwrap();
+    assert!(!pairs.is_empty());
+    let files = std::fs::read_dir(&kept).unwrap().count();
+    assert_eq!(files, 3 * pairs.len(), "three files per pair");
+    let infos: Vec<serde_json::Value> = std::fs::read_dir(&kept)
+        .unwrap()
+        .map(|entry| entry.unwrap().path())
+        .filter(|path| path.to_string_lossy().ends_with("_pair.json"))
+        .map(|path| serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap())
+        .collect();
+    for pair in pairs {
+        let info = infos
+            .iter()
+            .find(|info| info["reference"] == pair["reference"] && info["target"] == pair["target"])
+            .unwrap_or_else(|| panic!("no _pair.json for {pair}"));
+        assert_eq!(info["tile"], 0);
+        for key in ["disparity_min_px", "disparity_max_px"] {
+            assert_eq!(info[key], pair[key], "{key} of {info}");
+        }
+        let size = (
+            pair["rectified_width"].as_u64().unwrap() as usize,
+            pair["rectified_height"].as_u64().unwrap() as usize,
+        );
+        for which in ["reference", "target"] {
+            let name = info[format!("{which}_image")].as_str().unwrap();
+            let (data, w, h) = read_pixels(&kept.join(name));
+            assert_eq!((w, h), size, "{name}");
+            let finite: Vec<f32> = data.iter().copied().filter(|v| v.is_finite()).collect();
+            assert!(
+                finite.len() * 2 > data.len(),
+                "{name}: mostly outside the images"
+            );
+            let (lo, hi) = finite
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+            assert!(hi > lo, "{name} is flat");
+        }
+    }
+
+    let blocked = dir.path().join("a_file");
+    std::fs::write(&blocked, b"not a folder").unwrap();
+    let out = dir.path().join("blocked.tif");
+    let views: Vec<String> = (0..3)
+        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
+        .collect();
+    let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
+    let (blocked_arg, out_arg) = (
+        blocked.join("sub").display().to_string(),
+        out.display().to_string(),
+    );
+    args.extend([
+        "--roi",
+        "64,64,128,128",
+        "--resolution",
+        "1",
+        "--keep-rectified",
+        &blocked_arg,
+        "-o",
+        &out_arg,
+    ]);
+    let run = dsmtiles(&args);
+    assert!(!run.status.success());
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains("a_file"), "{stderr}");
+    assert!(!out.exists());
 }
