@@ -168,6 +168,10 @@ def main():
         opencv.append(("OpenCV MODE_HH (8 paths, bs 5)", cv2.STEREO_SGBM_MODE_HH))
     matchers = [(name, opencv_sgbm(min_px, levels, args.threads, mode)) for name, mode in opencv]
     cv_ms = {name: [] for name, _ in matchers}
+    # Process CPU time per run (all threads): on a VM whose host is busy, time stolen from
+    # the guest shows in the wall time, not in the CPU time.
+    cv_cpu_ms = {name: [] for name, _ in matchers}
+    ours_cpu_ms = []
     cv_out = {}
     for name, sgbm in matchers:
         cv_out[name] = sgbm.compute(reference, target)  # warm-up
@@ -179,9 +183,10 @@ def main():
     for _ in range(args.rounds):
         for name, sgbm in matchers:
             for _ in range(args.repeats):
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 cv_out[name] = sgbm.compute(reference, target)
                 cv_ms[name].append((time.perf_counter() - start) * 1e3)
+                cv_cpu_ms[name].append((time.process_time() - start_cpu) * 1e3)
             round_ms[name].append(statistics.median(cv_ms[name][-args.repeats:]))
         result = subprocess.run(
             [args.runner, ref_path, tgt_path, str(min_px), str(min_px + levels - 1), str(args.repeats),
@@ -190,6 +195,7 @@ def main():
         )
         runs = [float(line.split()[1]) for line in result.stdout.splitlines() if line.startswith("run_ms")]
         ours_ms += runs
+        ours_cpu_ms += [float(line.split()[1]) for line in result.stdout.splitlines() if line.startswith("cpu_ms")]
         round_ms["ours"].append(statistics.median(runs))
 
     ours = np.fromfile(out_path, dtype="<f4").reshape(h, w)
@@ -225,6 +231,9 @@ def main():
               f"(medians of all runs); per round {statistics.median(paired):.2f} "
               f"(quartiles {low:.2f}–{high:.2f}, {len(paired)} rounds); "
               f"of the fastest runs {min(cv_ms[name]) / min(ours_ms):.2f}")
+        print(f"CPU time per run (all threads), median: dsmtiles {statistics.median(ours_cpu_ms):.1f} ms, "
+              f"{name} {statistics.median(cv_cpu_ms[name]):.1f} ms; throughput ratio per CPU second "
+              f"{statistics.median(cv_cpu_ms[name]) / statistics.median(ours_cpu_ms):.2f}")
     print(f"opencv {cv2.__version__}")
 
 
