@@ -134,18 +134,7 @@ pub(super) unsafe fn right_winners_narrow(
             }
         }
     }
-    scratch.right_level.clear();
-    scratch.right_level.extend((0..width as i64).map(|r| {
-        let entry = r - params.min_disparity as i64;
-        if (0..len as i64).contains(&entry) {
-            match scratch.right_narrow[entry as usize] {
-                u16::MAX => u16::MAX,
-                packed => packed & 0x7f,
-            }
-        } else {
-            u16::MAX
-        }
-    }));
+    narrow_right_levels(scratch, params.min_disparity, width, len);
 }
 
 /// [`right_winners_narrow`] and [`winner`] of every pixel in one pass over the sums (each
@@ -257,9 +246,15 @@ unsafe fn winners_with<const C: usize>(
             scratch.minima[x] = winner_of_keys(first, second);
         }
     }
+    narrow_right_levels(scratch, params.min_disparity, width, len);
+}
+
+/// Each target column's winning level from the packed keys `sum << 7 | level` of
+/// `scratch.right_narrow` (`len` entries by reversed target index), `u16::MAX` where none.
+fn narrow_right_levels(scratch: &mut RowScratch, min_disparity: i32, width: usize, len: usize) {
     scratch.right_level.clear();
     scratch.right_level.extend((0..width as i64).map(|r| {
-        let entry = r - params.min_disparity as i64;
+        let entry = r - min_disparity as i64;
         if (0..len as i64).contains(&entry) {
             match scratch.right_narrow[entry as usize] {
                 u16::MAX => u16::MAX,

@@ -42,33 +42,29 @@ pub(super) unsafe fn cost_row(
 ) {
     // Without padding levels (`levels == stride`) the tail adds nothing.
     let padded = tail[..stride].iter().any(|&t| t != 0);
-    macro_rules! with {
-        ($np:literal) => {
+    macro_rules! call {
+        ($np:literal, $padded:literal) => {
             // SAFETY: forwarded.
             unsafe {
-                if padded {
-                    cost_row_with::<$np, true>(
-                        reference,
-                        reference_valid,
-                        planes,
-                        plane_len,
-                        invalid,
-                        tail,
-                        stride,
-                        out,
-                    )
-                } else {
-                    cost_row_with::<$np, false>(
-                        reference,
-                        reference_valid,
-                        planes,
-                        plane_len,
-                        invalid,
-                        tail,
-                        stride,
-                        out,
-                    )
-                }
+                cost_row_with::<$np, $padded>(
+                    reference,
+                    reference_valid,
+                    planes,
+                    plane_len,
+                    invalid,
+                    tail,
+                    stride,
+                    out,
+                )
+            }
+        };
+    }
+    macro_rules! with {
+        ($np:literal) => {
+            if padded {
+                call!($np, true)
+            } else {
+                call!($np, false)
             }
         };
     }
