@@ -1164,9 +1164,6 @@ pub fn process_tile(
             error,
         })?;
         drop((src_ref, src_tgt));
-        if let Some(dir) = &options.keep_rectified {
-            write_rectified_pair(dir, tile, reference, target, &rect, &t)?;
-        }
         add(Stage::Rectify, t0);
 
         let t0 = Instant::now();
@@ -1184,6 +1181,9 @@ pub fn process_tile(
             &rect.reference_mask,
             &options.disparity_median,
         );
+        if let Some(dir) = &options.keep_rectified {
+            write_rectified_pair(dir, tile, (reference, target), &rect, &t, &disparity)?;
+        }
         drop(rect);
         add(Stage::Match, t0);
 
@@ -1263,19 +1263,22 @@ pub struct RectifiedPairInfo {
     pub disparity_max_px: i32,
     pub reference_image: String,
     pub target_image: String,
+    /// The matched disparity (after the post-filter; NaN unmatched) and its confidence.
+    pub disparity_image: String,
+    pub confidence_image: String,
 }
 
-/// Writes a pair's rectified images as one-band Float32 TIFFs (NaN outside the source
-/// images) and its disparity range as JSON, named `tileNNN_<reference>_<target>_*` in `dir`
-/// (created when missing): the exact input of the matcher, for inspection or for running
-/// another matcher on the same pair.
+/// Writes a pair's rectified images (NaN outside the source images), the matched disparity
+/// and its confidence as one-band Float32 TIFFs and the searched disparity range as JSON,
+/// named `tileNNN_<reference>_<target>_*` in `dir` (created when missing): the matcher's
+/// exact input and output, for inspection or for running another matcher on the same pair.
 pub fn write_rectified_pair(
     dir: &Path,
     tile: &TileSpec,
-    reference: &InputImage,
-    target: &InputImage,
+    (reference, target): (&InputImage, &InputImage),
     rect: &RectifiedPair,
     transforms: &RectifyingTransforms,
+    matched: &DisparityMap,
 ) -> Result<RectifiedPairInfo, DsmError> {
     let write_error = |path: &Path, message: String| DsmError::Write {
         path: path.display().to_string(),
@@ -1312,10 +1315,12 @@ pub fn write_rectified_pair(
             .collect(),
     };
     let images = [
-        ("reference", masked(&rect.reference, &rect.reference_mask)),
-        ("target", masked(&rect.target, &rect.target_mask)),
+        ("reference", &masked(&rect.reference, &rect.reference_mask)),
+        ("target", &masked(&rect.target, &rect.target_mask)),
+        ("disparity", &matched.disparity_px),
+        ("confidence", &matched.confidence),
     ];
-    for (which, image) in &images {
+    for (which, image) in images {
         let path = dir.join(format!("{stem}_{which}.tif"));
         crate::gt::write_f32_tiff(&path, image).map_err(|e| write_error(&path, e.to_string()))?;
     }
@@ -1329,6 +1334,8 @@ pub fn write_rectified_pair(
         disparity_max_px: transforms.disparity.max_px,
         reference_image: format!("{stem}_reference.tif"),
         target_image: format!("{stem}_target.tif"),
+        disparity_image: format!("{stem}_disparity.tif"),
+        confidence_image: format!("{stem}_confidence.tif"),
     };
     let path = dir.join(format!("{stem}_pair.json"));
     let json = serde_json::to_vec_pretty(&info).map_err(|e| write_error(&path, e.to_string()))?;

@@ -95,11 +95,12 @@ pub struct DsmArgs {
     #[arg(long)]
     pub report: Option<PathBuf>,
 
-    /// Also write every pair's rectified images into this folder (created if missing):
-    /// `tileNNN_<reference>_<target>_reference.tif` / `_target.tif` (Float32, NaN outside
-    /// the source images) and `_pair.json` (size and disparity range searched, with
-    /// reference(x, y) ≈ target(x − d, y)): the matcher's exact input, to inspect the
-    /// rectification or run another matcher on the same pair.
+    /// Also write every pair's rectified images and matches into this folder (created if
+    /// missing): `tileNNN_<reference>_<target>_reference.tif` / `_target.tif` (Float32, NaN
+    /// outside the source images), `_disparity.tif` (px, after the post-filter, NaN
+    /// unmatched; reference(x, y) ≈ target(x − d, y)), `_confidence.tif` (0–1) and
+    /// `_pair.json` (size and disparity range searched): the matcher's exact input and
+    /// output, to inspect the rectification and matching or run another matcher on the pair.
     #[arg(long, value_name = "DIR")]
     pub keep_rectified: Option<PathBuf>,
 

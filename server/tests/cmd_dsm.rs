@@ -446,9 +446,9 @@ fn coarse_pass_searches_up_to_the_tower_top() {
     );
 }
 
-/// `--keep-rectified` writes each chosen pair's rectified images (GDAL-readable, the size
-/// the report gives) and the disparity range the matcher searched; a folder that cannot be
-/// created is a clear error that leaves no DSM behind.
+/// `--keep-rectified` writes each chosen pair's rectified images and matched disparity and
+/// confidence (GDAL-readable, the size the report gives) and the disparity range the matcher
+/// searched; a folder that cannot be created is a clear error that leaves no DSM behind.
 #[test]
 fn keep_rectified_writes_each_pairs_matcher_input() {
     let dir = tempfile::tempdir().unwrap();
@@ -465,7 +465,7 @@ fn keep_rectified_writes_each_pairs_matcher_input() {
     let pairs = report["tiles"][0]["pairs"].as_array().unwrap();
     assert!(!pairs.is_empty());
     let files = std::fs::read_dir(&kept).unwrap().count();
-    assert_eq!(files, 3 * pairs.len(), "three files per pair");
+    assert_eq!(files, 5 * pairs.len(), "five files per pair");
     let infos: Vec<serde_json::Value> = std::fs::read_dir(&kept)
         .unwrap()
         .map(|entry| entry.unwrap().path())
@@ -498,6 +498,33 @@ fn keep_rectified_writes_each_pairs_matcher_input() {
                 .iter()
                 .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
             assert!(hi > lo, "{name} is flat");
+        }
+        let (disparity, w, h) = read_pixels(&kept.join(info["disparity_image"].as_str().unwrap()));
+        let (confidence, cw, ch) =
+            read_pixels(&kept.join(info["confidence_image"].as_str().unwrap()));
+        assert_eq!(((w, h), (cw, ch)), (size, size));
+        let range = (
+            info["disparity_min_px"].as_f64().unwrap() as f32,
+            info["disparity_max_px"].as_f64().unwrap() as f32,
+        );
+        let matched = disparity.iter().filter(|d| d.is_finite()).count();
+        // Multi-date views of a small scene (shadows and cars change, walls occlude) and
+        // the rectified frame's margins: about half the pixels match.
+        assert!(
+            matched * 3 > disparity.len(),
+            "{matched} of {} matched",
+            disparity.len()
+        );
+        for (&d, &c) in disparity.iter().zip(&confidence) {
+            assert!((0.0..=1.0).contains(&c), "confidence {c}");
+            if d.is_finite() {
+                assert!(
+                    d >= range.0 - 1.0 && d <= range.1 + 1.0,
+                    "{d} outside {range:?}"
+                );
+            } else {
+                assert_eq!(c, 0.0, "confidence where unmatched");
+            }
         }
     }
 
