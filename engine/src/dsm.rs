@@ -72,8 +72,8 @@ pub struct DsmOptions {
     pub triangulate: TriangulateConfig,
     pub rasterize: RasterizeOptions,
     pub fusion: FusionOptions,
-    /// Folder that receives every pair's rectified images and disparity range, per tile
-    /// ([`write_rectified_pair`]); `None`: nothing written.
+    /// Folder that receives every pair's rectified images, searched disparity range and
+    /// matched disparity, per tile ([`write_rectified_pair`]); `None`: nothing written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub keep_rectified: Option<PathBuf>,
 }
@@ -1250,7 +1250,7 @@ pub fn process_tile(
     })
 }
 
-/// What [`write_rectified_pair`] writes beside the two images.
+/// The JSON that [`write_rectified_pair`] writes beside its four rasters.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RectifiedPairInfo {
     pub tile: usize,
