@@ -410,15 +410,6 @@ unsafe fn winner_narrow<const C: usize>(
     sums: *const u16,
     padding: *const u16,
 ) -> (usize, u16, u16) {
-    const LEVELS: [u16; 128] = {
-        let mut t = [0u16; 128];
-        let mut k = 0;
-        while k < 128 {
-            t[k] = k as u16;
-            k += 1;
-        }
-        t
-    };
     let mut first = _mm256_set1_epi16(-1);
     let mut second = first;
     for c in 0..C {
@@ -432,7 +423,7 @@ unsafe fn winner_narrow<const C: usize>(
             }
             let key = _mm256_or_si256(
                 _mm256_slli_epi16::<7>(v),
-                _mm256_loadu_si256(LEVELS.as_ptr().add(16 * c) as *const __m256i),
+                _mm256_loadu_si256(LEVEL_NUMBERS.as_ptr().add(16 * c) as *const __m256i),
             );
             second = _mm256_min_epu16(second, _mm256_max_epu16(first, key));
             first = _mm256_min_epu16(first, key);
