@@ -94,6 +94,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         matcher: None,
         weights: None,
         device: None,
+        sgm: Vec::new(),
         listen: Some(args.listen.clone()),
         cache_dir: args.cache_dir,
         memory_cache_mb: None,

@@ -12,6 +12,8 @@ use serde::Serialize;
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
 
 use crate::matcher_factory::MatcherSpec;
+use crate::sgm_settings::SgmSettings;
+use engine::matching::SgmConfig;
 
 /// Compute a Digital Surface Model from two or more overlapping satellite images with RPCs.
 ///
@@ -62,6 +64,13 @@ pub struct DsmArgs {
     /// device, windows spread across them).
     #[arg(long, value_name = "D", default_value = "cpu")]
     pub device: String,
+
+    /// SGM matcher parameters, KEY=VALUE,… (repeatable): census=WxH, paths=4|8|16,
+    /// mgm=true, p1, p2, p2_edge, uniqueness, lr_check=PX|off, speckle, speckle_step,
+    /// subpixel. Unset keys keep the defaults; `--help` lists them all.
+    #[arg(long, value_name = "KEY=VALUE,…", value_parser = crate::sgm_settings::check_sgm_flag,
+          long_help = crate::sgm_settings::SGM_KEYS_HELP)]
+    pub sgm: Vec<String>,
 
     /// Scene heights `min,max` (m above the ellipsoid); estimated by a coarse pass if absent.
     #[arg(long, value_parser = parse_range, allow_hyphen_values = true)]
@@ -144,6 +153,9 @@ struct Report<'a> {
     area: Area,
     /// The dense matcher (`sgm`, `net`) and every processing option, for reproducing the run.
     matcher: &'a str,
+    /// The SGM parameters used (all of them, defaults included); absent for other matchers.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sgm: Option<&'a SgmConfig>,
     options: &'a DsmOptions,
     plan: &'a DsmPlan,
     tiles: Vec<TileReport>,
@@ -220,8 +232,15 @@ pub fn run(args: DsmArgs) -> Result<()> {
     options.rasterize.sigma_px = Some(args.sigma);
     options.disparity_median.radius_px = args.disparity_median;
     options.keep_rectified = args.keep_rectified.clone();
-    let matcher =
-        MatcherSpec::new(&args.matcher, args.weights.as_deref(), Some(&args.device))?.build()?;
+    let sgm = crate::sgm_settings::with_flags(SgmSettings::default(), &args.sgm)
+        .map_err(anyhow::Error::msg)?;
+    let spec = MatcherSpec::new(
+        &args.matcher,
+        args.weights.as_deref(),
+        Some(&args.device),
+        &sgm,
+    )?;
+    let matcher = spec.build()?;
 
     let images = dsm::open_images(&args.images)?;
     let t_plan = Instant::now();
@@ -308,6 +327,10 @@ pub fn run(args: DsmArgs) -> Result<()> {
             .collect(),
         area,
         matcher: &args.matcher,
+        sgm: match &spec {
+            MatcherSpec::Sgm(config) => Some(config),
+            MatcherSpec::Net { .. } => None,
+        },
         options: &options,
         plan: &plan,
         tiles: tile_reports,

@@ -62,6 +62,10 @@ pub struct EvalArgs {
     /// Also match every sample with SGM (census, 8 paths) and report its metrics beside.
     #[arg(long)]
     pub compare_sgm: bool,
+    /// SGM parameters for --compare-sgm, KEY=VALUE,… (keys as `dsmtiles dsm --sgm`).
+    #[arg(long, value_name = "KEY=VALUE,…", requires = "compare_sgm",
+          value_parser = crate::sgm_settings::check_sgm_flag)]
+    pub sgm: Vec<String>,
 }
 
 fn source(args: &EvalArgs, config: &NetConfig) -> Result<SourceSpec> {
@@ -134,9 +138,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         None => None,
     };
     let max_d = config.max_disparity as f32;
-    let sgm = args
-        .compare_sgm
-        .then(|| SgmMatcher::new(SgmConfig::default()));
+    let sgm_config = crate::sgm_settings::with_flags(Default::default(), &args.sgm)
+        .and_then(|s| s.apply(SgmConfig::default()))
+        .map_err(anyhow::Error::msg)?;
+    let sgm = args.compare_sgm.then(|| SgmMatcher::new(sgm_config));
     let mut net_metrics = MetricAccumulator::default();
     let (mut net_heights, mut sgm_heights) =
         (HeightAccumulator::default(), HeightAccumulator::default());

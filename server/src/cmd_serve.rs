@@ -51,6 +51,11 @@ pub struct ServeArgs {
     #[arg(long, value_name = "D")]
     pub device: Option<String>,
 
+    /// SGM parameters of the --layer layers, KEY=VALUE,… (keys as `dsmtiles dsm --sgm`;
+    /// on top of a config file's `[layer.pipeline.sgm]`), e.g. census=7x7,p1=16.
+    #[arg(long, value_name = "KEY=VALUE,…", value_parser = crate::sgm_settings::check_sgm_flag)]
+    pub sgm: Vec<String>,
+
     /// Address to listen on [default: 127.0.0.1:8080].
     #[arg(long, value_name = "ADDR")]
     pub listen: Option<String>,
@@ -100,10 +105,10 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
         None => ConfigFile::default(),
     };
     let mut layer_configs = config.layers.clone();
-    layer_configs.extend(args.layers.iter().cloned().map(|mut layer| {
-        with_matcher_flags(&mut layer, &args);
-        layer
-    }));
+    for mut layer in args.layers.iter().cloned() {
+        with_matcher_flags(&mut layer, &args)?;
+        layer_configs.push(layer);
+    }
     if layer_configs.is_empty() {
         bail!(
             "no layers to serve: give --layer NAME=PATH or a --config file with [[layer]] tables"
@@ -221,16 +226,19 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
     Ok(())
 }
 
-/// `--matcher`, `--weights` and `--device` set the pipeline settings of the `--layer`
-/// layers of images (raster layers have no matcher).
-fn with_matcher_flags(layer: &mut LayerConfig, args: &ServeArgs) {
-    let given = args.matcher.is_some() || args.weights.is_some() || args.device.is_some();
+/// `--matcher`, `--weights`, `--device` and `--sgm` set the pipeline settings of the
+/// `--layer` layers of images (raster layers have no matcher).
+fn with_matcher_flags(layer: &mut LayerConfig, args: &ServeArgs) -> Result<()> {
+    let given = args.matcher.is_some()
+        || args.weights.is_some()
+        || args.device.is_some()
+        || !args.sgm.is_empty();
     let images = match layer.kind {
         Some(kind) => kind == LayerKind::Images,
         None => crate::pipeline_source::is_image_set(&layer.path),
     };
     if !given || !images {
-        return;
+        return Ok(());
     }
     let pipeline = layer.pipeline.get_or_insert_with(Default::default);
     if let Some(matcher) = &args.matcher {
@@ -242,6 +250,9 @@ fn with_matcher_flags(layer: &mut LayerConfig, args: &ServeArgs) {
     if args.device.is_some() {
         pipeline.device = args.device.clone();
     }
+    let sgm = std::mem::take(&mut pipeline.sgm);
+    pipeline.sgm = crate::sgm_settings::with_flags(sgm, &args.sgm).map_err(anyhow::Error::msg)?;
+    Ok(())
 }
 
 async fn shutdown_signal() {

@@ -27,6 +27,11 @@
 //! pyramid_levels = 3        # zooms down to native − 3 use 1/2 … 1/8 images
 //! min_compute_zoom = 16     # lowest zoom computed; default: native − pyramid_levels
 //! zooms_from_children = 3   # zooms below it down-sampled from their children (≤ 64 tiles)
+//! [layer.pipeline.sgm]      # SGM parameters, keys as `dsmtiles dsm --sgm` (all optional)
+//! census = "5x5"
+//! p1 = 24
+//! p2 = 100
+//! lr_check = 1              # pixels, or false
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -269,6 +274,24 @@ mod tests {
         assert_eq!(p.matcher, "net");
         assert_eq!(p.weights, Some(dir.path().join("run/w.safetensors")));
         assert_eq!(p.device.as_deref(), Some("cuda:0,1"));
+        std::fs::write(
+            &path,
+            "[[layer]]\nname = \"city\"\npath = \"scene\"\n[layer.pipeline.sgm]\ncensus = \"7x7\"\np1 = 16\nlr_check = false\n",
+        )
+        .unwrap();
+        let p = ConfigFile::read(&path).unwrap().layers[0]
+            .pipeline
+            .clone()
+            .unwrap();
+        assert_eq!(p.sgm.census.as_deref(), Some("7x7"));
+        assert_eq!(p.sgm.p1, Some(16));
+        std::fs::write(
+            &path,
+            "[[layer]]\nname = \"city\"\npath = \"scene\"\n[layer.pipeline.sgm]\ncensus_size = 7\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
+        assert!(e.contains("census_size"), "{e}");
         std::fs::write(&path, "bogus = 1\n").unwrap();
         let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
         assert!(e.contains("bogus"), "{e}");

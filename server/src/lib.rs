@@ -19,6 +19,7 @@ pub mod metrics;
 pub mod pipeline_source;
 pub mod problem;
 pub mod raster_source;
+pub mod sgm_settings;
 pub mod source;
 pub mod stac;
 pub mod tile_cache;

@@ -1,5 +1,6 @@
-//! One place that turns matcher settings (`sgm`, or `net` with a weights file and devices)
-//! into [`Matcher`]s, for `dsmtiles dsm` and for images layers of `dsmtiles serve`.
+//! One place that turns matcher settings (`sgm` with its parameters, or `net` with a weights
+//! file and devices) into [`Matcher`]s, for `dsmtiles dsm` and for images layers of
+//! `dsmtiles serve`.
 
 use std::path::{Path, PathBuf};
 
@@ -9,6 +10,7 @@ use engine::matching::Matcher;
 use engine::net::{NetMatcher, WindowOptions};
 
 use crate::raster_source::fnv1a64;
+use crate::sgm_settings::SgmSettings;
 
 /// A matcher and the CUDA ordinal its model replica lives on (`None`: CPU).
 pub type DeviceMatcher = (Option<usize>, Box<dyn Matcher>);
@@ -19,8 +21,8 @@ pub const MATCHERS: [&str; 2] = ["sgm", "net"];
 /// A dense matcher and what it needs.
 #[derive(Debug, Clone, PartialEq)]
 pub enum MatcherSpec {
-    /// Semi-global matching (CPU).
-    Sgm,
+    /// Semi-global matching (CPU) with these parameters.
+    Sgm(SgmConfig),
     /// The paper's network: safetensors weights with `net.json` beside them, one model
     /// replica per device.
     Net {
@@ -31,17 +33,27 @@ pub enum MatcherSpec {
 
 impl MatcherSpec {
     /// From the settings as the command line and the layer config give them: the matcher
-    /// name, the weights file (`net` only) and the device list (`cpu`, `cuda`, `cuda:0,1`;
-    /// default `cpu`).
-    pub fn new(matcher: &str, weights: Option<&Path>, device: Option<&str>) -> Result<Self> {
+    /// name, the weights file (`net` only), the device list (`cpu`, `cuda`, `cuda:0,1`;
+    /// default `cpu`) and the SGM parameters (`sgm` only).
+    pub fn new(
+        matcher: &str,
+        weights: Option<&Path>,
+        device: Option<&str>,
+        sgm: &SgmSettings,
+    ) -> Result<Self> {
         match matcher {
             "sgm" => {
                 if weights.is_some() {
                     bail!("weights are for the net matcher; matcher 'sgm' takes none");
                 }
-                Ok(Self::Sgm)
+                Ok(Self::Sgm(
+                    sgm.apply(tile_sgm_config()).map_err(anyhow::Error::msg)?,
+                ))
             }
             "net" => {
+                if !sgm.is_empty() {
+                    bail!("SGM settings are for the sgm matcher; matcher 'net' takes none");
+                }
                 let Some(weights) = weights else {
                     bail!(
                         "matcher 'net' needs a weights file (safetensors, with net.json beside it)"
@@ -62,7 +74,7 @@ impl MatcherSpec {
     /// CUDA device ordinals this matcher runs on (none for CPU matchers).
     pub fn cuda_ordinals(&self) -> Vec<usize> {
         match self {
-            Self::Sgm => Vec::new(),
+            Self::Sgm(_) => Vec::new(),
             Self::Net { devices, .. } => devices
                 .iter()
                 .filter_map(|d| match d {
@@ -76,7 +88,7 @@ impl MatcherSpec {
     /// One matcher using every device (windows spread across the replicas): `dsmtiles dsm`.
     pub fn build(&self) -> Result<Box<dyn Matcher>> {
         match self {
-            Self::Sgm => Ok(sgm()),
+            Self::Sgm(config) => Ok(Box::new(SgmMatcher::new(config.clone()))),
             Self::Net { weights, devices } => Ok(Box::new(net(weights, devices)?)),
         }
     }
@@ -97,11 +109,13 @@ impl MatcherSpec {
         }
     }
 
-    /// What results depend on, for cache keys: the matcher, and for the network the
-    /// contents of its weights and config files (a retrained model never serves stale tiles).
+    /// What results depend on, for cache keys: the matcher and its parameters (the default
+    /// SGM is plain `sgm`), and for the network the contents of its weights and config
+    /// files (a retrained model never serves stale tiles).
     pub fn identity(&self) -> Result<String> {
         match self {
-            Self::Sgm => Ok("sgm".into()),
+            Self::Sgm(config) if *config == tile_sgm_config() => Ok("sgm".into()),
+            Self::Sgm(config) => Ok(format!("sgm|{}", serde_json::to_string(config)?)),
             Self::Net { weights, .. } => {
                 let config = weights.with_file_name("net.json");
                 Ok(format!(
@@ -119,12 +133,12 @@ fn file_hash(path: &Path) -> Result<u64> {
     Ok(fnv1a64(&bytes))
 }
 
-/// The SGM matcher with the volume bounded for tiles.
-pub fn sgm() -> Box<dyn Matcher> {
-    Box::new(SgmMatcher::new(SgmConfig {
+/// The default SGM parameters, with the volume bounded for tiles.
+pub fn tile_sgm_config() -> SgmConfig {
+    SgmConfig {
         max_volume_mib: 128,
         ..Default::default()
-    }))
+    }
 }
 
 /// The network from `weights` (and `net.json` beside it) on `devices`.
@@ -221,7 +235,7 @@ mod tests {
         let config = dir.path().join("net.json");
         std::fs::write(&weights, b"weights v1").unwrap();
         std::fs::write(&config, b"{\"max_disparity\": 64}").unwrap();
-        let spec = MatcherSpec::new("net", Some(&weights), Some("cpu")).unwrap();
+        let spec = MatcherSpec::new("net", Some(&weights), Some("cpu"), &none()).unwrap();
         let first = spec.identity().unwrap();
         assert_eq!(spec.identity().unwrap(), first);
         std::fs::write(&weights, b"weights v2").unwrap();
@@ -229,21 +243,62 @@ mod tests {
         assert_ne!(second, first, "retrained weights");
         std::fs::write(&config, b"{\"max_disparity\": 96}").unwrap();
         assert_ne!(spec.identity().unwrap(), second, "another config");
-        assert_eq!(MatcherSpec::Sgm.identity().unwrap(), "sgm");
+    }
+
+    fn none() -> SgmSettings {
+        SgmSettings::default()
+    }
+
+    #[test]
+    fn the_sgm_identity_is_plain_for_the_defaults_and_names_other_parameters() {
+        let default = MatcherSpec::new("sgm", None, None, &none()).unwrap();
+        assert_eq!(default.identity().unwrap(), "sgm");
+        let census = none().parse_into("census=7x7").unwrap();
+        let spec = MatcherSpec::new("sgm", None, None, &census).unwrap();
+        let MatcherSpec::Sgm(config) = &spec else {
+            panic!("{spec:?}")
+        };
+        assert_eq!(config.census_window.width, 7);
+        assert_eq!(config.max_volume_mib, tile_sgm_config().max_volume_mib);
+        let identity = spec.identity().unwrap();
+        assert!(
+            identity.starts_with("sgm|") && identity.contains("\"width\":7"),
+            "{identity}"
+        );
+        let other = MatcherSpec::new("sgm", None, None, &none().parse_into("p1=12").unwrap());
+        assert_ne!(other.unwrap().identity().unwrap(), identity);
     }
 
     #[test]
     fn specs_need_what_their_matcher_needs() {
         assert_eq!(
-            MatcherSpec::new("sgm", None, None).unwrap(),
-            MatcherSpec::Sgm
+            MatcherSpec::new("sgm", None, None, &none()).unwrap(),
+            MatcherSpec::Sgm(tile_sgm_config())
         );
-        let e = format!("{:#}", MatcherSpec::new("net", None, None).unwrap_err());
+        let e = format!(
+            "{:#}",
+            MatcherSpec::new("net", None, None, &none()).unwrap_err()
+        );
         assert!(e.contains("weights"), "{e}");
-        let e = format!("{:#}", MatcherSpec::new("census", None, None).unwrap_err());
+        let e = format!(
+            "{:#}",
+            MatcherSpec::new("census", None, None, &none()).unwrap_err()
+        );
         assert!(e.contains("sgm, net"), "{e}");
-        let spec =
-            MatcherSpec::new("net", Some(Path::new("/nonexistent/w.safetensors")), None).unwrap();
+        let w = Path::new("/nonexistent/w.safetensors");
+        let p1 = none().parse_into("p1=12").unwrap();
+        let e = format!(
+            "{:#}",
+            MatcherSpec::new("net", Some(w), None, &p1).unwrap_err()
+        );
+        assert!(e.contains("SGM settings are for the sgm matcher"), "{e}");
+        let p1 = none().parse_into("p1=200").unwrap();
+        let e = format!(
+            "{:#}",
+            MatcherSpec::new("sgm", None, None, &p1).unwrap_err()
+        );
+        assert!(e.contains("SGM settings: penalties p1 = 200"), "{e}");
+        let spec = MatcherSpec::new("net", Some(w), None, &none()).unwrap();
         let e = format!("{:#}", spec.build().err().expect("missing weights refused"));
         assert!(e.contains("/nonexistent/w.safetensors"), "{e}");
     }

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::compute::Device;
 use crate::matcher_factory::{DeviceMatcher, MatcherSpec};
 use crate::raster_source::fnv1a64;
+use crate::sgm_settings::SgmSettings;
 use crate::source::{SourceError, SourceMetadata, TileData, TileSource};
 
 /// Processing settings of an images layer (the `[layer.pipeline]` table of the config).
@@ -52,6 +53,8 @@ pub struct PipelineSettings {
     /// computed from (so the same ground footprint at every zoom and tile size).
     pub radius_px: f64,
     pub sigma_px: f64,
+    /// SGM parameters (the `[layer.pipeline.sgm]` table; keys as `dsmtiles dsm --sgm`).
+    pub sgm: SgmSettings,
 }
 
 impl Default for PipelineSettings {
@@ -69,6 +72,7 @@ impl Default for PipelineSettings {
             zooms_from_children: 3,
             radius_px: 2.0,
             sigma_px: 1.0,
+            sgm: SgmSettings::default(),
         }
     }
 }
@@ -122,6 +126,7 @@ impl PipelineSource {
             &settings.matcher,
             settings.weights.as_deref(),
             settings.device.as_deref(),
+            &settings.sgm,
         )
         .map_err(|e| input(format!("{e:#}")))?;
         let matchers = spec
@@ -190,10 +195,14 @@ impl PipelineSource {
             height_range_m: Some((height_range_m.0 as f32, height_range_m.1 as f32)),
             version,
             description: format!(
-                "stereo from {} images in {label} ({}), {} up to {} pairs per tile, {:.2} m, heights {:.0}–{:.0} m ({height_source})",
+                "stereo from {} images in {label} ({}), {}{} up to {} pairs per tile, {:.2} m, heights {:.0}–{:.0} m ({height_source})",
                 images.len(),
                 names.join(", "),
                 settings.matcher,
+                match settings.sgm.summary() {
+                    set if set.is_empty() => String::new(),
+                    set => format!(" ({set})"),
+                },
                 settings.pairs_per_tile,
                 served_gsd_m,
                 height_range_m.0,

@@ -58,6 +58,23 @@ fn bad_input_fails_with_a_clear_message_and_no_output() {
         &[missing, missing, "--roi", "0,0,10,10", "-o", out],
         "missing.tif",
     );
+    for (sgm, message) in [
+        ("p2=20", "SGM settings: penalties p1 = 24, p2 = 20"),
+        ("census=4x4", "must be odd"),
+        ("speed=1", "unknown --sgm key 'speed'"),
+    ] {
+        let args = [
+            missing,
+            missing,
+            "--roi",
+            "0,0,10,10",
+            "--sgm",
+            sgm,
+            "-o",
+            out,
+        ];
+        assert_fails_cleanly(dir.path(), &args, message);
+    }
     let Some((a, b)) = pleiades_pair() else {
         return;
     };
@@ -381,6 +398,53 @@ fn report_records_the_options_and_the_disparity_median_is_wired() {
     assert!(
         moved * 20 > with.iter().filter(|v| v.is_finite()).count(),
         "the post-filter moved only {moved} cells"
+    );
+}
+
+/// `--sgm` reaches the matcher: the report lists every SGM parameter used, and turning the
+/// left-right check and the speckle filter off leaves more matched cells.
+#[test]
+fn sgm_settings_reach_the_matcher_and_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1"]);
+    let (checked_dir, unchecked_dir) = (dir.path().join("checked"), dir.path().join("unchecked"));
+    std::fs::create_dir(&checked_dir).unwrap();
+    std::fs::create_dir(&unchecked_dir).unwrap();
+    let exact = ["--radius", "0"];
+    let checked = dsm_report(&checked_dir, &scene, "64,64,128,128", "1", &exact);
+    let sgm = &checked["sgm"];
+    assert_eq!(sgm["census_window"]["width"], 5);
+    assert_eq!(
+        (sgm["p1"].as_u64(), sgm["p2"].as_u64()),
+        (Some(24), Some(100))
+    );
+    assert_eq!(sgm["lr_max_diff_px"], 1);
+    assert_eq!(sgm["speckle_min_region_px"], 60);
+    let unchecked = dsm_report(
+        &unchecked_dir,
+        &scene,
+        "64,64,128,128",
+        "1",
+        &[
+            &exact[..],
+            &["--sgm", "census=7x5,lr_check=off", "--sgm", "speckle=0"],
+        ]
+        .concat(),
+    );
+    let sgm = &unchecked["sgm"];
+    assert_eq!(sgm["census_window"]["width"], 7);
+    assert_eq!(sgm["census_window"]["height"], 5);
+    assert!(sgm["lr_max_diff_px"].is_null(), "{sgm}");
+    assert_eq!(sgm["speckle_min_region_px"], 0);
+    assert_eq!(sgm["p1"], 24, "unset keys keep their defaults");
+    let valid = |d: &Path| {
+        let (v, _, _, _) = read_band(&d.join("dsm.tif"));
+        v.iter().filter(|x| x.is_finite()).count()
+    };
+    let (with_checks, without) = (valid(&checked_dir), valid(&unchecked_dir));
+    assert!(
+        without > with_checks + with_checks / 50,
+        "valid cells: {with_checks} with the checks, {without} without"
     );
 }
 

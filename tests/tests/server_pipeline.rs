@@ -691,3 +691,67 @@ fn demo_serves_its_scene_and_prints_where_to_look() {
 fn raster_values(raster: &Path) -> Vec<f64> {
     gdal_xyz(raster).into_iter().map(|(_, _, v)| v).collect()
 }
+
+/// `serve --sgm` reaches an images layer (its description names what was set, and it serves
+/// heights), and values that do not fit together stop the server at start with the reason.
+#[test]
+fn sgm_settings_reach_an_images_layer_and_bad_ones_stop_the_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("scene");
+    let out = dsmtiles(&["sim", "--out", scene.to_str().unwrap(), "--size", "256"]);
+    assert!(out.status.success(), "dsmtiles sim: {}", stderr(&out));
+    let layer = format!("city={}", scene.display());
+
+    let server = ServerProcess::start(&[
+        "--layer",
+        &layer,
+        "--sgm",
+        "census=7x5,lr_check=off",
+        "--workers",
+        "2",
+        "--log",
+        "warn",
+    ]);
+    let layers = http_get(&server.url("/layers")).json();
+    let description = layers[0]["description"].as_str().unwrap_or_default();
+    assert!(
+        description.contains("sgm (census=7x5, lr_check=false)"),
+        "{description}"
+    );
+    let (lon, lat) = {
+        let b = &layers[0]["bounds"];
+        let v = |k: usize| b[k].as_f64().unwrap();
+        (0.5 * (v(0) + v(2)), 0.5 * (v(1) + v(3)))
+    };
+    let r = http_get(&server.url(&format!("/layers/city/point?lon={lon}&lat={lat}")));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert!(r.json()["height_m"].as_f64().unwrap().is_finite());
+    drop(server);
+
+    let port = dsmtiles_tests::free_port().to_string();
+    let mut child = Command::new(dsmtiles_tests::dsmtiles_bin())
+        .args(["serve", "--layer", &layer, "--sgm", "p2=20", "--listen"])
+        .arg(format!("127.0.0.1:{port}"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn dsmtiles serve");
+    let started = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if started.elapsed() > std::time::Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("serve with p2 < p1 kept running");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut message = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut message).unwrap();
+    assert!(!status.success());
+    assert!(
+        message.contains("SGM settings: penalties p1 = 24, p2 = 20"),
+        "{message}"
+    );
+}
