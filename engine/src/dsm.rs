@@ -193,9 +193,9 @@ pub fn open_images(paths: &[PathBuf]) -> Result<Vec<InputImage>, DsmError> {
     paths
         .iter()
         .map(|path| {
-            let dataset = gdal::Dataset::open(path).map_err(|e| DsmError::Read {
+            let dataset = crate::gis::open_raster(path).map_err(|message| DsmError::Read {
                 path: path.display().to_string(),
-                message: e.to_string(),
+                message,
             })?;
             let (width, height) = dataset.raster_size();
             if dataset.raster_count() == 0 || width == 0 || height == 0 {
@@ -230,12 +230,19 @@ pub fn read_window(
         path: path.display().to_string(),
         message,
     };
-    let dataset = gdal::Dataset::open(path).map_err(|e| err(e.to_string()))?;
-    let band = dataset.rasterband(1).map_err(|e| err(e.to_string()))?;
+    let dataset = crate::gis::open_raster(path).map_err(err)?;
+    let band = dataset
+        .rasterband(1)
+        .map_err(|e| err(crate::gis::gdal_message(&e)))?;
     let (c0, r0, w, h) = window;
     let buffer = band
         .read_as::<f32>((c0 as isize, r0 as isize), (w, h), (w, h), None)
-        .map_err(|e| err(format!("window {c0},{r0} {w}×{h}: {e}")))?;
+        .map_err(|e| {
+            err(format!(
+                "window {c0},{r0} {w}×{h}: {}",
+                crate::gis::gdal_message(&e)
+            ))
+        })?;
     let (_, data) = buffer.into_shape_and_vec();
     Image::from_vec(w, h, data).ok_or_else(|| err("short read".into()))
 }
@@ -254,9 +261,11 @@ pub fn read_window_scaled(
         path: path.display().to_string(),
         message,
     };
-    let dataset = gdal::Dataset::open(path).map_err(|e| err(e.to_string()))?;
+    let dataset = crate::gis::open_raster(path).map_err(err)?;
     let (full_w, full_h) = dataset.raster_size();
-    let band = dataset.rasterband(1).map_err(|e| err(e.to_string()))?;
+    let band = dataset
+        .rasterband(1)
+        .map_err(|e| err(crate::gis::gdal_message(&e)))?;
     let (c0, r0, w, h) = window;
     let (fc0, fr0) = (c0 * scale, r0 * scale);
     let (fw, fh) = (
@@ -275,7 +284,12 @@ pub fn read_window_scaled(
             (w, h),
             Some(gdal::raster::ResampleAlg::Average),
         )
-        .map_err(|e| err(format!("window {c0},{r0} {w}×{h} at 1/{scale}: {e}")))?;
+        .map_err(|e| {
+            err(format!(
+                "window {c0},{r0} {w}×{h} at 1/{scale}: {}",
+                crate::gis::gdal_message(&e)
+            ))
+        })?;
     let (_, data) = buffer.into_shape_and_vec();
     Image::from_vec(w, h, data).ok_or_else(|| err("short read".into()))
 }

@@ -19,7 +19,7 @@
 use std::path::Path;
 
 use gdal::raster::{Buffer, RasterCreationOptions};
-use gdal::{Dataset, DriverManager};
+use gdal::DriverManager;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -201,7 +201,7 @@ pub fn read_lidar(path: &Path) -> Result<Lidar, GtError> {
         path: path.display().to_string(),
         message,
     };
-    let ds = Dataset::open(path).map_err(|e| err(e.to_string()))?;
+    let ds = crate::gis::open_raster(path).map_err(err)?;
     let (w, h) = ds.raster_size();
     if ds.raster_count() == 0 || w == 0 || h == 0 {
         return Err(err("no raster band".into()));
@@ -213,11 +213,13 @@ pub fn read_lidar(path: &Path) -> Result<Lidar, GtError> {
     if wkt.trim().is_empty() {
         return Err(err("no coordinate reference system".into()));
     }
-    let band = ds.rasterband(1).map_err(|e| err(e.to_string()))?;
+    let band = ds
+        .rasterband(1)
+        .map_err(|e| err(crate::gis::gdal_message(&e)))?;
     let nodata = band.no_data_value();
     let (_, data) = band
         .read_as::<f64>((0, 0), (w, h), (w, h), None)
-        .map_err(|e| err(e.to_string()))?
+        .map_err(|e| err(crate::gis::gdal_message(&e)))?
         .into_shape_and_vec();
     let to_wgs84 = CrsTransform::new(&wkt, "EPSG:4326")?;
     let mut lidar = Lidar {

@@ -40,7 +40,7 @@ pub struct GtArgs {
     #[arg(required = true, num_args = 2..)]
     pub images: Vec<PathBuf>,
     /// Output directory (must not exist or be empty).
-    #[arg(long, value_name = "DIR")]
+    #[arg(short, long, value_name = "DIR")]
     pub out: PathBuf,
     /// Window size HEIGHTxWIDTH in pixels.
     #[arg(long, default_value = "256x512", value_parser = parse_window)]

@@ -26,7 +26,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 )]
 pub struct SimArgs {
     /// Output directory (created if missing; an earlier scene there is replaced).
-    #[arg(long, value_name = "DIR")]
+    #[arg(short, long, value_name = "DIR")]
     pub out: PathBuf,
     /// Scene configuration (JSON): every control of the city, sensor and radiometry, as in
     /// the `config` object of a scene.json (a whole scene.json is accepted too, so a scene

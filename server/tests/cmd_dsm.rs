@@ -56,7 +56,7 @@ fn bad_input_fails_with_a_clear_message_and_no_output() {
     assert_fails_cleanly(
         dir.path(),
         &[missing, missing, "--roi", "0,0,10,10", "-o", out],
-        "missing.tif",
+        "missing.tif': no such file",
     );
     for (sgm, message) in [
         ("p2=20", "SGM settings: penalties p1 = 24, p2 = 20"),
@@ -147,6 +147,36 @@ fn bad_input_fails_with_a_clear_message_and_no_output() {
     assert!(!out2.status.success());
     assert!(String::from_utf8_lossy(&out2.stderr).contains("junk.tif"));
     assert!(!Path::new(out).exists());
+}
+
+#[test]
+fn unreadable_images_are_named_with_the_reason() {
+    let inputs = tempfile::tempdir().unwrap();
+    let scene = simulate(inputs.path(), &["--size", "160"]);
+    let view = |i: usize| scene.join(format!("view_0{i}.tif"));
+    let junk = inputs.path().join("junk.tif");
+    std::fs::write(&junk, b"not a tiff").unwrap();
+    let bytes = std::fs::read(view(1)).unwrap();
+    let truncated = inputs.path().join("truncated.tif");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = out_dir.path().join("dsm.tif");
+    let out = out.to_str().unwrap();
+    let good = view(0);
+    let good = good.to_str().unwrap();
+    let scene_dir = scene.to_str().unwrap();
+    for (other, message) in [
+        (
+            junk.to_str().unwrap(),
+            "junk.tif': not a raster GDAL can read",
+        ),
+        (scene_dir, "is a directory"),
+        (truncated.to_str().unwrap(), "truncated.tif'"),
+    ] {
+        let args = [good, other, "--roi", "16,16,128,128", "-o", out];
+        assert_fails_cleanly(out_dir.path(), &args, message);
+    }
 }
 
 fn read_band(path: &Path) -> (Vec<f32>, usize, usize, [f64; 6]) {

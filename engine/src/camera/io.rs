@@ -234,9 +234,9 @@ fn digitalglobe_rpc(image: roxmltree::Node) -> Result<Rpc, CameraError> {
 #[cfg(feature = "gis")]
 fn read_gdal(path: &Path) -> Result<CameraFile, CameraError> {
     use gdal::Metadata;
-    let dataset = gdal::Dataset::open(path).map_err(|source| crate::gis::GisError::Open {
+    let dataset = crate::gis::open_raster(path).map_err(|message| crate::gis::GisError::Open {
         path: path.display().to_string(),
-        source,
+        message,
     })?;
     let domain = |name: &str| -> Vec<(String, String)> {
         dataset

@@ -9,12 +9,8 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum GisError {
-    #[error("cannot open '{path}': {source}")]
-    Open {
-        path: String,
-        #[source]
-        source: gdal::errors::GdalError,
-    },
+    #[error("cannot open '{path}': {message}")]
+    Open { path: String, message: String },
     #[error("coordinate transform {from} -> {to}: {message}")]
     Transform {
         from: String,
@@ -23,12 +19,47 @@ pub enum GisError {
     },
 }
 
+/// GDAL's own message of an error, without the binding's "CPL error class …" wrapping: what
+/// a user can act on ("… IReadBlock failed …", "… not recognized as a supported file format").
+pub fn gdal_message(error: &gdal::errors::GdalError) -> String {
+    use gdal::errors::GdalError;
+    match error {
+        GdalError::CplError { msg, .. } | GdalError::NullPointer { msg, .. } if !msg.is_empty() => {
+            msg.clone()
+        }
+        other => other.to_string(),
+    }
+}
+
+/// Opens a raster, or says why not in words a user can act on: a missing file, a directory,
+/// an unreadable file, or one that GDAL does not recognise (GDAL's own message when it has
+/// one; the binding returns an empty one for an unrecognised format).
+pub fn open_raster(path: &Path) -> Result<gdal::Dataset, String> {
+    let metadata = std::fs::metadata(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => "no such file".to_string(),
+        _ => e.to_string(),
+    })?;
+    if metadata.is_dir() {
+        return Err("is a directory, not a raster file".into());
+    }
+    std::fs::File::open(path).map_err(|e| e.to_string())?;
+    gdal::Dataset::open(path).map_err(|e| {
+        let message = gdal_message(&e);
+        if message.contains("NULL pointer") {
+            "not a raster GDAL can read (not a GeoTIFF or other supported format, or truncated)"
+                .to_string()
+        } else {
+            message
+        }
+    })
+}
+
 /// All `KEY=VALUE` items of one metadata domain of a raster (e.g. `"RPC"`), in file order.
 pub fn read_metadata_domain(path: &Path, domain: &str) -> Result<Vec<(String, String)>, GisError> {
     use gdal::Metadata;
-    let dataset = gdal::Dataset::open(path).map_err(|source| GisError::Open {
+    let dataset = open_raster(path).map_err(|message| GisError::Open {
         path: path.display().to_string(),
-        source,
+        message,
     })?;
     let items = dataset.metadata_domain(domain).unwrap_or_default();
     Ok(items

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 use gdal::raster::Buffer;
-use gdal::{Dataset, DriverManager};
+use gdal::DriverManager;
 use thiserror::Error;
 
 use super::grid::{LonLatBounds, PixelGrid};
@@ -50,9 +50,9 @@ impl GeoRaster {
             path: shown.clone(),
             message,
         };
-        let ds = Dataset::open(path).map_err(|e| RasterError::Open {
+        let ds = crate::gis::open_raster(path).map_err(|message| RasterError::Open {
             path: shown.clone(),
-            message: e.to_string(),
+            message,
         })?;
         let gt = ds
             .geo_transform()
