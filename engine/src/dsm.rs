@@ -609,6 +609,8 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
             )?;
             let (lo, med, hi) = height_summary(&points);
             coarse = points;
+            // Kept for the whole run (each tile pools the points near it): no growth slack.
+            coarse.shrink_to_fit();
             if let Area::Roi { x, y, w, h } = area {
                 // The ROI's ground footprint depends on the height it is localised at.
                 aoi = counter_clockwise(roi_polygon(first, (x, y, w, h), med)?);

@@ -309,23 +309,36 @@ fn horizontal_registration(
     s2: &Affine2,
     mid_level: usize,
 ) -> Result<Affine2, RectifyError> {
+    // (x1', x2', y2') of each mid-height match.
+    let samples: Vec<[f64; 3]> = matches
+        .iter()
+        .filter(|m| m.level == mid_level)
+        .map(|m| {
+            let q1 = s1.apply(m.p1.0, m.p1.1);
+            let q2 = s2.apply(m.p2.0, m.p2.1);
+            [q1.0, q2.0, q2.1]
+        })
+        .collect();
+    // Centred: a small tile thousands of pixels from the image origin would otherwise make
+    // the normal equations look singular (their determinant ~1e-14 of their scale³).
+    let n = samples.len().max(1) as f64;
+    let [mx1, mx2, my2] = [0, 1, 2].map(|k| samples.iter().map(|s| s[k]).sum::<f64>() / n);
     let mut ata = [[0.0; 3]; 3];
     let mut atb = [0.0; 3];
-    for m in matches.iter().filter(|m| m.level == mid_level) {
-        let q1 = s1.apply(m.p1.0, m.p1.1);
-        let q2 = s2.apply(m.p2.0, m.p2.1);
-        let row = [q2.0, q2.1, 1.0];
+    for [x1, x2, y2] in &samples {
+        let row = [x2 - mx2, y2 - my2, 1.0];
         for i in 0..3 {
             for j in 0..3 {
                 ata[i][j] += row[i] * row[j];
             }
-            atb[i] += row[i] * q1.0;
+            atb[i] += row[i] * (x1 - mx1);
         }
     }
-    let [alpha, shear, shift] = solve3(ata, atb).ok_or(RectifyError::NoEpipolarGeometry)?;
+    let [alpha, shear, offset] = solve3(ata, atb).ok_or(RectifyError::NoEpipolarGeometry)?;
     if alpha.is_nan() || alpha.abs() <= 1e-6 {
         return Err(RectifyError::NoEpipolarGeometry);
     }
+    let shift = mx1 + offset - alpha * mx2 - shear * my2;
     Ok(Affine2 {
         m: [alpha, shear, shift, 0.0, 1.0, 0.0],
     })
@@ -1027,6 +1040,35 @@ mod tests {
             }
         }
         img
+    }
+
+    #[test]
+    fn a_small_tile_far_from_the_image_origin_rectifies() {
+        // A 60 m tile tens of thousands of pixels into a large image: the registration's
+        // normal equations are badly scaled unless centred (a 4 096² scene with 256-cell
+        // tiles failed here with "no epipolar geometry").
+        let (mut a, mut b) = synthetic_pair();
+        for (camera, offset_px) in [(&mut a, 40_000.0), (&mut b, 39_000.0)] {
+            camera.col0_px += offset_px;
+            camera.row0_px += 0.6 * offset_px;
+        }
+        let gbox = GroundBox {
+            h_min_m: 30.0,
+            h_max_m: 125.0,
+            ..synthetic_box(30.0)
+        };
+        let t = rectifying_transforms(&a, &b, &gbox, &RectifyConfig::default()).unwrap();
+        let mut worst: f64 = 0.0;
+        for k in 0..50 {
+            let f = |s: f64| (s * 0.618_033_988_7 * (k as f64 + 1.0)).fract();
+            let lon = gbox.lon_min_deg + f(1.0) * (gbox.lon_max_deg - gbox.lon_min_deg);
+            let lat = gbox.lat_min_deg + f(1.3) * (gbox.lat_max_deg - gbox.lat_min_deg);
+            let hgt = gbox.h_min_m + f(1.7) * (gbox.h_max_m - gbox.h_min_m);
+            let (q1, q2) = predicted_disparity(&a, &b, &t, lon, lat, hgt);
+            worst = worst.max((q1.1 - q2.1).abs());
+            assert!(q1.0 >= 0.0 && q1.0 < t.width as f64 && q1.1 >= 0.0 && q1.1 < t.height as f64);
+        }
+        assert!(worst < 0.05, "row difference {worst} px");
     }
 
     #[test]
