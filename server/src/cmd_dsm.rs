@@ -189,23 +189,13 @@ pub fn confidence_path(output: &Path) -> PathBuf {
     output.with_file_name(format!("{stem}_confidence.tif"))
 }
 
-/// GDAL's block cache defaults to 5 % of the machine's memory, and the work rasters and the
-/// COG copy go through it, so without a bound the peak memory grows with the area (a
-/// 9 172² cell COG alone took 590 MiB) instead of the tile size. 32 MiB costs no speed
-/// here; a user's own `GDAL_CACHEMAX` wins.
-const GDAL_BLOCK_CACHE_MIB: &str = "32";
-
-fn bound_gdal_block_cache() {
-    if std::env::var_os("GDAL_CACHEMAX").is_none() {
-        if let Err(e) = gdal::config::set_config_option("GDAL_CACHEMAX", GDAL_BLOCK_CACHE_MIB) {
-            tracing::warn!("could not bound GDAL's block cache: {e}");
-        }
-    }
-}
+/// GDAL block cache of a `dsm` run: the work rasters and the COG copy go through it, and
+/// 32 MiB writes as fast as the default (BENCHMARKS.md, "Large areas").
+const GDAL_BLOCK_CACHE_MIB: u32 = 32;
 
 pub fn run(args: DsmArgs) -> Result<()> {
     let started = Instant::now();
-    bound_gdal_block_cache();
+    crate::bound_gdal_block_cache(GDAL_BLOCK_CACHE_MIB);
     if args.pairs == 0 {
         bail!("--pairs must be at least 1");
     }

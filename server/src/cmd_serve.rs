@@ -94,12 +94,17 @@ pub struct ServeArgs {
     pub max_job_pixels: Option<u64>,
 }
 
+/// GDAL block cache of the server: image windows read for neighbouring tiles and the DSM
+/// layers' blocks stay cached, within a bound the memory figures can count on.
+const GDAL_BLOCK_CACHE_MIB: u32 = 128;
+
 pub fn run(args: ServeArgs) -> Result<()> {
     run_with(args, |_| {})
 }
 
 /// Serves until SIGINT/SIGTERM; `on_ready` sees the opened layers before serving starts.
 pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> {
+    crate::bound_gdal_block_cache(GDAL_BLOCK_CACHE_MIB);
     let config = match &args.config {
         Some(path) => ConfigFile::read(path)?,
         None => ConfigFile::default(),

@@ -26,6 +26,18 @@ pub mod tile_cache;
 
 use std::path::Path;
 
+/// Caps GDAL's block cache, which defaults to 5 % of the machine's memory and so, left alone,
+/// grows with the area written or the tiles served rather than with the work at hand (a
+/// 9 172² cell COG copy alone peaked at 589 MiB). A user's own `GDAL_CACHEMAX` wins. Call it
+/// before the first raster I/O: GDAL reads the setting once.
+pub fn bound_gdal_block_cache(mib: u32) {
+    if std::env::var_os("GDAL_CACHEMAX").is_none() {
+        if let Err(e) = gdal::config::set_config_option("GDAL_CACHEMAX", &mib.to_string()) {
+            tracing::warn!("could not bound GDAL's block cache: {e}");
+        }
+    }
+}
+
 /// Write a file so that readers never see it half-written: a temporary file beside it,
 /// then a rename.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
