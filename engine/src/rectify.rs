@@ -976,6 +976,17 @@ mod tests {
     use super::*;
     use crate::ground_camera::testing::{synthetic_box, synthetic_pair};
 
+    /// The k-th of a low-discrepancy sequence of points inside the box (independent of the
+    /// virtual-match grid).
+    fn point_in_box(gbox: &GroundBox, k: usize) -> (f64, f64, f64) {
+        let f = |s: f64| (s * 0.618_033_988_7 * (k as f64 + 1.0)).fract();
+        (
+            gbox.lon_min_deg + f(1.0) * (gbox.lon_max_deg - gbox.lon_min_deg),
+            gbox.lat_min_deg + f(1.3) * (gbox.lat_max_deg - gbox.lat_min_deg),
+            gbox.h_min_m + f(1.7) * (gbox.h_max_m - gbox.h_min_m),
+        )
+    }
+
     #[test]
     fn affine_inverse_and_composition() {
         let a = Affine2 {
@@ -998,10 +1009,7 @@ mod tests {
         let mut worst: f64 = 0.0;
         let mut disparities = Vec::new();
         for k in 0..200 {
-            let f = |s: f64| (s * 0.618_033_988_7 * (k as f64 + 1.0)).fract();
-            let lon = gbox.lon_min_deg + f(1.0) * (gbox.lon_max_deg - gbox.lon_min_deg);
-            let lat = gbox.lat_min_deg + f(1.3) * (gbox.lat_max_deg - gbox.lat_min_deg);
-            let hgt = gbox.h_min_m + f(1.7) * (gbox.h_max_m - gbox.h_min_m);
+            let (lon, lat, hgt) = point_in_box(&gbox, k);
             let (q1, q2) = predicted_disparity(&a, &b, &t, lon, lat, hgt);
             worst = worst.max((q1.1 - q2.1).abs());
             let d = q1.0 - q2.0;
@@ -1060,10 +1068,7 @@ mod tests {
         let t = rectifying_transforms(&a, &b, &gbox, &RectifyConfig::default()).unwrap();
         let mut worst: f64 = 0.0;
         for k in 0..50 {
-            let f = |s: f64| (s * 0.618_033_988_7 * (k as f64 + 1.0)).fract();
-            let lon = gbox.lon_min_deg + f(1.0) * (gbox.lon_max_deg - gbox.lon_min_deg);
-            let lat = gbox.lat_min_deg + f(1.3) * (gbox.lat_max_deg - gbox.lat_min_deg);
-            let hgt = gbox.h_min_m + f(1.7) * (gbox.h_max_m - gbox.h_min_m);
+            let (lon, lat, hgt) = point_in_box(&gbox, k);
             let (q1, q2) = predicted_disparity(&a, &b, &t, lon, lat, hgt);
             worst = worst.max((q1.1 - q2.1).abs());
             assert!(q1.0 >= 0.0 && q1.0 < t.width as f64 && q1.1 >= 0.0 && q1.1 < t.height as f64);
