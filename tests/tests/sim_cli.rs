@@ -506,3 +506,43 @@ fn sim_pair_truth_disparity_warps_the_target_onto_the_reference() {
     );
     assert!(!bad.exists(), "nothing written for a bad --pair-truth");
 }
+
+/// `camera info` on the sim's views: the view angles at the image centre match the sensor's
+/// own satellite elevation and azimuth (azimuth as a UTM grid bearing, so within the grid
+/// convergence, < 1° here). Their RPCs span only the scene's heights (±≈ 100 m), which the
+/// ray used for the angles once stepped far outside.
+#[test]
+fn camera_info_view_angles_match_the_simulated_sensors() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out_dir = dir.path().join("scene");
+    let out = out_dir.to_str().expect("utf-8");
+    let run = dsmtiles(&[
+        "sim", "--out", out, "--seed", "6", "--views", "3", "--size", "160", "--log", "warn",
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let scene: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("scene.json")).expect("scene.json"))
+            .expect("scene JSON");
+    for view in scene["views"].as_array().expect("views") {
+        let file = out_dir.join(view["file"].as_str().expect("file"));
+        let info = dsmtiles(&["camera", "info", file.to_str().expect("utf-8"), "--json"]);
+        assert!(info.status.success(), "{}", stderr(&info));
+        let info: serde_json::Value =
+            serde_json::from_slice(&info.stdout).expect("camera info JSON");
+        let angle = |v: &serde_json::Value, key: &str| v[key].as_f64().expect(key);
+        let measured = &info["centre"]["view"];
+        let sensor = &view["sensor"];
+        let elevation = angle(measured, "elevation_deg");
+        let truth = angle(sensor, "satellite_elevation_deg");
+        assert!(
+            (elevation - truth).abs() < 0.05,
+            "elevation {elevation} vs {truth}"
+        );
+        if truth < 85.0 {
+            let azimuth = angle(measured, "azimuth_deg");
+            let truth = angle(sensor, "satellite_azimuth_deg");
+            let diff = (azimuth - truth + 540.0).rem_euclid(360.0) - 180.0;
+            assert!(diff.abs() < 1.0, "azimuth {azimuth} vs {truth}");
+        }
+    }
+}

@@ -33,9 +33,11 @@ pub fn view_direction_ecef(
     h_m: f64,
 ) -> Result<[f64; 3], CameraError> {
     let (col, row) = rpc.project_checked(lon_deg, lat_deg, h_m)?;
-    // Step upwards unless that leaves the RPC's height range.
-    let up_ok = ((h_m + RAY_STEP_M - rpc.height_off) / rpc.height_scale).abs() <= VALIDITY_LIMIT;
-    let step = if up_ok { RAY_STEP_M } else { -RAY_STEP_M };
+    // Step upwards unless that leaves the RPC's height range; never more than that range's
+    // half-width (a synthetic scene's RPC spans ±95 m, a Pléiades one ±500 m or more).
+    let ray_step_m = RAY_STEP_M.min(rpc.height_scale.abs()).max(1.0);
+    let up_ok = ((h_m + ray_step_m - rpc.height_off) / rpc.height_scale).abs() <= VALIDITY_LIMIT;
+    let step = if up_ok { ray_step_m } else { -ray_step_m };
     let (lon2, lat2) = rpc.localize(col, row, h_m + step)?;
     let (lon1, lat1) = rpc.localize(col, row, h_m)?;
     let d = sub(
