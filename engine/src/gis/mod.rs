@@ -35,22 +35,21 @@ pub fn gdal_message(error: &gdal::errors::GdalError) -> String {
 /// an unreadable file, or one that GDAL does not recognise (GDAL's own message when it has
 /// one; the binding returns an empty one for an unrecognised format).
 pub fn open_raster(path: &Path) -> Result<gdal::Dataset, String> {
-    let metadata = std::fs::metadata(path).map_err(|e| match e.kind() {
+    // Opened once by hand so that a missing or unreadable file gets the system's reason,
+    // which GDAL reduces to an empty message.
+    let file = std::fs::File::open(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => "no such file".to_string(),
         _ => e.to_string(),
     })?;
-    if metadata.is_dir() {
+    if file.metadata().is_ok_and(|m| m.is_dir()) {
         return Err("is a directory, not a raster file".into());
     }
-    std::fs::File::open(path).map_err(|e| e.to_string())?;
-    gdal::Dataset::open(path).map_err(|e| {
-        let message = gdal_message(&e);
-        if message.contains("NULL pointer") {
+    gdal::Dataset::open(path).map_err(|e| match &e {
+        gdal::errors::GdalError::NullPointer { msg, .. } if msg.is_empty() => {
             "not a raster GDAL can read (not a GeoTIFF or other supported format, or truncated)"
                 .to_string()
-        } else {
-            message
         }
+        _ => gdal_message(&e),
     })
 }
 
