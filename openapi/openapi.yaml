@@ -947,7 +947,9 @@ components:
           type:
           - string
           - 'null'
-          description: Output CRS, e.g. "EPSG:32740"; default the UTM zone of the AOI's centre.
+          description: |-
+            Output CRS, e.g. "EPSG:32740" or "EPSG:4326" (any projected or geographic CRS PROJ
+            knows); default the UTM zone of the AOI's centre.
         format:
           $ref: '#/components/schemas/JobFormat'
         geometry:
@@ -963,7 +965,9 @@ components:
           - number
           - 'null'
           format: double
-          description: Output pixel size (m); default the layer's native GSD.
+          description: |-
+            Output pixel size (m); default the layer's native GSD. In a geographic CRS the
+            cells are square in degrees, this many metres along the meridian.
       additionalProperties: false
     JobState:
       type: string

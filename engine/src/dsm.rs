@@ -16,7 +16,7 @@ use thiserror::Error;
 
 use crate::camera::{self, Acquisition, CameraError, GroundBox, Rpc};
 use crate::fusion::{fuse, FusionError, FusionOptions};
-use crate::gis::{CrsTransform, GisError};
+use crate::gis::{crs_units_per_metre, CrsTransform, GisError};
 use crate::image::{GrayImage, Image};
 use crate::matching::{
     guided_median, DisparityMap, DisparityRange, GuidedMedian, MatchError, Matcher, RectifiedPair,
@@ -26,7 +26,7 @@ use crate::pairs::{
     parse_datetime_unix_s, select_pairs, ImageView, PairReport, PairSelectionConfig,
 };
 use crate::rasterize::{
-    rasterize, GridSpec, MapPoint, RasterDsm, RasterizeError, RasterizeOptions,
+    check_resolution_m, rasterize, GridSpec, MapPoint, RasterDsm, RasterizeError, RasterizeOptions,
 };
 use crate::rectify::{
     box_downsample, rectify_with, rectifying_transforms, source_window, sparse_matches,
@@ -545,6 +545,11 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
         .disparity_median
         .validate()
         .map_err(DsmError::BadDisparityMedian)?;
+    check_resolution_m(options.resolution_m)?;
+    if let Some(crs) = &options.crs {
+        // Before the coarse pass, so a mistyped CRS fails at once.
+        crs_units_per_metre(crs, 0.0)?;
+    }
     let validity = common_validity(images);
     let first = &images[0];
     let mut aoi = match area {
@@ -638,6 +643,7 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
         .crs
         .clone()
         .unwrap_or_else(|| format!("EPSG:{}", crate::geodesy::utm_epsg(clon, clat)));
+    let cell_size = options.resolution_m * crs_units_per_metre(&crs, clat)?;
     let to_map = CrsTransform::new("EPSG:4326", &crs)?;
     let mut xs = Vec::new();
     let mut ys = Vec::new();
@@ -657,7 +663,7 @@ pub fn plan(images: &[InputImage], area: Area, options: &DsmOptions) -> Result<D
         fold(&ys, f64::min, f64::MAX),
         fold(&xs, f64::max, f64::MIN),
         fold(&ys, f64::max, f64::MIN),
-        options.resolution_m,
+        cell_size,
     )?;
     let tiles = plan_tiles(
         &grid,

@@ -17,8 +17,9 @@ pub struct GridSpec {
     pub crs: String,
     pub origin_x: f64,
     pub origin_y: f64,
-    /// Cell size in CRS units: metres on the ground for UTM; Web Mercator "metres" are
-    /// ground metres × 1/cos(latitude), as web map tiles are.
+    /// Cell size in CRS units (the name is historical): metres on the ground for UTM; Web
+    /// Mercator "metres" are ground metres × 1/cos(latitude), as web map tiles are; degrees
+    /// for a geographic CRS ([`crate::gis::crs_units_per_metre`] converts a resolution).
     pub pixel_size_m: f64,
     pub width: usize,
     pub height: usize,
@@ -53,7 +54,8 @@ impl GridSpec {
         ]
     }
 
-    /// The smallest grid aligned on multiples of `pixel_size_m` covering `[x0, x1] × [y0, y1]`.
+    /// The smallest grid aligned on multiples of `pixel_size_m` (CRS units) covering
+    /// `[x0, x1] × [y0, y1]`.
     pub fn covering(
         crs: &str,
         x0: f64,
@@ -62,7 +64,7 @@ impl GridSpec {
         y1: f64,
         pixel_size_m: f64,
     ) -> Result<Self, RasterizeError> {
-        check_pixel_size(pixel_size_m)?;
+        check_cell_size(pixel_size_m)?;
         let (xmin, xmax) = (x0.min(x1), x0.max(x1));
         let (ymin, ymax) = (y0.min(y1), y0.max(y1));
         let origin_x = (xmin / pixel_size_m).floor() * pixel_size_m;
@@ -95,7 +97,7 @@ impl GridSpec {
 
     /// Rejects grids no one could mean: empty, absurd cell size, or more than 2³¹ cells.
     pub fn check(&self) -> Result<(), RasterizeError> {
-        check_pixel_size(self.pixel_size_m)?;
+        check_cell_size(self.pixel_size_m)?;
         if self.width == 0 || self.height == 0 {
             return Err(RasterizeError::EmptyGrid {
                 width: self.width,
@@ -112,9 +114,20 @@ impl GridSpec {
     }
 }
 
-fn check_pixel_size(pixel_size_m: f64) -> Result<(), RasterizeError> {
-    if !(pixel_size_m.is_finite() && (0.01..=1000.0).contains(&pixel_size_m)) {
-        return Err(RasterizeError::BadResolution { pixel_size_m });
+/// Rejects resolutions (ground metres) no one could mean.
+pub fn check_resolution_m(resolution_m: f64) -> Result<(), RasterizeError> {
+    if !(resolution_m.is_finite() && (0.01..=1000.0).contains(&resolution_m)) {
+        return Err(RasterizeError::BadResolution {
+            pixel_size_m: resolution_m,
+        });
+    }
+    Ok(())
+}
+
+/// Rejects cell sizes (CRS units: metres, feet or degrees) that cannot make a grid.
+fn check_cell_size(size: f64) -> Result<(), RasterizeError> {
+    if !(size.is_finite() && size > 1e-9 && size <= 1e7) {
+        return Err(RasterizeError::BadCellSize { size });
     }
     Ok(())
 }
@@ -171,6 +184,8 @@ pub enum RasterizeError {
         "resolution {pixel_size_m} m is absurd: expected a cell size between 0.01 m and 1000 m"
     )]
     BadResolution { pixel_size_m: f64 },
+    #[error("cell size {size} (in the CRS's units) cannot make a grid")]
+    BadCellSize { size: f64 },
     #[error("empty grid {width}×{height}")]
     EmptyGrid { width: usize, height: usize },
     #[error("grid {width}×{height} has more than 2^31 cells: choose a coarser resolution or a smaller area")]
@@ -344,10 +359,17 @@ mod tests {
 
     #[test]
     fn absurd_resolutions_are_rejected() {
-        for r in [0.0, -1.0, f64::NAN, 1e6] {
-            let e = GridSpec::covering("EPSG:32740", 0.0, 0.0, 10.0, 10.0, r).unwrap_err();
+        for r in [0.0, -1.0, f64::NAN, 1e6, 0.001] {
+            let e = check_resolution_m(r).unwrap_err();
             assert!(e.to_string().contains("absurd"), "{e}");
         }
+        check_resolution_m(0.5).unwrap();
+        for size in [0.0, -1.0, f64::NAN, 1e8] {
+            let e = GridSpec::covering("EPSG:32740", 0.0, 0.0, 10.0, 10.0, size).unwrap_err();
+            assert!(e.to_string().contains("cannot make a grid"), "{e}");
+        }
+        // Half a metre in degrees is a usable cell size.
+        GridSpec::covering("EPSG:4326", 55.0, -21.0, 55.01, -20.99, 4.5e-6).unwrap();
         let e = GridSpec::covering("EPSG:32740", 0.0, 0.0, 1e6, 1e6, 0.01).unwrap_err();
         assert!(e.to_string().contains("2^31"), "{e}");
     }

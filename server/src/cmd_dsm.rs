@@ -10,6 +10,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
+use engine::rasterize::GridSpec;
 
 use crate::matcher_factory::MatcherSpec;
 use crate::sgm_settings::SgmSettings;
@@ -39,11 +40,13 @@ pub struct DsmArgs {
     #[arg(long, value_parser = parse_bbox, allow_hyphen_values = true)]
     pub bbox: Option<[f64; 4]>,
 
-    /// Output cell size in metres.
+    /// Output cell size in metres (in a geographic CRS: square cells in degrees, this many
+    /// metres along the meridian; in a CRS in feet, converted to feet).
     #[arg(long, default_value_t = 0.5)]
     pub resolution: f64,
 
-    /// Output CRS, e.g. EPSG:32740 or EPSG:3857 (default: the area's UTM zone).
+    /// Output CRS: any projected or geographic CRS PROJ knows, e.g. EPSG:32740, EPSG:3857,
+    /// EPSG:4326 or a PROJ string (default: the area's UTM zone).
     #[arg(long)]
     pub crs: Option<String>,
 
@@ -252,10 +255,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
     let plan = dsm::plan(&images, area, &options).context("planning the DSM")?;
     let plan_s = t_plan.elapsed().as_secs_f64();
     tracing::info!(
-        grid = format!(
-            "{}×{} cells at {} m in {}",
-            plan.grid.width, plan.grid.height, plan.grid.pixel_size_m, plan.grid.crs
-        ),
+        grid = grid_description(&plan.grid, args.resolution),
         tiles = plan.tiles.len(),
         heights = format!(
             "{:.1}–{:.1} m",
@@ -412,6 +412,20 @@ impl StageBars {
             bar.finish();
         }
     }
+}
+
+/// "W×H cells at R m in CRS", with the cell size in the CRS's units where they are not
+/// metres (degrees, feet).
+fn grid_description(grid: &GridSpec, resolution_m: f64) -> String {
+    let size = if (grid.pixel_size_m - resolution_m).abs() <= 1e-9 * resolution_m {
+        format!("{resolution_m} m")
+    } else {
+        format!("{resolution_m} m ({:.4e} CRS units)", grid.pixel_size_m)
+    };
+    format!(
+        "{}×{} cells at {size} in {}",
+        grid.width, grid.height, grid.crs
+    )
 }
 
 fn create_work_raster(path: &Path, plan: &DsmPlan, nodata_nan: bool) -> Result<gdal::Dataset> {

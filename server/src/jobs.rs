@@ -15,6 +15,7 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderValue, Response, StatusCode};
 use axum::routing::{get, post};
 use axum::{Json, Router};
+use engine::gis::crs_units_per_metre;
 use engine::image::Image;
 use engine::tiles::grid::{lonlat_to_mercator, tile_range, zoom_for_gsd, LonLatBounds};
 use engine::tiles::resample::{apply_many, with_transform, GeoRaster};
@@ -77,9 +78,11 @@ pub struct JobRequest {
     pub bbox: Option<Vec<f64>>,
     /// A GeoJSON Polygon; pixels outside it are nodata.
     pub geometry: Option<GeoJsonPolygon>,
-    /// Output pixel size (m); default the layer's native GSD.
+    /// Output pixel size (m); default the layer's native GSD. In a geographic CRS the
+    /// cells are square in degrees, this many metres along the meridian.
     pub resolution_m: Option<f64>,
-    /// Output CRS, e.g. "EPSG:32740"; default the UTM zone of the AOI's centre.
+    /// Output CRS, e.g. "EPSG:32740" or "EPSG:4326" (any projected or geographic CRS PROJ
+    /// knows); default the UTM zone of the AOI's centre.
     pub crs: Option<String>,
     #[serde(default)]
     pub format: JobFormat,
@@ -282,15 +285,11 @@ fn area_km2(b: &LonLatBounds) -> f64 {
         * (lat(b.north_deg) - lat(b.south_deg)).abs()
 }
 
-/// EPSG code of the UTM zone holding a position (WGS 84).
-pub fn utm_epsg(lon_deg: f64, lat_deg: f64) -> String {
-    let zone = (((lon_deg + 180.0) / 6.0).floor() as i32).clamp(0, 59) + 1;
-    let base = if lat_deg >= 0.0 { 32_600 } else { 32_700 };
-    format!("EPSG:{}", base + zone)
-}
-
-/// The output grid covering the AOI in `crs`, snapped to multiples of the resolution.
+/// The output grid covering the AOI in `crs`, snapped to multiples of the cell size (the
+/// resolution in the CRS's units: metres, feet, or degrees along the meridian).
 fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<OutputGrid, String> {
+    let lat_c = (aoi.south_deg + aoi.north_deg) / 2.0;
+    let cell = resolution_m * crs_units_per_metre(crs, lat_c).map_err(|e| e.to_string())?;
     let mut edge = Vec::new();
     const STEPS: usize = 16;
     for i in 0..=STEPS {
@@ -320,13 +319,13 @@ fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<Outpu
     let max_x = finite.iter().map(|p| p.0).fold(f64::MIN, f64::max);
     let min_y = finite.iter().map(|p| p.1).fold(f64::MAX, f64::min);
     let max_y = finite.iter().map(|p| p.1).fold(f64::MIN, f64::max);
-    let x0 = (min_x / resolution_m).floor() * resolution_m;
-    let y1 = (max_y / resolution_m).ceil() * resolution_m;
-    let width = ((max_x - x0) / resolution_m).ceil().max(1.0) as usize;
-    let height = ((y1 - min_y) / resolution_m).ceil().max(1.0) as usize;
+    let x0 = (min_x / cell).floor() * cell;
+    let y1 = (max_y / cell).ceil() * cell;
+    let width = ((max_x - x0) / cell).ceil().max(1.0) as usize;
+    let height = ((y1 - min_y) / cell).ceil().max(1.0) as usize;
     Ok(OutputGrid {
         crs: crs.to_string(),
-        geo_transform: [x0, resolution_m, 0.0, y1, 0.0, -resolution_m],
+        geo_transform: [x0, cell, 0.0, y1, 0.0, -cell],
         width,
         height,
     })
@@ -387,7 +386,7 @@ pub async fn create_job(
     let crs = request
         .crs
         .clone()
-        .unwrap_or_else(|| utm_epsg(lon_c, lat_c));
+        .unwrap_or_else(|| format!("EPSG:{}", engine::geodesy::utm_epsg(lon_c, lat_c)));
     if crs.len() > 2_000 {
         return Err(unprocessable("crs is too long"));
     }
@@ -668,10 +667,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn utm_zones_follow_longitude_and_hemisphere() {
-        assert_eq!(utm_epsg(55.45, -20.9), "EPSG:32740");
-        assert_eq!(utm_epsg(5.37, 43.3), "EPSG:32631");
-        assert_eq!(utm_epsg(180.0, 10.0), "EPSG:32660");
+    fn output_cells_are_the_resolution_in_the_crs_units() {
+        let aoi = LonLatBounds::new(55.449, -20.9005, 55.4505, -20.8995).unwrap();
+        let utm = output_grid(&aoi, "EPSG:32740", 0.5).unwrap();
+        assert_eq!(utm.geo_transform[1], 0.5);
+        let geographic = output_grid(&aoi, "EPSG:4326", 0.5).unwrap();
+        let cell_deg = geographic.geo_transform[1];
+        // Half a metre of meridian at 20.9° S (110 716 m per degree) is 4.516e-6°.
+        assert!(
+            (cell_deg * 110_716.0 / 0.5 - 1.0).abs() < 1e-3,
+            "{cell_deg}"
+        );
+        // The same 0.001° (≈ 111 m) north–south in both grids.
+        let rows = (geographic.height as i64, utm.height as i64);
+        assert!((rows.0 - rows.1).abs() <= 4, "{rows:?}");
+        let e = output_grid(&aoi, "foo", 0.5).unwrap_err();
+        assert!(e.contains("CRS 'foo' is not one GDAL/PROJ knows"), "{e}");
     }
 
     #[test]

@@ -431,6 +431,89 @@ fn report_records_the_options_and_the_disparity_median_is_wired() {
     );
 }
 
+/// `--crs` takes any map CRS: a geographic one gets square cells of the resolution along the
+/// meridian, in degrees, holding the same heights as the UTM grid; a CRS that is not one
+/// stops the run before any work, naming it.
+#[test]
+fn geographic_grids_hold_the_same_heights_and_unknown_crs_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1"]);
+    let (utm_dir, geo_dir, bad_dir) = (
+        dir.path().join("utm"),
+        dir.path().join("geo"),
+        dir.path().join("bad"),
+    );
+    for d in [&utm_dir, &geo_dir, &bad_dir] {
+        std::fs::create_dir(d).unwrap();
+    }
+    let roi = "64,64,128,128";
+    dsm_report(&utm_dir, &scene, roi, "1", &[]);
+    let geo = dsm_report(&geo_dir, &scene, roi, "1", &["--crs", "EPSG:4326"]);
+    assert_eq!(geo["plan"]["grid"]["crs"], "EPSG:4326");
+    let (_, _, _, gt) = read_band(&geo_dir.join("dsm.tif"));
+    // 1 m of meridian at the scene's 20.9° S is 1 / 110 716 of a degree.
+    assert!((gt[1] * 110_716.0 - 1.0).abs() < 1e-3, "cell {}°", gt[1]);
+    assert_eq!(gt[5], -gt[1]);
+
+    // The geographic DSM warped (nearest) onto the UTM DSM's grid.
+    let (utm, w, h, ugt) = read_band(&utm_dir.join("dsm.tif"));
+    let warped = geo_dir.join("on_utm.tif");
+    let utm_wkt = gdal::Dataset::open(utm_dir.join("dsm.tif"))
+        .unwrap()
+        .spatial_ref()
+        .unwrap()
+        .to_wkt()
+        .unwrap();
+    let extent = [
+        ugt[0],
+        ugt[3] + h as f64 * ugt[5],
+        ugt[0] + w as f64 * ugt[1],
+        ugt[3],
+    ];
+    let run = Command::new("gdalwarp")
+        .args(["-q", "-r", "near", "-dstnodata", "nan", "-t_srs", &utm_wkt])
+        .args(["-ts", &w.to_string(), &h.to_string(), "-te"])
+        .args(extent.iter().map(|v| v.to_string()))
+        .arg(geo_dir.join("dsm.tif"))
+        .arg(&warped)
+        .output()
+        .expect("gdalwarp");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let (on_utm, _, _, _) = read_band(&warped);
+    let mut differences: Vec<f32> = utm
+        .iter()
+        .zip(&on_utm)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    let valid = utm.iter().filter(|v| v.is_finite()).count();
+    assert!(
+        differences.len() * 10 > valid * 9,
+        "{} of {valid}",
+        differences.len()
+    );
+    differences.sort_by(f32::total_cmp);
+    let median = percentile(&differences, 0.5);
+    assert!(median < 0.25, "median |UTM − geographic| {median} m");
+
+    let views: Vec<String> = (0..3)
+        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
+        .collect();
+    let out = bad_dir.join("dsm.tif").display().to_string();
+    for (crs, message) in [
+        ("foo", "CRS 'foo' is not one GDAL/PROJ knows"),
+        ("EPSG:4978", "is not a map CRS"),
+    ] {
+        let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
+        args.extend(["--roi", roi, "--crs", crs, "-o", &out]);
+        assert_fails_cleanly(&bad_dir, &args, message);
+    }
+}
+
 /// `--sgm` reaches the matcher: the report lists every SGM parameter used, and turning the
 /// left-right check and the speckle filter off leaves more matched cells.
 #[test]

@@ -671,5 +671,60 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
     let r = post(bad_crs.to_string().as_bytes());
     assert_eq!(r.status, 422, "{}", r.text());
     assert!(r.json()["detail"].as_str().unwrap().contains("EPSG:999999"));
+    bad_crs["crs"] = "not a crs".into();
+    let r = post(bad_crs.to_string().as_bytes());
+    assert_eq!(r.status, 422, "{}", r.text());
+    let detail = r.json()["detail"].as_str().unwrap().to_string();
+    assert!(detail.contains("CRS 'not a crs' is not one"), "{detail}");
     assert_eq!(http_get(&fx.server.url("/jobs/nope")).status, 404);
+
+    // A geographic output: square cells of 1 m along the meridian, in degrees, with the
+    // surface's heights at each cell's lon/lat.
+    let mut geographic = body.clone();
+    geographic["crs"] = "EPSG:4326".into();
+    let r = post(geographic.to_string().as_bytes());
+    assert_eq!(r.status, 202, "{}", r.text());
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    let started = std::time::Instant::now();
+    while http_get(&fx.server.url(&format!("/jobs/{id}"))).json()["state"] != "succeeded" {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "geographic job did not finish"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let path = save(
+        dir.path(),
+        "job4326.tif",
+        &http_get(&fx.server.url(&format!("/jobs/{id}/dsm.tif"))),
+    );
+    let gi = gdalinfo_json(&path);
+    assert!(gi["coordinateSystem"]["wkt"]
+        .as_str()
+        .unwrap()
+        .contains("ID[\"EPSG\",4326]"));
+    let cell_deg = gi["geoTransform"][1].as_f64().unwrap();
+    // 1 m of meridian near 21° S (≈ 110 720 m per degree).
+    assert!(
+        (cell_deg * 110_720.0 - 1.0).abs() < 2e-3,
+        "cell {cell_deg}°"
+    );
+    let cells: Vec<(f64, f64, f64)> = gdal_xyz(&path)
+        .into_iter()
+        .filter(|c| c.2.is_finite())
+        .collect();
+    let lonlat: Vec<(f64, f64)> = cells.iter().map(|c| (c.0, c.1)).collect();
+    let mut worst: f64 = 0.0;
+    let mut compared = 0;
+    for ((e, n), c) in gdal_transform(&lonlat, "EPSG:4326", UTM)
+        .into_iter()
+        .zip(&cells)
+    {
+        if e > E0 + 45.0 && e < E0 + 155.0 && n > N_TOP - 155.0 && n < N_TOP - 45.0 {
+            worst = worst.max((c.2 - f(e, n)).abs());
+            compared += 1;
+        }
+    }
+    assert!(compared > 5_000, "{compared}");
+    assert!(worst < 0.05, "geographic job DSM worst error {worst} m");
 }

@@ -17,6 +17,49 @@ pub enum GisError {
         to: String,
         message: String,
     },
+    #[error(
+        "CRS '{crs}' is not one GDAL/PROJ knows: give EPSG:N (e.g. EPSG:32740 or EPSG:4326), \
+         ESRI:N, a PROJ string or WKT"
+    )]
+    UnknownCrs { crs: String },
+    #[error(
+        "CRS '{crs}' ({name}, {kind}) is not a map CRS: a DSM needs a geographic or projected CRS"
+    )]
+    NotAMapCrs {
+        crs: String,
+        name: String,
+        kind: &'static str,
+    },
+}
+
+/// How a grid's cells are measured in a CRS: its units per ground metre near `lat_deg`
+/// (1 for UTM, ≈ 3.28 for a US-feet state plane, ≈ 9e-6 for degrees of a geographic CRS,
+/// measured along the meridian so that square cells keep the asked size north–south).
+/// Also the check that `crs` is a CRS at all, with a message naming it.
+pub fn crs_units_per_metre(crs: &str, lat_deg: f64) -> Result<f64, GisError> {
+    // GDAL's own error says only "OSRSetFromUserInput returned error 5".
+    let srs =
+        gdal::spatial_ref::SpatialRef::from_definition(crs).map_err(|_| GisError::UnknownCrs {
+            crs: crs.to_string(),
+        })?;
+    if srs.is_geographic() {
+        // `angular_units` is radians per unit; metres per radian along the meridian.
+        let (_, metres_per_degree_lat) = crate::geodesy::metres_per_degree(lat_deg);
+        let metres_per_unit = metres_per_degree_lat.to_degrees() * srs.angular_units();
+        return Ok(1.0 / metres_per_unit);
+    }
+    if srs.is_projected() {
+        return Ok(1.0 / srs.linear_units());
+    }
+    Err(GisError::NotAMapCrs {
+        crs: crs.to_string(),
+        name: srs.name().unwrap_or_else(|| "unnamed".into()),
+        kind: if srs.is_geocentric() {
+            "geocentric"
+        } else {
+            "neither geographic nor projected"
+        },
+    })
 }
 
 /// GDAL's own message of an error, without the binding's "CPL error class …" wrapping: what
@@ -114,4 +157,35 @@ pub fn proj_runtime_version() -> Result<String, GisError> {
         .next()
         .unwrap_or_default()
         .to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crs_units_per_metre_of_projected_geographic_and_foot_crs() {
+        assert_eq!(crs_units_per_metre("EPSG:32740", -21.0).unwrap(), 1.0);
+        // NAD83 / New York Long Island, US survey feet (1200/3937 m).
+        let feet = crs_units_per_metre("EPSG:2263", 40.7).unwrap();
+        assert!((feet - 3937.0 / 1200.0).abs() < 1e-9, "{feet}");
+        // One degree of latitude is 110 574 m at the equator and 111 694 m at the poles.
+        let at_equator = crs_units_per_metre("EPSG:4326", 0.0).unwrap();
+        assert!((1.0 / at_equator - 110_574.3).abs() < 1.0, "{at_equator}");
+        let at_pole = crs_units_per_metre("EPSG:4326", 90.0).unwrap();
+        assert!((1.0 / at_pole - 111_693.9).abs() < 1.0, "{at_pole}");
+    }
+
+    #[test]
+    fn unknown_and_non_map_crs_are_named() {
+        for crs in ["foo", "EPSG:99999"] {
+            let e = crs_units_per_metre(crs, 0.0).unwrap_err().to_string();
+            assert!(e.contains(&format!("CRS '{crs}' is not one")), "{e}");
+        }
+        // Geocentric (ECEF) coordinates are no grid for a DSM.
+        let e = crs_units_per_metre("EPSG:4978", 0.0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("geocentric) is not a map CRS"), "{e}");
+    }
 }
