@@ -145,8 +145,10 @@ pub enum CameraError {
     #[error("unrecognised camera file format: {0}")]
     UnknownFormat(String),
     #[error(
-        "point ({lon_deg}, {lat_deg}, {h_m}) is far outside the RPC validity box \
-         (normalised coordinates ({x:.3}, {y:.3}, {z:.3}); at most ±{limit} allowed)"
+        "point ({}, {}, {} m) is far outside the RPC validity box \
+         (normalised coordinates ({}, {}, {}); at most ±{limit} allowed)",
+        short(*.lon_deg, 7), short(*.lat_deg, 7), short(*.h_m, 2),
+        short(*.x, 3), short(*.y, 3), short(*.z, 3)
     )]
     OutsideValidity {
         lon_deg: f64,
@@ -182,6 +184,16 @@ pub enum CameraError {
     Invalid(String),
 }
 
+/// `value` with `decimals` decimals, or in scientific notation where it is huge (a typo in
+/// an input line) so that a message stays one readable line.
+fn short(value: f64, decimals: usize) -> String {
+    if value.is_finite() && value.abs() < 1e7 {
+        format!("{value:.decimals$}")
+    } else {
+        format!("{value:.3e}")
+    }
+}
+
 impl From<std::io::Error> for CameraError {
     fn from(e: std::io::Error) -> Self {
         CameraError::Io(e)
@@ -214,4 +226,29 @@ impl CameraError {
 /// `.RPB` / `_RPC.TXT` sidecar itself. See [`read_camera`] for the size and acquisition too.
 pub fn read_rpc(path: &Path) -> Result<Rpc, CameraError> {
     io::read_camera(path).map(|camera| camera.rpc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outside_validity_messages_stay_one_readable_line() {
+        let e = CameraError::OutsideValidity {
+            lon_deg: 1e308,
+            lat_deg: -20.123456789,
+            h_m: 100.0,
+            x: f64::INFINITY,
+            y: 2.0,
+            z: 1e306,
+            limit: 1.5,
+        }
+        .to_string();
+        assert!(
+            e.starts_with("point (1.000e308, -20.1234568, 100.00 m)"),
+            "{e}"
+        );
+        assert!(e.contains("(inf, 2.000, 1.000e306)"), "{e}");
+        assert!(e.len() < 160, "{} characters: {e}", e.len());
+    }
 }
