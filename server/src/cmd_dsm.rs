@@ -10,6 +10,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
+use engine::gis::{label_dsm_band, DsmBand};
 use engine::rasterize::GridSpec;
 
 use crate::matcher_factory::MatcherSpec;
@@ -281,8 +282,8 @@ pub fn run(args: DsmArgs) -> Result<()> {
         .with_context(|| format!("creating a temporary folder in {}", out_dir.display()))?;
     let work_dsm = tmp.path().join("dsm_work.tif");
     let work_conf = tmp.path().join("confidence_work.tif");
-    let mut dsm_ds = create_work_raster(&work_dsm, &plan, true)?;
-    let mut conf_ds = create_work_raster(&work_conf, &plan, false)?;
+    let mut dsm_ds = create_work_raster(&work_dsm, &plan, DsmBand::Elevation)?;
+    let mut conf_ds = create_work_raster(&work_conf, &plan, DsmBand::Confidence)?;
 
     let bars = StageBars::new(&plan);
     let mut totals = RunTotals::default();
@@ -428,7 +429,7 @@ fn grid_description(grid: &GridSpec, resolution_m: f64) -> String {
     )
 }
 
-fn create_work_raster(path: &Path, plan: &DsmPlan, nodata_nan: bool) -> Result<gdal::Dataset> {
+fn create_work_raster(path: &Path, plan: &DsmPlan, meaning: DsmBand) -> Result<gdal::Dataset> {
     let driver = gdal::DriverManager::get_driver_by_name("GTiff").context("GDAL GTiff driver")?;
     let options = gdal::cpl::CslStringList::from_iter(["TILED=YES", "BIGTIFF=IF_SAFER"]);
     let g = &plan.grid;
@@ -440,7 +441,8 @@ fn create_work_raster(path: &Path, plan: &DsmPlan, nodata_nan: bool) -> Result<g
     let srs = gdal::spatial_ref::SpatialRef::from_definition(&g.crs)
         .with_context(|| format!("CRS '{}'", g.crs))?;
     ds.set_spatial_ref(&srs).context("setting the CRS")?;
-    if nodata_nan {
+    label_dsm_band(&mut ds, meaning).map_err(|e| anyhow::anyhow!("labelling the band: {e}"))?;
+    if meaning == DsmBand::Elevation {
         let mut band = ds.rasterband(1)?;
         band.set_no_data_value(Some(f64::NAN))?;
         band.fill(f64::NAN, None)?;

@@ -429,6 +429,25 @@ fn report_records_the_options_and_the_disparity_median_is_wired() {
         moved * 20 > with.iter().filter(|v| v.is_finite()).count(),
         "the post-filter moved only {moved} cells"
     );
+
+    // What the rasters hold, as GIS software shows it.
+    use gdal::Metadata;
+    let dsm = gdal::Dataset::open(on_dir.join("dsm.tif")).unwrap();
+    let band = dsm.rasterband(1).unwrap();
+    assert_eq!(band.unit(), "m");
+    assert_eq!(
+        band.description().unwrap(),
+        "height above the WGS 84 ellipsoid"
+    );
+    assert_eq!(
+        dsm.metadata_item("VERTICAL_REFERENCE", "").as_deref(),
+        Some("WGS 84 ellipsoid")
+    );
+    let software = dsm.metadata_item("TIFFTAG_SOFTWARE", "").unwrap();
+    assert!(software.starts_with("dsmtiles "), "{software}");
+    let confidence = gdal::Dataset::open(on_dir.join("dsm_confidence.tif")).unwrap();
+    let description = confidence.rasterband(1).unwrap().description().unwrap();
+    assert!(description.starts_with("confidence"), "{description}");
 }
 
 /// `--crs` takes any map CRS: a geographic one gets square cells of the resolution along the

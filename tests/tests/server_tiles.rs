@@ -634,6 +634,12 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
         .as_str()
         .unwrap()
         .contains("ID[\"EPSG\",32740]"));
+    assert_eq!(gi["bands"][0]["unit"], "m", "{}", gi["bands"][0]);
+    assert_eq!(
+        gi["metadata"][""]["VERTICAL_REFERENCE"], "WGS 84 ellipsoid",
+        "{}",
+        gi["metadata"]
+    );
     let mut worst: f64 = 0.0;
     let mut compared = 0;
     for (e, n, h) in gdal_xyz(&path) {

@@ -142,6 +142,50 @@ impl CrsTransform {
     }
 }
 
+/// What a band of a DSM product holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DsmBand {
+    /// Heights in metres above the WGS 84 ellipsoid.
+    Elevation,
+    /// The fused height's confidence, 0 to 1.
+    Confidence,
+}
+
+/// Writes into `dataset` what its first band holds, so that GIS software shows it: the
+/// band's description and unit, and on the dataset where heights are measured from and
+/// which software made them. Copies (COG, gdal_translate) keep them.
+pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(), String> {
+    use gdal::Metadata;
+    let (description, unit) = match meaning {
+        DsmBand::Elevation => ("height above the WGS 84 ellipsoid", "m"),
+        DsmBand::Confidence => ("confidence of the fused height (0 none … 1 full)", ""),
+    };
+    let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
+    dataset
+        .set_metadata_item("TIFFTAG_SOFTWARE", &software, "")
+        .map_err(|e| gdal_message(&e))?;
+    // Heights come from the RPCs, which are ellipsoidal (not geoid, not orthometric). Each
+    // cell's value stands for the whole cell (GDAL's default, said explicitly).
+    for (key, value) in [
+        ("VERTICAL_REFERENCE", "WGS 84 ellipsoid"),
+        ("AREA_OR_POINT", "Area"),
+    ] {
+        dataset
+            .set_metadata_item(key, value, "")
+            .map_err(|e| gdal_message(&e))?;
+    }
+    let mut band = dataset.rasterband(1).map_err(|e| gdal_message(&e))?;
+    band.set_description(description)
+        .map_err(|e| gdal_message(&e))?;
+    let unit = std::ffi::CString::new(unit).expect("no NUL in a unit name");
+    // SAFETY: the band handle is valid while `band` lives; GDAL copies the string.
+    let status = unsafe { gdal_sys::GDALSetRasterUnitType(band.c_rasterband(), unit.as_ptr()) };
+    if status != gdal_sys::CPLErr::CE_None {
+        return Err("GDAL could not set the band's unit".into());
+    }
+    Ok(())
+}
+
 /// The runtime PROJ library version, e.g. "9.1.1".
 pub fn proj_runtime_version() -> Result<String, GisError> {
     let transform = CrsTransform::new("EPSG:4326", "EPSG:3857")?;

@@ -288,6 +288,7 @@ pub fn write_cog(
     let srs = gdal::spatial_ref::SpatialRef::from_definition(crs)
         .map_err(|e| fail(format!("CRS {crs}: {e}")))?;
     ds.set_spatial_ref(&srs).map_err(|e| fail(e.to_string()))?;
+    crate::gis::label_dsm_band(&mut ds, crate::gis::DsmBand::Elevation).map_err(fail)?;
     {
         let mut band = ds.rasterband(1).map_err(|e| fail(e.to_string()))?;
         band.set_no_data_value(Some(f64::NAN))
