@@ -43,6 +43,7 @@ class DSMTILESRasterBand final : public GDALPamRasterBand {
                      int buf_y_size, GDALDataType buf_type, GSpacing pixel_space, GSpacing line_space,
                      GDALRasterIOExtraArg *extra) override;
     double GetNoDataValue(int *success) override;
+    const char *GetUnitType() override { return "m"; }
     int GetOverviewCount() override;
     GDALRasterBand *GetOverview(int index) override;
     CPLErr ComputeRasterMinMax(int approx_ok, double *min_max) override;
@@ -109,6 +110,7 @@ bool DSMTILESDataset::Init() {
     geotransform_[5] = full[5] * scale;
     SetBand(1, new DSMTILESRasterBand(this, level_));
     SetMetadataItem("ZOOM", CPLSPrintf("%d", zoom));
+    SetMetadataItem("VERTICAL_REFERENCE", "WGS 84 ellipsoid");
     return true;
 }
 
@@ -150,7 +152,7 @@ DSMTILESRasterBand::DSMTILESRasterBand(DSMTILESDataset *dataset, int level) : le
     eDataType = GDT_Float32;
     nBlockXSize = kBlockPx;
     nBlockYSize = kBlockPx;
-    SetDescription("elevation (m above WGS84 ellipsoid)");
+    SetDescription("height above the WGS 84 ellipsoid");
 }
 
 CPLErr DSMTILESRasterBand::IReadBlock(int block_x, int block_y, void *data) {
