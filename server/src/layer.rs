@@ -181,8 +181,9 @@ impl Layer {
         if !nodata_height_m.is_finite() {
             bail!("layer '{}': nodata_height_m must be finite", config.name);
         }
+        // `tiff=…` names the tile encoding, so tiles cached by an older encoding are not served.
         let settings = format!(
-            "{}|nodata={nodata_height_m}|tiff=deflate",
+            "{}|nodata={nodata_height_m}|tiff=deflate,gdal-metadata",
             source.metadata().version
         );
         Ok(Self {

@@ -148,6 +148,15 @@ fn geotiff_tile_has_the_right_georeferencing_and_heights() {
         "single band, no mask"
     );
     assert_eq!(info["bands"][0]["type"], "Float32");
+    assert_eq!(info["bands"][0]["unit"], "m", "{}", info["bands"][0]);
+    assert_eq!(
+        info["bands"][0]["description"],
+        "height above the WGS 84 ellipsoid"
+    );
+    assert_eq!(
+        info["metadata"][""]["VERTICAL_REFERENCE"],
+        "WGS 84 ellipsoid"
+    );
     let nodata = &info["bands"][0]["noDataValue"];
     assert!(
         nodata

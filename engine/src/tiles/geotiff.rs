@@ -1,6 +1,7 @@
 //! In-memory single-band Float32 GeoTIFF tiles in EPSG:3857 (GDAL reads them directly):
 //! ModelPixelScale + ModelTiepoint georeferencing, a GeoKeyDirectory naming EPSG:3857,
-//! and `GDAL_NODATA = nan`. No mask band: nodata pixels are NaN.
+//! and `GDAL_NODATA = nan`. No mask band: nodata pixels are NaN. GDAL's metadata tag says
+//! what the band holds (description, unit m, vertical reference), as the dsm rasters do.
 
 use std::io::Cursor;
 
@@ -37,6 +38,16 @@ pub enum TiffCompression {
 }
 
 const EPSG_WEB_MERCATOR: u16 = 3857;
+
+/// TIFF tag GDAL_METADATA: GDAL's XML of dataset and band metadata.
+const GDAL_METADATA_TAG: u16 = 42112;
+
+/// The band's description and unit and the heights' vertical reference, in GDAL's XML.
+const ELEVATION_METADATA: &str = "<GDALMetadata>\
+<Item name=\"VERTICAL_REFERENCE\">WGS 84 ellipsoid</Item>\
+<Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">height above the WGS 84 ellipsoid</Item>\
+<Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">m</Item>\
+</GDALMetadata>";
 
 /// GeoKeyDirectory: version 1.1.0, three keys: projected model, pixel-is-area, EPSG:3857.
 fn geo_key_directory() -> [u16; 16] {
@@ -103,6 +114,8 @@ pub fn encode_geotiff(
         dir.write_tag(Tag::ModelTiepointTag, &tiepoint[..])
             .map_err(GeoTiffError::Encode)?;
         dir.write_tag(Tag::GeoKeyDirectoryTag, &geo_key_directory()[..])
+            .map_err(GeoTiffError::Encode)?;
+        dir.write_tag(Tag::Unknown(GDAL_METADATA_TAG), ELEVATION_METADATA)
             .map_err(GeoTiffError::Encode)?;
         dir.write_tag(Tag::GdalNodata, "nan")
             .map_err(GeoTiffError::Encode)?;
