@@ -273,6 +273,40 @@ pub fn rasterize(
     })
 }
 
+/// A polygon in a grid's CRS: its outer ring, then its holes.
+pub type MapPolygon = Vec<Vec<(f64, f64)>>;
+
+/// Cells of `grid` whose centres lie inside any of `polygons` (even-odd rule within a
+/// polygon, so holes are out), row-major. One scan line per row: O(rows × edges + cells).
+pub fn cells_inside(grid: &GridSpec, polygons: &[MapPolygon]) -> Vec<bool> {
+    let mut inside = vec![false; grid.width * grid.height];
+    let mut crossings = Vec::new();
+    for (row, cells) in inside.chunks_mut(grid.width.max(1)).enumerate() {
+        let (_, y) = grid.cell_center(0, row);
+        for polygon in polygons {
+            crossings.clear();
+            for ring in polygon {
+                for (a, b) in ring.iter().zip(ring.iter().cycle().skip(1)) {
+                    if (a.1 > y) != (b.1 > y) {
+                        let x = a.0 + (y - a.1) * (b.0 - a.0) / (b.1 - a.1);
+                        crossings.push(grid.to_cell(x, y).0);
+                    }
+                }
+            }
+            crossings.sort_by(f64::total_cmp);
+            for span in crossings.chunks_exact(2) {
+                // Cells whose centre (col + 0.5) lies in [span[0], span[1]).
+                let first = (span[0] - 0.5).ceil().max(0.0) as usize;
+                let end = ((span[1] - 0.5).ceil().max(0.0) as usize).min(grid.width);
+                for cell in cells.iter_mut().take(end).skip(first) {
+                    *cell = true;
+                }
+            }
+        }
+    }
+    inside
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -355,6 +389,31 @@ mod tests {
         assert_eq!(g.origin_y, 7651923.0);
         assert!(g.origin_x + g.width as f64 * 0.5 >= 360106.1);
         assert!(g.origin_y - g.height as f64 * 0.5 <= 7651553.2);
+    }
+
+    #[test]
+    fn cells_inside_a_polygon_with_a_hole_and_a_second_polygon() {
+        // 10×10 cells of 1 m from (0, 10) down to (10, 0).
+        let grid = GridSpec {
+            crs: "EPSG:32740".into(),
+            origin_x: 0.0,
+            origin_y: 10.0,
+            pixel_size_m: 1.0,
+            width: 10,
+            height: 10,
+        };
+        let square = |x0: f64, y0: f64, x1: f64, y1: f64| {
+            vec![(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
+        };
+        let with_hole = vec![square(0.0, 0.0, 6.0, 6.0), square(2.0, 2.0, 4.0, 4.0)];
+        let triangle = vec![vec![(7.0, 10.0), (10.0, 10.0), (10.0, 7.0), (7.0, 10.0)]];
+        let inside = cells_inside(&grid, &[with_hole, triangle]);
+        let at = |col: usize, row_from_bottom: usize| inside[(9 - row_from_bottom) * 10 + col];
+        assert!(at(0, 0) && at(5, 5) && at(1, 4), "the square");
+        assert!(!at(2, 2) && !at(3, 3), "its hole");
+        assert!(!at(6, 0) && !at(0, 6), "outside it");
+        assert!(at(9, 9) && at(8, 9) && !at(7, 7), "the triangle");
+        assert_eq!(inside.iter().filter(|&&v| v).count(), 36 - 4 + 6);
     }
 
     #[test]

@@ -10,8 +10,8 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
-use engine::gis::{label_dsm_band, DsmBand};
-use engine::rasterize::GridSpec;
+use engine::gis::{label_dsm_band, read_aoi_polygons, CrsTransform, DsmBand, LonLatPolygon};
+use engine::rasterize::{cells_inside, GridSpec, MapPolygon};
 
 use crate::matcher_factory::MatcherSpec;
 use crate::sgm_settings::SgmSettings;
@@ -27,6 +27,7 @@ use engine::matching::SgmConfig;
 /// Example: `dsmtiles dsm img_01.tif img_02.tif --roi 150,150,700,700 --resolution 0.5 -o dsm.tif`
 /// With the paper's network: `… --matcher net --weights run/weights.safetensors --device cuda:0,1`
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("area").required(true).args(["roi", "bbox", "aoi"])))]
 pub struct DsmArgs {
     /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML).
     /// `--roi` is in the first image's pixels.
@@ -34,12 +35,18 @@ pub struct DsmArgs {
     pub images: Vec<PathBuf>,
 
     /// Area of interest as a pixel rectangle `x,y,w,h` of the first image.
-    #[arg(long, value_parser = parse_roi, conflicts_with = "bbox", required_unless_present = "bbox")]
+    #[arg(long, value_parser = parse_roi)]
     pub roi: Option<[usize; 4]>,
 
     /// Area of interest as a WGS84 box `lon0,lat0,lon1,lat1` (degrees).
     #[arg(long, value_parser = parse_bbox, allow_hyphen_values = true)]
     pub bbox: Option<[f64; 4]>,
+
+    /// Area of interest as the polygons of a vector file (GeoJSON, GeoPackage, Shapefile,
+    /// KML, … in any CRS; every polygon of every layer): the DSM covers their bounding box
+    /// and is nodata outside them.
+    #[arg(long, value_name = "FILE")]
+    pub aoi: Option<PathBuf>,
 
     /// Output cell size in metres (in a geographic CRS: square cells in degrees, this many
     /// metres along the meridian; in a CRS in feet, converted to feet).
@@ -155,6 +162,9 @@ fn parse_range(s: &str) -> Result<[f64; 2], String> {
 struct Report<'a> {
     images: Vec<String>,
     area: Area,
+    /// `--aoi`: the vector file whose polygons bound the DSM (`area` is their box).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    aoi: Option<AoiReport>,
     /// The dense matcher (`sgm`, `net`) and every processing option, for reproducing the run.
     matcher: &'a str,
     /// The SGM parameters used (all of them, defaults included); absent for other matchers.
@@ -166,6 +176,12 @@ struct Report<'a> {
     totals: &'a RunTotals,
     timings_s: Vec<(String, f64)>,
     outputs: Outputs,
+}
+
+#[derive(Debug, Serialize)]
+struct AoiReport {
+    file: String,
+    polygons: usize,
 }
 
 #[derive(Debug, Serialize)]
@@ -209,15 +225,20 @@ pub fn run(args: DsmArgs) -> Result<()> {
             args.tile_size
         );
     }
-    let area = match (args.roi, args.bbox) {
-        (Some([x, y, w, h]), _) => Area::Roi { x, y, w, h },
-        (None, Some([lon0, lat0, lon1, lat1])) => Area::Bbox {
+    let aoi_polygons = match &args.aoi {
+        Some(path) => Some(read_aoi_polygons(path).map_err(|e| anyhow::anyhow!("--aoi: {e}"))?),
+        None => None,
+    };
+    let area = match (args.roi, args.bbox, &aoi_polygons) {
+        (Some([x, y, w, h]), _, _) => Area::Roi { x, y, w, h },
+        (None, Some([lon0, lat0, lon1, lat1]), _) => Area::Bbox {
             lon0,
             lat0,
             lon1,
             lat1,
         },
-        (None, None) => bail!("give the area of interest with --roi or --bbox"),
+        (None, None, Some(polygons)) => bounding_box(polygons),
+        (None, None, None) => bail!("give the area of interest with --roi, --bbox or --aoi"),
     };
     let out_dir = args
         .output
@@ -285,6 +306,10 @@ pub fn run(args: DsmArgs) -> Result<()> {
     let mut dsm_ds = create_work_raster(&work_dsm, &plan, DsmBand::Elevation)?;
     let mut conf_ds = create_work_raster(&work_conf, &plan, DsmBand::Confidence)?;
 
+    let aoi_in_grid = aoi_polygons
+        .as_deref()
+        .map(|polygons| polygons_in_grid_crs(polygons, &plan.grid.crs))
+        .transpose()?;
     let bars = StageBars::new(&plan);
     let mut totals = RunTotals::default();
     let mut tile_reports = Vec::new();
@@ -293,6 +318,10 @@ pub fn run(args: DsmArgs) -> Result<()> {
             bars.inc(s)
         })
         .with_context(|| format!("tile {} of {}", tile.index + 1, plan.tiles.len()))?;
+        let mut result = result;
+        if let Some(polygons) = &aoi_in_grid {
+            keep_inside(&mut result, &plan.grid, polygons);
+        }
         write_tile(&mut dsm_ds, &result, true)?;
         write_tile(&mut conf_ds, &result, false)?;
         totals.add_tile(&result);
@@ -332,6 +361,14 @@ pub fn run(args: DsmArgs) -> Result<()> {
             .map(|p| p.display().to_string())
             .collect(),
         area,
+        aoi: args
+            .aoi
+            .as_ref()
+            .zip(aoi_polygons.as_ref())
+            .map(|(file, polygons)| AoiReport {
+                file: file.display().to_string(),
+                polygons: polygons.len(),
+            }),
         matcher: &args.matcher,
         sgm: match &spec {
             MatcherSpec::Sgm(config) => Some(config),
@@ -411,6 +448,66 @@ impl StageBars {
     fn finish(&self) {
         for (_, bar) in &self.bars {
             bar.finish();
+        }
+    }
+}
+
+/// The lon/lat box around the AOI's polygons.
+fn bounding_box(polygons: &[LonLatPolygon]) -> Area {
+    let vertices = || polygons.iter().flatten().flatten();
+    let fold = |pick: fn(&(f64, f64)) -> f64, f: fn(f64, f64) -> f64, init: f64| {
+        vertices().map(pick).fold(init, f)
+    };
+    Area::Bbox {
+        lon0: fold(|p| p.0, f64::min, f64::INFINITY),
+        lat0: fold(|p| p.1, f64::min, f64::INFINITY),
+        lon1: fold(|p| p.0, f64::max, f64::NEG_INFINITY),
+        lat1: fold(|p| p.1, f64::max, f64::NEG_INFINITY),
+    }
+}
+
+/// The AOI's polygons in the grid's CRS, edges densified to ≤ 1e-4° (≈ 11 m) so that lines
+/// straight in lon/lat stay where they are in the map projection.
+fn polygons_in_grid_crs(polygons: &[LonLatPolygon], crs: &str) -> Result<Vec<MapPolygon>> {
+    const STEP_DEG: f64 = 1e-4;
+    let to_map = CrsTransform::new("EPSG:4326", crs)?;
+    polygons
+        .iter()
+        .map(|rings| {
+            rings
+                .iter()
+                .map(|ring| {
+                    let mut out = Vec::with_capacity(ring.len());
+                    for (a, b) in ring.iter().zip(ring.iter().skip(1)) {
+                        let steps = ((b.0 - a.0).hypot(b.1 - a.1) / STEP_DEG).ceil().max(1.0);
+                        for k in 0..steps as usize {
+                            let t = k as f64 / steps;
+                            let (lon, lat) = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
+                            out.push(to_map.apply(lon, lat)?);
+                        }
+                    }
+                    Ok(out)
+                })
+                .collect::<Result<Vec<_>>>()
+        })
+        .collect()
+}
+
+/// Nodata (and confidence 0) in the tile's cells outside the AOI's polygons.
+fn keep_inside(tile: &mut TileResult, grid: &GridSpec, polygons: &[MapPolygon]) {
+    let s = &tile.spec;
+    let window = grid.window(s.col0 as i64, s.row0 as i64, s.width, s.height);
+    let inside = cells_inside(&window, polygons);
+    for ((height, confidence), inside) in tile
+        .elevation_m
+        .data
+        .iter_mut()
+        .zip(tile.confidence.data.iter_mut())
+        .zip(inside)
+    {
+        if !inside {
+            *height = f32::NAN;
+            *confidence = 0.0;
         }
     }
 }

@@ -533,6 +533,106 @@ fn geographic_grids_hold_the_same_heights_and_unknown_crs_are_named() {
     }
 }
 
+/// `--aoi` takes polygons from a vector file in any CRS: the DSM covers their box, holds
+/// exactly the heights of a `--bbox` run of that box inside them and nodata outside.
+#[test]
+fn aoi_polygons_bound_the_dsm() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1"]);
+    // A triangle (half its bounding box) around the scene's centre (55.45° E, 20.9° S).
+    let (w, s, e, n) = (55.4494, -20.9005, 55.4506, -20.8995);
+    let geojson = dir.path().join("aoi.geojson");
+    let triangle = serde_json::json!({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon",
+            "coordinates": [[[w, s], [e, s], [(w + e) / 2.0, n], [w, s]]]}},
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Point",
+            "coordinates": [w, n]}}]});
+    std::fs::write(&geojson, triangle.to_string()).unwrap();
+    let views: Vec<String> = (0..3)
+        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
+        .collect();
+    let run_dsm = |area: &[&str], name: &str| {
+        let out = dir.path().join(name);
+        let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
+        let out_arg = out.display().to_string();
+        args.extend(area);
+        args.extend(["--resolution", "1", "-o", &out_arg]);
+        let run = dsmtiles(&args);
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        read_band(&out)
+    };
+    let aoi = geojson.display().to_string();
+    let (in_aoi, width, height, gt) = run_dsm(&["--aoi", &aoi], "aoi.tif");
+    let bbox = format!("{w},{s},{e},{n}");
+    let (in_box, bw, bh, bgt) = run_dsm(&["--bbox", &bbox], "box.tif");
+    assert_eq!((width, height, gt), (bw, bh, bgt), "same grid");
+    let finite = |v: &[f32]| v.iter().filter(|h| h.is_finite()).count();
+    for (a, b) in in_aoi.iter().zip(&in_box) {
+        assert!(
+            a.is_nan() || a == b,
+            "{a} inside the AOI but {b} in the box run"
+        );
+    }
+    let share = finite(&in_aoi) as f64 / finite(&in_box) as f64;
+    assert!(
+        (0.4..0.6).contains(&share),
+        "the triangle kept {share} of the box"
+    );
+    // The box's top corners lie outside the triangle.
+    for col in [0, width - 1] {
+        assert!(
+            in_aoi[col].is_nan() && in_box[col].is_finite(),
+            "corner column {col}"
+        );
+    }
+
+    // The same triangle as a GeoPackage in UTM gives the same DSM.
+    let gpkg = dir.path().join("aoi_utm.gpkg");
+    let ogr = Command::new("ogr2ogr")
+        .args(["-t_srs", "EPSG:32740"])
+        .arg(&gpkg)
+        .arg(&geojson)
+        .output()
+        .expect("ogr2ogr");
+    assert!(
+        ogr.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ogr.stderr)
+    );
+    let (from_gpkg, _, _, _) = run_dsm(&["--aoi", &gpkg.display().to_string()], "gpkg.tif");
+    let differing = from_gpkg
+        .iter()
+        .zip(&in_aoi)
+        .filter(|(a, b)| a.is_finite() != b.is_finite())
+        .count();
+    assert!(differing * 200 < width * height, "{differing} cells differ");
+
+    // Files without a polygon, or no file at all.
+    let points = dir.path().join("points.geojson");
+    std::fs::write(
+        &points,
+        serde_json::json!({"type": "Point", "coordinates": [w, s]}).to_string(),
+    )
+    .unwrap();
+    let bad = dir.path().join("bad");
+    std::fs::create_dir(&bad).unwrap();
+    let out = bad.join("dsm.tif").display().to_string();
+    let missing = dir.path().join("missing.geojson").display().to_string();
+    let points = points.display().to_string();
+    for (file, message) in [
+        (points.as_str(), "has no polygon, only 1 point or line"),
+        (missing.as_str(), "missing.geojson': no such file"),
+    ] {
+        let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
+        args.extend(["--aoi", file, "-o", &out]);
+        assert_fails_cleanly(&bad, &args, message);
+    }
+}
+
 /// `--sgm` reaches the matcher: the report lists every SGM parameter used, and turning the
 /// left-right check and the speckle filter off leaves more matched cells.
 #[test]

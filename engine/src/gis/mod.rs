@@ -7,6 +7,9 @@ use std::path::Path;
 
 use thiserror::Error;
 
+mod vector;
+pub use vector::{read_aoi_polygons, LonLatPolygon};
+
 #[derive(Debug, Error)]
 pub enum GisError {
     #[error("cannot open '{path}': {message}")]
