@@ -53,3 +53,19 @@ pub fn tile_of(lon: f64, lat: f64, z: u32) -> (u32, u32) {
         .floor() as u32;
     (x, y)
 }
+
+/// Asserts that `gdalinfo -json` output describes band 1 as dsmtiles labels heights: the
+/// description, the unit m and the vertical reference.
+pub fn assert_labelled_as_heights(info: &serde_json::Value) {
+    let band = &info["bands"][0];
+    assert_eq!(band["unit"], "m", "{band}");
+    assert_eq!(
+        band["description"], "height above the WGS 84 ellipsoid",
+        "{band}"
+    );
+    assert_eq!(
+        info["metadata"][""]["VERTICAL_REFERENCE"], "WGS 84 ellipsoid",
+        "{}",
+        info["metadata"]
+    );
+}

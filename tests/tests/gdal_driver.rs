@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, ORIGIN_SHIFT_M};
+use dsmtiles_tests::gdal::{assert_labelled_as_heights, gdal_xyz, gdalinfo_json, ORIGIN_SHIFT_M};
 use dsmtiles_tests::{
     dsmtiles, gdal_plugin_dir, http_get, stderr, stdout, workspace_root, ServerProcess,
 };
@@ -155,15 +155,7 @@ fn gdalinfo_shows_driver_size_srs_blocks_overviews_and_nodata() {
     let json: serde_json::Value =
         serde_json::from_str(&gdal_ok("gdalinfo", &["-json", &connection(&server)])).unwrap();
     // What the band holds, as the dsm command's rasters say it.
-    assert_eq!(json["bands"][0]["unit"], "m", "{}", json["bands"][0]);
-    assert_eq!(
-        json["bands"][0]["description"],
-        "height above the WGS 84 ellipsoid"
-    );
-    assert_eq!(
-        json["metadata"][""]["VERTICAL_REFERENCE"],
-        "WGS 84 ellipsoid"
-    );
+    assert_labelled_as_heights(&json);
     let size = json["size"].as_array().unwrap();
     assert_eq!(size[0].as_u64().unwrap() % 256, 0, "width is whole tiles");
     let overviews = json["bands"][0]["overviews"].as_array().unwrap();

@@ -5,7 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, run, tile_of, ORIGIN_SHIFT_M};
+use dsmtiles_tests::gdal::{
+    assert_labelled_as_heights, gdal_xyz, gdalinfo_json, run, tile_of, ORIGIN_SHIFT_M,
+};
 use dsmtiles_tests::{http, http_get, HttpResponse, ServerProcess};
 
 const E0: f64 = 340_000.0;
@@ -148,15 +150,7 @@ fn geotiff_tile_has_the_right_georeferencing_and_heights() {
         "single band, no mask"
     );
     assert_eq!(info["bands"][0]["type"], "Float32");
-    assert_eq!(info["bands"][0]["unit"], "m", "{}", info["bands"][0]);
-    assert_eq!(
-        info["bands"][0]["description"],
-        "height above the WGS 84 ellipsoid"
-    );
-    assert_eq!(
-        info["metadata"][""]["VERTICAL_REFERENCE"],
-        "WGS 84 ellipsoid"
-    );
+    assert_labelled_as_heights(&info);
     let nodata = &info["bands"][0]["noDataValue"];
     assert!(
         nodata
@@ -643,12 +637,7 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
         .as_str()
         .unwrap()
         .contains("ID[\"EPSG\",32740]"));
-    assert_eq!(gi["bands"][0]["unit"], "m", "{}", gi["bands"][0]);
-    assert_eq!(
-        gi["metadata"][""]["VERTICAL_REFERENCE"], "WGS 84 ellipsoid",
-        "{}",
-        gi["metadata"]
-    );
+    assert_labelled_as_heights(&gi);
     let mut worst: f64 = 0.0;
     let mut compared = 0;
     for (e, n, h) in gdal_xyz(&path) {
