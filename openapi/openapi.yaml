@@ -809,37 +809,55 @@ paths:
                 type: string
 components:
   schemas:
+    AoiGeometry:
+      oneOf:
+      - type: object
+        required:
+        - coordinates
+        - type
+        properties:
+          coordinates:
+            type: array
+            items:
+              type: array
+              items:
+                type: array
+                items:
+                  type: number
+                  format: double
+          type:
+            type: string
+            enum:
+            - Polygon
+      - type: object
+        required:
+        - coordinates
+        - type
+        properties:
+          coordinates:
+            type: array
+            items:
+              type: array
+              items:
+                type: array
+                items:
+                  type: array
+                  items:
+                    type: number
+                    format: double
+          type:
+            type: string
+            enum:
+            - MultiPolygon
+      description: |-
+        A GeoJSON Polygon or MultiPolygon (lon/lat, WGS 84). A polygon is an outer ring, then
+        holes; each position is [longitude, latitude] (an altitude, if given, is ignored).
     EmptyTile:
       type: string
       description: What to answer for a tile with no data.
       enum:
       - '204'
       - tile
-    GeoJsonPolygon:
-      type: object
-      description: |-
-        A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes; each position is
-        [longitude, latitude] (an altitude, if given, is ignored).
-      required:
-      - type
-      - coordinates
-      properties:
-        coordinates:
-          type: array
-          items:
-            type: array
-            items:
-              type: array
-              items:
-                type: number
-                format: double
-        type:
-          $ref: '#/components/schemas/GeometryType'
-    GeometryType:
-      type: string
-      description: GeoJSON geometry types accepted as an AOI.
-      enum:
-      - Polygon
     Health:
       type: object
       required:
@@ -955,8 +973,8 @@ components:
         geometry:
           oneOf:
           - type: 'null'
-          - $ref: '#/components/schemas/GeoJsonPolygon'
-            description: A GeoJSON Polygon; pixels outside it are nodata.
+          - $ref: '#/components/schemas/AoiGeometry'
+            description: A GeoJSON Polygon or MultiPolygon; pixels outside it are nodata.
         layer:
           type: string
           description: Layer to take heights from.

@@ -44,19 +44,29 @@ impl Default for JobLimits {
     }
 }
 
-/// GeoJSON geometry types accepted as an AOI.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
-pub enum GeometryType {
-    Polygon,
+/// A GeoJSON Polygon or MultiPolygon (lon/lat, WGS 84). A polygon is an outer ring, then
+/// holes; each position is [longitude, latitude] (an altitude, if given, is ignored).
+#[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
+#[serde(tag = "type")]
+pub enum AoiGeometry {
+    Polygon {
+        coordinates: Vec<Vec<Vec<f64>>>,
+    },
+    MultiPolygon {
+        coordinates: Vec<Vec<Vec<Vec<f64>>>>,
+    },
 }
 
-/// A GeoJSON Polygon (lon/lat, WGS 84): an outer ring, then holes; each position is
-/// [longitude, latitude] (an altitude, if given, is ignored).
-#[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
-pub struct GeoJsonPolygon {
-    #[serde(rename = "type")]
-    pub kind: GeometryType,
-    pub coordinates: Vec<Vec<Vec<f64>>>,
+/// Rings of positions: an outer ring, then its holes.
+type Polygon = Vec<Vec<Vec<f64>>>;
+
+impl AoiGeometry {
+    fn polygons(&self) -> Vec<&Polygon> {
+        match self {
+            Self::Polygon { coordinates } => vec![coordinates],
+            Self::MultiPolygon { coordinates } => coordinates.iter().collect(),
+        }
+    }
 }
 
 /// Output format of a job. Only Cloud-Optimised GeoTIFF for now.
@@ -76,8 +86,8 @@ pub struct JobRequest {
     /// West, south, east, north (degrees). Exactly one of `bbox` and `geometry`.
     #[schema(min_items = 4, max_items = 4)]
     pub bbox: Option<Vec<f64>>,
-    /// A GeoJSON Polygon; pixels outside it are nodata.
-    pub geometry: Option<GeoJsonPolygon>,
+    /// A GeoJSON Polygon or MultiPolygon; pixels outside it are nodata.
+    pub geometry: Option<AoiGeometry>,
     /// Output pixel size (m); default the layer's native GSD. In a geographic CRS the
     /// cells are square in degrees, this many metres along the meridian.
     pub resolution_m: Option<f64>,
@@ -132,7 +142,7 @@ struct Job {
     layer_index: usize,
     layer: String,
     aoi: LonLatBounds,
-    polygon: Option<GeoJsonPolygon>,
+    geometry: Option<AoiGeometry>,
     zoom: u8,
     resolution_m: f64,
     grid: OutputGrid,
@@ -247,29 +257,34 @@ fn aoi_bounds(request: &JobRequest) -> Result<LonLatBounds, ApiError> {
             check_position(e, n)?;
             LonLatBounds::new(w, s, e, n).map_err(|e| unprocessable(format!("bbox: {e}")))
         }
-        (None, Some(polygon)) => {
-            if let Some(p) = polygon.coordinates.iter().flatten().find(|p| !(2..=3).contains(&p.len())) {
-                return Err(unprocessable(format!(
-                    "geometry: position {p:?} must be [longitude, latitude] (optionally with altitude)"
-                )));
-            }
-            let outer = polygon
-                .coordinates
-                .first()
-                .ok_or_else(|| unprocessable("geometry: the polygon has no rings"))?;
-            if outer.len() < 4 || outer.first() != outer.last() {
-                return Err(unprocessable("geometry: the outer ring needs at least 4 positions and must be closed"));
-            }
-            for p in polygon.coordinates.iter().flatten() {
-                check_position(p[0], p[1])?;
+        (None, Some(geometry)) => {
+            let polygons = geometry.polygons();
+            if polygons.is_empty() {
+                return Err(unprocessable("geometry: the multi-polygon has no polygons"));
             }
             let (mut w, mut s, mut e, mut n) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-            for p in outer {
-                let (lon, lat) = (p[0], p[1]);
-                w = w.min(lon);
-                e = e.max(lon);
-                s = s.min(lat);
-                n = n.max(lat);
+            for polygon in polygons {
+                if let Some(p) = polygon.iter().flatten().find(|p| !(2..=3).contains(&p.len())) {
+                    return Err(unprocessable(format!(
+                        "geometry: position {p:?} must be [longitude, latitude] (optionally with altitude)"
+                    )));
+                }
+                let outer = polygon
+                    .first()
+                    .ok_or_else(|| unprocessable("geometry: a polygon has no rings"))?;
+                if polygon.iter().any(|ring| ring.len() < 4 || ring.first() != ring.last()) {
+                    return Err(unprocessable("geometry: every ring needs at least 4 positions and must be closed"));
+                }
+                for p in polygon.iter().flatten() {
+                    check_position(p[0], p[1])?;
+                }
+                for p in outer {
+                    let (lon, lat) = (p[0], p[1]);
+                    w = w.min(lon);
+                    e = e.max(lon);
+                    s = s.min(lat);
+                    n = n.max(lat);
+                }
             }
             LonLatBounds::new(w, s, e, n).map_err(|e| unprocessable(format!("geometry: {e}")))
         }
@@ -422,7 +437,7 @@ pub async fn create_job(
         layer_index,
         layer: layer.name.clone(),
         aoi,
-        polygon: request.geometry.clone(),
+        geometry: request.geometry.clone(),
         zoom,
         resolution_m,
         output: state.jobs.dir.join(format!("{id}.tif")),
@@ -515,14 +530,14 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
         crs_is_geographic: false,
     };
     let grid = job.grid.clone();
-    let polygon = job.polygon.clone();
+    let geometry = job.geometry.clone();
     let output = job.output.clone();
     tokio::task::spawn_blocking(move || -> Result<(), String> {
         let mut heights = raster
             .resample(&grid.crs, &grid.geo_transform, grid.width, grid.height)
             .map_err(|e| e.to_string())?;
-        if let Some(polygon) = &polygon {
-            clip_to_polygon(&mut heights, &grid, polygon)?;
+        if let Some(geometry) = &geometry {
+            clip_to_geometry(&mut heights, &grid, geometry)?;
         }
         engine::tiles::resample::write_cog(&heights, &grid.crs, &grid.geo_transform, &output)
             .map_err(|e| e.to_string())
@@ -531,11 +546,11 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     .map_err(|e| e.to_string())?
 }
 
-/// Sets pixels whose centres fall outside the polygon (or in a hole) to NaN.
-fn clip_to_polygon(
+/// Sets pixels whose centres fall outside every polygon (or in a hole) to NaN.
+fn clip_to_geometry(
     heights: &mut Image<f32>,
     grid: &OutputGrid,
-    polygon: &GeoJsonPolygon,
+    geometry: &AoiGeometry,
 ) -> Result<(), String> {
     let gt = grid.geo_transform;
     let mut centres: Vec<(f64, f64)> = (0..grid.height)
@@ -553,13 +568,16 @@ fn clip_to_polygon(
         Ok(())
     })
     .map_err(|e| e.to_string())?;
-    for (h, &(lon, lat)) in heights.data.iter_mut().zip(&centres) {
-        let mut rings = polygon.coordinates.iter();
-        let inside_outer = rings
+    let polygons = geometry.polygons();
+    let in_polygon = |polygon: &Polygon, lon: f64, lat: f64| {
+        let mut rings = polygon.iter();
+        rings
             .next()
-            .is_some_and(|ring| ring_contains(ring, lon, lat));
-        let in_hole = rings.any(|ring| ring_contains(ring, lon, lat));
-        if !inside_outer || in_hole {
+            .is_some_and(|ring| ring_contains(ring, lon, lat))
+            && !rings.any(|ring| ring_contains(ring, lon, lat))
+    };
+    for (h, &(lon, lat)) in heights.data.iter_mut().zip(&centres) {
+        if !polygons.iter().any(|p| in_polygon(p, lon, lat)) {
             *h = f32::NAN;
         }
     }

@@ -732,3 +732,90 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
     assert!(compared > 5_000, "{compared}");
     assert!(worst < 0.05, "geographic job DSM worst error {worst} m");
 }
+
+/// A job's GeoJSON MultiPolygon AOI (one polygon with a hole, one without): cells inside
+/// the polygons hold the surface, cells outside them or in the hole are nodata.
+#[test]
+fn jobs_clip_to_a_multipolygon_with_a_hole() {
+    let fx = start(&[]);
+    // Rectangles in UTM metres, written as lon/lat rings.
+    let rect =
+        |e0: f64, n0: f64, e1: f64, n1: f64| [(e0, n0), (e1, n0), (e1, n1), (e0, n1), (e0, n0)];
+    let ring = |corners: [(f64, f64); 5]| -> Vec<[f64; 2]> {
+        gdal_transform(&corners, UTM, "EPSG:4326")
+            .into_iter()
+            .map(|(lon, lat)| [lon, lat])
+            .collect()
+    };
+    let a = (E0 + 40.0, N_TOP - 160.0, E0 + 100.0, N_TOP - 100.0);
+    let hole = (E0 + 60.0, N_TOP - 140.0, E0 + 80.0, N_TOP - 120.0);
+    let b = (E0 + 120.0, N_TOP - 80.0, E0 + 160.0, N_TOP - 40.0);
+    let geometry = serde_json::json!({"type": "MultiPolygon", "coordinates": [
+        [ring(rect(a.0, a.1, a.2, a.3)), ring(rect(hole.0, hole.1, hole.2, hole.3))],
+        [ring(rect(b.0, b.1, b.2, b.3))],
+    ]});
+    let body = serde_json::json!({"layer": "test", "geometry": geometry, "resolution_m": 1.0});
+    let r = http(
+        "POST",
+        &fx.server.url("/jobs"),
+        &[("Content-Type", "application/json")],
+        Some(body.to_string().as_bytes()),
+    );
+    assert_eq!(r.status, 202, "{}", r.text());
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    let started = std::time::Instant::now();
+    loop {
+        let info = http_get(&fx.server.url(&format!("/jobs/{id}"))).json();
+        match info["state"].as_str().unwrap() {
+            "succeeded" => break,
+            "queued" | "running" => {}
+            other => panic!("job ended {other}: {info}"),
+        }
+        assert!(started.elapsed().as_secs() < 120, "job did not finish");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = save(
+        dir.path(),
+        "clipped.tif",
+        &http_get(&fx.server.url(&format!("/jobs/{id}/dsm.tif"))),
+    );
+    // Classify each cell centre (UTM) 2 m clear of every edge.
+    let within = |r: (f64, f64, f64, f64), e: f64, n: f64, margin: f64| {
+        e > r.0 + margin && e < r.2 - margin && n > r.1 + margin && n < r.3 - margin
+    };
+    let (mut kept, mut cut) = (0, 0);
+    for (e, n, h) in gdal_xyz(&path) {
+        let near_an_edge = [a, hole, b]
+            .iter()
+            .any(|&r| within(r, e, n, -2.0) && !within(r, e, n, 2.0));
+        if near_an_edge {
+            continue;
+        }
+        let inside = (within(a, e, n, 0.0) && !within(hole, e, n, 0.0)) || within(b, e, n, 0.0);
+        if inside {
+            assert!((h - f(e, n)).abs() < 0.05, "({e}, {n}): {h} inside the AOI");
+            kept += 1;
+        } else {
+            assert!(h.is_nan(), "({e}, {n}): {h} outside the AOI");
+            cut += 1;
+        }
+    }
+    // A: 56² − hole 24² ≈ 2 560 cells, B: 36² ≈ 1 300; the box's rest ≈ 10 000.
+    assert!(kept > 3_000 && cut > 5_000, "{kept} kept, {cut} cut");
+
+    // Rings must be closed, in every polygon.
+    let mut open = body.clone();
+    open["geometry"]["coordinates"][1][0]
+        .as_array_mut()
+        .unwrap()
+        .pop();
+    let r = http(
+        "POST",
+        &fx.server.url("/jobs"),
+        &[("Content-Type", "application/json")],
+        Some(open.to_string().as_bytes()),
+    );
+    assert_eq!(r.status, 422, "{}", r.text());
+    assert!(r.json()["detail"].as_str().unwrap().contains("closed"));
+}
