@@ -10,7 +10,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
-use engine::gis::{label_dsm_band, read_aoi_polygons, CrsTransform, DsmBand, LonLatPolygon};
+use engine::gis::{label_dsm_band, polygons_in_crs, read_aoi_polygons, DsmBand, LonLatPolygon};
 use engine::rasterize::{cells_inside, GridSpec, MapPolygon};
 
 use crate::matcher_factory::MatcherSpec;
@@ -308,7 +308,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
 
     let aoi_in_grid = aoi_polygons
         .as_deref()
-        .map(|polygons| polygons_in_grid_crs(polygons, &plan.grid.crs))
+        .map(|polygons| polygons_in_crs(polygons, &plan.grid.crs))
         .transpose()?;
     let bars = StageBars::new(&plan);
     let mut totals = RunTotals::default();
@@ -464,33 +464,6 @@ fn bounding_box(polygons: &[LonLatPolygon]) -> Area {
         lon1: fold(|p| p.0, f64::max, f64::NEG_INFINITY),
         lat1: fold(|p| p.1, f64::max, f64::NEG_INFINITY),
     }
-}
-
-/// The AOI's polygons in the grid's CRS, edges densified to ≤ 1e-4° (≈ 11 m) so that lines
-/// straight in lon/lat stay where they are in the map projection.
-fn polygons_in_grid_crs(polygons: &[LonLatPolygon], crs: &str) -> Result<Vec<MapPolygon>> {
-    const STEP_DEG: f64 = 1e-4;
-    let to_map = CrsTransform::new("EPSG:4326", crs)?;
-    polygons
-        .iter()
-        .map(|rings| {
-            rings
-                .iter()
-                .map(|ring| {
-                    let mut out = Vec::with_capacity(ring.len());
-                    for (a, b) in ring.iter().zip(ring.iter().skip(1)) {
-                        let steps = ((b.0 - a.0).hypot(b.1 - a.1) / STEP_DEG).ceil().max(1.0);
-                        for k in 0..steps as usize {
-                            let t = k as f64 / steps;
-                            let (lon, lat) = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
-                            out.push(to_map.apply(lon, lat)?);
-                        }
-                    }
-                    Ok(out)
-                })
-                .collect::<Result<Vec<_>>>()
-        })
-        .collect()
 }
 
 /// Nodata (and confidence 0) in the tile's cells outside the AOI's polygons.

@@ -15,8 +15,9 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderValue, Response, StatusCode};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use engine::gis::crs_units_per_metre;
+use engine::gis::{crs_units_per_metre, polygons_in_crs, LonLatPolygon};
 use engine::image::Image;
+use engine::rasterize::{cells_inside, GridSpec};
 use engine::tiles::grid::{lonlat_to_mercator, tile_range, zoom_for_gsd, LonLatBounds};
 use engine::tiles::resample::{apply_many, with_transform, GeoRaster};
 use engine::tiles::{TileId, TileSize};
@@ -546,54 +547,40 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     .map_err(|e| e.to_string())?
 }
 
-/// Sets pixels whose centres fall outside every polygon (or in a hole) to NaN.
+/// Sets pixels whose centres fall outside every polygon (or in a hole) to NaN: the polygons
+/// projected into the output grid once, then one scan line per row (no per-pixel
+/// coordinates, whose memory would be 16 bytes a pixel).
 fn clip_to_geometry(
     heights: &mut Image<f32>,
     grid: &OutputGrid,
     geometry: &AoiGeometry,
 ) -> Result<(), String> {
-    let gt = grid.geo_transform;
-    let mut centres: Vec<(f64, f64)> = (0..grid.height)
-        .flat_map(|r| {
-            (0..grid.width).map(move |c| {
-                (
-                    gt[0] + (c as f64 + 0.5) * gt[1],
-                    gt[3] + (r as f64 + 0.5) * gt[5],
-                )
-            })
+    let lonlat: Vec<LonLatPolygon> = geometry
+        .polygons()
+        .into_iter()
+        .map(|rings| {
+            rings
+                .iter()
+                .map(|ring| ring.iter().map(|p| (p[0], p[1])).collect())
+                .collect()
         })
         .collect();
-    with_transform(&grid.crs, "EPSG:4326", |t| {
-        apply_many(t, &mut centres);
-        Ok(())
-    })
-    .map_err(|e| e.to_string())?;
-    let polygons = geometry.polygons();
-    let in_polygon = |polygon: &Polygon, lon: f64, lat: f64| {
-        let mut rings = polygon.iter();
-        rings
-            .next()
-            .is_some_and(|ring| ring_contains(ring, lon, lat))
-            && !rings.any(|ring| ring_contains(ring, lon, lat))
+    let polygons = polygons_in_crs(&lonlat, &grid.crs).map_err(|e| e.to_string())?;
+    let gt = grid.geo_transform;
+    let cells = GridSpec {
+        crs: grid.crs.clone(),
+        origin_x: gt[0],
+        origin_y: gt[3],
+        pixel_size_m: gt[1],
+        width: grid.width,
+        height: grid.height,
     };
-    for (h, &(lon, lat)) in heights.data.iter_mut().zip(&centres) {
-        if !polygons.iter().any(|p| in_polygon(p, lon, lat)) {
+    for (h, inside) in heights.data.iter_mut().zip(cells_inside(&cells, &polygons)) {
+        if !inside {
             *h = f32::NAN;
         }
     }
     Ok(())
-}
-
-/// Even-odd ray casting.
-fn ring_contains(ring: &[Vec<f64>], x: f64, y: f64) -> bool {
-    let mut inside = false;
-    for w in ring.windows(2) {
-        let ((x0, y0), (x1, y1)) = ((w[0][0], w[0][1]), (w[1][0], w[1][1]));
-        if (y0 > y) != (y1 > y) && x < x0 + (y - y0) / (y1 - y0) * (x1 - x0) {
-            inside = !inside;
-        }
-    }
-    inside
 }
 
 /// State and progress of a job.
@@ -701,16 +688,6 @@ mod tests {
         assert!((rows.0 - rows.1).abs() <= 4, "{rows:?}");
         let e = output_grid(&aoi, "foo", 0.5).unwrap_err();
         assert!(e.contains("CRS 'foo' is not one GDAL/PROJ knows"), "{e}");
-    }
-
-    #[test]
-    fn ring_contains_is_even_odd() {
-        let square: Vec<Vec<f64>> = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]]
-            .iter()
-            .map(|p| p.to_vec())
-            .collect();
-        assert!(ring_contains(&square, 0.5, 0.5));
-        assert!(!ring_contains(&square, 1.5, 0.5));
     }
 
     #[test]

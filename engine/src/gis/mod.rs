@@ -145,6 +145,31 @@ impl CrsTransform {
     }
 }
 
+/// Polygons (lon/lat) in `crs`, their edges densified to ≤ 1e-4° (≈ 11 m) so that lines
+/// straight in lon/lat stay where they are in the map projection.
+pub fn polygons_in_crs(
+    polygons: &[LonLatPolygon],
+    crs: &str,
+) -> Result<Vec<crate::rasterize::MapPolygon>, GisError> {
+    const STEP_DEG: f64 = 1e-4;
+    let to_map = CrsTransform::new("EPSG:4326", crs)?;
+    let ring_in_crs = |ring: &Vec<(f64, f64)>| {
+        let mut out = Vec::with_capacity(ring.len());
+        for (a, b) in ring.iter().zip(ring.iter().skip(1)) {
+            let steps = ((b.0 - a.0).hypot(b.1 - a.1) / STEP_DEG).ceil().max(1.0);
+            for k in 0..steps as usize {
+                let t = k as f64 / steps;
+                out.push(to_map.apply(a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1))?);
+            }
+        }
+        Ok(out)
+    };
+    polygons
+        .iter()
+        .map(|rings| rings.iter().map(ring_in_crs).collect())
+        .collect()
+}
+
 /// What a band of a DSM product holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DsmBand {
