@@ -22,12 +22,12 @@ pub enum Command {
     /// RPC camera geometry of an image: project/localise points (stdin → stdout), info.
     Camera(crate::cmd_camera::CameraArgs),
     /// Write the service's OpenAPI document (YAML), as committed at openapi/openapi.yaml.
+    #[command(after_help = "Example:\n  dsmtiles openapi -o openapi/openapi.yaml")]
     Openapi {
         /// Output file; standard output when absent.
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
-    /// Compute a fused DSM from overlapping images with RPCs (COG + confidence + report).
     Dsm(Box<crate::cmd_dsm::DsmArgs>),
     /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
     Sim(crate::cmd_sim::SimArgs),

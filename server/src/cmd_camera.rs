@@ -14,6 +14,10 @@ use engine::camera::{read_camera, Acquisition, CameraFile, GroundBox};
 use serde::Serialize;
 
 #[derive(Debug, Args)]
+#[command(after_help = "Examples:
+  echo \"55.65 -21.23 1200\" | dsmtiles camera project img_01.tif
+  echo \"512 512 1200\" | dsmtiles camera localize img_01.tif
+  dsmtiles camera info img_01.tif --json")]
 pub struct CameraArgs {
     #[command(subcommand)]
     pub command: CameraCommand,

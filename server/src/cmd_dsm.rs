@@ -24,9 +24,15 @@ use engine::matching::SgmConfig;
 /// Cloud Optimized GeoTIFF (Float32, NaN nodata, deflate, overviews) with
 /// `<output stem>_confidence.tif` beside it.
 ///
-/// Example: `dsmtiles dsm img_01.tif img_02.tif --roi 150,150,700,700 --resolution 0.5 -o dsm.tif`
-/// With the paper's network: `… --matcher net --weights run/weights.safetensors --device cuda:0,1`
+/// Heights are metres above the WGS 84 ellipsoid, as the RPCs give them.
 #[derive(Debug, Args)]
+#[command(after_help = "Examples:
+  dsmtiles dsm img_01.tif img_02.tif --roi 150,150,700,700 --resolution 0.5 -o dsm.tif
+  dsmtiles dsm scene/view_*.tif --bbox 55.449,-20.901,55.452,-20.898 --report report.json -o dsm.tif
+  dsmtiles dsm scene/view_*.tif --aoi parcel.gpkg --crs EPSG:4326 -o dsm.tif
+  dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --sgm census=7x7,p1=16,p2=96 -o dsm.tif
+  dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --matcher net \\
+      --weights models/compact-synthetic/weights.safetensors -o dsm_net.tif")]
 #[command(group(clap::ArgGroup::new("area").required(true).args(["roi", "bbox", "aoi"])))]
 pub struct DsmArgs {
     /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML).

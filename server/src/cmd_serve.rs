@@ -15,15 +15,14 @@ use crate::tile_cache::{CacheSettings, TileService};
 
 /// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium), point queries and
 /// area jobs over HTTP.
-///
-/// Examples:
-///   dsmtiles serve --layer reunion=dsm.tif
-///   dsmtiles serve --layer city='scene/view_*.tif'
-///   dsmtiles serve --config dsmtiles.toml --listen 0.0.0.0:8080 --cache-dir /var/cache/dsmtiles
-///
-/// Then open http://127.0.0.1:8080/layers and /openapi.json.
 #[derive(Debug, Args)]
-#[command(verbatim_doc_comment)]
+#[command(after_help = "Examples:
+  dsmtiles serve --layer reunion=dsm.tif
+  dsmtiles serve --layer city='scene/view_*.tif'
+  dsmtiles serve --config dsmtiles.toml --listen 0.0.0.0:8080 --cache-dir /var/cache/dsmtiles
+
+Then open http://127.0.0.1:8080/layers and /openapi.json; in QGIS or any GDAL tool,
+DSMTILES:http://127.0.0.1:8080/layers/NAME (the driver in target/release/gdalplugins).")]
 pub struct ServeArgs {
     /// TOML configuration: `listen`, `cache_dir`, `memory_cache_mb`, `workers`,
     /// `queue_capacity`, `max_job_area_km2`, `max_job_pixels` and `[[layer]]` tables

@@ -10,28 +10,34 @@ use engine::net::NetConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Deserialize;
 
-/// Train the network. The TOML config names the output folder, the network shape (`[net]`),
-/// and either explicit `[[stages]]` (each with `[[stages.sources]]`) or one of the paper's
-/// procedures, `preset = "traditional" | "full" | "mixed"`, with `sceneflow`, `kitti` and
-/// `satellite` source lists. Re-running the same command resumes from the output folder's
-/// checkpoint. Example:
-///
-///   output = "runs/compact"
-///   crop_height = 256
-///   crop_width = 512
-///   [net]
-///   max_disparity = 64
-///   width_multiplier = 0.25
-///   [[stages]]
-///   name = "synthetic"
-///   epochs = 10
-///   learning_rate = 0.001
-///   [[stages.sources]]
-///   kind = "synthetic"
-///   count = 2000
-///   max_disparity = 64.0
+/// Train the network from a TOML config of stages of dataset sources.
 #[derive(Debug, Args)]
-#[command(verbatim_doc_comment)]
+#[command(
+    after_help = "The TOML config names the output folder, the network shape (`[net]`) and either
+explicit `[[stages]]` (each with `[[stages.sources]]`) or one of the paper's training
+procedures, `preset = \"traditional\" | \"full\" | \"mixed\"`, with `sceneflow`, `kitti`
+and `satellite` source lists. Re-running the same command resumes from the output folder's
+checkpoint.
+
+Example: dsmtiles train --config configs/net-compact-synthetic.toml --device cpu
+
+A config (configs/ holds the shipped ones):
+
+  output = \"runs/compact\"
+  crop_height = 256
+  crop_width = 512
+  [net]
+  max_disparity = 64
+  width_multiplier = 0.25
+  [[stages]]
+  name = \"synthetic\"
+  epochs = 10
+  learning_rate = 0.001
+  [[stages.sources]]
+  kind = \"synthetic\"
+  count = 2000
+  max_disparity = 64.0"
+)]
 pub struct TrainArgs {
     /// Training configuration (TOML).
     #[arg(long)]

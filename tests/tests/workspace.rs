@@ -84,3 +84,31 @@ fn unknown_subcommand_is_a_clear_error() {
         stderr(&out)
     );
 }
+
+/// README: "every subcommand's `--help` explains its options with an example".
+#[test]
+fn every_subcommand_help_has_an_example_command_line() {
+    let top = String::from_utf8_lossy(&dsmtiles(&["--help"]).stdout).into_owned();
+    let commands: Vec<&str> = top
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|&c| c != "help")
+        .collect();
+    assert!(commands.len() >= 9, "{commands:?}");
+    for command in commands {
+        let out = dsmtiles(&[command, "--help"]);
+        assert!(out.status.success(), "{command} --help failed");
+        let help = String::from_utf8_lossy(&out.stdout);
+        let example_lines = help
+            .lines()
+            .filter(|l| !l.starts_with("Usage:") && l.contains(&format!("dsmtiles {command}")))
+            .count();
+        assert!(
+            help.contains("Example") && example_lines >= 1,
+            "`dsmtiles {command} --help` shows no example:\n{help}"
+        );
+    }
+}
