@@ -115,6 +115,36 @@ fn save(dir: &Path, name: &str, response: &HttpResponse) -> PathBuf {
     path
 }
 
+impl Fixture {
+    /// POSTs a job request.
+    fn post_job(&self, body: &serde_json::Value) -> HttpResponse {
+        http(
+            "POST",
+            &self.server.url("/jobs"),
+            &[("Content-Type", "application/json")],
+            Some(body.to_string().as_bytes()),
+        )
+    }
+
+    /// Waits (≤ 120 s) until job `id` succeeds; its last state.
+    fn wait_for_job(&self, id: &str) -> serde_json::Value {
+        let started = std::time::Instant::now();
+        loop {
+            let info = http_get(&self.server.url(&format!("/jobs/{id}"))).json();
+            match info["state"].as_str().unwrap() {
+                "succeeded" => return info,
+                "queued" | "running" => {}
+                other => panic!("job ended {other}: {info}"),
+            }
+            assert!(
+                started.elapsed().as_secs() < 120,
+                "job did not finish: {info}"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    }
+}
+
 fn metric(server: &ServerProcess, name_and_labels: &str) -> f64 {
     let text = http_get(&server.url("/metrics")).text();
     text.lines()
@@ -601,27 +631,14 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
             Some(b),
         )
     };
-    let r = post(body.to_string().as_bytes());
+    let r = fx.post_job(&body);
     assert_eq!(r.status, 202, "{}", r.text());
     let job = r.json();
     let id = job["id"].as_str().unwrap().to_string();
     assert_eq!(r.header("location"), Some(format!("/jobs/{id}").as_str()));
     assert_eq!(job["crs"], UTM, "default CRS is the AOI's UTM zone");
 
-    let started = std::time::Instant::now();
-    let info = loop {
-        let info = http_get(&fx.server.url(&format!("/jobs/{id}"))).json();
-        match info["state"].as_str().unwrap() {
-            "succeeded" => break info,
-            "queued" | "running" => {}
-            other => panic!("job ended {other}: {info}"),
-        }
-        assert!(
-            started.elapsed().as_secs() < 120,
-            "job did not finish: {info}"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    };
+    let info = fx.wait_for_job(&id);
     assert_eq!(info["tiles_done"], info["tiles_total"]);
     let dsm = http_get(&fx.server.url(&format!("/jobs/{id}/dsm.tif")));
     assert_eq!(dsm.status, 200);
@@ -686,17 +703,10 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
     // surface's heights at each cell's lon/lat.
     let mut geographic = body.clone();
     geographic["crs"] = "EPSG:4326".into();
-    let r = post(geographic.to_string().as_bytes());
+    let r = fx.post_job(&geographic);
     assert_eq!(r.status, 202, "{}", r.text());
     let id = r.json()["id"].as_str().unwrap().to_string();
-    let started = std::time::Instant::now();
-    while http_get(&fx.server.url(&format!("/jobs/{id}"))).json()["state"] != "succeeded" {
-        assert!(
-            started.elapsed().as_secs() < 120,
-            "geographic job did not finish"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    }
+    fx.wait_for_job(&id);
     let path = save(
         dir.path(),
         "job4326.tif",
@@ -755,25 +765,10 @@ fn jobs_clip_to_a_multipolygon_with_a_hole() {
         [ring(rect(b.0, b.1, b.2, b.3))],
     ]});
     let body = serde_json::json!({"layer": "test", "geometry": geometry, "resolution_m": 1.0});
-    let r = http(
-        "POST",
-        &fx.server.url("/jobs"),
-        &[("Content-Type", "application/json")],
-        Some(body.to_string().as_bytes()),
-    );
+    let r = fx.post_job(&body);
     assert_eq!(r.status, 202, "{}", r.text());
     let id = r.json()["id"].as_str().unwrap().to_string();
-    let started = std::time::Instant::now();
-    loop {
-        let info = http_get(&fx.server.url(&format!("/jobs/{id}"))).json();
-        match info["state"].as_str().unwrap() {
-            "succeeded" => break,
-            "queued" | "running" => {}
-            other => panic!("job ended {other}: {info}"),
-        }
-        assert!(started.elapsed().as_secs() < 120, "job did not finish");
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    }
+    fx.wait_for_job(&id);
     let dir = tempfile::tempdir().unwrap();
     let path = save(
         dir.path(),
@@ -810,12 +805,7 @@ fn jobs_clip_to_a_multipolygon_with_a_hole() {
         .as_array_mut()
         .unwrap()
         .pop();
-    let r = http(
-        "POST",
-        &fx.server.url("/jobs"),
-        &[("Content-Type", "application/json")],
-        Some(open.to_string().as_bytes()),
-    );
+    let r = fx.post_job(&open);
     assert_eq!(r.status, 422, "{}", r.text());
     assert!(r.json()["detail"].as_str().unwrap().contains("closed"));
 }
