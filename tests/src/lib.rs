@@ -153,6 +153,25 @@ impl ServerProcess {
     }
 
     /// Process id of the server.
+    /// Polls `GET /jobs/{id}` until the job succeeds (panics if it fails, is cancelled or
+    /// takes over `limit_s`); its last state.
+    pub fn wait_for_job(&self, id: &str, limit_s: u64) -> serde_json::Value {
+        let started = std::time::Instant::now();
+        loop {
+            let info = http_get(&self.url(&format!("/jobs/{id}"))).json();
+            match info["state"].as_str().unwrap_or_default() {
+                "succeeded" => return info,
+                "queued" | "running" => {}
+                other => panic!("job {id} ended {other}: {info}"),
+            }
+            assert!(
+                started.elapsed().as_secs() < limit_s,
+                "job {id} did not finish in {limit_s} s: {info}"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    }
+
     pub fn pid(&self) -> u32 {
         self.child.id()
     }

@@ -471,19 +471,7 @@ fn jobs_on_an_images_layer_match_the_truth_and_can_be_cancelled() {
     // About 110 m × 110 m at 1 m: a few tiles computed from the views.
     let id = scene.post_job(0.0005, 1.0);
     let started = std::time::Instant::now();
-    let info = loop {
-        let info = scene.job(&id);
-        match info["state"].as_str().unwrap() {
-            "succeeded" => break info,
-            "queued" | "running" => {}
-            other => panic!("job ended {other}: {info}"),
-        }
-        assert!(
-            started.elapsed().as_secs() < 300,
-            "job did not finish: {info}"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(200));
-    };
+    let info = scene.server.wait_for_job(&id, 300);
     eprintln!(
         "job {id}: {} tiles in {:.1} s",
         info["tiles_total"],

@@ -125,24 +125,6 @@ impl Fixture {
             Some(body.to_string().as_bytes()),
         )
     }
-
-    /// Waits (≤ 120 s) until job `id` succeeds; its last state.
-    fn wait_for_job(&self, id: &str) -> serde_json::Value {
-        let started = std::time::Instant::now();
-        loop {
-            let info = http_get(&self.server.url(&format!("/jobs/{id}"))).json();
-            match info["state"].as_str().unwrap() {
-                "succeeded" => return info,
-                "queued" | "running" => {}
-                other => panic!("job ended {other}: {info}"),
-            }
-            assert!(
-                started.elapsed().as_secs() < 120,
-                "job did not finish: {info}"
-            );
-            std::thread::sleep(std::time::Duration::from_millis(100));
-        }
-    }
 }
 
 fn metric(server: &ServerProcess, name_and_labels: &str) -> f64 {
@@ -638,7 +620,7 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
     assert_eq!(r.header("location"), Some(format!("/jobs/{id}").as_str()));
     assert_eq!(job["crs"], UTM, "default CRS is the AOI's UTM zone");
 
-    let info = fx.wait_for_job(&id);
+    let info = fx.server.wait_for_job(&id, 120);
     assert_eq!(info["tiles_done"], info["tiles_total"]);
     let dsm = http_get(&fx.server.url(&format!("/jobs/{id}/dsm.tif")));
     assert_eq!(dsm.status, 200);
@@ -706,7 +688,7 @@ fn jobs_produce_a_cog_in_utm_and_can_be_cancelled() {
     let r = fx.post_job(&geographic);
     assert_eq!(r.status, 202, "{}", r.text());
     let id = r.json()["id"].as_str().unwrap().to_string();
-    fx.wait_for_job(&id);
+    fx.server.wait_for_job(&id, 120);
     let path = save(
         dir.path(),
         "job4326.tif",
@@ -768,7 +750,7 @@ fn jobs_clip_to_a_multipolygon_with_a_hole() {
     let r = fx.post_job(&body);
     assert_eq!(r.status, 202, "{}", r.text());
     let id = r.json()["id"].as_str().unwrap().to_string();
-    fx.wait_for_job(&id);
+    fx.server.wait_for_job(&id, 120);
     let dir = tempfile::tempdir().unwrap();
     let path = save(
         dir.path(),
