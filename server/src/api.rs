@@ -305,16 +305,35 @@ pub async fn point(
     engine::tiles::grid::lonlat_to_mercator(lon, lat)
         .map_err(|e| ApiError::bad_request(e.to_string()))?;
     let source = state.tiles.layers[index].source.clone();
-    let sample = state
-        .tiles
-        .pool
-        .run(Priority::Interactive, move |_| source.point(lon, lat))
-        .await
-        .map_err(|e| tile_error(e.into()))?
-        .map_err(|e| match e {
-            crate::source::SourceError::Input(m) => ApiError::bad_request(m),
-            e @ crate::source::SourceError::Compute { .. } => ApiError::internal(e.to_string()),
-        })?;
+    let source_error = |e| match e {
+        crate::source::SourceError::Input(m) => ApiError::bad_request(m),
+        e @ crate::source::SourceError::Compute { .. } => ApiError::internal(e.to_string()),
+    };
+    // Sources that answer from tiles go through the tile cache: repeated points near each
+    // other cost one tile computation, not one each.
+    let sample = match source.point_tile(lon, lat).map_err(source_error)? {
+        Some(tile) => {
+            let data = state
+                .tiles
+                .data(
+                    index,
+                    tile,
+                    engine::tiles::TileSize::Standard,
+                    Priority::Interactive,
+                )
+                .await
+                .map_err(tile_error)?;
+            crate::source::sample_tile(data.as_ref().as_ref(), tile, lon, lat)
+                .map_err(source_error)?
+        }
+        None => state
+            .tiles
+            .pool
+            .run(Priority::Interactive, move |_| source.point(lon, lat))
+            .await
+            .map_err(|e| tile_error(e.into()))?
+            .map_err(source_error)?,
+    };
     match sample {
         Some(s) => Ok(Json(PointElevation {
             lon,

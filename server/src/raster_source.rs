@@ -107,6 +107,11 @@ impl TileSource for RasterSource {
         }))
     }
 
+    /// Points are read from the raster itself, at its own resolution, not from tiles.
+    fn point_tile(&self, _lon_deg: f64, _lat_deg: f64) -> Result<Option<TileId>, SourceError> {
+        Ok(None)
+    }
+
     fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
         if !self.metadata.bounds.contains(lon_deg, lat_deg) {
             return Ok(None);

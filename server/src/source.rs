@@ -100,12 +100,12 @@ pub trait TileSource: Send + Sync {
         self.compute_tile(tile, size)
     }
 
-    /// Height and confidence at a position; `Ok(None)` where there is no data.
-    ///
-    /// The default computes the 256 px tile containing the point at the zoom matching the
-    /// native GSD (at least the lowest computed zoom) and interpolates bilinearly in it;
-    /// outside the layer's bounds there is no data.
-    fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
+    /// The tile whose data answers a point query at a position: the 256 px tile containing
+    /// it at the zoom matching the native GSD (at least the lowest computed zoom), so that
+    /// the server answers from its tile cache. `Ok(None)` outside the layer's bounds, and
+    /// for sources that sample themselves in [`TileSource::point`] (a DSM raster reads its
+    /// own pixels).
+    fn point_tile(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<TileId>, SourceError> {
         let meta = self.metadata();
         if !meta.bounds.contains(lon_deg, lat_deg) {
             return Ok(None);
@@ -113,23 +113,44 @@ pub trait TileSource: Send + Sync {
         let z = engine::tiles::grid::zoom_for_gsd(meta.native_gsd_m, lat_deg, 256)
             .map_err(|e| SourceError::Input(e.to_string()))?
             .max(self.min_compute_zoom());
-        let tile = TileId::containing(lon_deg, lat_deg, z)
-            .map_err(|e| SourceError::Input(e.to_string()))?;
-        let Some(data) = self.compute_tile(tile, TileSize::Standard)? else {
+        TileId::containing(lon_deg, lat_deg, z)
+            .map(Some)
+            .map_err(|e| SourceError::Input(e.to_string()))
+    }
+
+    /// Height and confidence at a position; `Ok(None)` where there is no data. The default
+    /// computes [`TileSource::point_tile`] (no cache) and interpolates in it.
+    fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
+        let Some(tile) = self.point_tile(lon_deg, lat_deg)? else {
             return Ok(None);
         };
-        let grid = tile.pixel_grid(TileSize::Standard);
-        let (x_m, y_m) = engine::tiles::grid::lonlat_to_mercator(lon_deg, lat_deg)
-            .map_err(|e| SourceError::Input(e.to_string()))?;
-        let col = (x_m - grid.origin_x_m) / grid.pixel_size_m - 0.5;
-        let row = (grid.origin_y_m - y_m) / grid.pixel_size_m - 0.5;
-        let height_m = bilinear(&data.heights, col, row);
-        let confidence = bilinear(&data.confidence, col, row);
-        Ok(height_m.map(|height_m| PointSample {
-            height_m,
-            confidence: confidence.unwrap_or(f32::NAN),
-        }))
+        let data = self.compute_tile(tile, TileSize::Standard)?;
+        sample_tile(data.as_ref(), tile, lon_deg, lat_deg)
     }
+}
+
+/// Bilinear height and confidence at a position inside `tile` (Standard size), from its
+/// data (`None`: the tile holds no data).
+pub fn sample_tile(
+    data: Option<&TileData>,
+    tile: TileId,
+    lon_deg: f64,
+    lat_deg: f64,
+) -> Result<Option<PointSample>, SourceError> {
+    let Some(data) = data else {
+        return Ok(None);
+    };
+    let grid = tile.pixel_grid(TileSize::Standard);
+    let (x_m, y_m) = engine::tiles::grid::lonlat_to_mercator(lon_deg, lat_deg)
+        .map_err(|e| SourceError::Input(e.to_string()))?;
+    let col = (x_m - grid.origin_x_m) / grid.pixel_size_m - 0.5;
+    let row = (grid.origin_y_m - y_m) / grid.pixel_size_m - 0.5;
+    let height_m = bilinear(&data.heights, col, row);
+    let confidence = bilinear(&data.confidence, col, row);
+    Ok(height_m.map(|height_m| PointSample {
+        height_m,
+        confidence: confidence.unwrap_or(f32::NAN),
+    }))
 }
 
 /// Bilinear value at fractional pixel-centre coordinates, skipping NaN neighbours.

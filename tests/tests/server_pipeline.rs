@@ -743,3 +743,50 @@ fn sgm_settings_reach_an_images_layer_and_bad_ones_stop_the_start() {
         "{message}"
     );
 }
+
+/// All tiles computed so far, from `/metrics`.
+fn tiles_computed(scene: &Scene) -> u64 {
+    let metrics = http_get(&scene.server.url("/metrics")).text();
+    metrics
+        .lines()
+        .filter_map(|l| l.strip_prefix("dsmtiles_tile_computations_total{"))
+        .filter_map(|l| l.split_once("} "))
+        .map(|(_, v)| v.trim().parse::<u64>().unwrap())
+        .sum()
+}
+
+/// Point queries on an images layer come from the tile cache: points in one tile cost one
+/// tile computation, and the tile then served for that place is the same one.
+#[test]
+fn point_queries_on_an_images_layer_share_the_tile_cache() {
+    let scene = Scene::start(Input::Directory);
+    assert_eq!(tiles_computed(&scene), 0);
+    let (lon, lat) = scene.centre;
+    let height_at = |lon: f64, lat: f64| {
+        let r = http_get(
+            &scene
+                .server
+                .url(&format!("/layers/city/point?lon={lon}&lat={lat}")),
+        );
+        assert_eq!(r.status, 200, "{}", r.text());
+        r.json()["height_m"].as_f64().unwrap()
+    };
+    let first = height_at(lon, lat);
+    assert_eq!(height_at(lon, lat), first, "the same point twice");
+    // A few metres away: the same 256 px tile at the native zoom (≈ 75 m across).
+    let (x, y) = tile_of(lon, lat, scene.maxzoom);
+    assert_eq!(tile_of(lon + 2e-5, lat, scene.maxzoom), (x, y));
+    assert!(height_at(lon + 2e-5, lat).is_finite());
+    assert_eq!(tiles_computed(&scene), 1, "three points, one tile");
+    let r = http_get(
+        &scene
+            .server
+            .url(&format!("/layers/city/tiles/{}/{x}/{y}.tif", scene.maxzoom)),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(
+        tiles_computed(&scene),
+        1,
+        "the point's tile is the served tile"
+    );
+}
