@@ -246,14 +246,12 @@ pub fn run(args: DsmArgs) -> Result<()> {
         (None, None, Some(polygons)) => bounding_box(polygons),
         (None, None, None) => bail!("give the area of interest with --roi, --bbox or --aoi"),
     };
-    let out_dir = args
-        .output
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-        .to_path_buf();
-    if !out_dir.is_dir() {
-        bail!("output folder '{}' does not exist", out_dir.display());
+    // Every destination is checked before any work, so that a run never fails at the end
+    // with some of its files written.
+    let out_dir = destination_folder(&args.output, "output")?;
+    destination_folder(&confidence_path(&args.output), "confidence raster")?;
+    if let Some(report) = &args.report {
+        destination_folder(report, "report")?;
     }
     let mut options = DsmOptions {
         resolution_m: args.resolution,
@@ -391,14 +389,15 @@ pub fn run(args: DsmArgs) -> Result<()> {
         },
     };
     let report_json = serde_json::to_vec_pretty(&report).context("serialising the report")?;
-    std::fs::rename(&cog_conf, &conf_path)
-        .with_context(|| format!("moving the confidence raster to {}", conf_path.display()))?;
-    std::fs::rename(&cog_dsm, &args.output)
-        .with_context(|| format!("moving the DSM to {}", args.output.display()))?;
+    // The report first: it is the one write that can still fail for want of space.
     if let Some(path) = &args.report {
         crate::write_atomically(path, &report_json)
             .with_context(|| format!("writing the report {}", path.display()))?;
     }
+    std::fs::rename(&cog_conf, &conf_path)
+        .with_context(|| format!("moving the confidence raster to {}", conf_path.display()))?;
+    std::fs::rename(&cog_dsm, &args.output)
+        .with_context(|| format!("moving the DSM to {}", args.output.display()))?;
     tracing::info!(
         valid = format!(
             "{:.1}% of {} cells",
@@ -456,6 +455,32 @@ impl StageBars {
             bar.finish();
         }
     }
+}
+
+/// The existing folder `path` is to be written in; an error naming `what` where `path` is
+/// a directory itself or its folder does not exist.
+fn destination_folder(path: &Path, what: &str) -> Result<PathBuf> {
+    if path.is_dir() {
+        bail!(
+            "{what} '{}' is a directory: give a file name, e.g. {}",
+            path.display(),
+            path.join(if what == "report" {
+                "report.json"
+            } else {
+                "dsm.tif"
+            })
+            .display()
+        );
+    }
+    let folder = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    if !folder.is_dir() {
+        bail!("{what} folder '{}' does not exist", folder.display());
+    }
+    Ok(folder)
 }
 
 /// The lon/lat box around the AOI's polygons.

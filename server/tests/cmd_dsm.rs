@@ -58,6 +58,29 @@ fn bad_input_fails_with_a_clear_message_and_no_output() {
         &[missing, missing, "--roi", "0,0,10,10", "-o", out],
         "missing.tif': no such file",
     );
+    // Destinations are checked before any work: a run never fails at its end with some of
+    // its files written (a directory as output used to leave the confidence raster).
+    let folder = dir.path().to_str().unwrap();
+    assert_fails_cleanly(
+        dir.path(),
+        &[missing, missing, "--roi", "0,0,10,10", "-o", folder],
+        "is a directory: give a file name",
+    );
+    let report_elsewhere = dir.path().join("no/such/folder/report.json");
+    assert_fails_cleanly(
+        dir.path(),
+        &[
+            missing,
+            missing,
+            "--roi",
+            "0,0,10,10",
+            "--report",
+            report_elsewhere.to_str().unwrap(),
+            "-o",
+            out,
+        ],
+        "report folder",
+    );
     for (sgm, message) in [
         ("p2=20", "SGM settings: penalties p1 = 24, p2 = 20"),
         ("census=4x4", "must be odd"),
