@@ -1609,6 +1609,7 @@ pub struct RunTotals {
     pub points: usize,
     pub dropped_error: usize,
     pub valid_cells: usize,
+    /// Cells of the area (the grid's; `dsm --aoi` counts those inside its polygons).
     pub cells: usize,
 }
 

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
 use engine::gis::{label_dsm_band, polygons_in_crs, read_aoi_polygons, DsmBand, LonLatPolygon};
-use engine::rasterize::{cells_inside, GridSpec, MapPolygon};
+use engine::rasterize::{cells_inside, GridSpec};
 
 use crate::matcher_factory::MatcherSpec;
 use crate::sgm_settings::SgmSettings;
@@ -317,26 +317,49 @@ pub fn run(args: DsmArgs) -> Result<()> {
     let bars = StageBars::new(&plan);
     let mut totals = RunTotals::default();
     let mut tile_reports = Vec::new();
+    // With --aoi: the cells inside its polygons, and tiles with none are not computed.
+    let mut area_cells = 0;
     for tile in &plan.tiles {
-        let result = dsm::process_tile(&images, &plan, tile, matcher.as_ref(), &options, &|s| {
-            bars.inc(s)
-        })
-        .with_context(|| format!("tile {} of {}", tile.index + 1, plan.tiles.len()))?;
-        let mut result = result;
-        if let Some(polygons) = &aoi_in_grid {
-            keep_inside(&mut result, &plan.grid, polygons);
-        }
-        write_tile(&mut dsm_ds, &result, true)?;
-        write_tile(&mut conf_ds, &result, false)?;
-        totals.add_tile(&result);
-        tile_reports.push(TileReport {
+        let window = || {
+            let t = tile;
+            plan.grid
+                .window(t.col0 as i64, t.row0 as i64, t.width, t.height)
+        };
+        let inside = aoi_in_grid
+            .as_deref()
+            .map(|polygons| cells_inside(&window(), polygons));
+        let report = |pairs| TileReport {
             index: tile.index,
             col0: tile.col0,
             row0: tile.row0,
             width: tile.width,
             height: tile.height,
-            pairs: result.pairs,
-        });
+            pairs,
+        };
+        if let Some(inside) = &inside {
+            let count = inside.iter().filter(|&&v| v).count();
+            area_cells += count;
+            if count == 0 {
+                bars.skip_tile();
+                tile_reports.push(report(Vec::new()));
+                continue;
+            }
+        }
+        let mut result =
+            dsm::process_tile(&images, &plan, tile, matcher.as_ref(), &options, &|s| {
+                bars.inc(s)
+            })
+            .with_context(|| format!("tile {} of {}", tile.index + 1, plan.tiles.len()))?;
+        if let Some(inside) = &inside {
+            keep_inside(&mut result, inside);
+        }
+        write_tile(&mut dsm_ds, &result, true)?;
+        write_tile(&mut conf_ds, &result, false)?;
+        totals.add_tile(&result);
+        tile_reports.push(report(std::mem::take(&mut result.pairs)));
+    }
+    if aoi_in_grid.is_some() {
+        totals.cells = area_cells;
     }
     bars.finish();
     let t_write = Instant::now();
@@ -414,6 +437,8 @@ pub fn run(args: DsmArgs) -> Result<()> {
 struct StageBars {
     _multi: MultiProgress,
     bars: Vec<(Stage, ProgressBar)>,
+    /// Pairs per tile.
+    pairs: u64,
 }
 
 impl StageBars {
@@ -441,12 +466,20 @@ impl StageBars {
         Self {
             _multi: multi,
             bars,
+            pairs,
         }
     }
 
     fn inc(&self, stage: Stage) {
         if let Some((_, bar)) = self.bars.iter().find(|(s, _)| *s == stage) {
             bar.inc(1);
+        }
+    }
+
+    /// A tile not computed (outside the AOI): every stage's bar moves past it.
+    fn skip_tile(&self) {
+        for (stage, bar) in &self.bars {
+            bar.inc(if *stage == Stage::Fuse { 1 } else { self.pairs });
         }
     }
 
@@ -497,11 +530,8 @@ fn bounding_box(polygons: &[LonLatPolygon]) -> Area {
     }
 }
 
-/// Nodata (and confidence 0) in the tile's cells outside the AOI's polygons.
-fn keep_inside(tile: &mut TileResult, grid: &GridSpec, polygons: &[MapPolygon]) {
-    let s = &tile.spec;
-    let window = grid.window(s.col0 as i64, s.row0 as i64, s.width, s.height);
-    let inside = cells_inside(&window, polygons);
+/// Nodata (and confidence 0) in the tile's cells outside the AOI (`inside`, row-major).
+fn keep_inside(tile: &mut TileResult, inside: &[bool]) {
     for ((height, confidence), inside) in tile
         .elevation_m
         .data

@@ -634,6 +634,59 @@ fn aoi_polygons_bound_the_dsm() {
         .count();
     assert!(differing * 200 < width * height, "{differing} cells differ");
 
+    // Two small squares at opposite corners of their box, with 64-cell tiles: the tiles
+    // between them are not computed, and the report counts only the cells inside.
+    let corners = dir.path().join("corners.geojson");
+    let square = |lon: f64, lat: f64| {
+        let d = 0.0002;
+        serde_json::json!([[
+            [lon, lat],
+            [lon + d, lat],
+            [lon + d, lat + d],
+            [lon, lat + d],
+            [lon, lat]
+        ]])
+    };
+    let squares = serde_json::json!({"type": "MultiPolygon",
+        "coordinates": [square(w, s), square(e - 0.0002, n - 0.0002)]});
+    std::fs::write(&corners, squares.to_string()).unwrap();
+    let report_path = dir.path().join("corners.json");
+    let (in_squares, sw, sh, _) = run_dsm(
+        &[
+            "--aoi",
+            corners.to_str().unwrap(),
+            "--tile-size",
+            "64",
+            "--report",
+            report_path.to_str().unwrap(),
+        ],
+        "corners.tif",
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
+    let tiles = report["tiles"].as_array().unwrap();
+    let skipped = tiles
+        .iter()
+        .filter(|t| t["pairs"].as_array().unwrap().is_empty())
+        .count();
+    assert!(
+        tiles.len() >= 4 && skipped >= 2,
+        "{skipped} of {} tiles skipped",
+        tiles.len()
+    );
+    // Each square is ≈ 21 m × 22 m: ≈ 470 cells of 1 m.
+    let area_cells = report["totals"]["cells"].as_u64().unwrap();
+    assert!(
+        (700..1100).contains(&area_cells),
+        "{area_cells} cells in the squares"
+    );
+    let valid = finite(&in_squares);
+    assert!(
+        valid as u64 <= area_cells && valid * 10 > area_cells as usize * 6,
+        "{valid} valid of {area_cells}"
+    );
+    assert!(sw * sh > 4 * area_cells as usize, "{sw}×{sh}");
+
     // Files without a polygon, or no file at all.
     let points = dir.path().join("points.geojson");
     std::fs::write(
