@@ -55,7 +55,7 @@ impl GridSpec {
     }
 
     /// The smallest grid aligned on multiples of `pixel_size_m` (CRS units) covering
-    /// `[x0, x1] × [y0, y1]`.
+    /// `[x0, x1] × [y0, y1]`, checked ([`GridSpec::check`]).
     pub fn covering(
         crs: &str,
         x0: f64,
@@ -65,22 +65,25 @@ impl GridSpec {
         pixel_size_m: f64,
     ) -> Result<Self, RasterizeError> {
         check_cell_size(pixel_size_m)?;
+        let grid = Self::aligned(crs, x0, y0, x1, y1, pixel_size_m);
+        grid.check()?;
+        Ok(grid)
+    }
+
+    /// [`GridSpec::covering`] without its checks, for callers that bound the size themselves.
+    pub fn aligned(crs: &str, x0: f64, y0: f64, x1: f64, y1: f64, pixel_size_m: f64) -> Self {
         let (xmin, xmax) = (x0.min(x1), x0.max(x1));
         let (ymin, ymax) = (y0.min(y1), y0.max(y1));
         let origin_x = (xmin / pixel_size_m).floor() * pixel_size_m;
         let origin_y = (ymax / pixel_size_m).ceil() * pixel_size_m;
-        let width = ((xmax - origin_x) / pixel_size_m).ceil().max(1.0) as usize;
-        let height = ((origin_y - ymin) / pixel_size_m).ceil().max(1.0) as usize;
-        let grid = Self {
+        Self {
             crs: crs.to_string(),
             origin_x,
             origin_y,
             pixel_size_m,
-            width,
-            height,
-        };
-        grid.check()?;
-        Ok(grid)
+            width: ((xmax - origin_x) / pixel_size_m).ceil().max(1.0) as usize,
+            height: ((origin_y - ymin) / pixel_size_m).ceil().max(1.0) as usize,
+        }
     }
 
     /// A sub-grid of `width × height` cells starting at cell `(col0, row0)` (may extend outside).
@@ -157,6 +160,11 @@ impl Default for RasterizeOptions {
         }
     }
 }
+
+/// What every DSM raster's heights are, in the words its files and tiles carry.
+pub const HEIGHT_DESCRIPTION: &str = "height above the WGS 84 ellipsoid";
+/// The heights' vertical reference: the RPCs' ellipsoid (not a geoid).
+pub const VERTICAL_REFERENCE: &str = "WGS 84 ellipsoid";
 
 /// A DSM on a grid: elevation (NaN nodata), number of points per cell, their spread.
 #[derive(Debug, Clone)]

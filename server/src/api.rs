@@ -323,8 +323,12 @@ pub async fn point(
                 )
                 .await
                 .map_err(tile_error)?;
-            crate::source::sample_tile(data.as_ref().as_ref(), tile, lon, lat)
-                .map_err(source_error)?
+            match data.as_ref() {
+                Some(data) => {
+                    crate::source::sample_tile(data, tile, lon, lat).map_err(source_error)?
+                }
+                None => None,
+            }
         }
         None => state
             .tiles

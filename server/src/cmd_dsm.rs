@@ -248,10 +248,14 @@ pub fn run(args: DsmArgs) -> Result<()> {
     };
     // Every destination is checked before any work, so that a run never fails at the end
     // with some of its files written.
-    let out_dir = destination_folder(&args.output, "output")?;
-    destination_folder(&confidence_path(&args.output), "confidence raster")?;
+    let out_dir = destination_folder(&args.output, "output", "dsm.tif")?;
+    destination_folder(
+        &confidence_path(&args.output),
+        "confidence raster",
+        "dsm.tif",
+    )?;
     if let Some(report) = &args.report {
-        destination_folder(report, "report")?;
+        destination_folder(report, "report", "report.json")?;
     }
     let mut options = DsmOptions {
         resolution_m: args.resolution,
@@ -320,14 +324,11 @@ pub fn run(args: DsmArgs) -> Result<()> {
     // With --aoi: the cells inside its polygons, and tiles with none are not computed.
     let mut area_cells = 0;
     for tile in &plan.tiles {
-        let window = || {
-            let t = tile;
-            plan.grid
-                .window(t.col0 as i64, t.row0 as i64, t.width, t.height)
-        };
-        let inside = aoi_in_grid
-            .as_deref()
-            .map(|polygons| cells_inside(&window(), polygons));
+        let inside = aoi_in_grid.as_deref().map(|polygons| {
+            let (col0, row0) = (tile.col0 as i64, tile.row0 as i64);
+            let window = plan.grid.window(col0, row0, tile.width, tile.height);
+            cells_inside(&window, polygons)
+        });
         let report = |pairs| TileReport {
             index: tile.index,
             col0: tile.col0,
@@ -491,18 +492,13 @@ impl StageBars {
 }
 
 /// The existing folder `path` is to be written in; an error naming `what` where `path` is
-/// a directory itself or its folder does not exist.
-fn destination_folder(path: &Path, what: &str) -> Result<PathBuf> {
+/// a directory itself (suggesting `example` inside it) or its folder does not exist.
+fn destination_folder(path: &Path, what: &str, example: &str) -> Result<PathBuf> {
     if path.is_dir() {
         bail!(
             "{what} '{}' is a directory: give a file name, e.g. {}",
             path.display(),
-            path.join(if what == "report" {
-                "report.json"
-            } else {
-                "dsm.tif"
-            })
-            .display()
+            path.join(example).display()
         );
     }
     let folder = path

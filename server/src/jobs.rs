@@ -129,15 +129,6 @@ pub struct JobInfo {
     pub dsm_url: Option<String>,
 }
 
-/// The output raster: a north-up grid in `crs`.
-#[derive(Debug, Clone)]
-struct OutputGrid {
-    crs: String,
-    geo_transform: [f64; 6],
-    width: usize,
-    height: usize,
-}
-
 struct Job {
     id: String,
     layer_index: usize,
@@ -146,7 +137,8 @@ struct Job {
     geometry: Option<AoiGeometry>,
     zoom: u8,
     resolution_m: f64,
-    grid: OutputGrid,
+    /// The output raster: a north-up grid in the requested CRS.
+    grid: GridSpec,
     output: PathBuf,
     state: Mutex<(JobState, Option<String>)>,
     cancel: AtomicBool,
@@ -303,7 +295,7 @@ fn area_km2(b: &LonLatBounds) -> f64 {
 
 /// The output grid covering the AOI in `crs`, snapped to multiples of the cell size (the
 /// resolution in the CRS's units: metres, feet, or degrees along the meridian).
-fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<OutputGrid, String> {
+fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<GridSpec, String> {
     let lat_c = (aoi.south_deg + aoi.north_deg) / 2.0;
     let cell = resolution_m * crs_units_per_metre(crs, lat_c).map_err(|e| e.to_string())?;
     let mut edge = Vec::new();
@@ -335,16 +327,8 @@ fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<Outpu
     let max_x = finite.iter().map(|p| p.0).fold(f64::MIN, f64::max);
     let min_y = finite.iter().map(|p| p.1).fold(f64::MAX, f64::min);
     let max_y = finite.iter().map(|p| p.1).fold(f64::MIN, f64::max);
-    let x0 = (min_x / cell).floor() * cell;
-    let y1 = (max_y / cell).ceil() * cell;
-    let width = ((max_x - x0) / cell).ceil().max(1.0) as usize;
-    let height = ((y1 - min_y) / cell).ceil().max(1.0) as usize;
-    Ok(OutputGrid {
-        crs: crs.to_string(),
-        geo_transform: [x0, cell, 0.0, y1, 0.0, -cell],
-        width,
-        height,
-    })
+    // Sizes are bounded by the job limits, checked by the caller.
+    Ok(GridSpec::aligned(crs, min_x, min_y, max_x, max_y, cell))
 }
 
 /// Start computing the DSM of an area: bbox or GeoJSON polygon, resolution, CRS.
@@ -535,12 +519,12 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     let output = job.output.clone();
     tokio::task::spawn_blocking(move || -> Result<(), String> {
         let mut heights = raster
-            .resample(&grid.crs, &grid.geo_transform, grid.width, grid.height)
+            .resample(&grid.crs, &grid.geotransform(), grid.width, grid.height)
             .map_err(|e| e.to_string())?;
         if let Some(geometry) = &geometry {
             clip_to_geometry(&mut heights, &grid, geometry)?;
         }
-        engine::tiles::resample::write_cog(&heights, &grid.crs, &grid.geo_transform, &output)
+        engine::tiles::resample::write_cog(&heights, &grid.crs, &grid.geotransform(), &output)
             .map_err(|e| e.to_string())
     })
     .await
@@ -552,7 +536,7 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
 /// coordinates, whose memory would be 16 bytes a pixel).
 fn clip_to_geometry(
     heights: &mut Image<f32>,
-    grid: &OutputGrid,
+    grid: &GridSpec,
     geometry: &AoiGeometry,
 ) -> Result<(), String> {
     let lonlat: Vec<LonLatPolygon> = geometry
@@ -566,16 +550,7 @@ fn clip_to_geometry(
         })
         .collect();
     let polygons = polygons_in_crs(&lonlat, &grid.crs).map_err(|e| e.to_string())?;
-    let gt = grid.geo_transform;
-    let cells = GridSpec {
-        crs: grid.crs.clone(),
-        origin_x: gt[0],
-        origin_y: gt[3],
-        pixel_size_m: gt[1],
-        width: grid.width,
-        height: grid.height,
-    };
-    for (h, inside) in heights.data.iter_mut().zip(cells_inside(&cells, &polygons)) {
+    for (h, inside) in heights.data.iter_mut().zip(cells_inside(grid, &polygons)) {
         if !inside {
             *h = f32::NAN;
         }
@@ -675,9 +650,9 @@ mod tests {
     fn output_cells_are_the_resolution_in_the_crs_units() {
         let aoi = LonLatBounds::new(55.449, -20.9005, 55.4505, -20.8995).unwrap();
         let utm = output_grid(&aoi, "EPSG:32740", 0.5).unwrap();
-        assert_eq!(utm.geo_transform[1], 0.5);
+        assert_eq!(utm.pixel_size_m, 0.5);
         let geographic = output_grid(&aoi, "EPSG:4326", 0.5).unwrap();
-        let cell_deg = geographic.geo_transform[1];
+        let cell_deg = geographic.pixel_size_m;
         // Half a metre of meridian at 20.9° S (110 716 m per degree) is 4.516e-6°.
         assert!(
             (cell_deg * 110_716.0 / 0.5 - 1.0).abs() < 1e-3,

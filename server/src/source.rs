@@ -118,28 +118,22 @@ pub trait TileSource: Send + Sync {
             .map_err(|e| SourceError::Input(e.to_string()))
     }
 
-    /// Height and confidence at a position; `Ok(None)` where there is no data. The default
-    /// computes [`TileSource::point_tile`] (no cache) and interpolates in it.
-    fn point(&self, lon_deg: f64, lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
-        let Some(tile) = self.point_tile(lon_deg, lat_deg)? else {
-            return Ok(None);
-        };
-        let data = self.compute_tile(tile, TileSize::Standard)?;
-        sample_tile(data.as_ref(), tile, lon_deg, lat_deg)
+    /// Height and confidence at a position where [`TileSource::point_tile`] names no tile;
+    /// `Ok(None)` where there is no data. Sources answering from tiles (the default) have
+    /// none there: the position is outside them.
+    fn point(&self, _lon_deg: f64, _lat_deg: f64) -> Result<Option<PointSample>, SourceError> {
+        Ok(None)
     }
 }
 
 /// Bilinear height and confidence at a position inside `tile` (Standard size), from its
-/// data (`None`: the tile holds no data).
+/// data; `Ok(None)` on nodata.
 pub fn sample_tile(
-    data: Option<&TileData>,
+    data: &TileData,
     tile: TileId,
     lon_deg: f64,
     lat_deg: f64,
 ) -> Result<Option<PointSample>, SourceError> {
-    let Some(data) = data else {
-        return Ok(None);
-    };
     let grid = tile.pixel_grid(TileSize::Standard);
     let (x_m, y_m) = engine::tiles::grid::lonlat_to_mercator(lon_deg, lat_deg)
         .map_err(|e| SourceError::Input(e.to_string()))?;

@@ -371,6 +371,13 @@ fn simulate(dir: &Path, extra: &[&str]) -> PathBuf {
     out
 }
 
+/// The paths of a simulated scene's three views.
+fn view_paths(scene: &Path) -> Vec<String> {
+    (0..3)
+        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
+        .collect()
+}
+
 /// The report of a `dsm --report` run on the scene's three views (DSM `dsm.tif` in `dir`).
 fn dsm_report(
     dir: &Path,
@@ -380,9 +387,7 @@ fn dsm_report(
     extra: &[&str],
 ) -> serde_json::Value {
     let report = dir.join("report.json");
-    let views: Vec<String> = (0..3)
-        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
-        .collect();
+    let views = view_paths(scene);
     let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
     let (report_arg, out_arg) = (
         report.display().to_string(),
@@ -542,9 +547,7 @@ fn geographic_grids_hold_the_same_heights_and_unknown_crs_are_named() {
     let median = percentile(&differences, 0.5);
     assert!(median < 0.25, "median |UTM − geographic| {median} m");
 
-    let views: Vec<String> = (0..3)
-        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
-        .collect();
+    let views = view_paths(&scene);
     let out = bad_dir.join("dsm.tif").display().to_string();
     for (crs, message) in [
         ("foo", "CRS 'foo' is not one GDAL/PROJ knows"),
@@ -571,9 +574,7 @@ fn aoi_polygons_bound_the_dsm() {
         {"type": "Feature", "properties": {}, "geometry": {"type": "Point",
             "coordinates": [w, n]}}]});
     std::fs::write(&geojson, triangle.to_string()).unwrap();
-    let views: Vec<String> = (0..3)
-        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
-        .collect();
+    let views = view_paths(&scene);
     let run_dsm = |area: &[&str], name: &str| {
         let out = dir.path().join(name);
         let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
@@ -903,9 +904,7 @@ fn keep_rectified_writes_each_pairs_matcher_input() {
     let blocked = dir.path().join("a_file");
     std::fs::write(&blocked, b"not a folder").unwrap();
     let out = dir.path().join("blocked.tif");
-    let views: Vec<String> = (0..3)
-        .map(|k| scene.join(format!("view_{k:02}.tif")).display().to_string())
-        .collect();
+    let views = view_paths(&scene);
     let mut args: Vec<&str> = views.iter().map(String::as_str).collect();
     let (blocked_arg, out_arg) = (
         blocked.join("sub").display().to_string(),

@@ -7,6 +7,8 @@ use std::path::Path;
 
 use thiserror::Error;
 
+use crate::rasterize::{HEIGHT_DESCRIPTION, VERTICAL_REFERENCE};
+
 mod vector;
 pub use vector::{read_aoi_polygons, LonLatPolygon};
 
@@ -185,7 +187,7 @@ pub enum DsmBand {
 pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(), String> {
     use gdal::Metadata;
     let (description, unit) = match meaning {
-        DsmBand::Elevation => ("height above the WGS 84 ellipsoid", "m"),
+        DsmBand::Elevation => (HEIGHT_DESCRIPTION, "m"),
         DsmBand::Confidence => ("confidence of the fused height (0 none … 1 full)", ""),
     };
     let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
@@ -195,7 +197,7 @@ pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(
     // Heights come from the RPCs, which are ellipsoidal (not geoid, not orthometric). Each
     // cell's value stands for the whole cell (GDAL's default, said explicitly).
     for (key, value) in [
-        ("VERTICAL_REFERENCE", "WGS 84 ellipsoid"),
+        ("VERTICAL_REFERENCE", VERTICAL_REFERENCE),
         ("AREA_OR_POINT", "Area"),
     ] {
         dataset

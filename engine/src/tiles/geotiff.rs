@@ -4,6 +4,7 @@
 //! what the band holds (description, unit m, vertical reference), as the dsm rasters do.
 
 use std::io::Cursor;
+use std::sync::LazyLock;
 
 use thiserror::Error;
 use tiff::decoder::{Decoder, DecodingResult};
@@ -12,6 +13,7 @@ use tiff::tags::Tag;
 
 use super::grid::PixelGrid;
 use crate::image::Image;
+use crate::rasterize::{HEIGHT_DESCRIPTION, VERTICAL_REFERENCE};
 
 #[derive(Debug, Error)]
 pub enum GeoTiffError {
@@ -42,12 +44,17 @@ const EPSG_WEB_MERCATOR: u16 = 3857;
 /// TIFF tag GDAL_METADATA: GDAL's XML of dataset and band metadata.
 const GDAL_METADATA_TAG: u16 = 42112;
 
-/// The band's description and unit and the heights' vertical reference, in GDAL's XML.
-const ELEVATION_METADATA: &str = "<GDALMetadata>\
-<Item name=\"VERTICAL_REFERENCE\">WGS 84 ellipsoid</Item>\
-<Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">height above the WGS 84 ellipsoid</Item>\
-<Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">m</Item>\
-</GDALMetadata>";
+/// The band's description and unit and the heights' vertical reference, in GDAL's XML
+/// (built once: every tile carries it).
+static ELEVATION_METADATA: LazyLock<String> = LazyLock::new(|| {
+    format!(
+        "<GDALMetadata>\
+         <Item name=\"VERTICAL_REFERENCE\">{VERTICAL_REFERENCE}</Item>\
+         <Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">{HEIGHT_DESCRIPTION}</Item>\
+         <Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">m</Item>\
+         </GDALMetadata>"
+    )
+});
 
 /// GeoKeyDirectory: version 1.1.0, three keys: projected model, pixel-is-area, EPSG:3857.
 fn geo_key_directory() -> [u16; 16] {
@@ -115,7 +122,7 @@ pub fn encode_geotiff(
             .map_err(GeoTiffError::Encode)?;
         dir.write_tag(Tag::GeoKeyDirectoryTag, &geo_key_directory()[..])
             .map_err(GeoTiffError::Encode)?;
-        dir.write_tag(Tag::Unknown(GDAL_METADATA_TAG), ELEVATION_METADATA)
+        dir.write_tag(Tag::Unknown(GDAL_METADATA_TAG), ELEVATION_METADATA.as_str())
             .map_err(GeoTiffError::Encode)?;
         dir.write_tag(Tag::GdalNodata, "nan")
             .map_err(GeoTiffError::Encode)?;
