@@ -32,8 +32,10 @@ demo: build
 fmt:
 	$(CARGO) fmt --all -- --check
 
+# The second run is the slim GPU build's feature set (engine + tch, no GDAL/PROJ; scripts/gpu-check).
 clippy:
 	$(CARGO) clippy --profile $(PROFILE) --workspace --all-targets -- -D warnings
+	$(CARGO) clippy --profile $(PROFILE) -p dsmtiles-engine --no-default-features --features net --all-targets -- -D warnings
 
 unit:
 	$(CARGO) test --profile $(PROFILE) --workspace

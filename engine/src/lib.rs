@@ -26,5 +26,6 @@ pub mod gt;
 pub mod pairs;
 pub mod rasterize;
 pub mod rectify;
+#[cfg(feature = "gis")]
 pub mod sim;
 pub mod triangulate;

@@ -12,6 +12,7 @@ fn problem(err: &CameraError) -> &CameraError {
     }
 }
 
+#[cfg(feature = "gis")]
 #[test]
 fn raster_without_rpc() {
     let dir = tempfile::tempdir().expect("tempdir");

@@ -1,5 +1,6 @@
 //! The heavy native dependencies are really linked and work: libtorch, GDAL, PROJ.
 
+#[cfg(feature = "gis")]
 use std::path::{Path, PathBuf};
 
 #[cfg(feature = "net")]
@@ -95,6 +96,7 @@ fn gdal_reads_the_rpc_metadata_domain_of_a_geotiff() {
     assert_eq!(samp_num.split_whitespace().count(), 20);
 }
 
+#[cfg(feature = "gis")]
 fn shared_pair_image() -> Option<PathBuf> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/data/pleiades-s2p/pair/img_01.tif");

@@ -10,6 +10,7 @@ pub mod config;
 pub mod cost_volume;
 pub mod data;
 pub mod device;
+#[cfg(feature = "gis")]
 pub mod eval_heights;
 pub mod features;
 pub mod hourglass;
