@@ -173,6 +173,34 @@ paths:
                 type: array
                 items:
                   $ref: '#/components/schemas/LayerInfo'
+  /layers/{layer}/gdal_wms.xml:
+    get:
+      tags: []
+      summary: |-
+        A `<GDAL_WMS>` service description of a layer: GDAL's own WMS driver (any GDAL tool,
+        QGIS) reads it as a Float32 EPSG:3857 raster with overviews over the layer's GeoTIFF
+        tiles, without the DSMTILES plugin: `gdalinfo http://HOST/layers/LAYER/gdal_wms.xml`.
+      operationId: gdal_wms
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: GDAL WMS service description (TMS mini-driver)
+          content:
+            application/xml:
+              schema:
+                type: string
+        '404':
+          description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/point:
     get:
       tags: []
@@ -1007,6 +1035,7 @@ components:
       - maxzoom
       - native_gsd_m
       - tilejson
+      - gdal_wms
       properties:
         bounds:
           type: array
@@ -1016,6 +1045,9 @@ components:
           description: West, south, east, north (degrees, WGS 84).
         description:
           type: string
+        gdal_wms:
+          type: string
+          description: URL path of the layer's GDAL WMS service description (GDAL and QGIS without the plugin).
         height_max_m:
           type:
           - number

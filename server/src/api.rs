@@ -31,6 +31,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         metrics,
         list_layers,
         tilejson,
+        gdal_wms,
         point,
         tile_tif,
         tile_tif_2x,
@@ -116,6 +117,8 @@ pub struct LayerInfo {
     pub height_max_m: Option<f32>,
     /// URL path of the layer's TileJSON.
     pub tilejson: String,
+    /// URL path of the layer's GDAL WMS service description (GDAL and QGIS without the plugin).
+    pub gdal_wms: String,
 }
 
 fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
@@ -131,6 +134,7 @@ fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
         height_min_m: meta.height_range_m.map(|r| r.0),
         height_max_m: meta.height_range_m.map(|r| r.1),
         tilejson: format!("/layers/{}/tilejson.json", layer.name),
+        gdal_wms: format!("/layers/{}/gdal_wms.xml", layer.name),
     }
 }
 
@@ -270,6 +274,38 @@ pub struct PointQuery {
     /// Latitude (degrees, WGS 84), within Web Mercator's ±85.0511°.
     #[param(minimum = -85.0511, maximum = 85.0511)]
     pub lat: f64,
+}
+
+/// A `<GDAL_WMS>` service description of a layer: GDAL's own WMS driver (any GDAL tool,
+/// QGIS) reads it as a Float32 EPSG:3857 raster with overviews over the layer's GeoTIFF
+/// tiles, without the DSMTILES plugin: `gdalinfo http://HOST/layers/LAYER/gdal_wms.xml`.
+#[utoipa::path(
+    get,
+    path = "/layers/{layer}/gdal_wms.xml",
+    params(("layer" = String, Path, description = "Layer name")),
+    responses(
+        (status = 200, description = "GDAL WMS service description (TMS mini-driver)", body = String, content_type = "application/xml"),
+        (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn gdal_wms(
+    State(state): State<SharedState>,
+    Path(layer): Path<String>,
+    headers: HeaderMap,
+) -> Result<impl IntoResponse, ApiError> {
+    let index = find_layer(&state, &layer)?;
+    let layer = &state.tiles.layers[index];
+    let meta = layer.source.metadata();
+    let layer_url = format!("{}/layers/{}", base_url(&state, &headers), layer.name);
+    let xml = crate::gdal_wms::service_description(&crate::gdal_wms::WmsLayer {
+        layer_url: &layer_url,
+        bounds: &meta.bounds,
+        min_zoom: layer.source.min_served_zoom(),
+        max_zoom: layer_maxzoom(layer),
+        max_connections: state.tiles.pool.devices().len().clamp(2, 16),
+    })
+    .map_err(|e| ApiError::internal(format!("layer '{}': {e}", layer.name)))?;
+    Ok(([(header::CONTENT_TYPE, "application/xml")], xml))
 }
 
 /// Elevation at one position.
@@ -561,6 +597,7 @@ pub fn router(state: SharedState) -> Router {
         .route("/openapi.json", get(openapi_json))
         .route("/layers", get(list_layers))
         .route("/layers/{layer}/tilejson.json", get(tilejson))
+        .route("/layers/{layer}/gdal_wms.xml", get(gdal_wms))
         .route("/layers/{layer}/point", get(point))
         .route("/layers/{layer}/tiles/{z}/{x}/{file}", get(tile))
         .merge(jobs::routes())

@@ -12,6 +12,7 @@ pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod cmd_train;
 pub mod compute;
+pub mod gdal_wms;
 pub mod jobs;
 pub mod layer;
 pub mod matcher_factory;

@@ -1,8 +1,9 @@
-"""Open a DSMTILES layer in real QGIS (headless), render it to a PNG, sample a point.
+"""Open a dsmtiles layer in real QGIS (headless), render it to a PNG, sample a point.
 
-Usage: python3 render_layer.py CONNECTION OUT_PNG LON LAT
+Usage: python3 render_layer.py SOURCE OUT_PNG LON LAT
+SOURCE: a DSMTILES connection, or any GDAL source such as a layer's gdal_wms.xml URL.
 Prints one JSON object: {"valid", "crs", "width", "height", "value", "png_bytes", "nonempty_pixels"}.
-Needs GDAL_DRIVER_PATH pointing at gdal_DSMTILES.so and QT_QPA_PLATFORM=offscreen.
+Needs QT_QPA_PLATFORM=offscreen, and for DSMTILES GDAL_DRIVER_PATH pointing at gdal_DSMTILES.so.
 """
 import json
 import sys

@@ -369,6 +369,105 @@ fn gdallocationinfo_agrees_with_the_servers_point() {
     );
 }
 
+/// GDAL with its own drivers only: the DSMTILES plugin is not on the driver path.
+fn gdal_without_plugin_ok(tool: &str, args: &[&str]) -> String {
+    let out = Command::new("timeout")
+        .arg("120")
+        .arg(tool)
+        .args(args)
+        .env_remove("GDAL_DRIVER_PATH")
+        .env("GDAL_SKIP", "DSMTILES")
+        .output()
+        .unwrap_or_else(|e| panic!("{tool}: {e} (gdal-bin installed?)"));
+    assert!(
+        out.status.success(),
+        "{tool} {args:?} failed:\n{}{}",
+        stdout(&out),
+        stderr(&out)
+    );
+    stdout(&out)
+}
+
+/// Both rasters through `gdal_translate ARGS`, read back pixel for pixel.
+fn translated_pair(conn: &str, wms_url: &str, args: &[&str]) -> (Vec<f32>, Vec<f32>) {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("plugin.tif"), dir.path().join("wms.tif"));
+    let run = |source: &str, out: &Path, with_plugin: bool| {
+        let mut all = vec!["-q"];
+        all.extend_from_slice(args);
+        all.extend_from_slice(&[source, out.to_str().unwrap()]);
+        if with_plugin {
+            gdal_ok("gdal_translate", &all);
+        } else {
+            gdal_without_plugin_ok("gdal_translate", &all);
+        }
+        read_float_raster(out).2
+    };
+    (run(conn, &a, true), run(wms_url, &b, false))
+}
+
+#[test]
+fn gdal_wms_description_reads_the_plugins_raster_with_gdals_own_driver() {
+    let server = start_server();
+    let conn = connection(&server);
+    let layers = http_get(&server.url("/layers")).json();
+    let path = layers[0]["gdal_wms"].as_str().expect("gdal_wms in /layers");
+    let wms_url = server.url(path);
+    let plugin: serde_json::Value =
+        serde_json::from_str(&gdal_ok("gdalinfo", &["-json", &conn])).unwrap();
+    let wms: serde_json::Value =
+        serde_json::from_str(&gdal_without_plugin_ok("gdalinfo", &["-json", &wms_url])).unwrap();
+
+    assert_eq!(wms["driverShortName"], "WMS");
+    assert_eq!(wms["size"], plugin["size"]);
+    let (gp, gw) = (geotransform(&plugin), geotransform(&wms));
+    for i in 0..6 {
+        assert!(
+            (gp[i] - gw[i]).abs() < 1e-6,
+            "geotransform {gw:?} vs {gp:?}"
+        );
+    }
+    let band = &wms["bands"][0];
+    assert_eq!(band["type"], "Float32");
+    assert_eq!(band["noDataValue"], "NaN");
+    assert_eq!(
+        band["overviews"].as_array().map(Vec::len),
+        plugin["bands"][0]["overviews"].as_array().map(Vec::len)
+    );
+    assert!(wms["coordinateSystem"]["wkt"]
+        .as_str()
+        .unwrap()
+        .contains("Pseudo-Mercator"));
+
+    let (cx, cy) = layer_centre_px(&server, &gp);
+    let srcwin = [
+        (cx - 150).to_string(),
+        (cy - 150).to_string(),
+        "300".into(),
+        "300".into(),
+    ];
+    let full_res = ["-srcwin", &srcwin[0], &srcwin[1], &srcwin[2], &srcwin[3]];
+    let overview = ["-outsize", "12.5%", "12.5%"];
+    for args in [&full_res[..], &overview[..]] {
+        let (a, b) = translated_pair(&conn, &wms_url, args);
+        assert_eq!(a.len(), b.len());
+        let same = a
+            .iter()
+            .zip(&b)
+            .all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()));
+        assert!(
+            same,
+            "gdal_translate {args:?}: the WMS description's pixels differ from the plugin's"
+        );
+        let valid = b.iter().filter(|v| !v.is_nan()).count();
+        assert!(
+            valid > b.len() / 10,
+            "{args:?}: only {valid} of {} valid",
+            b.len()
+        );
+    }
+}
+
 #[test]
 fn a_server_that_goes_away_mid_read_gives_a_gdal_error_not_a_hang() {
     let server = start_server();
@@ -407,46 +506,57 @@ fn qgis_renders_the_layer_and_samples_the_servers_value() {
     let server = start_server();
     let conn = connection(&server);
     let (lon, lat, _) = flat_pixel(&server, &conn);
-    let png = std::env::temp_dir().join("dsmtiles-qgis-render.png");
-    let out = Command::new("timeout")
+    let served = http_get(&server.url(&format!("/layers/demo/point?lon={lon}&lat={lat}"))).json()
+        ["height_m"]
+        .as_f64()
+        .unwrap();
+    // Through the plugin, and through GDAL's own WMS driver with no plugin on the path.
+    let wms_url = server.url("/layers/demo/gdal_wms.xml");
+    for (source, plugin) in [(conn.as_str(), true), (wms_url.as_str(), false)] {
+        let result = qgis_render(source, plugin, lon, lat);
+        assert_eq!(result["valid"], true, "{source}: {result}");
+        assert_eq!(result["crs"], "EPSG:3857", "{source}: {result}");
+        assert!(
+            result["nonempty_pixels"].as_u64().unwrap() > 1000,
+            "{source}: rendered PNG is empty: {result}"
+        );
+        let sampled = result["value"].as_f64().expect("QGIS sampled a value");
+        assert!(
+            (sampled - served).abs() < 0.01,
+            "{source}: QGIS {sampled} vs /point {served}"
+        );
+    }
+}
+
+/// Runs tests/qgis/render_layer.py on a raster source: its JSON result.
+fn qgis_render(source: &str, with_plugin: bool, lon: f64, lat: f64) -> serde_json::Value {
+    let png = std::env::temp_dir().join(format!("dsmtiles-qgis-render-{with_plugin}.png"));
+    let mut command = Command::new("timeout");
+    command
         .args(["180", "/usr/bin/python3"])
         .arg(workspace_root().join("tests/qgis/render_layer.py"))
         .args([
-            conn.as_str(),
+            source,
             png.to_str().unwrap(),
             &lon.to_string(),
             &lat.to_string(),
         ])
-        .env("GDAL_DRIVER_PATH", gdal_plugin_dir())
         .env("QT_QPA_PLATFORM", "offscreen")
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
-        .output()
-        .expect("run QGIS script");
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir());
+    if with_plugin {
+        command.env("GDAL_DRIVER_PATH", gdal_plugin_dir());
+    } else {
+        command
+            .env_remove("GDAL_DRIVER_PATH")
+            .env("GDAL_SKIP", "DSMTILES");
+    }
+    let out = command.output().expect("run QGIS script");
     let text = stdout(&out);
     let line = text
         .lines()
         .rev()
         .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no result:\n{text}{}", stderr(&out)));
-    let result: serde_json::Value = serde_json::from_str(line).unwrap();
-    assert_eq!(result["valid"], true, "{result}");
-    assert_eq!(result["crs"], "EPSG:3857", "{result}");
-    assert!(
-        result["nonempty_pixels"].as_u64().unwrap() > 1000,
-        "rendered PNG is empty: {result}"
-    );
-    let sampled = result["value"].as_f64().expect("QGIS sampled a value");
-    let served = http_get(&server.url(&format!("/layers/demo/point?lon={lon}&lat={lat}"))).json()
-        ["height_m"]
-        .as_f64()
-        .unwrap();
-    assert!(
-        (sampled - served).abs() < 0.01,
-        "QGIS {sampled} vs /point {served}"
-    );
-    eprintln!(
-        "QGIS rendered {} ({} non-empty samples)",
-        png.display(),
-        result["nonempty_pixels"]
-    );
+        .unwrap_or_else(|| panic!("{source}: no result:\n{text}{}", stderr(&out)));
+    eprintln!("QGIS rendered {source} to {}", png.display());
+    serde_json::from_str(line).unwrap()
 }
