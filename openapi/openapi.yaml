@@ -916,6 +916,12 @@ components:
       description: Output format of a job. Only Cloud-Optimised GeoTIFF for now.
       enum:
       - cog
+    JobHeights:
+      type: string
+      description: Where a job's heights are measured from.
+      enum:
+      - ellipsoid
+      - egm96
     JobInfo:
       type: object
       description: A job's state and progress.
@@ -925,6 +931,7 @@ components:
       - layer
       - crs
       - resolution_m
+      - heights
       - width
       - height
       - tiles_done
@@ -952,6 +959,8 @@ components:
           type: integer
           format: int64
           minimum: 0
+        heights:
+          $ref: '#/components/schemas/JobHeights'
         id:
           type: string
         layer:
@@ -1003,6 +1012,9 @@ components:
           - type: 'null'
           - $ref: '#/components/schemas/AoiGeometry'
             description: A GeoJSON Polygon or MultiPolygon; pixels outside it are nodata.
+        heights:
+          $ref: '#/components/schemas/JobHeights'
+          description: Heights above the ellipsoid (default) or the EGM96 geoid.
         layer:
           type: string
           description: Layer to take heights from.

@@ -10,7 +10,10 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use engine::dsm::{self, Area, DsmOptions, DsmPlan, RunTotals, Stage, TileResult};
-use engine::gis::{label_dsm_band, polygons_in_crs, read_aoi_polygons, DsmBand, LonLatPolygon};
+use engine::gis::{
+    dsm_spatial_ref, label_dsm_band, polygons_in_crs, read_aoi_polygons, DsmBand, Geoid,
+    HeightReference, LonLatPolygon,
+};
 use engine::rasterize::{cells_inside, GridSpec};
 
 use crate::matcher_factory::MatcherSpec;
@@ -24,12 +27,14 @@ use engine::matching::SgmConfig;
 /// Cloud Optimized GeoTIFF (Float32, NaN nodata, deflate, overviews) with
 /// `<output stem>_confidence.tif` beside it.
 ///
-/// Heights are metres above the WGS 84 ellipsoid, as the RPCs give them.
+/// Heights are metres above the WGS 84 ellipsoid, as the RPCs give them, or above the
+/// EGM96 geoid with `--heights egm96`.
 #[derive(Debug, Args)]
 #[command(after_help = "Examples:
   dsmtiles dsm img_01.tif img_02.tif --roi 150,150,700,700 --resolution 0.5 -o dsm.tif
   dsmtiles dsm scene/view_*.tif --bbox 55.449,-20.901,55.452,-20.898 --report report.json -o dsm.tif
   dsmtiles dsm scene/view_*.tif --aoi parcel.gpkg --crs EPSG:4326 -o dsm.tif
+  dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --heights egm96 -o dsm_msl.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --sgm census=7x7,p1=16,p2=96 -o dsm.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --matcher net \\
       --weights models/compact-synthetic/weights.safetensors -o dsm_net.tif")]
@@ -63,6 +68,14 @@ pub struct DsmArgs {
     /// EPSG:4326 or a PROJ string (default: the area's UTM zone).
     #[arg(long)]
     pub crs: Option<String>,
+
+    /// Where heights are measured from: `ellipsoid` (WGS 84, as the RPCs give them) or
+    /// `egm96` (the EGM96 geoid, ≈ mean sea level, as most "above sea level" DEMs; needs
+    /// PROJ's EGM96 grid, Debian's proj-data). With egm96 the raster's CRS includes the
+    /// vertical CRS "EGM96 height" (EPSG:5773).
+    #[arg(long, value_name = "ellipsoid|egm96", default_value = "ellipsoid",
+          value_parser = str::parse::<HeightReference>)]
+    pub heights: HeightReference,
 
     /// Number of stereo pairs to fuse (the best by viewing geometry).
     #[arg(long, default_value_t = 3)]
@@ -177,6 +190,9 @@ struct Report<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     sgm: Option<&'a SgmConfig>,
     options: &'a DsmOptions,
+    /// Where the written heights are measured from (`ellipsoid`, `egm96`); the options'
+    /// heights (`height_range_m`) are always ellipsoidal.
+    heights: HeightReference,
     plan: &'a DsmPlan,
     tiles: Vec<TileReport>,
     totals: &'a RunTotals,
@@ -279,6 +295,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
         &sgm,
     )?;
     let matcher = spec.build()?;
+    let geoid = Geoid::for_reference(args.heights).context("--heights")?;
 
     let images = dsm::open_images(&args.images)?;
     let t_plan = Instant::now();
@@ -311,7 +328,8 @@ pub fn run(args: DsmArgs) -> Result<()> {
         .with_context(|| format!("creating a temporary folder in {}", out_dir.display()))?;
     let work_dsm = tmp.path().join("dsm_work.tif");
     let work_conf = tmp.path().join("confidence_work.tif");
-    let mut dsm_ds = create_work_raster(&work_dsm, &plan, DsmBand::Elevation)?;
+    let elevation = DsmBand::Elevation(args.heights);
+    let mut dsm_ds = create_work_raster(&work_dsm, &plan, elevation)?;
     let mut conf_ds = create_work_raster(&work_conf, &plan, DsmBand::Confidence)?;
 
     let aoi_in_grid = aoi_polygons
@@ -353,6 +371,17 @@ pub fn run(args: DsmArgs) -> Result<()> {
             .with_context(|| format!("tile {} of {}", tile.index + 1, plan.tiles.len()))?;
         if let Some(inside) = &inside {
             keep_inside(&mut result, inside);
+        }
+        if let Some(geoid) = &geoid {
+            let window = plan.grid.window(
+                tile.col0 as i64,
+                tile.row0 as i64,
+                result.elevation_m.width,
+                result.elevation_m.height,
+            );
+            geoid
+                .to_geoid_heights(&mut result.elevation_m, &window)
+                .with_context(|| format!("geoid heights of tile {}", tile.index + 1))?;
         }
         write_tile(&mut dsm_ds, &result, true)?;
         write_tile(&mut conf_ds, &result, false)?;
@@ -403,6 +432,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
             MatcherSpec::Net { .. } => None,
         },
         options: &options,
+        heights: args.heights,
         plan: &plan,
         tiles: tile_reports,
         totals: &totals,
@@ -565,11 +595,14 @@ fn create_work_raster(path: &Path, plan: &DsmPlan, meaning: DsmBand) -> Result<g
         .with_context(|| format!("creating {}", path.display()))?;
     ds.set_geo_transform(&g.geotransform())
         .context("setting the geotransform")?;
-    let srs = gdal::spatial_ref::SpatialRef::from_definition(&g.crs)
-        .with_context(|| format!("CRS '{}'", g.crs))?;
+    let heights = match meaning {
+        DsmBand::Elevation(heights) => heights,
+        DsmBand::Confidence => HeightReference::Ellipsoid,
+    };
+    let srs = dsm_spatial_ref(&g.crs, heights).with_context(|| format!("CRS '{}'", g.crs))?;
     ds.set_spatial_ref(&srs).context("setting the CRS")?;
     label_dsm_band(&mut ds, meaning).map_err(|e| anyhow::anyhow!("labelling the band: {e}"))?;
-    if meaning == DsmBand::Elevation {
+    if matches!(meaning, DsmBand::Elevation(_)) {
         let mut band = ds.rasterband(1)?;
         band.set_no_data_value(Some(f64::NAN))?;
         band.fill(f64::NAN, None)?;

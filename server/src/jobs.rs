@@ -15,7 +15,7 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderValue, Response, StatusCode};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use engine::gis::{crs_units_per_metre, polygons_in_crs, LonLatPolygon};
+use engine::gis::{crs_units_per_metre, polygons_in_crs, Geoid, HeightReference, LonLatPolygon};
 use engine::image::Image;
 use engine::rasterize::{cells_inside, GridSpec};
 use engine::tiles::grid::{lonlat_to_mercator, tile_range, zoom_for_gsd, LonLatBounds};
@@ -78,6 +78,26 @@ pub enum JobFormat {
     Cog,
 }
 
+/// Where a job's heights are measured from.
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum JobHeights {
+    /// The WGS 84 ellipsoid, as the layer's heights are.
+    #[default]
+    Ellipsoid,
+    /// The EGM96 geoid (≈ mean sea level); the COG's CRS includes "EGM96 height".
+    Egm96,
+}
+
+impl From<JobHeights> for HeightReference {
+    fn from(heights: JobHeights) -> Self {
+        match heights {
+            JobHeights::Ellipsoid => Self::Ellipsoid,
+            JobHeights::Egm96 => Self::Egm96,
+        }
+    }
+}
+
 /// A request for the DSM of an area.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -97,6 +117,9 @@ pub struct JobRequest {
     pub crs: Option<String>,
     #[serde(default)]
     pub format: JobFormat,
+    /// Heights above the ellipsoid (default) or the EGM96 geoid.
+    #[serde(default)]
+    pub heights: JobHeights,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
@@ -117,6 +140,7 @@ pub struct JobInfo {
     pub layer: String,
     pub crs: String,
     pub resolution_m: f64,
+    pub heights: JobHeights,
     pub width: u64,
     pub height: u64,
     pub tiles_done: u64,
@@ -137,6 +161,7 @@ struct Job {
     geometry: Option<AoiGeometry>,
     zoom: u8,
     resolution_m: f64,
+    heights: JobHeights,
     /// The output raster: a north-up grid in the requested CRS.
     grid: GridSpec,
     output: PathBuf,
@@ -165,6 +190,7 @@ impl Job {
             layer: self.layer.clone(),
             crs: self.grid.crs.clone(),
             resolution_m: self.resolution_m,
+            heights: self.heights,
             width: self.grid.width as u64,
             height: self.grid.height as u64,
             tiles_done: done,
@@ -415,6 +441,12 @@ pub async fn create_job(
             "the AOI needs {tiles_total} tiles at zoom {zoom}, over this server's limit"
         )));
     }
+    if request.heights != JobHeights::Ellipsoid {
+        tokio::task::spawn_blocking(|| Geoid::egm96().map(drop))
+            .await
+            .map_err(|e| ApiError::internal(e.to_string()))?
+            .map_err(|e| unprocessable(format!("this server cannot give EGM96 heights: {e}")))?;
+    }
     let n = state.jobs.next_id.fetch_add(1, Ordering::Relaxed);
     let id = format!("{:08x}{:04x}", std::process::id(), n);
     let job = Arc::new(Job {
@@ -425,6 +457,7 @@ pub async fn create_job(
         geometry: request.geometry.clone(),
         zoom,
         resolution_m,
+        heights: request.heights,
         output: state.jobs.dir.join(format!("{id}.tif")),
         grid,
         state: Mutex::new((JobState::Queued, None)),
@@ -517,6 +550,7 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     let grid = job.grid.clone();
     let geometry = job.geometry.clone();
     let output = job.output.clone();
+    let reference = HeightReference::from(job.heights);
     tokio::task::spawn_blocking(move || -> Result<(), String> {
         let mut heights = raster
             .resample(&grid.crs, &grid.geotransform(), grid.width, grid.height)
@@ -524,8 +558,19 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
         if let Some(geometry) = &geometry {
             clip_to_geometry(&mut heights, &grid, geometry)?;
         }
-        engine::tiles::resample::write_cog(&heights, &grid.crs, &grid.geotransform(), &output)
-            .map_err(|e| e.to_string())
+        if let Some(geoid) = Geoid::for_reference(reference).map_err(|e| e.to_string())? {
+            geoid
+                .to_geoid_heights(&mut heights, &grid)
+                .map_err(|e| e.to_string())?;
+        }
+        engine::tiles::resample::write_cog(
+            &heights,
+            &grid.crs,
+            reference,
+            &grid.geotransform(),
+            &output,
+        )
+        .map_err(|e| e.to_string())
     })
     .await
     .map_err(|e| e.to_string())?

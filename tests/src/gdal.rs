@@ -69,3 +69,79 @@ pub fn assert_labelled_as_heights(info: &serde_json::Value) {
         info["metadata"]
     );
 }
+
+/// Asserts that `gdalinfo -json` output describes band 1 as heights above the EGM96 geoid:
+/// description, unit, vertical reference, and a compound CRS with "EGM96 height".
+pub fn assert_labelled_as_geoid_heights(info: &serde_json::Value) {
+    let band = &info["bands"][0];
+    assert_eq!(band["unit"], "m", "{band}");
+    assert_eq!(
+        band["description"], "height above the EGM96 geoid",
+        "{band}"
+    );
+    assert_eq!(
+        info["metadata"][""]["VERTICAL_REFERENCE"], "EGM96 geoid",
+        "{}",
+        info["metadata"]
+    );
+    let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap_or_default();
+    assert!(
+        wkt.starts_with("COMPOUNDCRS") && wkt.contains("VERTCRS[\"EGM96 height\""),
+        "{wkt}"
+    );
+}
+
+/// Heights above the EGM96 geoid of points (lon°, lat°, ellipsoidal height m), by PROJ's
+/// own `cs2cs` (EPSG:4979 → EPSG:4326 + EGM96 height; both take latitude first).
+pub fn cs2cs_egm96_heights(points: &[(f64, f64, f64)]) -> Vec<f64> {
+    use std::io::Write;
+    let mut child = Command::new("cs2cs")
+        .args(["-d", "6", "EPSG:4979", "EPSG:4326+5773"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("cs2cs (proj-bin installed?)");
+    let input: String = points
+        .iter()
+        .map(|(lon, lat, h)| format!("{lat:.9} {lon:.9} {h:.6}\n"))
+        .collect();
+    let mut stdin = child.stdin.take().unwrap();
+    let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()));
+    let out = child.wait_with_output().unwrap();
+    writer.join().unwrap().unwrap();
+    let heights: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            l.split_whitespace()
+                .nth(2)
+                .and_then(|t| t.parse().ok())
+                .unwrap_or_else(|| panic!("cs2cs output line {l:?}"))
+        })
+        .collect();
+    assert_eq!(heights.len(), points.len(), "cs2cs answered every point");
+    heights
+}
+
+/// Cell centres of a raster in lon/lat, via `gdaltransform` from the raster's own CRS.
+pub fn cells_to_lonlat(raster: &Path, cells: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    use std::io::Write;
+    let mut child = Command::new("gdaltransform")
+        .args(["-t_srs", "EPSG:4326", "-output_xy"])
+        .arg(raster)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("gdaltransform");
+    let input: String = cells.iter().map(|(c, r)| format!("{c} {r}\n")).collect();
+    let mut stdin = child.stdin.take().unwrap();
+    let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()));
+    let out = child.wait_with_output().unwrap();
+    writer.join().unwrap().unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|t| t.parse().unwrap()).collect();
+            (v[0], v[1])
+        })
+        .collect()
+}

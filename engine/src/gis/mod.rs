@@ -7,9 +7,9 @@ use std::path::Path;
 
 use thiserror::Error;
 
-use crate::rasterize::{HEIGHT_DESCRIPTION, VERTICAL_REFERENCE};
-
+pub mod geoid;
 mod vector;
+pub use geoid::{Geoid, HeightReference};
 pub use vector::{read_aoi_polygons, LonLatPolygon};
 
 #[derive(Debug, Error)]
@@ -175,8 +175,8 @@ pub fn polygons_in_crs(
 /// What a band of a DSM product holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DsmBand {
-    /// Heights in metres above the WGS 84 ellipsoid.
-    Elevation,
+    /// Heights in metres above the ellipsoid or the geoid.
+    Elevation(HeightReference),
     /// The fused height's confidence, 0 to 1.
     Confidence,
 }
@@ -186,23 +186,30 @@ pub enum DsmBand {
 /// which software made them. Copies (COG, gdal_translate) keep them.
 pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(), String> {
     use gdal::Metadata;
-    let (description, unit) = match meaning {
-        DsmBand::Elevation => (HEIGHT_DESCRIPTION, "m"),
-        DsmBand::Confidence => ("confidence of the fused height (0 none … 1 full)", ""),
+    let (description, unit, reference) = match meaning {
+        DsmBand::Elevation(heights) => (heights.description(), "m", heights),
+        DsmBand::Confidence => (
+            "confidence of the fused height (0 none … 1 full)",
+            "",
+            HeightReference::Ellipsoid,
+        ),
     };
     let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
     dataset
         .set_metadata_item("TIFFTAG_SOFTWARE", &software, "")
         .map_err(|e| gdal_message(&e))?;
-    // Heights come from the RPCs, which are ellipsoidal (not geoid, not orthometric). Each
-    // cell's value stands for the whole cell (GDAL's default, said explicitly).
+    // Heights come from the RPCs, which are ellipsoidal, unless turned into geoid heights.
+    // Each cell's value stands for the whole cell (GDAL's default, said explicitly).
+    let vertical = matches!(meaning, DsmBand::Elevation(_)).then(|| reference.vertical_reference());
     for (key, value) in [
-        ("VERTICAL_REFERENCE", VERTICAL_REFERENCE),
-        ("AREA_OR_POINT", "Area"),
+        ("VERTICAL_REFERENCE", vertical),
+        ("AREA_OR_POINT", Some("Area")),
     ] {
-        dataset
-            .set_metadata_item(key, value, "")
-            .map_err(|e| gdal_message(&e))?;
+        if let Some(value) = value {
+            dataset
+                .set_metadata_item(key, value, "")
+                .map_err(|e| gdal_message(&e))?;
+        }
     }
     let mut band = dataset.rasterband(1).map_err(|e| gdal_message(&e))?;
     band.set_description(description)
@@ -214,6 +221,47 @@ pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(
         return Err("GDAL could not set the band's unit".into());
     }
     Ok(())
+}
+
+/// The CRS a DSM raster is written with: `crs`, compounded with the vertical CRS of geoid
+/// heights (e.g. "WGS 84 / UTM zone 40S + EGM96 height") so that GIS software knows them.
+pub fn dsm_spatial_ref(
+    crs: &str,
+    heights: HeightReference,
+) -> Result<gdal::spatial_ref::SpatialRef, GisError> {
+    use gdal::spatial_ref::SpatialRef;
+    let unknown = || GisError::UnknownCrs {
+        crs: crs.to_string(),
+    };
+    let horizontal = SpatialRef::from_definition(crs).map_err(|_| unknown())?;
+    let Some(epsg) = heights.vertical_crs_epsg() else {
+        return Ok(horizontal);
+    };
+    let vertical = SpatialRef::from_epsg(epsg).map_err(|_| unknown())?;
+    let name = format!(
+        "{} + {}",
+        horizontal.name().unwrap_or_default(),
+        vertical.name().unwrap_or_default()
+    );
+    let name = std::ffi::CString::new(name).map_err(|_| unknown())?;
+    // SAFETY: all three handles are valid while their owners live; OSRSetCompoundCS clones
+    // the two parts into the new one, which `from_c_obj` clones again before it is freed.
+    unsafe {
+        let compound = gdal_sys::OSRNewSpatialReference(std::ptr::null());
+        let status = gdal_sys::OSRSetCompoundCS(
+            compound,
+            name.as_ptr(),
+            horizontal.to_c_hsrs(),
+            vertical.to_c_hsrs(),
+        );
+        let result = if status == gdal_sys::OGRErr::OGRERR_NONE {
+            SpatialRef::from_c_obj(compound).map_err(|_| unknown())
+        } else {
+            Err(unknown())
+        };
+        gdal_sys::OSRRelease(compound);
+        result
+    }
 }
 
 /// The runtime PROJ library version, e.g. "9.1.1".

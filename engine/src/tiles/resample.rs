@@ -271,6 +271,7 @@ pub fn apply_many(transform: &CrsTransform, points: &mut [(f64, f64)]) {
 pub fn write_cog(
     heights: &Image<f32>,
     crs: &str,
+    reference: crate::gis::HeightReference,
     geo_transform: &[f64; 6],
     path: &Path,
 ) -> Result<(), RasterError> {
@@ -285,10 +286,9 @@ pub fn write_cog(
         .map_err(|e| fail(e.to_string()))?;
     ds.set_geo_transform(geo_transform)
         .map_err(|e| fail(e.to_string()))?;
-    let srs = gdal::spatial_ref::SpatialRef::from_definition(crs)
-        .map_err(|e| fail(format!("CRS {crs}: {e}")))?;
+    let srs = crate::gis::dsm_spatial_ref(crs, reference).map_err(|e| fail(e.to_string()))?;
     ds.set_spatial_ref(&srs).map_err(|e| fail(e.to_string()))?;
-    crate::gis::label_dsm_band(&mut ds, crate::gis::DsmBand::Elevation).map_err(fail)?;
+    crate::gis::label_dsm_band(&mut ds, crate::gis::DsmBand::Elevation(reference)).map_err(fail)?;
     {
         let mut band = ds.rasterband(1).map_err(|e| fail(e.to_string()))?;
         band.set_no_data_value(Some(f64::NAN))
@@ -338,7 +338,7 @@ mod tests {
         }
         let img = Image::from_vec(w, h, data).unwrap();
         let path = dir.join("plane.tif");
-        write_cog(&img, "EPSG:32740", &gt, &path).unwrap();
+        write_cog(&img, "EPSG:32740", Default::default(), &gt, &path).unwrap();
         (path, gt)
     }
 
