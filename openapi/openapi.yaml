@@ -256,6 +256,68 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/profile:
+    post:
+      tags:
+      - crate::profile
+      summary: Heights along a GeoJSON LineString or at the points of a MultiPoint.
+      operationId: profile
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/ProfileRequest'
+        required: true
+      responses:
+        '200':
+          description: Samples, in order
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Profile'
+        '400':
+          description: Malformed JSON
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: Too many samples or tiles
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: Body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid geometry or step
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/tilejson.json:
     get:
       tags: []
@@ -1118,6 +1180,22 @@ components:
         lon:
           type: number
           format: double
+    Position:
+      type: array
+      items:
+        type: number
+      prefixItems:
+      - type: number
+        description: longitude (degrees)
+        maximum: 180
+        minimum: -180
+      - type: number
+        description: latitude (degrees), within Web Mercator's limit
+        maximum: 85.0511
+        minimum: -85.0511
+      description: '[longitude, latitude] in degrees (WGS 84); an altitude is ignored'
+      maxItems: 3
+      minItems: 2
     Problem:
       type: object
       description: An RFC 9457 problem document.
@@ -1141,6 +1219,113 @@ components:
         type:
           type: string
           description: A URI naming the problem type; `about:blank` when the status says it all.
+    Profile:
+      type: object
+      description: Heights along a line or at points.
+      required:
+      - layer
+      - valid
+      - samples
+      properties:
+        layer:
+          type: string
+        length_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Length of the line (m); absent for a MultiPoint.
+        samples:
+          type: array
+          items:
+            $ref: '#/components/schemas/ProfileSample'
+        valid:
+          type: integer
+          description: Samples with a height.
+          minimum: 0
+    ProfileGeometry:
+      oneOf:
+      - type: object
+        description: Sampled every `step_m` along each segment, vertices included.
+        required:
+        - coordinates
+        - type
+        properties:
+          coordinates:
+            type: array
+            items:
+              $ref: '#/components/schemas/Position'
+            minItems: 2
+          type:
+            type: string
+            enum:
+            - LineString
+      - type: object
+        description: Sampled at each point.
+        required:
+        - coordinates
+        - type
+        properties:
+          coordinates:
+            type: array
+            items:
+              $ref: '#/components/schemas/Position'
+            maxItems: 10000
+            minItems: 1
+          type:
+            type: string
+            enum:
+            - MultiPoint
+      description: Where to sample.
+    ProfileRequest:
+      type: object
+      description: A request for heights along a line or at points.
+      required:
+      - geometry
+      properties:
+        geometry:
+          $ref: '#/components/schemas/ProfileGeometry'
+        step_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: |-
+            Spacing of the samples along a LineString (m, at least 0.01); default the layer's
+            native ground sample distance. Checked, but not used, for a MultiPoint.
+          minimum: 0.01
+      additionalProperties: false
+    ProfileSample:
+      type: object
+      description: One sample.
+      required:
+      - lon
+      - lat
+      properties:
+        confidence:
+          type:
+          - number
+          - 'null'
+          format: float
+          description: Confidence in [0, 1]; null where there is no data.
+        distance_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Distance along the line from its first vertex (m); absent for a MultiPoint.
+        height_m:
+          type:
+          - number
+          - 'null'
+          format: float
+          description: Height as the layer's point queries give it (m, bilinear); null where there is no data.
+        lat:
+          type: number
+          format: double
+        lon:
+          type: number
+          format: double
     TileJson:
       type: object
       description: TileJSON 3.0.0 document of a layer.

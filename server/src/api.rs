@@ -7,7 +7,8 @@ use axum::extract::{Path, Query, State};
 use axum::http::{header, HeaderMap, HeaderValue, Response, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::IntoResponse;
-use axum::{routing::get, Json, Router};
+use axum::routing::{get, post};
+use axum::{Json, Router};
 use engine::tiles::grid::zoom_for_gsd;
 use engine::tiles::TileId;
 use serde::{Deserialize, Serialize};
@@ -33,6 +34,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         tilejson,
         gdal_wms,
         point,
+        crate::profile::profile,
         tile_tif,
         tile_tif_2x,
         tile_png,
@@ -599,6 +601,7 @@ pub fn router(state: SharedState) -> Router {
         .route("/layers/{layer}/tilejson.json", get(tilejson))
         .route("/layers/{layer}/gdal_wms.xml", get(gdal_wms))
         .route("/layers/{layer}/point", get(point))
+        .route("/layers/{layer}/profile", post(crate::profile::profile))
         .route("/layers/{layer}/tiles/{z}/{x}/{file}", get(tile))
         .merge(jobs::routes())
         .fallback(fallback)

@@ -19,6 +19,7 @@ pub mod matcher_factory;
 pub mod metrics;
 pub mod pipeline_source;
 pub mod problem;
+pub mod profile;
 pub mod raster_source;
 pub mod sgm_settings;
 pub mod source;

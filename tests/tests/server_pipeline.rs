@@ -789,4 +789,26 @@ fn point_queries_on_an_images_layer_share_the_tile_cache() {
         1,
         "the point's tile is the served tile"
     );
+    // A profile at the same points: the point queries' heights, from the same tile.
+    let body = serde_json::json!({"geometry": {
+        "type": "MultiPoint", "coordinates": [[lon, lat], [lon + 2e-5, lat]]
+    }});
+    let r = http(
+        "POST",
+        &scene.server.url("/layers/city/profile"),
+        &[("Content-Type", "application/json")],
+        Some(body.to_string().as_bytes()),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    let samples = r.json()["samples"].as_array().unwrap().clone();
+    assert_eq!(samples[0]["height_m"].as_f64(), Some(first));
+    assert_eq!(
+        samples[1]["height_m"].as_f64(),
+        Some(height_at(lon + 2e-5, lat))
+    );
+    assert_eq!(
+        tiles_computed(&scene),
+        1,
+        "the profile's tile is the points' tile"
+    );
 }

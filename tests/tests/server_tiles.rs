@@ -533,6 +533,150 @@ fn point_query_interpolates_the_dsm() {
     assert_eq!(v["confidence"], 1.0);
 }
 
+/// POSTs a profile request for the test layer.
+fn post_profile(fx: &Fixture, body: &serde_json::Value) -> HttpResponse {
+    http(
+        "POST",
+        &fx.server.url("/layers/test/profile"),
+        &[("Content-Type", "application/json")],
+        Some(body.to_string().as_bytes()),
+    )
+}
+
+/// A line's samples hold the surface at their positions, spaced as asked, vertices
+/// included; where the line runs off the layer they are null; points give what point
+/// queries give; bad requests are problems.
+#[test]
+fn profile_samples_the_surface_along_a_line_and_at_points() {
+    let fx = start(&[]);
+    // 120 m east, then 180 m north-north-east, out of the layer (a 200 m square).
+    let utm_vertices = [
+        (E0 + 20.0, N_TOP - 150.0),
+        (E0 + 140.0, N_TOP - 150.0),
+        (E0 + 195.0, N_TOP + 30.0),
+    ];
+    let vertices = gdal_transform(&utm_vertices, UTM, "EPSG:4326");
+    let coordinates: Vec<[f64; 2]> = vertices.iter().map(|&(lon, lat)| [lon, lat]).collect();
+    let body = serde_json::json!({
+        "geometry": {"type": "LineString", "coordinates": coordinates},
+        "step_m": 2.0
+    });
+    let r = post_profile(&fx, &body);
+    assert_eq!(r.status, 200, "{}", r.text());
+    let profile = r.json();
+    let samples = profile["samples"].as_array().unwrap();
+    let distance = |s: &serde_json::Value| s["distance_m"].as_f64().unwrap();
+    // 2 m apart or a little less where a leg ends, each vertex a sample.
+    for w in samples.windows(2) {
+        let gap = distance(&w[1]) - distance(&w[0]);
+        assert!(gap > 1.5 && gap <= 2.0 + 1e-9, "samples {gap} m apart");
+    }
+    let at_vertex = |k: usize| {
+        samples
+            .iter()
+            .find(|s| s["lon"] == coordinates[k][0] && s["lat"] == coordinates[k][1])
+            .unwrap_or_else(|| panic!("vertex {k} is not a sample"))
+    };
+    assert_eq!(distance(at_vertex(0)), 0.0);
+    // UTM 40S's scale at 55.45° E is within 10⁻⁴ of 1.
+    assert!((distance(at_vertex(1)) - 120.0).abs() < 0.05);
+    let length = profile["length_m"].as_f64().unwrap();
+    assert!(
+        (length - (120.0 + 55f64.hypot(180.0))).abs() < 0.1,
+        "length {length} m"
+    );
+    assert_eq!(distance(samples.last().unwrap()), length);
+    assert_eq!(samples.last().unwrap()["lon"], coordinates[2][0]);
+
+    let lonlat: Vec<(f64, f64)> = samples
+        .iter()
+        .map(|s| (s["lon"].as_f64().unwrap(), s["lat"].as_f64().unwrap()))
+        .collect();
+    let utm = gdal_transform(&lonlat, "EPSG:4326", UTM);
+    let (mut inside, mut null) = (0, 0);
+    for (s, &(e, n)) in samples.iter().zip(&utm) {
+        let interior = e > E0 + 1.0 && e < E0 + 189.0 && n > N_TOP - 199.0 && n < N_TOP - 1.0;
+        if interior {
+            let h = s["height_m"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("({e}, {n}): {s}"));
+            assert!((h - f(e, n)).abs() < 0.01, "({e}, {n}): {h} vs {}", f(e, n));
+            inside += 1;
+        } else if n > N_TOP + 1.0 {
+            assert!(
+                s["height_m"].is_null() && s["confidence"].is_null(),
+                "({e}, {n}): {s}"
+            );
+            null += 1;
+        }
+    }
+    assert!(inside > 100 && null > 10, "{inside} inside, {null} null");
+    assert_eq!(
+        profile["valid"].as_u64(),
+        Some(samples.iter().filter(|s| s["height_m"].is_number()).count() as u64)
+    );
+
+    // Points: the same heights as point queries.
+    let points = [coordinates[0], coordinates[1]];
+    let r = post_profile(
+        &fx,
+        &serde_json::json!({"geometry": {"type": "MultiPoint", "coordinates": points}}),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    for (s, p) in r.json()["samples"].as_array().unwrap().iter().zip(points) {
+        let q = http_get(
+            &fx.server
+                .url(&format!("/layers/test/point?lon={}&lat={}", p[0], p[1])),
+        );
+        assert_eq!(s["height_m"], q.json()["height_m"]);
+        assert!(s.get("distance_m").is_none());
+    }
+
+    for (body, status, words) in [
+        (
+            serde_json::json!({"geometry": {"type": "LineString", "coordinates": [coordinates[0]]}}),
+            422,
+            "at least two",
+        ),
+        (
+            serde_json::json!({"geometry": {"type": "MultiPoint", "coordinates": [[200.0, 0.0]]}}),
+            422,
+            "position 0",
+        ),
+        (
+            serde_json::json!({"geometry": {"type": "LineString", "coordinates": coordinates}, "step_m": 0.0}),
+            422,
+            "step_m",
+        ),
+        (
+            serde_json::json!({"geometry": {"type": "LineString", "coordinates": [[55.0, -21.0], [56.0, -21.0]]}, "step_m": 1.0}),
+            413,
+            "samples",
+        ),
+        (
+            serde_json::json!({"geometry": {"type": "Polygon", "coordinates": []}}),
+            422,
+            "geometry",
+        ),
+    ] {
+        let r = post_profile(&fx, &body);
+        assert_eq!(r.status, status, "{body}: {}", r.text());
+        assert_eq!(r.header("content-type"), Some("application/problem+json"));
+        assert!(
+            r.json()["detail"].as_str().unwrap().contains(words),
+            "{body}: {}",
+            r.text()
+        );
+    }
+    let r = http(
+        "POST",
+        &fx.server.url("/layers/nope/profile"),
+        &[("Content-Type", "application/json")],
+        Some(body.to_string().as_bytes()),
+    );
+    assert_eq!(r.status, 404);
+}
+
 #[test]
 fn layers_and_tilejson_describe_the_coverage() {
     let fx = start(&[]);

@@ -1,0 +1,399 @@
+//! Heights along a line or at many points in one request: `POST /layers/{layer}/profile`.
+//!
+//! A LineString is sampled every `step_m` along each segment (its vertices included), a
+//! MultiPoint at each point. Samples are answered from the tiles a point query would use,
+//! each tile fetched once through the tile cache, a few at a time.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::Json;
+use engine::tiles::{TileId, TileSize};
+use serde::{Deserialize, Serialize};
+use tokio::task::JoinSet;
+use utoipa::ToSchema;
+
+use crate::api::SharedState;
+use crate::compute::Priority;
+use crate::problem::{ApiError, Problem};
+use crate::source::{sample_tile, PointSample, SourceError};
+use crate::tile_cache::TileServiceError;
+
+/// The most samples one request may ask for.
+pub const MAX_SAMPLES: usize = 10_000;
+/// The most distinct tiles one request may need.
+pub const MAX_TILES: usize = 256;
+/// The finest sample spacing along a line (m).
+const MIN_STEP_M: f64 = 0.01;
+
+/// A GeoJSON position: `[longitude, latitude]` in degrees (WGS 84); an altitude, if given,
+/// is ignored.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(transparent)]
+pub struct Position(pub Vec<f64>);
+
+impl utoipa::PartialSchema for Position {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, Type};
+        let number = |description: &str, limit: f64| {
+            ObjectBuilder::new()
+                .schema_type(Type::Number)
+                .description(Some(description))
+                .minimum(Some(-limit))
+                .maximum(Some(limit))
+                .build()
+        };
+        ArrayBuilder::new()
+            .description(Some(
+                "[longitude, latitude] in degrees (WGS 84); an altitude is ignored",
+            ))
+            .prefix_items([
+                number("longitude (degrees)", 180.0),
+                number("latitude (degrees), within Web Mercator's limit", 85.0511),
+            ])
+            .items(ObjectBuilder::new().schema_type(Type::Number).build())
+            .min_items(Some(2))
+            .max_items(Some(3))
+            .into()
+    }
+}
+
+impl ToSchema for Position {}
+
+/// Where to sample.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(tag = "type")]
+pub enum ProfileGeometry {
+    /// Sampled every `step_m` along each segment, vertices included.
+    LineString {
+        #[schema(min_items = 2)]
+        coordinates: Vec<Position>,
+    },
+    /// Sampled at each point.
+    MultiPoint {
+        #[schema(min_items = 1, max_items = 10000)]
+        coordinates: Vec<Position>,
+    },
+}
+
+/// A request for heights along a line or at points.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileRequest {
+    pub geometry: ProfileGeometry,
+    /// Spacing of the samples along a LineString (m, at least 0.01); default the layer's
+    /// native ground sample distance. Checked, but not used, for a MultiPoint.
+    #[schema(minimum = 0.01)]
+    pub step_m: Option<f64>,
+}
+
+/// One sample.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct ProfileSample {
+    pub lon: f64,
+    pub lat: f64,
+    /// Distance along the line from its first vertex (m); absent for a MultiPoint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distance_m: Option<f64>,
+    /// Height as the layer's point queries give it (m, bilinear); null where there is no data.
+    pub height_m: Option<f32>,
+    /// Confidence in [0, 1]; null where there is no data.
+    pub confidence: Option<f32>,
+}
+
+/// Heights along a line or at points.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct Profile {
+    pub layer: String,
+    /// Length of the line (m); absent for a MultiPoint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub length_m: Option<f64>,
+    /// Samples with a height.
+    pub valid: usize,
+    pub samples: Vec<ProfileSample>,
+}
+
+fn unprocessable(detail: impl Into<String>) -> ApiError {
+    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, detail)
+}
+
+fn too_large(detail: impl Into<String>) -> ApiError {
+    ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, detail)
+}
+
+/// Positions as (lon, lat), each checked: two or three finite numbers within Web Mercator.
+fn positions(coordinates: &[Position]) -> Result<Vec<(f64, f64)>, ApiError> {
+    coordinates
+        .iter()
+        .enumerate()
+        .map(|(i, Position(p))| {
+            let ok = matches!(p.len(), 2 | 3)
+                && engine::tiles::grid::lonlat_to_mercator(p[0], p[1]).is_ok();
+            if ok {
+                Ok((p[0], p[1]))
+            } else {
+                Err(unprocessable(format!(
+                    "position {i} ({p:?}) is not [lon, lat] within ±180°, ±85.05°"
+                )))
+            }
+        })
+        .collect()
+}
+
+/// Ground distance (m) between two nearby lon/lat positions (local ellipsoidal scale).
+fn distance_m(a: (f64, f64), b: (f64, f64)) -> f64 {
+    let (per_lon, per_lat) = engine::geodesy::metres_per_degree((a.1 + b.1) / 2.0);
+    ((b.0 - a.0) * per_lon).hypot((b.1 - a.1) * per_lat)
+}
+
+/// Intervals of at most `step_m` a segment of `length_m` is cut into (a length a rounding
+/// error over a multiple of the step gets no extra sample).
+fn steps(length_m: f64, step_m: f64) -> usize {
+    (length_m / step_m * (1.0 - 1e-9)).ceil().max(1.0) as usize
+}
+
+/// Samples every `step_m` along a polyline, every vertex included: (lon, lat, distance).
+fn sample_line(vertices: &[(f64, f64)], step_m: f64) -> Result<Vec<(f64, f64, f64)>, ApiError> {
+    let lengths: Vec<f64> = vertices
+        .windows(2)
+        .map(|w| distance_m(w[0], w[1]))
+        .collect();
+    let count: f64 = lengths
+        .iter()
+        .map(|l| (l / step_m).ceil().max(1.0))
+        .sum::<f64>()
+        + 1.0;
+    if count > MAX_SAMPLES as f64 {
+        return Err(too_large(format!(
+            "the line ({:.0} m) at step_m {step_m} needs {count:.0} samples, over the limit \
+             of {MAX_SAMPLES}: give a larger step_m",
+            lengths.iter().sum::<f64>()
+        )));
+    }
+    let mut samples = Vec::with_capacity(count as usize);
+    let mut along_m = 0.0;
+    for (w, &length) in vertices.windows(2).zip(&lengths) {
+        let n = steps(length, step_m);
+        for k in 0..n {
+            let t = k as f64 / n as f64;
+            let p = (
+                w[0].0 + t * (w[1].0 - w[0].0),
+                w[0].1 + t * (w[1].1 - w[0].1),
+            );
+            samples.push((p.0, p.1, along_m + t * length));
+        }
+        along_m += length;
+    }
+    let last = vertices[vertices.len() - 1];
+    samples.push((last.0, last.1, along_m));
+    Ok(samples)
+}
+
+/// Heights along a GeoJSON LineString or at the points of a MultiPoint.
+#[utoipa::path(
+    post,
+    path = "/layers/{layer}/profile",
+    params(("layer" = String, Path, description = "Layer name")),
+    request_body = ProfileRequest,
+    responses(
+        (status = 200, description = "Samples, in order", body = Profile),
+        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Too many samples or tiles", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid geometry or step", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Compute queue full", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn profile(
+    State(state): State<SharedState>,
+    Path(layer): Path<String>,
+    body: Result<Json<ProfileRequest>, JsonRejection>,
+) -> Result<Json<Profile>, ApiError> {
+    let Json(request) = body.map_err(|e| ApiError::new(e.status(), e.body_text()))?;
+    let index = state
+        .tiles
+        .layer_index(&layer)
+        .ok_or_else(|| ApiError::not_found(format!("unknown layer '{layer}'; see GET /layers")))?;
+    let native_gsd_m = state.tiles.layers[index].source.metadata().native_gsd_m;
+    let step_m = request.step_m.unwrap_or(native_gsd_m);
+    if !(step_m.is_finite() && step_m >= MIN_STEP_M) {
+        return Err(unprocessable(format!(
+            "step_m {step_m} must be at least {MIN_STEP_M} m"
+        )));
+    }
+    let (points, length_m) = match &request.geometry {
+        ProfileGeometry::LineString { coordinates } => {
+            let vertices = positions(coordinates)?;
+            if vertices.len() < 2 {
+                return Err(unprocessable("a LineString needs at least two positions"));
+            }
+            let samples = sample_line(&vertices, step_m)?;
+            let length = samples.last().map(|s| s.2);
+            (
+                samples
+                    .into_iter()
+                    .map(|(x, y, d)| (x, y, Some(d)))
+                    .collect(),
+                length,
+            )
+        }
+        ProfileGeometry::MultiPoint { coordinates } => {
+            if !(1..=MAX_SAMPLES).contains(&coordinates.len()) {
+                return Err(unprocessable(format!(
+                    "a MultiPoint needs 1 to {MAX_SAMPLES} positions, not {}",
+                    coordinates.len()
+                )));
+            }
+            let points = positions(coordinates)?;
+            (
+                points
+                    .into_iter()
+                    .map(|(x, y)| (x, y, None))
+                    .collect::<Vec<_>>(),
+                None,
+            )
+        }
+    };
+    let heights = sample_points(&state, index, &points).await?;
+    let samples: Vec<ProfileSample> = points
+        .iter()
+        .zip(heights)
+        .map(|(&(lon, lat, distance_m), h)| ProfileSample {
+            lon,
+            lat,
+            distance_m,
+            height_m: h.map(|s| s.height_m),
+            confidence: h.map(|s| s.confidence),
+        })
+        .collect();
+    Ok(Json(Profile {
+        layer,
+        length_m,
+        valid: samples.iter().filter(|s| s.height_m.is_some()).count(),
+        samples,
+    }))
+}
+
+fn source_error(e: SourceError) -> ApiError {
+    match e {
+        SourceError::Input(m) => unprocessable(m),
+        e @ SourceError::Compute { .. } => ApiError::internal(e.to_string()),
+    }
+}
+
+fn tile_error(e: TileServiceError) -> ApiError {
+    match e {
+        TileServiceError::Busy(m) => ApiError::busy(m),
+        TileServiceError::Failed(m) => ApiError::internal(m),
+    }
+}
+
+/// The height at each point, as `GET /layers/{layer}/point` gives it.
+async fn sample_points(
+    state: &SharedState,
+    index: usize,
+    points: &[(f64, f64, Option<f64>)],
+) -> Result<Vec<Option<PointSample>>, ApiError> {
+    let source = state.tiles.layers[index].source.clone();
+    let mut by_tile: HashMap<TileId, Vec<usize>> = HashMap::new();
+    let mut untiled = Vec::new();
+    for (i, &(lon, lat, _)) in points.iter().enumerate() {
+        match source.point_tile(lon, lat).map_err(source_error)? {
+            Some(tile) => by_tile.entry(tile).or_default().push(i),
+            None => untiled.push(i),
+        }
+    }
+    if by_tile.len() > MAX_TILES {
+        return Err(too_large(format!(
+            "the samples lie in {} tiles, over the limit of {MAX_TILES}: sample a shorter \
+             line or fewer points",
+            by_tile.len()
+        )));
+    }
+    let mut out = vec![None; points.len()];
+    // Sources that sample themselves (a DSM raster), all in one compute task.
+    if !untiled.is_empty() {
+        let where_: Vec<(f64, f64)> = untiled
+            .iter()
+            .map(|&i| (points[i].0, points[i].1))
+            .collect();
+        let sampled = state
+            .tiles
+            .pool
+            .run(Priority::Interactive, move |_| {
+                where_
+                    .iter()
+                    .map(|&(lon, lat)| source.point(lon, lat))
+                    .collect::<Result<Vec<_>, _>>()
+            })
+            .await
+            .map_err(|e| tile_error(e.into()))?
+            .map_err(source_error)?;
+        for (i, s) in untiled.into_iter().zip(sampled) {
+            out[i] = s;
+        }
+    }
+    // Tiles a few at a time: as many as there are workers, so the queue is not flooded.
+    let in_flight = state.tiles.pool.devices().len().max(1);
+    let mut pending: Vec<(TileId, Vec<usize>)> = by_tile.into_iter().collect();
+    let mut running = JoinSet::new();
+    while !pending.is_empty() || !running.is_empty() {
+        while running.len() < in_flight {
+            let Some((tile, indices)) = pending.pop() else {
+                break;
+            };
+            let tiles = Arc::clone(&state.tiles);
+            running.spawn(async move {
+                let data = tiles
+                    .data(index, tile, TileSize::Standard, Priority::Interactive)
+                    .await;
+                (tile, indices, data)
+            });
+        }
+        let Some(done) = running.join_next().await else {
+            break;
+        };
+        let (tile, indices, data) = done.map_err(|e| ApiError::internal(e.to_string()))?;
+        let data = data.map_err(tile_error)?;
+        if let Some(data) = data.as_ref() {
+            for i in indices {
+                out[i] = sample_tile(data, tile, points[i].0, points[i].1).map_err(source_error)?;
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_samples_keep_the_vertices_and_the_step() {
+        let (per_lon, _) = engine::geodesy::metres_per_degree(-20.9);
+        // 100 m east, then 50 m north.
+        let a = (55.45, -20.9);
+        let b = (55.45 + 100.0 / per_lon, -20.9);
+        let c = (
+            b.0,
+            -20.9 + 50.0 / engine::geodesy::metres_per_degree(-20.9).1,
+        );
+        let samples = sample_line(&[a, b, c], 10.0).unwrap();
+        assert_eq!(samples.len(), 10 + 5 + 1);
+        assert_eq!((samples[0].0, samples[0].1), a);
+        assert_eq!((samples[10].0, samples[10].1), b);
+        assert_eq!((samples[15].0, samples[15].1), c);
+        assert!((samples[3].2 - 30.0).abs() < 1e-6);
+        assert!((samples[15].2 - 150.0).abs() < 0.01, "{}", samples[15].2);
+    }
+
+    #[test]
+    fn too_many_samples_are_refused_before_any_are_made() {
+        let err = sample_line(&[(0.0, 0.0), (1.0, 0.0)], 0.01).unwrap_err();
+        assert_eq!(err.status, StatusCode::PAYLOAD_TOO_LARGE);
+    }
+}
