@@ -207,7 +207,7 @@ fn base_url(state: &AppState, headers: &HeaderMap) -> String {
     format!("http://{host}")
 }
 
-fn find_layer(state: &AppState, name: &str) -> Result<usize, ApiError> {
+pub(crate) fn find_layer(state: &AppState, name: &str) -> Result<usize, ApiError> {
     state.tiles.layer_index(name).ok_or_else(|| {
         let known: Vec<&str> = state.tiles.layers.iter().map(|l| l.name.as_str()).collect();
         ApiError::not_found(format!(
@@ -389,7 +389,7 @@ pub async fn point(
     }
 }
 
-fn tile_error(e: TileServiceError) -> ApiError {
+pub(crate) fn tile_error(e: TileServiceError) -> ApiError {
     match e {
         TileServiceError::Busy(m) => ApiError::busy(m),
         TileServiceError::Failed(m) => ApiError::internal(m),

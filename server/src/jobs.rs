@@ -247,52 +247,44 @@ pub fn routes() -> Router<SharedState> {
         .route("/jobs/{id}/dsm.tif", get(job_dsm))
 }
 
-fn unprocessable(detail: impl Into<String>) -> ApiError {
-    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, detail)
-}
-
-fn too_large(detail: impl Into<String>) -> ApiError {
-    ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, detail)
-}
-
 /// The AOI's lon/lat box, validating bbox or polygon.
 fn aoi_bounds(request: &JobRequest) -> Result<LonLatBounds, ApiError> {
     let check_position = |lon: f64, lat: f64| {
         lonlat_to_mercator(lon, lat)
             .map(|_| ())
-            .map_err(|e| unprocessable(format!("AOI: {e}")))
+            .map_err(|e| ApiError::unprocessable(format!("AOI: {e}")))
     };
     match (&request.bbox, &request.geometry) {
-        (Some(_), Some(_)) => Err(unprocessable("give either `bbox` or `geometry`, not both")),
-        (None, None) => Err(unprocessable("the AOI is missing: give `bbox` [west, south, east, north] or a GeoJSON Polygon `geometry`")),
+        (Some(_), Some(_)) => Err(ApiError::unprocessable("give either `bbox` or `geometry`, not both")),
+        (None, None) => Err(ApiError::unprocessable("the AOI is missing: give `bbox` [west, south, east, north] or a GeoJSON Polygon `geometry`")),
         (Some(bbox), None) => {
             let &[w, s, e, n] = bbox.as_slice() else {
-                return Err(unprocessable(format!(
+                return Err(ApiError::unprocessable(format!(
                     "bbox has {} numbers; give 4: [west, south, east, north]",
                     bbox.len()
                 )));
             };
             check_position(w, s)?;
             check_position(e, n)?;
-            LonLatBounds::new(w, s, e, n).map_err(|e| unprocessable(format!("bbox: {e}")))
+            LonLatBounds::new(w, s, e, n).map_err(|e| ApiError::unprocessable(format!("bbox: {e}")))
         }
         (None, Some(geometry)) => {
             let polygons = geometry.polygons();
             if polygons.is_empty() {
-                return Err(unprocessable("geometry: the multi-polygon has no polygons"));
+                return Err(ApiError::unprocessable("geometry: the multi-polygon has no polygons"));
             }
             let (mut w, mut s, mut e, mut n) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
             for polygon in polygons {
                 if let Some(p) = polygon.iter().flatten().find(|p| !(2..=3).contains(&p.len())) {
-                    return Err(unprocessable(format!(
+                    return Err(ApiError::unprocessable(format!(
                         "geometry: position {p:?} must be [longitude, latitude] (optionally with altitude)"
                     )));
                 }
                 let outer = polygon
                     .first()
-                    .ok_or_else(|| unprocessable("geometry: a polygon has no rings"))?;
+                    .ok_or_else(|| ApiError::unprocessable("geometry: a polygon has no rings"))?;
                 if polygon.iter().any(|ring| ring.len() < 4 || ring.first() != ring.last()) {
-                    return Err(unprocessable("geometry: every ring needs at least 4 positions and must be closed"));
+                    return Err(ApiError::unprocessable("geometry: every ring needs at least 4 positions and must be closed"));
                 }
                 for p in polygon.iter().flatten() {
                     check_position(p[0], p[1])?;
@@ -305,7 +297,7 @@ fn aoi_bounds(request: &JobRequest) -> Result<LonLatBounds, ApiError> {
                     n = n.max(lat);
                 }
             }
-            LonLatBounds::new(w, s, e, n).map_err(|e| unprocessable(format!("geometry: {e}")))
+            LonLatBounds::new(w, s, e, n).map_err(|e| ApiError::unprocessable(format!("geometry: {e}")))
         }
     }
 }
@@ -384,7 +376,7 @@ pub async fn create_job(
     let layer = &state.tiles.layers[layer_index];
     let meta = layer.source.metadata();
     if !aoi.intersects(&meta.bounds) {
-        return Err(unprocessable(format!(
+        return Err(ApiError::unprocessable(format!(
             "the AOI {:?} does not overlap layer '{}' ({:?})",
             aoi.as_array(),
             layer.name,
@@ -394,14 +386,14 @@ pub async fn create_job(
     let limits = state.jobs.limits;
     let area = area_km2(&aoi);
     if area > limits.max_area_km2 {
-        return Err(too_large(format!(
+        return Err(ApiError::too_large(format!(
             "the AOI covers {area:.1} km², over this server's limit of {} km²",
             limits.max_area_km2
         )));
     }
     let resolution_m = request.resolution_m.unwrap_or(meta.native_gsd_m);
     if !(resolution_m.is_finite() && (0.05..=10_000.0).contains(&resolution_m)) {
-        return Err(unprocessable(format!(
+        return Err(ApiError::unprocessable(format!(
             "resolution_m {resolution_m} must be between 0.05 and 10000 m"
         )));
     }
@@ -414,30 +406,30 @@ pub async fn create_job(
         .clone()
         .unwrap_or_else(|| format!("EPSG:{}", engine::geodesy::utm_epsg(lon_c, lat_c)));
     if crs.len() > 2_000 {
-        return Err(unprocessable("crs is too long"));
+        return Err(ApiError::unprocessable("crs is too long"));
     }
     let grid = {
         let (crs, aoi) = (crs.clone(), aoi);
         tokio::task::spawn_blocking(move || output_grid(&aoi, &crs, resolution_m))
             .await
             .map_err(|e| ApiError::internal(e.to_string()))?
-            .map_err(unprocessable)?
+            .map_err(ApiError::unprocessable)?
     };
     let pixels = grid.width as u64 * grid.height as u64;
     if pixels > limits.max_pixels {
-        return Err(too_large(format!(
+        return Err(ApiError::too_large(format!(
             "the output would be {}×{} = {pixels} pixels, over this server's limit of {}",
             grid.width, grid.height, limits.max_pixels
         )));
     }
     // Tiles no finer than the source, nor than the output needs.
     let zoom = zoom_for_gsd(resolution_m.max(meta.native_gsd_m), lat_c, 256)
-        .map_err(|e| unprocessable(e.to_string()))?
+        .map_err(|e| ApiError::unprocessable(e.to_string()))?
         .max(layer.source.min_served_zoom());
-    let (xs, ys) = tile_range(&aoi, zoom).map_err(|e| unprocessable(e.to_string()))?;
+    let (xs, ys) = tile_range(&aoi, zoom).map_err(|e| ApiError::unprocessable(e.to_string()))?;
     let tiles_total = (xs.end() - xs.start() + 1) as u64 * (ys.end() - ys.start() + 1) as u64;
     if tiles_total * 256 * 256 > limits.max_pixels * 4 {
-        return Err(too_large(format!(
+        return Err(ApiError::too_large(format!(
             "the AOI needs {tiles_total} tiles at zoom {zoom}, over this server's limit"
         )));
     }
@@ -445,7 +437,9 @@ pub async fn create_job(
         tokio::task::spawn_blocking(|| Geoid::egm96().map(drop))
             .await
             .map_err(|e| ApiError::internal(e.to_string()))?
-            .map_err(|e| unprocessable(format!("this server cannot give EGM96 heights: {e}")))?;
+            .map_err(|e| {
+                ApiError::unprocessable(format!("this server cannot give EGM96 heights: {e}"))
+            })?;
     }
     let n = state.jobs.next_id.fetch_add(1, Ordering::Relaxed);
     let id = format!("{:08x}{:04x}", std::process::id(), n);

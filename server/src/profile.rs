@@ -9,18 +9,16 @@ use std::sync::Arc;
 
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
-use axum::http::StatusCode;
 use axum::Json;
 use engine::tiles::{TileId, TileSize};
 use serde::{Deserialize, Serialize};
 use tokio::task::JoinSet;
 use utoipa::ToSchema;
 
-use crate::api::SharedState;
+use crate::api::{find_layer, tile_error, SharedState};
 use crate::compute::Priority;
 use crate::problem::{ApiError, Problem};
 use crate::source::{sample_tile, PointSample, SourceError};
-use crate::tile_cache::TileServiceError;
 
 /// The most samples one request may ask for.
 pub const MAX_SAMPLES: usize = 10_000;
@@ -116,14 +114,6 @@ pub struct Profile {
     pub samples: Vec<ProfileSample>,
 }
 
-fn unprocessable(detail: impl Into<String>) -> ApiError {
-    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, detail)
-}
-
-fn too_large(detail: impl Into<String>) -> ApiError {
-    ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, detail)
-}
-
 /// Positions as (lon, lat), each checked: two or three finite numbers within Web Mercator.
 fn positions(coordinates: &[Position]) -> Result<Vec<(f64, f64)>, ApiError> {
     coordinates
@@ -135,7 +125,7 @@ fn positions(coordinates: &[Position]) -> Result<Vec<(f64, f64)>, ApiError> {
             if ok {
                 Ok((p[0], p[1]))
             } else {
-                Err(unprocessable(format!(
+                Err(ApiError::unprocessable(format!(
                     "position {i} ({p:?}) is not [lon, lat] within ±180°, ±85.05°"
                 )))
             }
@@ -167,7 +157,7 @@ fn sample_line(vertices: &[(f64, f64)], step_m: f64) -> Result<Vec<(f64, f64, f6
         .sum::<f64>()
         + 1.0;
     if count > MAX_SAMPLES as f64 {
-        return Err(too_large(format!(
+        return Err(ApiError::too_large(format!(
             "the line ({:.0} m) at step_m {step_m} needs {count:.0} samples, over the limit \
              of {MAX_SAMPLES}: give a larger step_m",
             lengths.iter().sum::<f64>()
@@ -214,14 +204,11 @@ pub async fn profile(
     body: Result<Json<ProfileRequest>, JsonRejection>,
 ) -> Result<Json<Profile>, ApiError> {
     let Json(request) = body.map_err(|e| ApiError::new(e.status(), e.body_text()))?;
-    let index = state
-        .tiles
-        .layer_index(&layer)
-        .ok_or_else(|| ApiError::not_found(format!("unknown layer '{layer}'; see GET /layers")))?;
+    let index = find_layer(&state, &layer)?;
     let native_gsd_m = state.tiles.layers[index].source.metadata().native_gsd_m;
     let step_m = request.step_m.unwrap_or(native_gsd_m);
     if !(step_m.is_finite() && step_m >= MIN_STEP_M) {
-        return Err(unprocessable(format!(
+        return Err(ApiError::unprocessable(format!(
             "step_m {step_m} must be at least {MIN_STEP_M} m"
         )));
     }
@@ -229,7 +216,9 @@ pub async fn profile(
         ProfileGeometry::LineString { coordinates } => {
             let vertices = positions(coordinates)?;
             if vertices.len() < 2 {
-                return Err(unprocessable("a LineString needs at least two positions"));
+                return Err(ApiError::unprocessable(
+                    "a LineString needs at least two positions",
+                ));
             }
             let samples = sample_line(&vertices, step_m)?;
             let length = samples.last().map(|s| s.2);
@@ -243,7 +232,7 @@ pub async fn profile(
         }
         ProfileGeometry::MultiPoint { coordinates } => {
             if !(1..=MAX_SAMPLES).contains(&coordinates.len()) {
-                return Err(unprocessable(format!(
+                return Err(ApiError::unprocessable(format!(
                     "a MultiPoint needs 1 to {MAX_SAMPLES} positions, not {}",
                     coordinates.len()
                 )));
@@ -280,15 +269,8 @@ pub async fn profile(
 
 fn source_error(e: SourceError) -> ApiError {
     match e {
-        SourceError::Input(m) => unprocessable(m),
+        SourceError::Input(m) => ApiError::unprocessable(m),
         e @ SourceError::Compute { .. } => ApiError::internal(e.to_string()),
-    }
-}
-
-fn tile_error(e: TileServiceError) -> ApiError {
-    match e {
-        TileServiceError::Busy(m) => ApiError::busy(m),
-        TileServiceError::Failed(m) => ApiError::internal(m),
     }
 }
 
@@ -308,7 +290,7 @@ async fn sample_points(
         }
     }
     if by_tile.len() > MAX_TILES {
-        return Err(too_large(format!(
+        return Err(ApiError::too_large(format!(
             "the samples lie in {} tiles, over the limit of {MAX_TILES}: sample a shorter \
              line or fewer points",
             by_tile.len()
@@ -394,6 +376,6 @@ mod tests {
     #[test]
     fn too_many_samples_are_refused_before_any_are_made() {
         let err = sample_line(&[(0.0, 0.0), (1.0, 0.0)], 0.01).unwrap_err();
-        assert_eq!(err.status, StatusCode::PAYLOAD_TOO_LARGE);
+        assert_eq!(err.status, axum::http::StatusCode::PAYLOAD_TOO_LARGE);
     }
 }

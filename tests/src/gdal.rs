@@ -91,25 +91,68 @@ pub fn assert_labelled_as_geoid_heights(info: &serde_json::Value) {
     );
 }
 
-/// Heights above the EGM96 geoid of points (lon°, lat°, ellipsoidal height m), by PROJ's
-/// own `cs2cs` (EPSG:4979 → EPSG:4326 + EGM96 height; both take latitude first).
-pub fn cs2cs_egm96_heights(points: &[(f64, f64, f64)]) -> Vec<f64> {
+/// Runs a command that reads lines on stdin and answers on stdout: its output. Stdin is fed
+/// from another thread, as such tools answer line by line and a full stdout pipe would
+/// otherwise block both sides.
+pub fn pipe_through(cmd: &mut Command, input: String) -> String {
     use std::io::Write;
-    let mut child = Command::new("cs2cs")
-        .args(["-d", "6", "EPSG:4979", "EPSG:4326+5773"])
+    let mut child = cmd
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .spawn()
-        .expect("cs2cs (proj-bin installed?)");
-    let input: String = points
-        .iter()
-        .map(|(lon, lat, h)| format!("{lat:.9} {lon:.9} {h:.6}\n"))
-        .collect();
+        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
     let mut stdin = child.stdin.take().unwrap();
     let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()));
     let out = child.wait_with_output().unwrap();
     writer.join().unwrap().unwrap();
-    let heights: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The first two numbers of each line.
+fn pairs(text: &str) -> Vec<(f64, f64)> {
+    text.lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|t| t.parse().unwrap()).collect();
+            (v[0], v[1])
+        })
+        .collect()
+}
+
+/// Transforms points with GDAL's gdaltransform (x/lon first).
+pub fn gdal_transform(points: &[(f64, f64)], from: &str, to: &str) -> Vec<(f64, f64)> {
+    let input = points
+        .iter()
+        .map(|(x, y)| format!("{x:.9} {y:.9}\n"))
+        .collect();
+    pairs(&pipe_through(
+        Command::new("gdaltransform").args(["-s_srs", from, "-t_srs", to, "-output_xy"]),
+        input,
+    ))
+}
+
+/// Cell centres of a raster in lon/lat, via `gdaltransform` from the raster's own CRS.
+pub fn cells_to_lonlat(raster: &Path, cells: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let input = cells.iter().map(|(c, r)| format!("{c} {r}\n")).collect();
+    pairs(&pipe_through(
+        Command::new("gdaltransform")
+            .args(["-t_srs", "EPSG:4326", "-output_xy"])
+            .arg(raster),
+        input,
+    ))
+}
+
+/// Heights above the EGM96 geoid of points (lon°, lat°, ellipsoidal height m), by PROJ's
+/// own `cs2cs` (EPSG:4979 → EPSG:4326 + EGM96 height; both take latitude first).
+pub fn cs2cs_egm96_heights(points: &[(f64, f64, f64)]) -> Vec<f64> {
+    let input = points
+        .iter()
+        .map(|(lon, lat, h)| format!("{lat:.9} {lon:.9} {h:.6}\n"))
+        .collect();
+    let out = pipe_through(
+        Command::new("cs2cs").args(["-d", "6", "EPSG:4979", "EPSG:4326+5773"]),
+        input,
+    );
+    let heights: Vec<f64> = out
         .lines()
         .map(|l| {
             l.split_whitespace()
@@ -120,28 +163,4 @@ pub fn cs2cs_egm96_heights(points: &[(f64, f64, f64)]) -> Vec<f64> {
         .collect();
     assert_eq!(heights.len(), points.len(), "cs2cs answered every point");
     heights
-}
-
-/// Cell centres of a raster in lon/lat, via `gdaltransform` from the raster's own CRS.
-pub fn cells_to_lonlat(raster: &Path, cells: &[(f64, f64)]) -> Vec<(f64, f64)> {
-    use std::io::Write;
-    let mut child = Command::new("gdaltransform")
-        .args(["-t_srs", "EPSG:4326", "-output_xy"])
-        .arg(raster)
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("gdaltransform");
-    let input: String = cells.iter().map(|(c, r)| format!("{c} {r}\n")).collect();
-    let mut stdin = child.stdin.take().unwrap();
-    let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()));
-    let out = child.wait_with_output().unwrap();
-    writer.join().unwrap().unwrap();
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|t| t.parse().unwrap()).collect();
-            (v[0], v[1])
-        })
-        .collect()
 }

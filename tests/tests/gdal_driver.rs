@@ -72,19 +72,32 @@ fn geotransform_of(conn: &str) -> [f64; 6] {
     geotransform(&serde_json::from_str(&gdal_ok("gdalinfo", &["-json", conn])).unwrap())
 }
 
-/// A GDAL command with the plugin on GDAL_DRIVER_PATH, bounded in time.
-fn gdal(tool: &str, args: &[&str]) -> Output {
-    Command::new("timeout")
-        .arg("120")
-        .arg(tool)
-        .args(args)
-        .env("GDAL_DRIVER_PATH", gdal_plugin_dir())
+/// Puts the DSMTILES plugin on GDAL's driver path, or keeps GDAL to its own drivers.
+fn with_plugin_or_not(command: &mut Command, with_plugin: bool) -> &mut Command {
+    if with_plugin {
+        command.env("GDAL_DRIVER_PATH", gdal_plugin_dir())
+    } else {
+        command
+            .env_remove("GDAL_DRIVER_PATH")
+            .env("GDAL_SKIP", "DSMTILES")
+    }
+}
+
+/// A GDAL command, bounded in time, with or without the DSMTILES plugin.
+fn gdal_command(tool: &str, args: &[&str], with_plugin: bool) -> Output {
+    let mut command = Command::new("timeout");
+    command.arg("120").arg(tool).args(args);
+    with_plugin_or_not(&mut command, with_plugin)
         .output()
         .unwrap_or_else(|e| panic!("{tool}: {e} (gdal-bin installed?)"))
 }
 
 fn gdal_ok(tool: &str, args: &[&str]) -> String {
-    let out = gdal(tool, args);
+    gdal_command_ok(tool, args, true)
+}
+
+fn gdal_command_ok(tool: &str, args: &[&str], with_plugin: bool) -> String {
+    let out = gdal_command(tool, args, with_plugin);
     assert!(
         out.status.success(),
         "{tool} {args:?} failed:\n{}{}",
@@ -371,21 +384,7 @@ fn gdallocationinfo_agrees_with_the_servers_point() {
 
 /// GDAL with its own drivers only: the DSMTILES plugin is not on the driver path.
 fn gdal_without_plugin_ok(tool: &str, args: &[&str]) -> String {
-    let out = Command::new("timeout")
-        .arg("120")
-        .arg(tool)
-        .args(args)
-        .env_remove("GDAL_DRIVER_PATH")
-        .env("GDAL_SKIP", "DSMTILES")
-        .output()
-        .unwrap_or_else(|e| panic!("{tool}: {e} (gdal-bin installed?)"));
-    assert!(
-        out.status.success(),
-        "{tool} {args:?} failed:\n{}{}",
-        stdout(&out),
-        stderr(&out)
-    );
-    stdout(&out)
+    gdal_command_ok(tool, args, false)
 }
 
 /// Both rasters through `gdal_translate ARGS`, read back pixel for pixel.
@@ -396,11 +395,7 @@ fn translated_pair(conn: &str, wms_url: &str, args: &[&str]) -> (Vec<f32>, Vec<f
         let mut all = vec!["-q"];
         all.extend_from_slice(args);
         all.extend_from_slice(&[source, out.to_str().unwrap()]);
-        if with_plugin {
-            gdal_ok("gdal_translate", &all);
-        } else {
-            gdal_without_plugin_ok("gdal_translate", &all);
-        }
+        gdal_command_ok("gdal_translate", &all, with_plugin);
         read_float_raster(out).2
     };
     (run(conn, &a, true), run(wms_url, &b, false))
@@ -543,14 +538,9 @@ fn qgis_render(source: &str, with_plugin: bool, lon: f64, lat: f64) -> serde_jso
         ])
         .env("QT_QPA_PLATFORM", "offscreen")
         .env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    if with_plugin {
-        command.env("GDAL_DRIVER_PATH", gdal_plugin_dir());
-    } else {
-        command
-            .env_remove("GDAL_DRIVER_PATH")
-            .env("GDAL_SKIP", "DSMTILES");
-    }
-    let out = command.output().expect("run QGIS script");
+    let out = with_plugin_or_not(&mut command, with_plugin)
+        .output()
+        .expect("run QGIS script");
     let text = stdout(&out);
     let line = text
         .lines()

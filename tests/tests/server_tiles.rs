@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{
-    assert_labelled_as_heights, gdal_xyz, gdalinfo_json, run, tile_of, ORIGIN_SHIFT_M,
+    assert_labelled_as_heights, gdal_transform, gdal_xyz, gdalinfo_json, run, tile_of,
+    ORIGIN_SHIFT_M,
 };
 use dsmtiles_tests::{http, http_get, HttpResponse, ServerProcess};
 
@@ -56,34 +57,6 @@ fn write_dsm(dir: &Path) -> PathBuf {
         .arg(&asc)
         .arg(&tif));
     tif
-}
-
-/// Transforms points with GDAL's gdaltransform (x/lon first).
-fn gdal_transform(points: &[(f64, f64)], from: &str, to: &str) -> Vec<(f64, f64)> {
-    use std::io::Write;
-    let mut child = Command::new("gdaltransform")
-        .args(["-s_srs", from, "-t_srs", to, "-output_xy"])
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("gdaltransform");
-    // Feed stdin from another thread: gdaltransform answers line by line, and a full
-    // stdout pipe would otherwise block both sides.
-    let mut stdin = child.stdin.take().unwrap();
-    let input: String = points
-        .iter()
-        .map(|(x, y)| format!("{x:.9} {y:.9}\n"))
-        .collect();
-    let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()));
-    let out = child.wait_with_output().unwrap();
-    writer.join().unwrap().unwrap();
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|t| t.parse().unwrap()).collect();
-            (v[0], v[1])
-        })
-        .collect()
 }
 
 struct Fixture {
