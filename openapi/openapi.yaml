@@ -231,6 +231,16 @@ paths:
           format: double
           maximum: 85.0511
           minimum: -85.0511
+      - name: heights
+        in: query
+        description: Height above the ellipsoid (default, as the layer holds it) or the EGM96 geoid.
+        required: false
+        schema:
+          type: string
+          description: Where heights are measured from.
+          enum:
+          - ellipsoid
+          - egm96
       responses:
         '200':
           description: Elevation
@@ -973,17 +983,17 @@ components:
         version:
           type: string
           description: dsmtiles version.
+    Heights:
+      type: string
+      description: Where heights are measured from.
+      enum:
+      - ellipsoid
+      - egm96
     JobFormat:
       type: string
       description: Output format of a job. Only Cloud-Optimised GeoTIFF for now.
       enum:
       - cog
-    JobHeights:
-      type: string
-      description: Where a job's heights are measured from.
-      enum:
-      - ellipsoid
-      - egm96
     JobInfo:
       type: object
       description: A job's state and progress.
@@ -1022,7 +1032,7 @@ components:
           format: int64
           minimum: 0
         heights:
-          $ref: '#/components/schemas/JobHeights'
+          $ref: '#/components/schemas/Heights'
         id:
           type: string
         layer:
@@ -1075,7 +1085,7 @@ components:
           - $ref: '#/components/schemas/AoiGeometry'
             description: A GeoJSON Polygon or MultiPolygon; pixels outside it are nodata.
         heights:
-          $ref: '#/components/schemas/JobHeights'
+          $ref: '#/components/schemas/Heights'
           description: Heights above the ellipsoid (default) or the EGM96 geoid.
         layer:
           type: string
@@ -1164,6 +1174,7 @@ components:
       - lon
       - lat
       - height_m
+      - heights
       - confidence
       properties:
         confidence:
@@ -1173,7 +1184,10 @@ components:
         height_m:
           type: number
           format: float
-          description: Height above the ellipsoid as in the source DSM (m), bilinear.
+          description: Height (m, bilinear in the source DSM) above the ellipsoid, or the geoid.
+        heights:
+          $ref: '#/components/schemas/Heights'
+          description: What `height_m` is measured from.
         lat:
           type: number
           format: double
@@ -1224,9 +1238,13 @@ components:
       description: Heights along a line or at points.
       required:
       - layer
+      - heights
       - valid
       - samples
       properties:
+        heights:
+          $ref: '#/components/schemas/Heights'
+          description: What the samples' heights are measured from.
         layer:
           type: string
         length_m:
@@ -1285,6 +1303,9 @@ components:
       properties:
         geometry:
           $ref: '#/components/schemas/ProfileGeometry'
+        heights:
+          $ref: '#/components/schemas/Heights'
+          description: Heights above the ellipsoid (default, as the layer holds them) or the EGM96 geoid.
         step_m:
           type:
           - number

@@ -276,6 +276,9 @@ pub struct PointQuery {
     /// Latitude (degrees, WGS 84), within Web Mercator's ±85.0511°.
     #[param(minimum = -85.0511, maximum = 85.0511)]
     pub lat: f64,
+    /// Height above the ellipsoid (default, as the layer holds it) or the EGM96 geoid.
+    #[param(inline)]
+    pub heights: Option<crate::heights::Heights>,
 }
 
 /// A `<GDAL_WMS>` service description of a layer: GDAL's own WMS driver (any GDAL tool,
@@ -315,8 +318,10 @@ pub async fn gdal_wms(
 pub struct PointElevation {
     pub lon: f64,
     pub lat: f64,
-    /// Height above the ellipsoid as in the source DSM (m), bilinear.
+    /// Height (m, bilinear in the source DSM) above the ellipsoid, or the geoid.
     pub height_m: f32,
+    /// What `height_m` is measured from.
+    pub heights: crate::heights::Heights,
     /// Confidence in [0, 1].
     pub confidence: f32,
 }
@@ -376,13 +381,19 @@ pub async fn point(
             .map_err(|e| tile_error(e.into()))?
             .map_err(source_error)?,
     };
+    let heights = query.heights.unwrap_or_default();
     match sample {
-        Some(s) => Ok(Json(PointElevation {
-            lon,
-            lat,
-            height_m: s.height_m,
-            confidence: s.confidence,
-        })),
+        Some(s) => {
+            let mut height = [Some(s.height_m)];
+            crate::heights::convert(heights, vec![(lon, lat)], &mut height).await?;
+            Ok(Json(PointElevation {
+                lon,
+                lat,
+                height_m: height[0].unwrap_or(s.height_m),
+                heights,
+                confidence: s.confidence,
+            }))
+        }
         None => Err(ApiError::not_found(format!(
             "layer '{layer}' has no elevation at lon {lon}, lat {lat}"
         ))),

@@ -26,6 +26,7 @@ use utoipa::ToSchema;
 
 use crate::api::SharedState;
 use crate::compute::Priority;
+use crate::heights::Heights;
 use crate::problem::{ApiError, Problem};
 use crate::tile_cache::{TileService, TileServiceError};
 
@@ -78,26 +79,6 @@ pub enum JobFormat {
     Cog,
 }
 
-/// Where a job's heights are measured from.
-#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum JobHeights {
-    /// The WGS 84 ellipsoid, as the layer's heights are.
-    #[default]
-    Ellipsoid,
-    /// The EGM96 geoid (≈ mean sea level); the COG's CRS includes "EGM96 height".
-    Egm96,
-}
-
-impl From<JobHeights> for HeightReference {
-    fn from(heights: JobHeights) -> Self {
-        match heights {
-            JobHeights::Ellipsoid => Self::Ellipsoid,
-            JobHeights::Egm96 => Self::Egm96,
-        }
-    }
-}
-
 /// A request for the DSM of an area.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -119,7 +100,7 @@ pub struct JobRequest {
     pub format: JobFormat,
     /// Heights above the ellipsoid (default) or the EGM96 geoid.
     #[serde(default)]
-    pub heights: JobHeights,
+    pub heights: Heights,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
@@ -140,7 +121,7 @@ pub struct JobInfo {
     pub layer: String,
     pub crs: String,
     pub resolution_m: f64,
-    pub heights: JobHeights,
+    pub heights: Heights,
     pub width: u64,
     pub height: u64,
     pub tiles_done: u64,
@@ -161,7 +142,7 @@ struct Job {
     geometry: Option<AoiGeometry>,
     zoom: u8,
     resolution_m: f64,
-    heights: JobHeights,
+    heights: Heights,
     /// The output raster: a north-up grid in the requested CRS.
     grid: GridSpec,
     output: PathBuf,
@@ -433,14 +414,7 @@ pub async fn create_job(
             "the AOI needs {tiles_total} tiles at zoom {zoom}, over this server's limit"
         )));
     }
-    if request.heights != JobHeights::Ellipsoid {
-        tokio::task::spawn_blocking(|| Geoid::egm96().map(drop))
-            .await
-            .map_err(|e| ApiError::internal(e.to_string()))?
-            .map_err(|e| {
-                ApiError::unprocessable(format!("this server cannot give EGM96 heights: {e}"))
-            })?;
-    }
+    crate::heights::check_available(request.heights).await?;
     let n = state.jobs.next_id.fetch_add(1, Ordering::Relaxed);
     let id = format!("{:08x}{:04x}", std::process::id(), n);
     let job = Arc::new(Job {

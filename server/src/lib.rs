@@ -13,6 +13,7 @@ pub mod cmd_sim;
 pub mod cmd_train;
 pub mod compute;
 pub mod gdal_wms;
+pub mod heights;
 pub mod jobs;
 pub mod layer;
 pub mod matcher_factory;

@@ -17,6 +17,7 @@ use utoipa::ToSchema;
 
 use crate::api::{find_layer, tile_error, SharedState};
 use crate::compute::Priority;
+use crate::heights::Heights;
 use crate::problem::{ApiError, Problem};
 use crate::source::{sample_tile, PointSample, SourceError};
 
@@ -86,6 +87,9 @@ pub struct ProfileRequest {
     /// native ground sample distance. Checked, but not used, for a MultiPoint.
     #[schema(minimum = 0.01)]
     pub step_m: Option<f64>,
+    /// Heights above the ellipsoid (default, as the layer holds them) or the EGM96 geoid.
+    #[serde(default)]
+    pub heights: Heights,
 }
 
 /// One sample.
@@ -106,6 +110,8 @@ pub struct ProfileSample {
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct Profile {
     pub layer: String,
+    /// What the samples' heights are measured from.
+    pub heights: Heights,
     /// Length of the line (m); absent for a MultiPoint.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub length_m: Option<f64>,
@@ -247,20 +253,26 @@ pub async fn profile(
             )
         }
     };
-    let heights = sample_points(&state, index, &points).await?;
+    let samples = sample_points(&state, index, &points).await?;
+    let mut heights: Vec<Option<f32>> = samples.iter().map(|s| s.map(|s| s.height_m)).collect();
+    let positions = points.iter().map(|&(lon, lat, _)| (lon, lat)).collect();
+    crate::heights::convert(request.heights, positions, &mut heights).await?;
     let samples: Vec<ProfileSample> = points
         .iter()
-        .zip(heights)
-        .map(|(&(lon, lat, distance_m), h)| ProfileSample {
-            lon,
-            lat,
-            distance_m,
-            height_m: h.map(|s| s.height_m),
-            confidence: h.map(|s| s.confidence),
-        })
+        .zip(samples.iter().zip(heights))
+        .map(
+            |(&(lon, lat, distance_m), (sample, height_m))| ProfileSample {
+                lon,
+                lat,
+                distance_m,
+                height_m,
+                confidence: sample.map(|s| s.confidence),
+            },
+        )
         .collect();
     Ok(Json(Profile {
         layer,
+        heights: request.heights,
         length_m,
         valid: samples.iter().filter(|s| s.height_m.is_some()).count(),
         samples,

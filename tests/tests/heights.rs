@@ -121,8 +121,10 @@ fn dsm_heights_egm96_are_the_ellipsoidal_heights_converted_by_proj() {
     assert!(!bad.exists());
 }
 
+/// Jobs, point queries and profiles give geoid heights on request: cs2cs's conversion of
+/// the ellipsoidal ones they give by default.
 #[test]
-fn jobs_give_egm96_heights_on_request() {
+fn the_server_gives_egm96_heights_on_request() {
     let dir = tempfile::tempdir().unwrap();
     let scene = simulate(dir.path());
     let layer = format!("truth={}", scene.join("truth_dsm.tif").display());
@@ -161,6 +163,54 @@ fn jobs_give_egm96_heights_on_request() {
     assert_labelled_as_heights(&gdalinfo_json(&rasters[0]));
     assert_labelled_as_geoid_heights(&gdalinfo_json(&rasters[1]));
     assert_geoid_heights_are_cs2cs(&rasters[0], &rasters[1]);
+
+    let (lon, lat) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let point = |heights: &str| {
+        let r = http_get(&server.url(&format!("/layers/truth/point?lon={lon}&lat={lat}{heights}")));
+        assert_eq!(r.status, 200, "{}", r.text());
+        r.json()
+    };
+    let (ellipsoidal, geoid) = (point(""), point("&heights=egm96"));
+    assert_eq!(ellipsoidal["heights"], "ellipsoid");
+    assert_eq!(geoid["heights"], "egm96");
+    let h = ellipsoidal["height_m"].as_f64().unwrap();
+    let want = cs2cs_egm96_heights(&[(lon, lat, h)])[0];
+    let got = geoid["height_m"].as_f64().unwrap();
+    assert!(
+        (got - want).abs() < 0.005,
+        "point: {got} m, cs2cs says {want} m"
+    );
+
+    let line = serde_json::json!({"type": "LineString", "coordinates": [[bbox[0], bbox[1]], [bbox[2], bbox[3]]]});
+    let profile = |heights: &str| {
+        let body = serde_json::json!({"geometry": line, "step_m": 5.0, "heights": heights});
+        let r = http(
+            "POST",
+            &server.url("/layers/truth/profile"),
+            &[("Content-Type", "application/json")],
+            Some(body.to_string().as_bytes()),
+        );
+        assert_eq!(r.status, 200, "{}", r.text());
+        r.json()["samples"].as_array().unwrap().clone()
+    };
+    let (ellipsoidal, geoid) = (profile("ellipsoid"), profile("egm96"));
+    let points: Vec<(f64, f64, f64)> = ellipsoidal
+        .iter()
+        .filter_map(|s| {
+            let h = s["height_m"].as_f64()?;
+            Some((s["lon"].as_f64().unwrap(), s["lat"].as_f64().unwrap(), h))
+        })
+        .collect();
+    assert!(points.len() > 20, "{} valid samples", points.len());
+    let want = cs2cs_egm96_heights(&points);
+    let got: Vec<f64> = geoid
+        .iter()
+        .filter_map(|s| s["height_m"].as_f64())
+        .collect();
+    assert_eq!(got.len(), want.len(), "the same samples hold heights");
+    for (g, w) in got.iter().zip(&want) {
+        assert!((g - w).abs() < 0.005, "profile: {g} m, cs2cs says {w} m");
+    }
 
     let r = post(serde_json::json!({"layer": "truth", "bbox": bbox, "heights": "geoid"}));
     assert_eq!(r.status, 422, "{}", r.text());
