@@ -24,6 +24,7 @@ pub mod ground_camera;
 #[cfg(feature = "gis")]
 pub mod gt;
 pub mod pairs;
+pub mod partial;
 pub mod rasterize;
 pub mod rectify;
 #[cfg(feature = "gis")]

@@ -326,6 +326,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
         .prefix(".dsmtiles-dsm-")
         .tempdir_in(&out_dir)
         .with_context(|| format!("creating a temporary folder in {}", out_dir.display()))?;
+    let _on_interrupt = engine::partial::remove_on_interrupt(tmp.path());
     let work_dsm = tmp.path().join("dsm_work.tif");
     let work_conf = tmp.path().join("confidence_work.tif");
     let elevation = DsmBand::Elevation(args.heights);

@@ -110,6 +110,7 @@ struct Summary<'a> {
 struct Staging {
     dir: PathBuf,
     armed: bool,
+    _on_interrupt: engine::partial::RemoveOnInterrupt,
 }
 
 impl Drop for Staging {
@@ -170,6 +171,7 @@ pub fn run(args: GtArgs) -> Result<()> {
     let mut staging = Staging {
         dir: staging_dir.clone(),
         armed: true,
+        _on_interrupt: engine::partial::remove_on_interrupt(&staging_dir),
     };
 
     let bar = ProgressBar::new(pairs.len() as u64);

@@ -14,6 +14,7 @@ pub mod cmd_train;
 pub mod compute;
 pub mod gdal_wms;
 pub mod heights;
+pub mod interrupt;
 pub mod jobs;
 pub mod layer;
 pub mod matcher_factory;
@@ -49,6 +50,7 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
     let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
+    let _on_interrupt = engine::partial::remove_on_interrupt(tmp.path());
     std::io::Write::write_all(&mut tmp, bytes)?;
     tmp.persist(path).map_err(|e| e.error)?;
     Ok(())

@@ -9,6 +9,11 @@ fn main() {
         Err(e) => e.exit(),
     };
     init_logging(&cli.log);
+    // `serve` and `demo` shut down gracefully on a signal; every other command removes what
+    // it was writing.
+    if !matches!(cli.command, Command::Serve(_) | Command::Demo(_)) {
+        server::interrupt::install();
+    }
     let code = match run(cli.command) {
         Ok(()) => 0,
         Err(e) => {

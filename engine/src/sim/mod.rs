@@ -127,6 +127,7 @@ impl Scene {
 struct Staging {
     dir: PathBuf,
     armed: bool,
+    _on_interrupt: crate::partial::RemoveOnInterrupt,
 }
 
 impl Drop for Staging {
@@ -154,6 +155,7 @@ pub fn write_scene(
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SceneDescription, SimError> {
     let created = !out_dir.exists();
+    let _on_interrupt = created.then(|| crate::partial::remove_if_empty_on_interrupt(out_dir));
     let result = write_scene_into(scene, out_dir, preview, progress);
     if result.is_err() && created {
         // Only succeeds when empty: nothing of ours is left, nothing else is touched.
@@ -169,8 +171,10 @@ fn write_scene_into(
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SceneDescription, SimError> {
     std::fs::create_dir_all(out_dir).map_err(|e| io_error(out_dir, e))?;
+    let dir = out_dir.join(format!(".sim-staging-{}", std::process::id()));
     let staging = Staging {
-        dir: out_dir.join(format!(".sim-staging-{}", std::process::id())),
+        _on_interrupt: crate::partial::remove_on_interrupt(&dir),
+        dir,
         armed: true,
     };
     std::fs::create_dir_all(&staging.dir).map_err(|e| io_error(&staging.dir, e))?;
