@@ -143,6 +143,12 @@ pub struct DsmArgs {
     #[arg(long, value_name = "DIR")]
     pub keep_rectified: Option<PathBuf>,
 
+    /// Plan only: choose the pairs, lay out the grid and tiles, find the height range (the
+    /// coarse pass), check the destinations, print the plan and write --report; match
+    /// nothing and write no raster.
+    #[arg(long)]
+    pub dry_run: bool,
+
     /// Output DSM (Cloud Optimized GeoTIFF).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -194,10 +200,68 @@ struct Report<'a> {
     /// heights (`height_range_m`) are always ellipsoidal.
     heights: HeightReference,
     plan: &'a DsmPlan,
+    /// `--dry-run`: planned only; no tiles were matched and nothing but the report written.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    dry_run: bool,
     tiles: Vec<TileReport>,
-    totals: &'a RunTotals,
+    totals: RunTotals,
     timings_s: Vec<(String, f64)>,
     outputs: Outputs,
+}
+
+impl<'a> Report<'a> {
+    /// The report of a run planned as `plan`, before any tile is computed.
+    fn planned(
+        args: &'a DsmArgs,
+        area: Area,
+        aoi_polygons: Option<&[LonLatPolygon]>,
+        spec: &'a MatcherSpec,
+        options: &'a DsmOptions,
+        plan: &'a DsmPlan,
+    ) -> Self {
+        Report {
+            images: args
+                .images
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect(),
+            area,
+            aoi: args
+                .aoi
+                .as_ref()
+                .zip(aoi_polygons)
+                .map(|(file, polygons)| AoiReport {
+                    file: file.display().to_string(),
+                    polygons: polygons.len(),
+                }),
+            matcher: &args.matcher,
+            sgm: match spec {
+                MatcherSpec::Sgm(config) => Some(config),
+                MatcherSpec::Net { .. } => None,
+            },
+            options,
+            heights: args.heights,
+            plan,
+            dry_run: args.dry_run,
+            tiles: Vec::new(),
+            totals: RunTotals::default(),
+            timings_s: Vec::new(),
+            outputs: Outputs {
+                dsm: args.output.display().to_string(),
+                confidence: confidence_path(&args.output).display().to_string(),
+            },
+        }
+    }
+
+    /// Writes the report to `--report`, if asked for.
+    fn write(&self, path: Option<&Path>) -> Result<()> {
+        let Some(path) = path else {
+            return Ok(());
+        };
+        let json = serde_json::to_vec_pretty(self).context("serialising the report")?;
+        crate::write_atomically(path, &json)
+            .with_context(|| format!("writing the report {}", path.display()))
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -320,6 +384,15 @@ pub fn run(args: DsmArgs) -> Result<()> {
         );
     }
 
+    if args.dry_run {
+        let mut report =
+            Report::planned(&args, area, aoi_polygons.as_deref(), &spec, &options, &plan);
+        report.timings_s = vec![("plan".to_string(), plan_s)];
+        report.write(args.report.as_deref())?;
+        print_plan(&plan, args.resolution);
+        return Ok(());
+    }
+
     // Everything is written in a temporary folder beside the output and renamed at the end:
     // an error leaves no partial file.
     let tmp = tempfile::Builder::new()
@@ -412,58 +485,45 @@ pub fn run(args: DsmArgs) -> Result<()> {
     );
     timings_s.push(("write".to_string(), write_s));
     timings_s.push(("total".to_string(), started.elapsed().as_secs_f64()));
-    let report = Report {
-        images: args
-            .images
-            .iter()
-            .map(|p| p.display().to_string())
-            .collect(),
-        area,
-        aoi: args
-            .aoi
-            .as_ref()
-            .zip(aoi_polygons.as_ref())
-            .map(|(file, polygons)| AoiReport {
-                file: file.display().to_string(),
-                polygons: polygons.len(),
-            }),
-        matcher: &args.matcher,
-        sgm: match &spec {
-            MatcherSpec::Sgm(config) => Some(config),
-            MatcherSpec::Net { .. } => None,
-        },
-        options: &options,
-        heights: args.heights,
-        plan: &plan,
-        tiles: tile_reports,
-        totals: &totals,
-        timings_s,
-        outputs: Outputs {
-            dsm: args.output.display().to_string(),
-            confidence: conf_path.display().to_string(),
-        },
-    };
-    let report_json = serde_json::to_vec_pretty(&report).context("serialising the report")?;
+    let valid_share = format!(
+        "{:.1}% of {} cells",
+        100.0 * totals.valid_cells as f64 / totals.cells.max(1) as f64,
+        totals.cells
+    );
+    let mut report = Report::planned(&args, area, aoi_polygons.as_deref(), &spec, &options, &plan);
+    report.tiles = tile_reports;
+    report.totals = totals;
+    report.timings_s = timings_s;
     // The report first: it is the one write that can still fail for want of space.
-    if let Some(path) = &args.report {
-        crate::write_atomically(path, &report_json)
-            .with_context(|| format!("writing the report {}", path.display()))?;
-    }
+    report.write(args.report.as_deref())?;
     std::fs::rename(&cog_conf, &conf_path)
         .with_context(|| format!("moving the confidence raster to {}", conf_path.display()))?;
     std::fs::rename(&cog_dsm, &args.output)
         .with_context(|| format!("moving the DSM to {}", args.output.display()))?;
     tracing::info!(
-        valid = format!(
-            "{:.1}% of {} cells",
-            100.0 * totals.valid_cells as f64 / totals.cells.max(1) as f64,
-            totals.cells
-        ),
+        valid = valid_share,
         seconds = format!("{:.2}", started.elapsed().as_secs_f64()),
         "wrote {}",
         args.output.display()
     );
     Ok(())
+}
+
+/// The plan of a `--dry-run`, on standard output.
+fn print_plan(plan: &DsmPlan, resolution_m: f64) {
+    println!("grid: {}", grid_description(&plan.grid, resolution_m));
+    let cells: usize = plan.tiles.iter().map(|t| t.width * t.height).sum();
+    println!("tiles: {} ({cells} cells)", plan.tiles.len());
+    println!(
+        "heights: {:.1} to {:.1} m above the ellipsoid ({})",
+        plan.height_range_m.0, plan.height_range_m.1, plan.height_source
+    );
+    for p in plan.pairs.chosen() {
+        println!(
+            "pair: {} / {}: convergence {:.1}°, score {:.3}",
+            p.reference_name, p.target_name, p.convergence_deg, p.score
+        );
+    }
 }
 
 struct StageBars {

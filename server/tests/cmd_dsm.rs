@@ -476,6 +476,21 @@ fn report_records_the_options_and_the_disparity_median_is_wired() {
     let confidence = gdal::Dataset::open(on_dir.join("dsm_confidence.tif")).unwrap();
     let description = confidence.rasterband(1).unwrap().description().unwrap();
     assert!(description.starts_with("confidence"), "{description}");
+
+    // A dry run plans exactly what the run did, and writes only the report.
+    let dry_dir = dir.path().join("dry");
+    std::fs::create_dir(&dry_dir).unwrap();
+    let dry = dsm_report(&dry_dir, &scene, "64,64,128,128", "1", &["--dry-run"]);
+    assert_eq!(dry["dry_run"], true);
+    assert!(on.get("dry_run").is_none());
+    assert_eq!(dry["plan"], on["plan"]);
+    assert_eq!(dry["tiles"].as_array().map(Vec::len), Some(0));
+    let written: Vec<_> = std::fs::read_dir(&dry_dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert_eq!(written, ["report.json"], "a dry run writes the report only");
 }
 
 /// `--crs` takes any map CRS: a geographic one gets square cells of the resolution along the
