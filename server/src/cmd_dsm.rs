@@ -34,14 +34,17 @@ use engine::matching::SgmConfig;
   dsmtiles dsm img_01.tif img_02.tif --roi 150,150,700,700 --resolution 0.5 -o dsm.tif
   dsmtiles dsm scene/view_*.tif --bbox 55.449,-20.901,55.452,-20.898 --report report.json -o dsm.tif
   dsmtiles dsm scene/view_*.tif --aoi parcel.gpkg --crs EPSG:4326 -o dsm.tif
+  dsmtiles dsm catalog/items.json --bbox 55.449,-20.901,55.452,-20.898 -o dsm.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --heights egm96 -o dsm_msl.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --sgm census=7x7,p1=16,p2=96 -o dsm.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --matcher net \\
       --weights models/compact-synthetic/weights.safetensors -o dsm_net.tif")]
 #[command(group(clap::ArgGroup::new("area").required(true).args(["roi", "bbox", "aoi"])))]
 pub struct DsmArgs {
-    /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML).
-    /// `--roi` is in the first image's pixels.
+    /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML):
+    /// files, directories of them, globs (quoted: 'scene/view_*.tif') or STAC JSON (an
+    /// ItemCollection, Item or Catalog; its acquisition metadata overrides the files').
+    /// `--roi` is in the first image's pixels (a directory's first file by name).
     #[arg(required = true, num_args = 1..)]
     pub images: Vec<PathBuf>,
 
@@ -213,6 +216,7 @@ impl<'a> Report<'a> {
     /// The report of a run planned as `plan`, before any tile is computed.
     fn planned(
         args: &'a DsmArgs,
+        images: &[dsm::InputImage],
         area: Area,
         aoi_polygons: Option<&[LonLatPolygon]>,
         spec: &'a MatcherSpec,
@@ -220,10 +224,9 @@ impl<'a> Report<'a> {
         plan: &'a DsmPlan,
     ) -> Self {
         Report {
-            images: args
-                .images
+            images: images
                 .iter()
-                .map(|p| p.display().to_string())
+                .map(|i| i.path.display().to_string())
                 .collect(),
             area,
             aoi: args
@@ -361,7 +364,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
     let matcher = spec.build()?;
     let geoid = Geoid::for_reference(args.heights).context("--heights")?;
 
-    let images = dsm::open_images(&args.images)?;
+    let images = crate::pipeline_source::open_image_arguments(&args.images)?;
     let t_plan = Instant::now();
     let plan = dsm::plan(&images, area, &options).context("planning the DSM")?;
     let plan_s = t_plan.elapsed().as_secs_f64();
@@ -385,8 +388,15 @@ pub fn run(args: DsmArgs) -> Result<()> {
     }
 
     if args.dry_run {
-        let mut report =
-            Report::planned(&args, area, aoi_polygons.as_deref(), &spec, &options, &plan);
+        let mut report = Report::planned(
+            &args,
+            &images,
+            area,
+            aoi_polygons.as_deref(),
+            &spec,
+            &options,
+            &plan,
+        );
         report.timings_s = vec![("plan".to_string(), plan_s)];
         report.write(args.report.as_deref())?;
         print_plan(&plan, args.resolution);
@@ -490,7 +500,15 @@ pub fn run(args: DsmArgs) -> Result<()> {
         100.0 * totals.valid_cells as f64 / totals.cells.max(1) as f64,
         totals.cells
     );
-    let mut report = Report::planned(&args, area, aoi_polygons.as_deref(), &spec, &options, &plan);
+    let mut report = Report::planned(
+        &args,
+        &images,
+        area,
+        aoi_polygons.as_deref(),
+        &spec,
+        &options,
+        &plan,
+    );
     report.tiles = tile_reports;
     report.totals = totals;
     report.timings_s = timings_s;

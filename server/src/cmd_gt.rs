@@ -7,7 +7,6 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use engine::dsm;
 use engine::gt::{self, GtOptions, PairStats, WindowAction, WindowRecord};
 
 /// Make training/evaluation pairs with ground-truth disparity from a LiDAR elevation raster
@@ -36,8 +35,9 @@ pub struct GtArgs {
     /// LiDAR elevation raster (GeoTIFF or any GDAL raster, any CRS; nodata skipped).
     #[arg(long, value_name = "LIDAR.tif")]
     pub lidar: PathBuf,
-    /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML).
-    #[arg(required = true, num_args = 2..)]
+    /// Images with RPC cameras (GeoTIFF RPC tags, .RPB/_RPC.TXT sidecars, or DIMAP XML):
+    /// files, directories of them, globs or STAC JSON, as for `dsmtiles dsm`.
+    #[arg(required = true, num_args = 1..)]
     pub images: Vec<PathBuf>,
     /// Output directory (must not exist or be empty).
     #[arg(short, long, value_name = "DIR")]
@@ -155,7 +155,7 @@ pub fn run(args: GtArgs) -> Result<()> {
     check_out_dir(&args.out)?;
     let lidar = gt::read_lidar(&args.lidar)?;
     tracing::info!(points = lidar.len(), "LiDAR read");
-    let images = dsm::open_images(&args.images)?;
+    let images = crate::pipeline_source::open_image_arguments(&args.images)?;
     let pairs = gt::select_gt_pairs(&lidar, &images, &options)?;
 
     let staging_dir = args.out.with_file_name(format!(

@@ -388,6 +388,41 @@ pub fn has_rpc(path: &Path) -> bool {
         .is_some_and(|items| !items.is_empty())
 }
 
+/// The images named on a command line, each argument an image file, a directory of images
+/// with RPCs, a file-name glob, or a STAC document (whose acquisition metadata overrides
+/// the files'), in the order given (a directory's or glob's files sorted by name).
+pub fn open_image_arguments(arguments: &[PathBuf]) -> anyhow::Result<Vec<dsm::InputImage>> {
+    let mut paths = Vec::new();
+    let mut acquisitions = Vec::new();
+    for argument in arguments {
+        if is_stac(argument) {
+            for item in crate::stac::read_items(argument).map_err(anyhow::Error::msg)? {
+                paths.push(item.image);
+                acquisitions.push(Some(item.acquisition));
+            }
+        } else if argument.is_dir() || is_glob(argument) {
+            let found = images_in(argument)?;
+            if found.is_empty() {
+                anyhow::bail!("'{}' holds no images with RPCs", argument.display());
+            }
+            for path in found {
+                paths.push(path);
+                acquisitions.push(None);
+            }
+        } else {
+            paths.push(argument.clone());
+            acquisitions.push(None);
+        }
+    }
+    let mut images = dsm::open_images(&paths)?;
+    for (image, given) in images.iter_mut().zip(&acquisitions) {
+        if let Some(given) = given {
+            crate::stac::override_acquisition(&mut image.acquisition, given);
+        }
+    }
+    Ok(images)
+}
+
 /// Whether a layer path names a set of images: a directory, a glob, a STAC JSON, or an
 /// image with RPCs.
 pub fn is_image_set(path: &Path) -> bool {
@@ -407,8 +442,21 @@ fn is_glob(path: &Path) -> bool {
 }
 
 /// The image files of a layer: a directory's rasters with RPCs, or a file-name glob's
-/// matches (`*` and `?` in the last component), sorted by name.
+/// matches (`*` and `?` in the last component), sorted by name; at least two.
 pub fn image_paths(location: &Path) -> Result<Vec<PathBuf>, SourceError> {
+    let paths = images_in(location)?;
+    if paths.len() < 2 {
+        return Err(input(format!(
+            "{} holds {} image(s) with RPCs; stereo needs at least two",
+            location.display(),
+            paths.len()
+        )));
+    }
+    Ok(paths)
+}
+
+/// A directory's rasters with RPCs, or a glob's matches, sorted by name (maybe none).
+fn images_in(location: &Path) -> Result<Vec<PathBuf>, SourceError> {
     let (dir, pattern) = if location.is_dir() {
         (location.to_path_buf(), None)
     } else if is_glob(location) {
@@ -446,13 +494,6 @@ pub fn image_paths(location: &Path) -> Result<Vec<PathBuf>, SourceError> {
         })
         .collect();
     paths.sort();
-    if paths.len() < 2 {
-        return Err(input(format!(
-            "{} holds {} image(s) with RPCs; stereo needs at least two",
-            location.display(),
-            paths.len()
-        )));
-    }
     Ok(paths)
 }
 

@@ -188,13 +188,15 @@ fn unreadable_images_are_named_with_the_reason() {
     let out = out.to_str().unwrap();
     let good = view(0);
     let good = good.to_str().unwrap();
-    let scene_dir = scene.to_str().unwrap();
+    let empty = inputs.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let empty = empty.to_str().unwrap();
     for (other, message) in [
         (
             junk.to_str().unwrap(),
             "junk.tif': not a raster GDAL can read",
         ),
-        (scene_dir, "is a directory"),
+        (empty, "empty' holds no images with RPCs"),
         (truncated.to_str().unwrap(), "truncated.tif'"),
     ] {
         let args = [good, other, "--roi", "16,16,128,128", "-o", out];
@@ -940,4 +942,66 @@ fn keep_rectified_writes_each_pairs_matcher_input() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("a_file"), "{stderr}");
     assert!(!out.exists());
+}
+
+/// The images can be a directory, a glob or a STAC ItemCollection: the same views, the same
+/// plan; the STAC items' dates override the files'.
+#[test]
+fn images_from_a_directory_a_glob_or_stac_items() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1"]);
+    let run = |images: &[&str], name: &str| {
+        let out = dir.path().join(name);
+        std::fs::create_dir(&out).unwrap();
+        let report = out.join("report.json");
+        let mut args = images.to_vec();
+        let (report_arg, out_arg) = (
+            report.display().to_string(),
+            out.join("dsm.tif").display().to_string(),
+        );
+        args.extend(["--roi", "64,64,128,128", "--resolution", "1", "--dry-run"]);
+        args.extend(["--report", &report_arg, "-o", &out_arg]);
+        let run = dsmtiles(&args);
+        assert!(
+            run.status.success(),
+            "{images:?}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&std::fs::read(&report).unwrap()).unwrap()
+    };
+    let views = view_paths(&scene);
+    let files = run(
+        &views.iter().map(String::as_str).collect::<Vec<_>>(),
+        "files",
+    );
+    let folder = run(&[scene.to_str().unwrap()], "folder");
+    let glob = scene.join("view_*.tif").display().to_string();
+    let globbed = run(&[&glob], "glob");
+    assert_eq!(
+        folder["images"], files["images"],
+        "the views only, not the truth rasters"
+    );
+    assert_eq!(folder["plan"], files["plan"]);
+    assert_eq!(globbed["plan"], files["plan"]);
+
+    // All three items on one day: the pairs are no longer revisits.
+    let features: Vec<serde_json::Value> = (0..3)
+        .map(|k| {
+            serde_json::json!({
+                "type": "Feature", "stac_version": "1.0.0", "id": format!("view-{k}"),
+                "properties": {"datetime": format!("2024-05-01T10:00:0{k}Z")},
+                "assets": {"image": {"href": format!("view_{k:02}.tif"), "roles": ["data"]}}
+            })
+        })
+        .collect();
+    let items = scene.join("items.json");
+    let doc = serde_json::json!({"type": "FeatureCollection", "features": features});
+    std::fs::write(&items, doc.to_string()).unwrap();
+    let stac = run(&[items.to_str().unwrap()], "stac");
+    assert_eq!(stac["images"], files["images"]);
+    for (from_stac, from_files) in pairs_of(&stac).iter().zip(pairs_of(&files)) {
+        let days = from_stac["time_difference_days"].as_f64().unwrap();
+        assert!(days * 86_400.0 < 3.0, "STAC dates: {days} days apart");
+        assert!(from_files["time_difference_days"].as_f64().unwrap() >= 12.0);
+    }
 }
