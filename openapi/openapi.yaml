@@ -188,6 +188,16 @@ paths:
         required: true
         schema:
           type: string
+      - name: heights
+        in: query
+        description: 'Heights the described tiles give: above the ellipsoid (default) or the EGM96 geoid.'
+        required: false
+        schema:
+          type: string
+          description: Where heights are measured from.
+          enum:
+          - ellipsoid
+          - egm96
       responses:
         '200':
           description: GDAL WMS service description (TMS mini-driver)
@@ -195,6 +205,12 @@ paths:
             application/xml:
               schema:
                 type: string
+        '400':
+          description: Bad query
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer
           content:
@@ -346,6 +362,16 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/TileJsonFormat'
+      - name: heights
+        in: query
+        description: 'Heights the `tiles` URLs give: above the ellipsoid (default) or the EGM96 geoid.'
+        required: false
+        schema:
+          type: string
+          description: Where heights are measured from.
+          enum:
+          - ellipsoid
+          - egm96
       responses:
         '200':
           description: TileJSON
@@ -407,6 +433,12 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
       responses:
         '200':
           description: 'Mapbox Terrain-RGB PNG tile, 256 px: h = −10000 + (R·65536 + G·256 + B)·0.1.'
@@ -430,7 +462,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` value
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
           content:
             application/problem+json:
               schema:
@@ -495,6 +527,12 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
       responses:
         '200':
           description: 'Terrarium PNG tile, 256 px: h = R·256 + G + B/256 − 32768.'
@@ -518,7 +556,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` value
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
           content:
             application/problem+json:
               schema:
@@ -583,6 +621,12 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
       responses:
         '200':
           description: Float32 GeoTIFF tile, 256 px, EPSG:3857, NaN nodata, single band.
@@ -606,7 +650,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` value
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
           content:
             application/problem+json:
               schema:
@@ -671,6 +715,12 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
       responses:
         '200':
           description: Mapbox Terrain-RGB PNG tile, 512 px.
@@ -694,7 +744,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` value
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
           content:
             application/problem+json:
               schema:
@@ -759,6 +809,12 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
       responses:
         '200':
           description: Terrarium PNG tile, 512 px.
@@ -782,7 +838,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` value
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
           content:
             application/problem+json:
               schema:
@@ -847,6 +903,12 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
       responses:
         '200':
           description: Float32 GeoTIFF tile, 512 px, EPSG:3857, NaN nodata, single band.
@@ -870,7 +932,7 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` value
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
           content:
             application/problem+json:
               schema:

@@ -23,6 +23,7 @@ pub mod fusion;
 pub mod ground_camera;
 #[cfg(feature = "gis")]
 pub mod gt;
+pub mod height_reference;
 pub mod pairs;
 pub mod partial;
 pub mod rasterize;

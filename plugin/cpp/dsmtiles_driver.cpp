@@ -22,6 +22,7 @@ int dsmtiles_level_count(const Connection *connection);
 int dsmtiles_level(const Connection *connection, int level, int *zoom, int *width_px, int *height_px);
 void dsmtiles_geotransform(const Connection *connection, double *out);
 int dsmtiles_height_range(const Connection *connection, double *min_m, double *max_m);
+const char *dsmtiles_height_label(const Connection *connection, int which);
 int dsmtiles_read_block(const Connection *connection, int level, int block_x, int block_y, float *buf, char *err,
                         size_t err_len);
 void dsmtiles_prefetch_blocks(const Connection *connection, int level, int bx0, int by0, int bx1, int by1);
@@ -110,7 +111,7 @@ bool DSMTILESDataset::Init() {
     geotransform_[5] = full[5] * scale;
     SetBand(1, new DSMTILESRasterBand(this, level_));
     SetMetadataItem("ZOOM", CPLSPrintf("%d", zoom));
-    SetMetadataItem("VERTICAL_REFERENCE", "WGS 84 ellipsoid");
+    SetMetadataItem("VERTICAL_REFERENCE", dsmtiles_height_label(connection_, 1));
     return true;
 }
 
@@ -152,7 +153,7 @@ DSMTILESRasterBand::DSMTILESRasterBand(DSMTILESDataset *dataset, int level) : le
     eDataType = GDT_Float32;
     nBlockXSize = kBlockPx;
     nBlockYSize = kBlockPx;
-    SetDescription("height above the WGS 84 ellipsoid");
+    SetDescription(dsmtiles_height_label(dataset->connection(), 0));
 }
 
 CPLErr DSMTILESRasterBand::IReadBlock(int block_x, int block_y, void *data) {
@@ -231,6 +232,9 @@ extern "C" void dsmtiles_register_driver() {
         "  <Option name='MAX_CONNECTIONS' type='int' description='Parallel tile requests' default='4'/>"
         "  <Option name='USERPWD' type='string' description='user:password for HTTP basic authentication'/>"
         "  <Option name='TOKEN' type='string' description='Bearer token sent in the Authorization header'/>"
+        "  <Option name='HEIGHTS' type='string-select' description='Heights above the ellipsoid or the EGM96 geoid' default='ELLIPSOID'>"
+        "    <Value>ELLIPSOID</Value><Value>EGM96</Value>"
+        "  </Option>"
         "</OpenOptionList>");
     driver->pfnIdentify = DSMTILESDataset::Identify;
     driver->pfnOpen = DSMTILESDataset::Open;

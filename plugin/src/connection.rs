@@ -18,6 +18,8 @@ pub struct OpenOptions {
     pub userpwd: Option<String>,
     /// A bearer token sent as `Authorization: Bearer …`.
     pub token: Option<String>,
+    /// Heights above the EGM96 geoid (the server converts them) instead of the ellipsoid.
+    pub geoid_heights: bool,
 }
 
 impl Default for OpenOptions {
@@ -28,6 +30,7 @@ impl Default for OpenOptions {
             max_connections: 4,
             userpwd: None,
             token: None,
+            geoid_heights: false,
         }
     }
 }
@@ -52,7 +55,14 @@ impl OpenOptions {
                 "MAX_CONNECTIONS" => options.max_connections = number("MAX_CONNECTIONS")?.clamp(1, 64) as usize,
                 "USERPWD" => options.userpwd = Some(value.to_string()),
                 "TOKEN" => options.token = Some(value.to_string()),
-                other => return Err(format!("unknown open option '{other}' (known: MAXZOOM, TIMEOUT, MAX_CONNECTIONS, USERPWD, TOKEN)")),
+                "HEIGHTS" => {
+                    options.geoid_heights = match value.trim().to_ascii_uppercase().as_str() {
+                        "ELLIPSOID" => false,
+                        "EGM96" => true,
+                        _ => return Err(format!("open option HEIGHTS={value}: expected ELLIPSOID or EGM96")),
+                    }
+                }
+                other => return Err(format!("unknown open option '{other}' (known: MAXZOOM, TIMEOUT, MAX_CONNECTIONS, USERPWD, TOKEN, HEIGHTS)")),
             }
         }
         Ok(options)
@@ -96,6 +106,15 @@ type TileKey = (u32, u32, u32);
 const PREFETCH_LIMIT: usize = 256;
 
 impl Connection {
+    /// The band description and the vertical reference of the heights read.
+    pub fn height_labels(&self) -> (&'static std::ffi::CStr, &'static std::ffi::CStr) {
+        if self.options.geoid_heights {
+            (c"height above the EGM96 geoid", c"EGM96 geoid")
+        } else {
+            (c"height above the WGS 84 ellipsoid", c"WGS 84 ellipsoid")
+        }
+    }
+
     /// Opens `http://HOST:PORT/layers/LAYER` (the part after `DSMTILES:`).
     pub fn open(url: &str, options: OpenOptions) -> Result<Self, String> {
         let base_url = url.trim_end_matches('/').to_string();
@@ -126,7 +145,10 @@ impl Connection {
         };
         let tilejson = connection.get_json("tilejson.json")?;
         connection.layer = parse_tilejson(&tilejson)?;
-        connection.layer.height_range_m = connection.height_range_from_layer_list();
+        // The server's range is ellipsoidal: a geoid layer reports none rather than a wrong one.
+        if !connection.options.geoid_heights {
+            connection.layer.height_range_m = connection.height_range_from_layer_list();
+        }
         let max_zoom = connection
             .options
             .max_zoom
@@ -235,7 +257,12 @@ impl Connection {
     }
 
     fn fetch_tile(&self, zoom: u32, x: u32, y: u32) -> Result<TileRead, String> {
-        let path = format!("tiles/{zoom}/{x}/{y}.tif");
+        let query = if self.options.geoid_heights {
+            "?heights=egm96"
+        } else {
+            ""
+        };
+        let path = format!("tiles/{zoom}/{x}/{y}.tif{query}");
         let response = self
             .request(&path)
             .call()

@@ -209,6 +209,24 @@ pub unsafe extern "C" fn dsmtiles_height_range(
     }
 }
 
+/// The band description (`which` 0) or the vertical reference (`which` 1) of the heights.
+///
+/// # Safety
+/// `connection` is a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn dsmtiles_height_label(
+    connection: *const Connection,
+    which: c_int,
+) -> *const c_char {
+    // SAFETY: live handle per the contract.
+    let (description, reference) = unsafe { &*connection }.height_labels();
+    if which == 0 {
+        description.as_ptr()
+    } else {
+        reference.as_ptr()
+    }
+}
+
 /// The tile behind block (`block_x`, `block_y`) of a level.
 fn block_tile(
     connection: &Connection,

@@ -190,6 +190,17 @@ pub enum TileJsonFormat {
 pub struct TileJsonQuery {
     /// Tile encoding the `tiles` URLs use (default png = Terrain-RGB).
     pub format: Option<TileJsonFormat>,
+    /// Heights the `tiles` URLs give: above the ellipsoid (default) or the EGM96 geoid.
+    #[param(inline)]
+    pub heights: Option<crate::heights::Heights>,
+}
+
+/// The query a tile URL carries for `heights` ("" for the default, ellipsoidal heights).
+fn heights_query(heights: Option<crate::heights::Heights>) -> &'static str {
+    match heights.unwrap_or_default() {
+        crate::heights::Heights::Ellipsoid => "",
+        crate::heights::Heights::Egm96 => "?heights=egm96",
+    }
 }
 
 fn base_url(state: &AppState, headers: &HeaderMap) -> String {
@@ -248,12 +259,18 @@ pub async fn tilejson(
     Ok(Json(TileJson {
         tilejson: "3.0.0".into(),
         name: layer.name.clone(),
-        description: meta.description.clone(),
+        description: match query.heights.unwrap_or_default() {
+            crate::heights::Heights::Ellipsoid => meta.description.clone(),
+            crate::heights::Heights::Egm96 => {
+                format!("{}; heights above the EGM96 geoid", meta.description)
+            }
+        },
         scheme: "xyz".into(),
         tiles: vec![format!(
-            "{}/layers/{}/tiles/{{z}}/{{x}}/{{y}}.{suffix}",
+            "{}/layers/{}/tiles/{{z}}/{{x}}/{{y}}.{suffix}{}",
             base_url(&state, &headers),
-            layer.name
+            layer.name,
+            heights_query(query.heights)
         )],
         minzoom: layer.source.min_served_zoom(),
         maxzoom,
@@ -281,21 +298,31 @@ pub struct PointQuery {
     pub heights: Option<crate::heights::Heights>,
 }
 
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct GdalWmsQuery {
+    /// Heights the described tiles give: above the ellipsoid (default) or the EGM96 geoid.
+    #[param(inline)]
+    pub heights: Option<crate::heights::Heights>,
+}
+
 /// A `<GDAL_WMS>` service description of a layer: GDAL's own WMS driver (any GDAL tool,
 /// QGIS) reads it as a Float32 EPSG:3857 raster with overviews over the layer's GeoTIFF
 /// tiles, without the DSMTILES plugin: `gdalinfo http://HOST/layers/LAYER/gdal_wms.xml`.
 #[utoipa::path(
     get,
     path = "/layers/{layer}/gdal_wms.xml",
-    params(("layer" = String, Path, description = "Layer name")),
+    params(("layer" = String, Path, description = "Layer name"), GdalWmsQuery),
     responses(
         (status = 200, description = "GDAL WMS service description (TMS mini-driver)", body = String, content_type = "application/xml"),
+        (status = 400, description = "Bad query", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn gdal_wms(
     State(state): State<SharedState>,
     Path(layer): Path<String>,
+    Query(query): Query<GdalWmsQuery>,
     headers: HeaderMap,
 ) -> Result<impl IntoResponse, ApiError> {
     let index = find_layer(&state, &layer)?;
@@ -308,6 +335,7 @@ pub async fn gdal_wms(
         min_zoom: layer.source.min_served_zoom(),
         max_zoom: layer_maxzoom(layer),
         max_connections: state.tiles.pool.devices().len().clamp(2, 16),
+        tile_query: heights_query(query.heights),
     })
     .map_err(|e| ApiError::internal(format!("layer '{}': {e}", layer.name)))?;
     Ok(([(header::CONTENT_TYPE, "application/xml")], xml))
@@ -430,6 +458,7 @@ pub enum EmptyTile {
 #[derive(Debug, Deserialize)]
 pub struct TileQuery {
     pub empty: Option<EmptyTile>,
+    pub heights: Option<crate::heights::Heights>,
 }
 
 /// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png}`.
@@ -460,9 +489,17 @@ async fn tile(
             source.min_compute_zoom()
         )));
     }
+    let heights = query.heights.unwrap_or_default();
     let body = state
         .tiles
-        .tile(index, tile, size, format, Priority::Interactive)
+        .tile(
+            index,
+            tile,
+            size,
+            format,
+            heights.into(),
+            Priority::Interactive,
+        )
         .await
         .map_err(tile_error)?;
     let not_modified = headers
@@ -489,7 +526,7 @@ async fn tile(
             None if query.empty == Some(EmptyTile::Tile) => {
                 let nodata = state.tiles.layers[index].nodata_height_m;
                 let bytes = tokio::task::spawn_blocking(move || {
-                    crate::tile_cache::encode_empty(tile, size, format, nodata)
+                    crate::tile_cache::encode_empty(tile, size, format, heights.into(), nodata)
                 })
                 .await
                 .map_err(|e| ApiError::internal(e.to_string()))?
@@ -529,14 +566,15 @@ macro_rules! tile_doc {
                 ("z" = u32, Path, description = "Zoom level, 0–30"),
                 ("x" = u32, Path, description = "Column, 0 to 2^z − 1, west to east"),
                 ("y" = u32, Path, description = "Row, 0 to 2^z − 1, north to south"),
-                ("empty" = Option<EmptyTile>, Query, description = "Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata")
+                ("empty" = Option<EmptyTile>, Query, description = "Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata"),
+                ("heights" = Option<crate::heights::Heights>, Query, description = "Heights above the ellipsoid (default) or the EGM96 geoid")
             ),
             responses(
                 (status = 200, description = $what, content_type = $content_type, body = Vec<u8>,
                  headers(("ETag" = String), ("Cache-Control" = String))),
                 (status = 204, description = "The tile is wholly outside the layer's coverage"),
                 (status = 304, description = "Not modified (If-None-Match matched the ETag)"),
-                (status = 400, description = "z, x or y is not an integer, or a bad `empty` value", body = Problem, content_type = "application/problem+json"),
+                (status = 400, description = "z, x or y is not an integer, or a bad `empty` or `heights` value", body = Problem, content_type = "application/problem+json"),
                 (status = 404, description = "Unknown layer, or z/x/y outside the tile matrix", body = Problem, content_type = "application/problem+json"),
                 (status = 503, description = "Compute queue full; retry after Retry-After seconds", body = Problem, content_type = "application/problem+json",
                  headers(("Retry-After" = u32)))

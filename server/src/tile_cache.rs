@@ -11,6 +11,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use axum::body::Bytes;
+use engine::gis::{Geoid, HeightReference};
+use engine::rasterize::GridSpec;
 use engine::tiles::geotiff::{encode_geotiff, TiffCompression};
 use engine::tiles::terrain_rgb::{encode_png, RgbEncoding};
 use engine::tiles::{TileId, TileSize};
@@ -99,6 +101,8 @@ struct DataKey {
 struct TileKey {
     data: DataKey,
     format: TileFormat,
+    /// The data are ellipsoidal; geoid heights are converted when encoding.
+    heights: HeightReference,
 }
 
 /// An encoded tile (None: no data there) and its entity tag.
@@ -181,13 +185,14 @@ impl TileService {
     fn etag(layer: &Layer, key: &TileKey) -> String {
         let t = key.data.tile;
         format!(
-            "\"{}-{}-{}-{}-{}-{}\"",
+            "\"{}-{}-{}-{}-{}-{}{}\"",
             layer.cache_version,
             t.z,
             t.x,
             t.y,
             key.data.size.px(),
-            key.format.suffix()
+            key.format.suffix(),
+            heights_suffix(key.heights)
         )
     }
 
@@ -203,7 +208,12 @@ impl TileService {
                 .join(&layer.cache_version)
                 .join(t.z.to_string())
                 .join(t.x.to_string())
-                .join(format!("{}{retina}.{}", t.y, key.format.suffix()))
+                .join(format!(
+                    "{}{retina}{}.{}",
+                    t.y,
+                    heights_suffix(key.heights),
+                    key.format.suffix()
+                ))
         })
     }
 
@@ -214,6 +224,7 @@ impl TileService {
         tile: TileId,
         size: TileSize,
         format: TileFormat,
+        heights: HeightReference,
         priority: Priority,
     ) -> Result<Arc<TileBody>, TileServiceError> {
         let key = TileKey {
@@ -223,6 +234,7 @@ impl TileService {
                 size,
             },
             format,
+            heights,
         };
         // Fast path for cached tiles: a plain lookup, no initialiser future.
         if let Some(body) = self.encoded.get(&key).await {
@@ -266,9 +278,22 @@ impl TileService {
                 let size = key.data.size;
                 let nodata = layer.nodata_height_m;
                 let format = key.format;
+                let heights = key.heights;
                 let data = data.clone();
                 let encoded = tokio::task::spawn_blocking(move || {
-                    encode(data.as_ref().as_ref(), tile, size, format, nodata)
+                    let data = data.as_ref().as_ref();
+                    let converted = match data {
+                        Some(d) => in_reference(d, tile, size, heights)?,
+                        None => None,
+                    };
+                    encode(
+                        converted.as_ref().or(data),
+                        tile,
+                        size,
+                        format,
+                        heights,
+                        nodata,
+                    )
                 })
                 .await
                 .map_err(|e| TileServiceError::Failed(format!("encoding tile {tile}: {e}")))??;
@@ -414,6 +439,7 @@ pub fn encode_empty(
     tile: TileId,
     size: TileSize,
     format: TileFormat,
+    heights: HeightReference,
     nodata_height_m: f32,
 ) -> Result<Vec<u8>, TileServiceError> {
     let n = size.px();
@@ -422,7 +448,42 @@ pub fn encode_empty(
         confidence: engine::image::Image::filled(n, n, f32::NAN),
         stage_timings: Vec::new(),
     };
-    encode(Some(&empty), tile, size, format, nodata_height_m)
+    encode(Some(&empty), tile, size, format, heights, nodata_height_m)
+}
+
+/// Tile suffix of geoid heights in entity tags and disk-cache names ("" for the default).
+fn heights_suffix(heights: HeightReference) -> &'static str {
+    match heights {
+        HeightReference::Ellipsoid => "",
+        HeightReference::Egm96 => ".egm96",
+    }
+}
+
+/// The tile's data with heights above the geoid; `None` where they stay ellipsoidal.
+fn in_reference(
+    data: &TileData,
+    tile: TileId,
+    size: TileSize,
+    heights: HeightReference,
+) -> Result<Option<TileData>, TileServiceError> {
+    let failed = |e: String| TileServiceError::Failed(format!("geoid heights of tile {tile}: {e}"));
+    let Some(geoid) = Geoid::for_reference(heights).map_err(|e| failed(e.to_string()))? else {
+        return Ok(None);
+    };
+    let grid = tile.pixel_grid(size);
+    let window = GridSpec {
+        crs: "EPSG:3857".into(),
+        origin_x: grid.origin_x_m,
+        origin_y: grid.origin_y_m,
+        pixel_size_m: grid.pixel_size_m,
+        width: grid.width,
+        height: grid.height,
+    };
+    let mut converted = data.clone();
+    geoid
+        .to_geoid_heights(&mut converted.heights, &window)
+        .map_err(|e| failed(e.to_string()))?;
+    Ok(Some(converted))
 }
 
 fn encode(
@@ -430,6 +491,7 @@ fn encode(
     tile: TileId,
     size: TileSize,
     format: TileFormat,
+    heights: HeightReference,
     nodata_height_m: f32,
 ) -> Result<Vec<u8>, TileServiceError> {
     let Some(data) = data else {
@@ -440,6 +502,7 @@ fn encode(
         TileFormat::GeoTiff => encode_geotiff(
             &data.heights,
             &tile.pixel_grid(size),
+            heights,
             TiffCompression::Deflate,
         )
         .map_err(|e| failed(e.to_string())),

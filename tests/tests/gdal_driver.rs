@@ -463,6 +463,58 @@ fn gdal_wms_description_reads_the_plugins_raster_with_gdals_own_driver() {
     }
 }
 
+/// `-oo HEIGHTS=EGM96` (the plugin) and `gdal_wms.xml?heights=egm96` (GDAL's WMS driver)
+/// read heights above the geoid: cs2cs's conversion of the ellipsoidal pixel, labelled so.
+#[test]
+fn geoid_heights_through_the_plugin_and_the_wms_description() {
+    let server = start_server();
+    let conn = connection(&server);
+    let (lon, lat, _) = flat_pixel(&server, &conn);
+    let (lon_s, lat_s) = (lon.to_string(), lat.to_string());
+    let value_at = |source: &str, options: &[&str], with_plugin: bool| -> f64 {
+        let mut args = vec!["-valonly", "-wgs84"];
+        args.extend_from_slice(options);
+        args.extend([source, lon_s.as_str(), lat_s.as_str()]);
+        gdal_command_ok("gdallocationinfo", &args, with_plugin)
+            .trim()
+            .parse()
+            .expect("gdallocationinfo prints a number")
+    };
+    let ellipsoidal = value_at(&conn, &[], true);
+    let want = dsmtiles_tests::gdal::cs2cs_egm96_heights(&[(lon, lat, ellipsoidal)])[0];
+    assert!(
+        (ellipsoidal - want).abs() > 0.5,
+        "the geoid is about a metre up here"
+    );
+    let wms = server.url("/layers/demo/gdal_wms.xml?heights=egm96");
+    for (got, how) in [
+        (value_at(&conn, &["-oo", "HEIGHTS=EGM96"], true), "plugin"),
+        (value_at(&wms, &[], false), "GDAL WMS"),
+    ] {
+        assert!(
+            (got - want).abs() < 0.01,
+            "{how}: {got} m, cs2cs says {want} m"
+        );
+    }
+    let info: serde_json::Value = serde_json::from_str(&gdal_ok(
+        "gdalinfo",
+        &["-json", "-oo", "HEIGHTS=EGM96", &conn],
+    ))
+    .unwrap();
+    assert_eq!(
+        info["bands"][0]["description"],
+        "height above the EGM96 geoid"
+    );
+    assert_eq!(info["metadata"][""]["VERTICAL_REFERENCE"], "EGM96 geoid");
+    let bad = gdal_command("gdalinfo", &["-oo", "HEIGHTS=GEOID", &conn], true);
+    assert!(!bad.status.success());
+    assert!(
+        stderr(&bad).contains("expected ELLIPSOID or EGM96"),
+        "{}",
+        stderr(&bad)
+    );
+}
+
 #[test]
 fn a_server_that_goes_away_mid_read_gives_a_gdal_error_not_a_hang() {
     let server = start_server();

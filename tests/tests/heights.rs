@@ -212,6 +212,10 @@ fn the_server_gives_egm96_heights_on_request() {
         assert!((g - w).abs() < 0.005, "profile: {g} m, cs2cs says {w} m");
     }
 
+    let tilejson = http_get(&server.url("/layers/truth/tilejson.json?format=tif&heights=egm96"));
+    let url = tilejson.json()["tiles"][0].as_str().unwrap().to_string();
+    assert!(url.ends_with("/{z}/{x}/{y}.tif?heights=egm96"), "{url}");
+
     let r = post(serde_json::json!({"layer": "truth", "bbox": bbox, "heights": "geoid"}));
     assert_eq!(r.status, 422, "{}", r.text());
     let detail = r.json()["detail"].as_str().unwrap().to_string();

@@ -4,82 +4,12 @@
 //! The RPCs give ellipsoidal heights; most DEMs a GIS user compares with (SRTM, national
 //! height systems, "above sea level") are orthometric.
 
-use std::fmt;
-use std::str::FromStr;
-
 use gdal::spatial_ref::{AxisMappingStrategy, CoordTransform, SpatialRef};
-use serde::{Deserialize, Serialize};
 
 use super::{CrsTransform, GisError};
+pub use crate::height_reference::{HeightReference, EGM96_HEIGHT_EPSG};
 use crate::image::Image;
-use crate::rasterize::{GridSpec, HEIGHT_DESCRIPTION, VERTICAL_REFERENCE};
-
-/// EPSG code of "EGM96 height", the vertical CRS of heights above the EGM96 geoid.
-pub const EGM96_HEIGHT_EPSG: u32 = 5773;
-
-/// Where a DSM's heights are measured from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum HeightReference {
-    /// The WGS 84 ellipsoid, as the RPCs give heights.
-    #[default]
-    Ellipsoid,
-    /// The EGM96 geoid (orthometric heights, ≈ mean sea level).
-    Egm96,
-}
-
-impl HeightReference {
-    pub const NAMES: [&'static str; 2] = ["ellipsoid", "egm96"];
-
-    /// The band description of heights measured from here.
-    pub fn description(self) -> &'static str {
-        match self {
-            Self::Ellipsoid => HEIGHT_DESCRIPTION,
-            Self::Egm96 => "height above the EGM96 geoid",
-        }
-    }
-
-    /// The `VERTICAL_REFERENCE` metadata item.
-    pub fn vertical_reference(self) -> &'static str {
-        match self {
-            Self::Ellipsoid => VERTICAL_REFERENCE,
-            Self::Egm96 => "EGM96 geoid",
-        }
-    }
-
-    /// The vertical CRS to compound with the grid's CRS; none for ellipsoidal heights,
-    /// which belong to the 3-D geographic CRS rather than to a vertical one.
-    pub fn vertical_crs_epsg(self) -> Option<u32> {
-        match self {
-            Self::Ellipsoid => None,
-            Self::Egm96 => Some(EGM96_HEIGHT_EPSG),
-        }
-    }
-}
-
-impl fmt::Display for HeightReference {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::Ellipsoid => "ellipsoid",
-            Self::Egm96 => "egm96",
-        })
-    }
-}
-
-impl FromStr for HeightReference {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s.to_ascii_lowercase().as_str() {
-            "ellipsoid" => Ok(Self::Ellipsoid),
-            "egm96" => Ok(Self::Egm96),
-            _ => Err(format!(
-                "unknown height reference '{s}': expected {}",
-                Self::NAMES.join(" or ")
-            )),
-        }
-    }
-}
+use crate::rasterize::GridSpec;
 
 /// The EGM96 geoid through PROJ.
 pub struct Geoid {

@@ -4,7 +4,6 @@
 //! what the band holds (description, unit m, vertical reference), as the dsm rasters do.
 
 use std::io::Cursor;
-use std::sync::LazyLock;
 
 use thiserror::Error;
 use tiff::decoder::{Decoder, DecodingResult};
@@ -12,8 +11,8 @@ use tiff::encoder::{colortype, Compression, DeflateLevel, TiffEncoder};
 use tiff::tags::Tag;
 
 use super::grid::PixelGrid;
+use crate::height_reference::HeightReference;
 use crate::image::Image;
-use crate::rasterize::{HEIGHT_DESCRIPTION, VERTICAL_REFERENCE};
 
 #[derive(Debug, Error)]
 pub enum GeoTiffError {
@@ -44,17 +43,18 @@ const EPSG_WEB_MERCATOR: u16 = 3857;
 /// TIFF tag GDAL_METADATA: GDAL's XML of dataset and band metadata.
 const GDAL_METADATA_TAG: u16 = 42112;
 
-/// The band's description and unit and the heights' vertical reference, in GDAL's XML
-/// (built once: every tile carries it).
-static ELEVATION_METADATA: LazyLock<String> = LazyLock::new(|| {
+/// The band's description and unit and the heights' vertical reference, in GDAL's XML.
+fn elevation_metadata(reference: HeightReference) -> String {
     format!(
         "<GDALMetadata>\
-         <Item name=\"VERTICAL_REFERENCE\">{VERTICAL_REFERENCE}</Item>\
-         <Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">{HEIGHT_DESCRIPTION}</Item>\
+         <Item name=\"VERTICAL_REFERENCE\">{}</Item>\
+         <Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">{}</Item>\
          <Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">m</Item>\
-         </GDALMetadata>"
+         </GDALMetadata>",
+        reference.vertical_reference(),
+        reference.description()
     )
-});
+}
 
 /// GeoKeyDirectory: version 1.1.0, three keys: projected model, pixel-is-area, EPSG:3857.
 fn geo_key_directory() -> [u16; 16] {
@@ -83,10 +83,11 @@ fn geo_key_directory() -> [u16; 16] {
     ]
 }
 
-/// Encodes heights (NaN = nodata) laid on `grid` as a GeoTIFF.
+/// Encodes heights (NaN = nodata) laid on `grid`, measured from `reference`, as a GeoTIFF.
 pub fn encode_geotiff(
     heights: &Image<f32>,
     grid: &PixelGrid,
+    reference: HeightReference,
     compression: TiffCompression,
 ) -> Result<Vec<u8>, GeoTiffError> {
     if heights.width != grid.width || heights.height != grid.height {
@@ -122,8 +123,11 @@ pub fn encode_geotiff(
             .map_err(GeoTiffError::Encode)?;
         dir.write_tag(Tag::GeoKeyDirectoryTag, &geo_key_directory()[..])
             .map_err(GeoTiffError::Encode)?;
-        dir.write_tag(Tag::Unknown(GDAL_METADATA_TAG), ELEVATION_METADATA.as_str())
-            .map_err(GeoTiffError::Encode)?;
+        dir.write_tag(
+            Tag::Unknown(GDAL_METADATA_TAG),
+            elevation_metadata(reference).as_str(),
+        )
+        .map_err(GeoTiffError::Encode)?;
         dir.write_tag(Tag::GdalNodata, "nan")
             .map_err(GeoTiffError::Encode)?;
         image
@@ -209,7 +213,7 @@ mod tests {
     fn round_trips_heights_and_georeferencing() {
         let (heights, grid) = sample_tile();
         for compression in [TiffCompression::Uncompressed, TiffCompression::Deflate] {
-            let bytes = encode_geotiff(&heights, &grid, compression).unwrap();
+            let bytes = encode_geotiff(&heights, &grid, Default::default(), compression).unwrap();
             let back = decode_geotiff(&bytes).unwrap();
             assert_eq!(back.heights.width, 256);
             assert!(back.heights.get(3, 4).is_nan());
@@ -231,7 +235,8 @@ mod tests {
     fn wrong_shape_is_refused() {
         let (_, grid) = sample_tile();
         let small = Image::filled(10, 10, 1.0f32);
-        let e = encode_geotiff(&small, &grid, TiffCompression::Deflate).unwrap_err();
+        let e = encode_geotiff(&small, &grid, Default::default(), TiffCompression::Deflate)
+            .unwrap_err();
         assert!(e.to_string().contains("10×10"), "{e}");
     }
 
@@ -241,7 +246,13 @@ mod tests {
     fn gdal_opens_the_tile_with_its_georeferencing() {
         use gdal::Dataset;
         let (heights, grid) = sample_tile();
-        let bytes = encode_geotiff(&heights, &grid, TiffCompression::Deflate).unwrap();
+        let bytes = encode_geotiff(
+            &heights,
+            &grid,
+            Default::default(),
+            TiffCompression::Deflate,
+        )
+        .unwrap();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("tile.tif");
         std::fs::write(&path, &bytes).unwrap();
