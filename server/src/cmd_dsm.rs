@@ -387,16 +387,16 @@ pub fn run(args: DsmArgs) -> Result<()> {
         );
     }
 
+    let mut report = Report::planned(
+        &args,
+        &images,
+        area,
+        aoi_polygons.as_deref(),
+        &spec,
+        &options,
+        &plan,
+    );
     if args.dry_run {
-        let mut report = Report::planned(
-            &args,
-            &images,
-            area,
-            aoi_polygons.as_deref(),
-            &spec,
-            &options,
-            &plan,
-        );
         report.timings_s = vec![("plan".to_string(), plan_s)];
         report.write(args.report.as_deref())?;
         print_plan(&plan, args.resolution);
@@ -499,15 +499,6 @@ pub fn run(args: DsmArgs) -> Result<()> {
         "{:.1}% of {} cells",
         100.0 * totals.valid_cells as f64 / totals.cells.max(1) as f64,
         totals.cells
-    );
-    let mut report = Report::planned(
-        &args,
-        &images,
-        area,
-        aoi_polygons.as_deref(),
-        &spec,
-        &options,
-        &plan,
     );
     report.tiles = tile_reports;
     report.totals = totals;

@@ -311,14 +311,7 @@ impl TileSource for PipelineSource {
             return Ok(None);
         }
         let pixels = tile.pixel_grid(size);
-        let grid = GridSpec {
-            crs: "EPSG:3857".into(),
-            origin_x: pixels.origin_x_m,
-            origin_y: pixels.origin_y_m,
-            pixel_size_m: pixels.pixel_size_m,
-            width: pixels.width,
-            height: pixels.height,
-        };
+        let grid = pixels.grid_spec();
         let b = tile.lonlat_bounds();
         let cos_lat = (0.5 * (b.south_deg + b.north_deg)).to_radians().cos();
         let ground_pixel_m = pixels.pixel_size_m * cos_lat;

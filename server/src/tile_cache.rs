@@ -12,7 +12,6 @@ use std::time::Instant;
 
 use axum::body::Bytes;
 use engine::gis::{Geoid, HeightReference};
-use engine::rasterize::GridSpec;
 use engine::tiles::geotiff::{encode_geotiff, TiffCompression};
 use engine::tiles::terrain_rgb::{encode_png, RgbEncoding};
 use engine::tiles::{TileId, TileSize};
@@ -470,15 +469,7 @@ fn in_reference(
     let Some(geoid) = Geoid::for_reference(heights).map_err(|e| failed(e.to_string()))? else {
         return Ok(None);
     };
-    let grid = tile.pixel_grid(size);
-    let window = GridSpec {
-        crs: "EPSG:3857".into(),
-        origin_x: grid.origin_x_m,
-        origin_y: grid.origin_y_m,
-        pixel_size_m: grid.pixel_size_m,
-        width: grid.width,
-        height: grid.height,
-    };
+    let window = tile.pixel_grid(size).grid_spec();
     let mut converted = data.clone();
     geoid
         .to_geoid_heights(&mut converted.heights, &window)

@@ -90,6 +90,26 @@ pub fn dsmtiles(args: &[&str]) -> Output {
         .expect("spawn dsmtiles")
 }
 
+/// `dsmtiles sim --out DIR/scene ARGS…`, which must succeed: the scene folder.
+pub fn simulate_scene(dir: &Path, args: &[&str]) -> PathBuf {
+    let scene = dir.join("scene");
+    let mut all = vec![
+        "--log",
+        "warn",
+        "sim",
+        "--out",
+        scene.to_str().expect("UTF-8 path"),
+    ];
+    all.extend_from_slice(args);
+    let run = dsmtiles(&all);
+    assert!(
+        run.status.success(),
+        "dsmtiles sim {args:?}: {}",
+        stderr(&run)
+    );
+    scene
+}
+
 /// `../shared/data/pleiades-s2p` beside the project, when present.
 pub fn shared_data() -> Option<PathBuf> {
     let path = workspace_root().join("../shared/data/pleiades-s2p");

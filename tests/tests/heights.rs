@@ -7,27 +7,13 @@ use dsmtiles_tests::gdal::{
     assert_labelled_as_geoid_heights, assert_labelled_as_heights, cells_to_lonlat,
     cs2cs_egm96_heights, gdal_xyz, gdalinfo_json,
 };
-use dsmtiles_tests::{dsmtiles, http, http_get, stderr, ServerProcess};
+use dsmtiles_tests::{dsmtiles, http, http_get, simulate_scene, stderr, ServerProcess};
 
 fn simulate(dir: &Path) -> PathBuf {
-    let scene = dir.join("scene");
-    let run = dsmtiles(&[
-        "--log",
-        "warn",
-        "sim",
-        "--out",
-        scene.to_str().unwrap(),
-        "--size",
-        "256",
-        "--gsd",
-        "1",
-        "--views",
-        "3",
-        "--seed",
-        "5",
-    ]);
-    assert!(run.status.success(), "dsmtiles sim: {}", stderr(&run));
-    scene
+    simulate_scene(
+        dir,
+        &["--size", "256", "--gsd", "1", "--views", "3", "--seed", "5"],
+    )
 }
 
 fn run_dsm(scene: &Path, out: &Path, extra: &[&str]) -> std::process::Output {

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dsmtiles_tests::{dsmtiles, dsmtiles_bin, stderr};
+use dsmtiles_tests::{dsmtiles_bin, simulate_scene, stderr};
 
 /// The first entry of `dir` whose name starts with `prefix`, waited for up to a minute.
 fn wait_for_entry(dir: &Path, prefix: &str, child: &mut Child) -> PathBuf {
@@ -57,21 +57,10 @@ fn spawn(args: &[&str]) -> Child {
 #[test]
 fn an_interrupted_dsm_leaves_no_partial_output() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("scene");
-    let run = dsmtiles(&[
-        "--log",
-        "warn",
-        "sim",
-        "--out",
-        scene.to_str().unwrap(),
-        "--size",
-        "768",
-        "--views",
-        "3",
-        "--seed",
-        "2",
-    ]);
-    assert!(run.status.success(), "{}", stderr(&run));
+    let scene = simulate_scene(
+        dir.path(),
+        &["--size", "768", "--views", "3", "--seed", "2"],
+    );
     let out_dir = dir.path().join("out");
     std::fs::create_dir(&out_dir).unwrap();
     let views: Vec<String> = (0..3)

@@ -239,6 +239,18 @@ pub struct PixelGrid {
 }
 
 impl PixelGrid {
+    /// The same grid as the rasteriser's [`crate::rasterize::GridSpec`] in EPSG:3857.
+    pub fn grid_spec(&self) -> crate::rasterize::GridSpec {
+        crate::rasterize::GridSpec {
+            crs: "EPSG:3857".into(),
+            origin_x: self.origin_x_m,
+            origin_y: self.origin_y_m,
+            pixel_size_m: self.pixel_size_m,
+            width: self.width,
+            height: self.height,
+        }
+    }
+
     /// EPSG:3857 coordinates of the centre of pixel (col, row).
     pub fn pixel_centre(&self, col: usize, row: usize) -> (f64, f64) {
         (
