@@ -308,6 +308,11 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Profile'
+            application/geo+json:
+              schema: {}
+            text/csv:
+              schema:
+                type: string
         '400':
           description: Malformed JSON
           content:
@@ -1323,6 +1328,13 @@ components:
           type: integer
           description: Samples with a height.
           minimum: 0
+    ProfileFormat:
+      type: string
+      description: How the samples come back.
+      enum:
+      - json
+      - geojson
+      - csv
     ProfileGeometry:
       oneOf:
       - type: object
@@ -1363,6 +1375,8 @@ components:
       required:
       - geometry
       properties:
+        format:
+          $ref: '#/components/schemas/ProfileFormat'
         geometry:
           $ref: '#/components/schemas/ProfileGeometry'
         heights:

@@ -9,6 +9,8 @@ use std::sync::Arc;
 
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
 use axum::Json;
 use engine::tiles::{TileId, TileSize};
 use serde::{Deserialize, Serialize};
@@ -90,6 +92,24 @@ pub struct ProfileRequest {
     /// Heights above the ellipsoid (default, as the layer holds them) or the EGM96 geoid.
     #[serde(default)]
     pub heights: Heights,
+    #[serde(default)]
+    pub format: ProfileFormat,
+}
+
+/// How the samples come back.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ProfileFormat {
+    /// A [`Profile`] object (application/json).
+    #[default]
+    Json,
+    /// A GeoJSON FeatureCollection of Point features, the height as each point's third
+    /// coordinate (absent where there is no data) and in its properties
+    /// (application/geo+json): GIS software opens it as a layer.
+    Geojson,
+    /// One line per sample: `distance_m,lon,lat,height_m,confidence`, empty where there is
+    /// no data (text/csv).
+    Csv,
 }
 
 /// One sample.
@@ -195,7 +215,11 @@ fn sample_line(vertices: &[(f64, f64)], step_m: f64) -> Result<Vec<(f64, f64, f6
     params(("layer" = String, Path, description = "Layer name")),
     request_body = ProfileRequest,
     responses(
-        (status = 200, description = "Samples, in order", body = Profile),
+        (status = 200, description = "Samples, in order", content(
+            (Profile = "application/json"),
+            (serde_json::Value = "application/geo+json"),
+            (String = "text/csv")
+        )),
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Too many samples or tiles", body = Problem, content_type = "application/problem+json"),
@@ -208,7 +232,7 @@ pub async fn profile(
     State(state): State<SharedState>,
     Path(layer): Path<String>,
     body: Result<Json<ProfileRequest>, JsonRejection>,
-) -> Result<Json<Profile>, ApiError> {
+) -> Result<Response, ApiError> {
     let Json(request) = body.map_err(|e| ApiError::new(e.status(), e.body_text()))?;
     let index = find_layer(&state, &layer)?;
     let native_gsd_m = state.tiles.layers[index].source.metadata().native_gsd_m;
@@ -270,13 +294,62 @@ pub async fn profile(
             },
         )
         .collect();
-    Ok(Json(Profile {
+    let profile = Profile {
         layer,
         heights: request.heights,
         length_m,
         valid: samples.iter().filter(|s| s.height_m.is_some()).count(),
         samples,
-    }))
+    };
+    Ok(match request.format {
+        ProfileFormat::Json => Json(profile).into_response(),
+        ProfileFormat::Geojson => (
+            [(header::CONTENT_TYPE, "application/geo+json")],
+            Json(geojson(&profile)),
+        )
+            .into_response(),
+        ProfileFormat::Csv => ([(header::CONTENT_TYPE, "text/csv")], csv(&profile)).into_response(),
+    })
+}
+
+/// The samples as a GeoJSON FeatureCollection of 3-D points.
+fn geojson(profile: &Profile) -> serde_json::Value {
+    let features: Vec<serde_json::Value> = profile
+        .samples
+        .iter()
+        .map(|s| {
+            let mut position = vec![s.lon, s.lat];
+            position.extend(s.height_m.map(f64::from));
+            serde_json::json!({
+                "type": "Feature",
+                "geometry": {"type": "Point", "coordinates": position},
+                "properties": {
+                    "distance_m": s.distance_m,
+                    "height_m": s.height_m,
+                    "confidence": s.confidence,
+                    "heights": profile.heights,
+                }
+            })
+        })
+        .collect();
+    serde_json::json!({"type": "FeatureCollection", "name": profile.layer, "features": features})
+}
+
+/// The samples as CSV with a header line.
+fn csv(profile: &Profile) -> String {
+    let field = |v: Option<String>| v.unwrap_or_default();
+    let mut out = String::from("distance_m,lon,lat,height_m,confidence\n");
+    for s in &profile.samples {
+        out.push_str(&format!(
+            "{},{},{},{},{}\n",
+            field(s.distance_m.map(|d| format!("{d:.3}"))),
+            s.lon,
+            s.lat,
+            field(s.height_m.map(|h| h.to_string())),
+            field(s.confidence.map(|c| c.to_string())),
+        ));
+    }
+    out
 }
 
 fn source_error(e: SourceError) -> ApiError {

@@ -589,6 +589,47 @@ fn profile_samples_the_surface_along_a_line_and_at_points() {
         Some(samples.iter().filter(|s| s["height_m"].is_number()).count() as u64)
     );
 
+    // The same samples as CSV, and as GeoJSON that GDAL's OGR reads as a point layer.
+    let mut as_csv = body.clone();
+    as_csv["format"] = "csv".into();
+    let r = post_profile(&fx, &as_csv);
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.header("content-type"), Some("text/csv"));
+    let text = r.text();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("distance_m,lon,lat,height_m,confidence"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), samples.len());
+    for (row, s) in rows.iter().zip(samples) {
+        // serde_json parses floats to within an ulp, not exactly.
+        let lon = row[1].parse::<f64>().unwrap();
+        assert!(
+            (lon - s["lon"].as_f64().unwrap()).abs() < 1e-12,
+            "{row:?} vs {s}"
+        );
+        let height = row[3].parse::<f64>().ok();
+        match s["height_m"].as_f64() {
+            Some(h) => assert!((height.unwrap() - h).abs() < 1e-4, "{row:?} vs {s}"),
+            None => assert_eq!(row[3], "", "{row:?}"),
+        }
+    }
+    let mut as_geojson = body.clone();
+    as_geojson["format"] = "geojson".into();
+    let r = post_profile(&fx, &as_geojson);
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.header("content-type"), Some("application/geo+json"));
+    let dir = tempfile::tempdir().unwrap();
+    let path = save(dir.path(), "profile.geojson", &r);
+    let info = run(Command::new("ogrinfo").args(["-al", "-so"]).arg(&path));
+    assert!(
+        info.contains(&format!("Feature Count: {}", samples.len())),
+        "{info}"
+    );
+    assert!(
+        info.contains("Point") && info.contains("height_m: Real"),
+        "{info}"
+    );
+
     // Points: the same heights as point queries.
     let points = [coordinates[0], coordinates[1]];
     let r = post_profile(
