@@ -157,5 +157,6 @@ fn print_urls(listen: &str, source: &dyn TileSource) {
     }
     println!("  zooms      {}–{z}", source.min_served_zoom());
     println!("  GDAL/QGIS  DSMTILES:{base}/layers/demo");
+    println!("  no plugin  {base}/layers/demo/gdal_wms.xml   (GDAL's WMS driver)");
     println!("  API        {base}/openapi.json");
 }
