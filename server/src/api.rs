@@ -375,40 +375,10 @@ pub async fn point(
     let (lon, lat) = (query.lon, query.lat);
     engine::tiles::grid::lonlat_to_mercator(lon, lat)
         .map_err(|e| ApiError::bad_request(e.to_string()))?;
-    let source = state.tiles.layers[index].source.clone();
-    let source_error = |e| match e {
-        crate::source::SourceError::Input(m) => ApiError::bad_request(m),
-        e @ crate::source::SourceError::Compute { .. } => ApiError::internal(e.to_string()),
-    };
-    // Sources that answer from tiles go through the tile cache: repeated points near each
+    // Through the tile cache where the source answers from tiles: repeated points near each
     // other cost one tile computation, not one each.
-    let sample = match source.point_tile(lon, lat).map_err(source_error)? {
-        Some(tile) => {
-            let data = state
-                .tiles
-                .data(
-                    index,
-                    tile,
-                    engine::tiles::TileSize::Standard,
-                    Priority::Interactive,
-                )
-                .await
-                .map_err(tile_error)?;
-            match data.as_ref() {
-                Some(data) => {
-                    crate::source::sample_tile(data, tile, lon, lat).map_err(source_error)?
-                }
-                None => None,
-            }
-        }
-        None => state
-            .tiles
-            .pool
-            .run(Priority::Interactive, move |_| source.point(lon, lat))
-            .await
-            .map_err(|e| tile_error(e.into()))?
-            .map_err(source_error)?,
-    };
+    let sample = crate::profile::sample_points(&state, index, &[(lon, lat)], ApiError::bad_request)
+        .await?[0];
     let heights = query.heights.unwrap_or_default();
     match sample {
         Some(s) => {

@@ -426,11 +426,12 @@ pub fn run(args: DsmArgs) -> Result<()> {
     // With --aoi: the cells inside its polygons, and tiles with none are not computed.
     let mut area_cells = 0;
     for tile in &plan.tiles {
-        let inside = aoi_in_grid.as_deref().map(|polygons| {
-            let (col0, row0) = (tile.col0 as i64, tile.row0 as i64);
-            let window = plan.grid.window(col0, row0, tile.width, tile.height);
-            cells_inside(&window, polygons)
-        });
+        let window = plan
+            .grid
+            .window(tile.col0 as i64, tile.row0 as i64, tile.width, tile.height);
+        let inside = aoi_in_grid
+            .as_deref()
+            .map(|polygons| cells_inside(&window, polygons));
         let report = |pairs| TileReport {
             index: tile.index,
             col0: tile.col0,
@@ -457,12 +458,6 @@ pub fn run(args: DsmArgs) -> Result<()> {
             keep_inside(&mut result, inside);
         }
         if let Some(geoid) = &geoid {
-            let window = plan.grid.window(
-                tile.col0 as i64,
-                tile.row0 as i64,
-                result.elevation_m.width,
-                result.elevation_m.height,
-            );
             geoid
                 .to_geoid_heights(&mut result.elevation_m, &window)
                 .with_context(|| format!("geoid heights of tile {}", tile.index + 1))?;

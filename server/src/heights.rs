@@ -36,7 +36,7 @@ pub async fn check_available(heights: Heights) -> Result<(), ApiError> {
     if heights == Heights::Ellipsoid {
         return Ok(());
     }
-    tokio::task::spawn_blocking(|| Geoid::egm96().map(drop))
+    tokio::task::spawn_blocking(|| Geoid::with_egm96(|_| ()))
         .await
         .map_err(|e| ApiError::internal(e.to_string()))?
         .map_err(geoid_unavailable)
@@ -52,9 +52,8 @@ pub async fn convert(
         return Ok(());
     }
     let undulations = tokio::task::spawn_blocking(move || {
-        let geoid = Geoid::egm96()?;
         let (lon, lat): (Vec<f64>, Vec<f64>) = positions.into_iter().unzip();
-        geoid.undulation_m(&lon, &lat)
+        Geoid::with_egm96(|geoid| geoid.undulation_m(&lon, &lat))?
     })
     .await
     .map_err(|e| ApiError::internal(e.to_string()))?

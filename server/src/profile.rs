@@ -179,7 +179,7 @@ fn sample_line(vertices: &[(f64, f64)], step_m: f64) -> Result<Vec<(f64, f64, f6
         .collect();
     let count: f64 = lengths
         .iter()
-        .map(|l| (l / step_m).ceil().max(1.0))
+        .map(|&l| steps(l, step_m) as f64)
         .sum::<f64>()
         + 1.0;
     if count > MAX_SAMPLES as f64 {
@@ -277,9 +277,9 @@ pub async fn profile(
             )
         }
     };
-    let samples = sample_points(&state, index, &points).await?;
+    let positions: Vec<(f64, f64)> = points.iter().map(|&(lon, lat, _)| (lon, lat)).collect();
+    let samples = sample_points(&state, index, &positions, ApiError::unprocessable).await?;
     let mut heights: Vec<Option<f32>> = samples.iter().map(|s| s.map(|s| s.height_m)).collect();
-    let positions = points.iter().map(|&(lon, lat, _)| (lon, lat)).collect();
     crate::heights::convert(request.heights, positions, &mut heights).await?;
     let samples: Vec<ProfileSample> = points
         .iter()
@@ -352,23 +352,23 @@ fn csv(profile: &Profile) -> String {
     out
 }
 
-fn source_error(e: SourceError) -> ApiError {
-    match e {
-        SourceError::Input(m) => ApiError::unprocessable(m),
-        e @ SourceError::Compute { .. } => ApiError::internal(e.to_string()),
-    }
-}
-
-/// The height at each point, as `GET /layers/{layer}/point` gives it.
-async fn sample_points(
+/// The (ellipsoidal) height at each lon/lat point, answered from the tile a point query
+/// uses, or by sources that sample themselves (a DSM raster) in one compute task. Problems
+/// with a position become `input_error` (400 for a query string, 422 for a JSON body).
+pub(crate) async fn sample_points(
     state: &SharedState,
     index: usize,
-    points: &[(f64, f64, Option<f64>)],
+    points: &[(f64, f64)],
+    input_error: fn(String) -> ApiError,
 ) -> Result<Vec<Option<PointSample>>, ApiError> {
+    let source_error = |e: SourceError| match e {
+        SourceError::Input(m) => input_error(m),
+        e @ SourceError::Compute { .. } => ApiError::internal(e.to_string()),
+    };
     let source = state.tiles.layers[index].source.clone();
     let mut by_tile: HashMap<TileId, Vec<usize>> = HashMap::new();
     let mut untiled = Vec::new();
-    for (i, &(lon, lat, _)) in points.iter().enumerate() {
+    for (i, &(lon, lat)) in points.iter().enumerate() {
         match source.point_tile(lon, lat).map_err(source_error)? {
             Some(tile) => by_tile.entry(tile).or_default().push(i),
             None => untiled.push(i),

@@ -465,14 +465,14 @@ fn in_reference(
     size: TileSize,
     heights: HeightReference,
 ) -> Result<Option<TileData>, TileServiceError> {
-    let failed = |e: String| TileServiceError::Failed(format!("geoid heights of tile {tile}: {e}"));
-    let Some(geoid) = Geoid::for_reference(heights).map_err(|e| failed(e.to_string()))? else {
+    if heights == HeightReference::Ellipsoid {
         return Ok(None);
-    };
+    }
+    let failed = |e: String| TileServiceError::Failed(format!("geoid heights of tile {tile}: {e}"));
     let window = tile.pixel_grid(size).grid_spec();
     let mut converted = data.clone();
-    geoid
-        .to_geoid_heights(&mut converted.heights, &window)
+    Geoid::with_egm96(|geoid| geoid.to_geoid_heights(&mut converted.heights, &window))
+        .and_then(|converted| converted)
         .map_err(|e| failed(e.to_string()))?;
     Ok(Some(converted))
 }

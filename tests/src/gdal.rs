@@ -57,38 +57,30 @@ pub fn tile_of(lon: f64, lat: f64, z: u32) -> (u32, u32) {
 /// Asserts that `gdalinfo -json` output describes band 1 as dsmtiles labels heights: the
 /// description, the unit m and the vertical reference.
 pub fn assert_labelled_as_heights(info: &serde_json::Value) {
-    let band = &info["bands"][0];
-    assert_eq!(band["unit"], "m", "{band}");
-    assert_eq!(
-        band["description"], "height above the WGS 84 ellipsoid",
-        "{band}"
-    );
-    assert_eq!(
-        info["metadata"][""]["VERTICAL_REFERENCE"], "WGS 84 ellipsoid",
-        "{}",
-        info["metadata"]
+    assert_height_labels(
+        info,
+        "height above the WGS 84 ellipsoid",
+        "WGS 84 ellipsoid",
     );
 }
 
 /// Asserts that `gdalinfo -json` output describes band 1 as heights above the EGM96 geoid:
 /// description, unit, vertical reference, and a compound CRS with "EGM96 height".
 pub fn assert_labelled_as_geoid_heights(info: &serde_json::Value) {
-    let band = &info["bands"][0];
-    assert_eq!(band["unit"], "m", "{band}");
-    assert_eq!(
-        band["description"], "height above the EGM96 geoid",
-        "{band}"
-    );
-    assert_eq!(
-        info["metadata"][""]["VERTICAL_REFERENCE"], "EGM96 geoid",
-        "{}",
-        info["metadata"]
-    );
+    assert_height_labels(info, "height above the EGM96 geoid", "EGM96 geoid");
     let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap_or_default();
     assert!(
         wkt.starts_with("COMPOUNDCRS") && wkt.contains("VERTCRS[\"EGM96 height\""),
         "{wkt}"
     );
+}
+
+fn assert_height_labels(info: &serde_json::Value, description: &str, reference: &str) {
+    let band = &info["bands"][0];
+    assert_eq!(band["unit"], "m", "{band}");
+    assert_eq!(band["description"], description, "{band}");
+    let metadata = &info["metadata"];
+    assert_eq!(metadata[""]["VERTICAL_REFERENCE"], reference, "{metadata}");
 }
 
 /// Runs a command that reads lines on stdin and answers on stdout: its output. Stdin is fed

@@ -57,6 +57,22 @@ impl Geoid {
         }
     }
 
+    /// Runs `f` with this thread's EGM96 geoid, made on its first use: making one costs
+    /// about 8 ms (PROJ opens the grid and the probe runs), too much per tile or request.
+    /// A failure is not kept, so a later call tries again.
+    pub fn with_egm96<R>(f: impl FnOnce(&Geoid) -> R) -> Result<R, GisError> {
+        thread_local! {
+            // PROJ objects are not Send: one per thread.
+            static EGM96: std::cell::OnceCell<Geoid> = const { std::cell::OnceCell::new() };
+        }
+        EGM96.with(|cell| {
+            if cell.get().is_none() {
+                let _ = cell.set(Self::egm96()?);
+            }
+            Ok(f(cell.get().expect("set just above")))
+        })
+    }
+
     /// Geoid undulation `N` (m, geoid above the ellipsoid) at each lon/lat (degrees).
     pub fn undulation_m(&self, lon_deg: &[f64], lat_deg: &[f64]) -> Result<Vec<f64>, GisError> {
         let (mut x, mut y) = (lon_deg.to_vec(), lat_deg.to_vec());
