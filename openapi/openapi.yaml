@@ -7,6 +7,45 @@ info:
     identifier: MIT OR Apache-2.0
   version: 0.1.0
 paths:
+  /:
+    get:
+      tags:
+      - crate::pages
+      summary: 'An HTML index of the served layers: each with its viewer, TileJSON and GDAL WMS links.'
+      operationId: index
+      responses:
+        '200':
+          description: HTML index of the layers
+          content:
+            text/html:
+              schema:
+                type: string
+  /assets/viewer.css:
+    get:
+      tags:
+      - crate::pages
+      summary: The pages' style sheet.
+      operationId: viewer_css
+      responses:
+        '200':
+          description: CSS
+          content:
+            text/css:
+              schema:
+                type: string
+  /assets/viewer.js:
+    get:
+      tags:
+      - crate::pages
+      summary: The viewer's script.
+      operationId: viewer_js
+      responses:
+        '200':
+          description: JavaScript
+          content:
+            text/javascript:
+              schema:
+                type: string
   /health:
     get:
       tags: []
@@ -960,6 +999,34 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/viewer:
+    get:
+      tags:
+      - crate::pages
+      summary: |-
+        A map of the layer in the browser: colour relief and hillshade from its GeoTIFF tiles,
+        the height under the pointer, and profiles along lines drawn on it.
+      operationId: viewer
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      responses:
+        '200':
+          description: HTML map viewer
+          content:
+            text/html:
+              schema:
+                type: string
+        '404':
+          description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /metrics:
     get:
       tags: []
@@ -1187,6 +1254,7 @@ components:
       - native_gsd_m
       - tilejson
       - gdal_wms
+      - viewer
       properties:
         bounds:
           type: array
@@ -1234,6 +1302,9 @@ components:
         tilejson:
           type: string
           description: URL path of the layer's TileJSON.
+        viewer:
+          type: string
+          description: URL path of the layer's map viewer (an HTML page).
     PointElevation:
       type: object
       description: Elevation at one position.

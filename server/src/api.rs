@@ -28,6 +28,10 @@ use crate::tile_cache::{TileFormat, TileService, TileServiceError};
 Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 9457 problem+json."
     ),
     paths(
+        crate::pages::index,
+        crate::pages::viewer,
+        crate::pages::viewer_js,
+        crate::pages::viewer_css,
         health,
         metrics,
         list_layers,
@@ -121,6 +125,8 @@ pub struct LayerInfo {
     pub tilejson: String,
     /// URL path of the layer's GDAL WMS service description (GDAL and QGIS without the plugin).
     pub gdal_wms: String,
+    /// URL path of the layer's map viewer (an HTML page).
+    pub viewer: String,
 }
 
 fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
@@ -137,6 +143,7 @@ fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
         height_max_m: meta.height_range_m.map(|r| r.1),
         tilejson: format!("/layers/{}/tilejson.json", layer.name),
         gdal_wms: format!("/layers/{}/gdal_wms.xml", layer.name),
+        viewer: format!("/layers/{}/viewer", layer.name),
     }
 }
 
@@ -613,6 +620,10 @@ async fn fallback() -> ApiError {
 /// The service's routes with problem+json errors, panic catching and request counting.
 pub fn router(state: SharedState) -> Router {
     Router::new()
+        .route("/", get(crate::pages::index))
+        .route("/assets/viewer.js", get(crate::pages::viewer_js))
+        .route("/assets/viewer.css", get(crate::pages::viewer_css))
+        .route("/layers/{layer}/viewer", get(crate::pages::viewer))
         .route("/health", get(health))
         .route("/metrics", get(metrics))
         .route("/openapi.json", get(openapi_json))

@@ -138,6 +138,7 @@ fn print_urls(listen: &str, source: &dyn TileSource) {
     let z = engine::tiles::grid::zoom_for_gsd(meta.native_gsd_m, lat, 256).unwrap_or(18);
     let tile = TileId::containing(lon, lat, z).ok();
     println!("dsmtiles demo: a synthetic city, DSM computed per tile from its views");
+    println!("  viewer     {base}/layers/demo/viewer   (open in a browser)");
     println!("  layers     {base}/layers");
     println!("  TileJSON   {base}/layers/demo/tilejson.json");
     if let Some(t) = tile {

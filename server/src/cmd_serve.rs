@@ -13,15 +13,16 @@ use crate::layer::{parse_layer_flag, ConfigFile, Layer, LayerConfig, LayerKind};
 use crate::metrics::Metrics;
 use crate::tile_cache::{CacheSettings, TileService};
 
-/// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium), point queries and
-/// area jobs over HTTP.
+/// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium), point queries,
+/// profiles and area jobs over HTTP, with a map viewer per layer.
 #[derive(Debug, Args)]
 #[command(after_help = "Examples:
   dsmtiles serve --layer reunion=dsm.tif
   dsmtiles serve --layer city='scene/view_*.tif'
   dsmtiles serve --config dsmtiles.toml --listen 0.0.0.0:8080 --cache-dir /var/cache/dsmtiles
 
-Then open http://127.0.0.1:8080/layers and /openapi.json; in QGIS or any GDAL tool,
+Then open http://127.0.0.1:8080/ in a browser (a map viewer per layer: relief, the height
+under the pointer, profiles), /layers and /openapi.json; in QGIS or any GDAL tool,
 DSMTILES:http://127.0.0.1:8080/layers/NAME (the driver in target/release/gdalplugins), or
 without the driver http://127.0.0.1:8080/layers/NAME/gdal_wms.xml (GDAL's WMS driver).
 Heights along a line: POST /layers/NAME/profile with a GeoJSON LineString. Heights above

@@ -19,6 +19,7 @@ pub mod jobs;
 pub mod layer;
 pub mod matcher_factory;
 pub mod metrics;
+pub mod pages;
 pub mod pipeline_source;
 pub mod problem;
 pub mod profile;

@@ -1,5 +1,6 @@
 //! Helpers for the end-to-end tests: find (or build) the real binaries, run them.
 
+pub mod browser;
 pub mod gdal;
 
 use std::path::{Path, PathBuf};

@@ -1,0 +1,673 @@
+// dsmtiles map viewer: one layer's Float32 GeoTIFF tiles, decoded in the browser and drawn
+// as colour relief with hillshade. No external scripts: it talks only to this server.
+"use strict";
+
+const EARTH_RADIUS_M = 6378137;
+const HALF_WORLD_M = Math.PI * EARTH_RADIUS_M;
+const TILE_PX = 256;
+const SUN_AZIMUTH_DEG = 315;
+const SUN_ALTITUDE_DEG = 45;
+const RAMP = [
+  [0.0, [47, 84, 150]],
+  [0.2, [64, 158, 128]],
+  [0.45, [176, 210, 110]],
+  [0.7, [232, 190, 100]],
+  [0.88, [190, 120, 80]],
+  [1.0, [250, 250, 250]],
+];
+
+const layerName = document.querySelector('meta[name="dsmtiles-layer"]').content;
+const canvas = document.getElementById("map");
+const ctx = canvas.getContext("2d");
+const ui = {
+  status: document.getElementById("status"),
+  readout: document.getElementById("readout"),
+  legend: document.getElementById("legend"),
+  legendLow: document.getElementById("legend-low"),
+  legendHigh: document.getElementById("legend-high"),
+  heights: document.getElementById("heights"),
+  shading: document.getElementById("shading"),
+  profileButton: document.getElementById("profile-draw"),
+  profileCompute: document.getElementById("profile-compute"),
+  profileClear: document.getElementById("profile-clear"),
+  profile: document.getElementById("profile"),
+  profileSummary: document.getElementById("profile-summary"),
+  profileChart: document.getElementById("profile-chart"),
+};
+
+const view = { zoom: 0, centreX: 0, centreY: 0 };
+let layer = null;
+const tiles = new Map();
+let drawPending = false;
+let profileMode = false;
+let profileVertices = [];
+const errors = [];
+
+window.addEventListener("error", (e) => reportError(e.message));
+window.addEventListener("unhandledrejection", (e) => reportError(String(e.reason)));
+
+function reportError(message) {
+  errors.push(message);
+  document.body.dataset.errors = String(errors.length);
+  setStatus(message, true);
+}
+
+function setStatus(text, isError = false) {
+  ui.status.textContent = text;
+  ui.status.classList.toggle("error", isError);
+}
+
+// --- Web Mercator ------------------------------------------------------------------------
+
+function lonLatToMercator(lon, lat) {
+  const y = Math.log(Math.tan(Math.PI / 4 + (lat * Math.PI) / 360)) * EARTH_RADIUS_M;
+  return [(lon * Math.PI * EARTH_RADIUS_M) / 180, y];
+}
+
+function mercatorToLonLat(x, y) {
+  const lat = (2 * Math.atan(Math.exp(y / EARTH_RADIUS_M)) - Math.PI / 2) * (180 / Math.PI);
+  return [(x / HALF_WORLD_M) * 180, lat];
+}
+
+/** Mercator metres per device pixel at the view's zoom. */
+function metresPerPixel() {
+  return (2 * HALF_WORLD_M) / (TILE_PX * 2 ** view.zoom) / window.devicePixelRatio;
+}
+
+function canvasToMercator(px, py) {
+  const res = metresPerPixel();
+  return [
+    view.centreX + (px - canvas.width / 2) * res,
+    view.centreY - (py - canvas.height / 2) * res,
+  ];
+}
+
+function mercatorToCanvas(x, y) {
+  const res = metresPerPixel();
+  return [(x - view.centreX) / res + canvas.width / 2, (view.centreY - y) / res + canvas.height / 2];
+}
+
+/** The zoom whose tiles are drawn: the nearest served one. */
+function tileZoom() {
+  return Math.min(layer.maxzoom, Math.max(layer.minzoom, Math.round(view.zoom)));
+}
+
+// --- GeoTIFF tiles ---------------------------------------------------------------------
+
+const TIFF_TAGS = {
+  width: 256,
+  height: 257,
+  bitsPerSample: 258,
+  compression: 259,
+  stripOffsets: 273,
+  stripByteCounts: 279,
+  predictor: 317,
+  sampleFormat: 339,
+};
+
+function readIfd(dv, littleEndian) {
+  const entries = new Map();
+  const ifd = dv.getUint32(4, littleEndian);
+  const count = dv.getUint16(ifd, littleEndian);
+  for (let i = 0; i < count; i++) {
+    const at = ifd + 2 + i * 12;
+    const tag = dv.getUint16(at, littleEndian);
+    const type = dv.getUint16(at + 2, littleEndian);
+    const n = dv.getUint32(at + 4, littleEndian);
+    const size = type === 3 ? 2 : 4;
+    if (type !== 3 && type !== 4) continue;
+    const base = n * size <= 4 ? at + 8 : dv.getUint32(at + 8, littleEndian);
+    const values = [];
+    for (let k = 0; k < n; k++) {
+      values.push(size === 2 ? dv.getUint16(base + k * 2, littleEndian) : dv.getUint32(base + k * 4, littleEndian));
+    }
+    entries.set(tag, values);
+  }
+  return entries;
+}
+
+async function inflate(bytes) {
+  const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("deflate"));
+  return new Uint8Array(await new Response(stream).arrayBuffer());
+}
+
+/** Heights of a single-band Float32 TIFF (NaN = nodata), row-major. */
+async function decodeFloatTiff(buffer) {
+  const dv = new DataView(buffer);
+  const order = dv.getUint16(0, false);
+  if (order !== 0x4949 && order !== 0x4d4d) throw new Error("tile is not a TIFF");
+  const le = order === 0x4949;
+  const tags = readIfd(dv, le);
+  const get = (name, fallback) => (tags.get(TIFF_TAGS[name]) || [fallback])[0];
+  const width = get("width");
+  const height = get("height");
+  const compression = get("compression", 1);
+  if (get("bitsPerSample") !== 32 || get("sampleFormat", 1) !== 3 || get("predictor", 1) !== 1) {
+    throw new Error("tile is not an unpredicted Float32 TIFF");
+  }
+  const raw = new Uint8Array(width * height * 4);
+  const offsets = tags.get(TIFF_TAGS.stripOffsets);
+  const counts = tags.get(TIFF_TAGS.stripByteCounts);
+  let filled = 0;
+  for (let i = 0; i < offsets.length; i++) {
+    let strip = new Uint8Array(buffer, offsets[i], counts[i]);
+    if (compression === 8 || compression === 32946) strip = await inflate(strip);
+    else if (compression !== 1) throw new Error(`TIFF compression ${compression} is not supported`);
+    raw.set(strip.subarray(0, raw.length - filled), filled);
+    filled += strip.length;
+  }
+  const values = new Float32Array(width * height);
+  const rdv = new DataView(raw.buffer);
+  for (let i = 0; i < values.length; i++) values[i] = rdv.getFloat32(i * 4, le);
+  return { width, height, values };
+}
+
+function heightsQuery() {
+  return ui.heights.value === "egm96" ? "?heights=egm96" : "";
+}
+
+function tileKey(z, x, y) {
+  return `${z}/${x}/${y}${heightsQuery()}`;
+}
+
+async function problemDetail(response) {
+  try {
+    return (await response.json()).detail || response.statusText;
+  } catch {
+    return response.statusText;
+  }
+}
+
+function loadTile(z, x, y) {
+  const key = tileKey(z, x, y);
+  if (tiles.has(key)) return tiles.get(key);
+  const entry = { state: "loading", data: null };
+  tiles.set(key, entry);
+  fetch(`/layers/${encodeURIComponent(layerName)}/tiles/${z}/${x}/${y}.tif${heightsQuery()}`)
+    .then(async (response) => {
+      if (response.status === 204) {
+        entry.state = "empty";
+      } else if (!response.ok) {
+        entry.state = "failed";
+        reportError(`tile ${z}/${x}/${y}: ${await problemDetail(response)}`);
+      } else {
+        entry.data = (await decodeFloatTiff(await response.arrayBuffer())).values;
+        entry.state = "ready";
+      }
+    })
+    .catch((e) => {
+      entry.state = "failed";
+      reportError(`tile ${z}/${x}/${y}: ${e.message}`);
+    })
+    .finally(scheduleDraw);
+  return entry;
+}
+
+// --- drawing ---------------------------------------------------------------------------
+
+function scheduleDraw() {
+  if (drawPending) return;
+  drawPending = true;
+  requestAnimationFrame(() => {
+    drawPending = false;
+    draw();
+  });
+}
+
+/** The visible tiles of zoom z as a grid, loading those not yet asked for. */
+function visibleTiles(z) {
+  const span = (2 * HALF_WORLD_M) / 2 ** z;
+  const [x0, y1] = canvasToMercator(0, 0);
+  const [x1, y0] = canvasToMercator(canvas.width, canvas.height);
+  const last = 2 ** z - 1;
+  const clampIndex = (v) => Math.min(last, Math.max(0, v));
+  const tx0 = clampIndex(Math.floor((x0 + HALF_WORLD_M) / span));
+  const tx1 = clampIndex(Math.floor((x1 + HALF_WORLD_M) / span));
+  const ty0 = clampIndex(Math.floor((HALF_WORLD_M - y1) / span));
+  const ty1 = clampIndex(Math.floor((HALF_WORLD_M - y0) / span));
+  const grid = { z, tx0, ty0, nx: tx1 - tx0 + 1, ny: ty1 - ty0 + 1, cells: [], pending: 0 };
+  for (let ty = ty0; ty <= ty1; ty++) {
+    for (let tx = tx0; tx <= tx1; tx++) {
+      const entry = loadTile(z, tx, ty);
+      if (entry.state === "loading") grid.pending++;
+      grid.cells.push(entry.state === "ready" ? entry.data : null);
+    }
+  }
+  return grid;
+}
+
+/** Height of global pixel (ix, iy) of the grid's zoom; NaN outside the loaded tiles. */
+function pixelHeight(grid, ix, iy) {
+  const tx = Math.floor(ix / TILE_PX) - grid.tx0;
+  const ty = Math.floor(iy / TILE_PX) - grid.ty0;
+  if (tx < 0 || ty < 0 || tx >= grid.nx || ty >= grid.ny) return NaN;
+  const data = grid.cells[ty * grid.nx + tx];
+  if (!data) return NaN;
+  return data[(iy - (ty + grid.ty0) * TILE_PX) * TILE_PX + (ix - (tx + grid.tx0) * TILE_PX)];
+}
+
+/** Bilinear height at continuous global pixel coordinates (pixel centres at integers). */
+function sampleHeight(grid, gx, gy) {
+  const ix = Math.floor(gx);
+  const iy = Math.floor(gy);
+  const fx = gx - ix;
+  const fy = gy - iy;
+  const h00 = pixelHeight(grid, ix, iy);
+  const h10 = pixelHeight(grid, ix + 1, iy);
+  const h01 = pixelHeight(grid, ix, iy + 1);
+  const h11 = pixelHeight(grid, ix + 1, iy + 1);
+  if (Number.isFinite(h00 + h10 + h01 + h11)) {
+    return (h00 * (1 - fx) + h10 * fx) * (1 - fy) + (h01 * (1 - fx) + h11 * fx) * fy;
+  }
+  return pixelHeight(grid, Math.round(gx), Math.round(gy));
+}
+
+function viewHeights(grid) {
+  const { width, height } = canvas;
+  const pixelM = (2 * HALF_WORLD_M) / 2 ** grid.z / TILE_PX;
+  const res = metresPerPixel();
+  const heights = new Float32Array(width * height);
+  for (let py = 0; py < height; py++) {
+    const my = view.centreY - (py + 0.5 - height / 2) * res;
+    const gy = (HALF_WORLD_M - my) / pixelM - 0.5;
+    for (let px = 0; px < width; px++) {
+      const mx = view.centreX + (px + 0.5 - width / 2) * res;
+      heights[py * width + px] = sampleHeight(grid, (mx + HALF_WORLD_M) / pixelM - 0.5, gy);
+    }
+  }
+  return heights;
+}
+
+/** 2nd and 98th percentiles of the finite heights (every 7th pixel). */
+function heightRange(heights) {
+  const sample = [];
+  for (let i = 0; i < heights.length; i += 7) if (Number.isFinite(heights[i])) sample.push(heights[i]);
+  if (sample.length === 0) return null;
+  sample.sort((a, b) => a - b);
+  const at = (q) => sample[Math.min(sample.length - 1, Math.floor(q * sample.length))];
+  const low = at(0.02);
+  return [low, Math.max(at(0.98), low + 0.5)];
+}
+
+function rampColour(t) {
+  const u = Math.min(1, Math.max(0, t));
+  for (let i = 1; i < RAMP.length; i++) {
+    if (u <= RAMP[i][0]) {
+      const [t0, c0] = RAMP[i - 1];
+      const [t1, c1] = RAMP[i];
+      const f = (u - t0) / (t1 - t0);
+      return c0.map((c, k) => c + (c1[k] - c) * f);
+    }
+  }
+  return RAMP[RAMP.length - 1][1];
+}
+
+function shade(heights, range) {
+  const { width, height } = canvas;
+  const image = ctx.createImageData(width, height);
+  const res = metresPerPixel();
+  const az = (SUN_AZIMUTH_DEG * Math.PI) / 180;
+  const alt = (SUN_ALTITUDE_DEG * Math.PI) / 180;
+  const sun = [Math.sin(az) * Math.cos(alt), Math.cos(az) * Math.cos(alt), Math.sin(alt)];
+  const mode = ui.shading.value;
+  for (let py = 0; py < height; py++) {
+    const [, my] = canvasToMercator(0, py + 0.5);
+    const groundRes = res * Math.cos((mercatorToLonLat(0, my)[1] * Math.PI) / 180);
+    for (let px = 0; px < width; px++) {
+      const i = py * width + px;
+      const h = heights[i];
+      if (!Number.isFinite(h)) continue;
+      const at = (x, y) => {
+        if (x < 0 || y < 0 || x >= width || y >= height) return h;
+        const v = heights[y * width + x];
+        return Number.isFinite(v) ? v : h;
+      };
+      const dzdx = (at(px + 1, py) - at(px - 1, py)) / (2 * groundRes);
+      const dzdy = (at(px, py - 1) - at(px, py + 1)) / (2 * groundRes);
+      const lit = Math.max(0, (-dzdx * sun[0] - dzdy * sun[1] + sun[2]) / Math.hypot(dzdx, dzdy, 1));
+      let rgb;
+      if (mode === "hillshade") rgb = [255 * lit, 255 * lit, 255 * lit];
+      else {
+        const colour = rampColour((h - range[0]) / (range[1] - range[0]));
+        const light = mode === "colour" ? 1 : 0.3 + 0.7 * lit;
+        rgb = colour.map((c) => c * light);
+      }
+      image.data[i * 4] = rgb[0];
+      image.data[i * 4 + 1] = rgb[1];
+      image.data[i * 4 + 2] = rgb[2];
+      image.data[i * 4 + 3] = 255;
+    }
+  }
+  return image;
+}
+
+function drawProfileLine() {
+  if (profileVertices.length === 0) return;
+  ctx.save();
+  ctx.lineWidth = 2 * window.devicePixelRatio;
+  ctx.strokeStyle = "#e0218a";
+  ctx.fillStyle = "#e0218a";
+  ctx.beginPath();
+  profileVertices.forEach(([lon, lat], i) => {
+    const [x, y] = mercatorToCanvas(...lonLatToMercator(lon, lat));
+    if (i === 0) ctx.moveTo(x, y);
+    else ctx.lineTo(x, y);
+  });
+  ctx.stroke();
+  for (const [lon, lat] of profileVertices) {
+    const [x, y] = mercatorToCanvas(...lonLatToMercator(lon, lat));
+    ctx.beginPath();
+    ctx.arc(x, y, 4 * window.devicePixelRatio, 0, 2 * Math.PI);
+    ctx.fill();
+  }
+  ctx.restore();
+}
+
+let lastGrid = null;
+
+function draw() {
+  const grid = visibleTiles(tileZoom());
+  lastGrid = grid;
+  const heights = viewHeights(grid);
+  const range = heightRange(heights);
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (range) {
+    ctx.putImageData(shade(heights, range), 0, 0);
+    ui.legendLow.textContent = `${range[0].toFixed(1)} m`;
+    ui.legendHigh.textContent = `${range[1].toFixed(1)} m`;
+    ui.legend.hidden = ui.shading.value === "hillshade";
+  } else {
+    ui.legend.hidden = true;
+  }
+  drawProfileLine();
+  const failed = [...tiles.values()].filter((t) => t.state === "failed").length;
+  document.body.dataset.tileZoom = String(grid.z);
+  if (grid.pending > 0) {
+    document.body.dataset.state = "loading";
+    if (!ui.status.classList.contains("error")) setStatus(`loading ${grid.pending} tile(s)…`);
+  } else {
+    document.body.dataset.state = "ready";
+    if (failed === 0 && !ui.status.classList.contains("error")) {
+      setStatus(range ? `zoom ${view.zoom.toFixed(2)}, tiles of zoom ${grid.z}` : "no data in view");
+    }
+  }
+  updateHash();
+}
+
+// --- view state ------------------------------------------------------------------------
+
+function updateHash() {
+  const [lon, lat] = mercatorToLonLat(view.centreX, view.centreY);
+  const hash = `#${view.zoom.toFixed(2)}/${lat.toFixed(6)}/${lon.toFixed(6)}`;
+  if (location.hash !== hash) history.replaceState(null, "", hash);
+}
+
+function viewFromHash() {
+  const parts = location.hash.slice(1).split("/").map(Number);
+  if (parts.length !== 3 || !parts.every(Number.isFinite)) return false;
+  const [zoom, lat, lon] = parts;
+  setZoom(zoom);
+  [view.centreX, view.centreY] = lonLatToMercator(lon, Math.max(-85, Math.min(85, lat)));
+  return true;
+}
+
+function setZoom(zoom) {
+  view.zoom = Math.min(layer.maxzoom + 4, Math.max(layer.minzoom - 1, zoom));
+}
+
+function fitToBounds() {
+  const [w, s, e, n] = layer.bounds;
+  const [x0, y0] = lonLatToMercator(w, s);
+  const [x1, y1] = lonLatToMercator(e, n);
+  const spanPx = Math.max((x1 - x0) / canvas.width, (y1 - y0) / canvas.height) * 1.1;
+  const res = spanPx * window.devicePixelRatio;
+  setZoom(Math.log2((2 * HALF_WORLD_M) / TILE_PX / res));
+  view.centreX = (x0 + x1) / 2;
+  view.centreY = (y0 + y1) / 2;
+}
+
+function resizeCanvas() {
+  const rect = canvas.getBoundingClientRect();
+  canvas.width = Math.max(1, Math.round(rect.width * window.devicePixelRatio));
+  canvas.height = Math.max(1, Math.round(rect.height * window.devicePixelRatio));
+}
+
+function zoomAbout(px, py, newZoom) {
+  const [mx, my] = canvasToMercator(px, py);
+  setZoom(newZoom);
+  const res = metresPerPixel();
+  view.centreX = mx - (px - canvas.width / 2) * res;
+  view.centreY = my + (py - canvas.height / 2) * res;
+  scheduleDraw();
+}
+
+// --- interaction -----------------------------------------------------------------------
+
+function eventCanvasPixel(event) {
+  const rect = canvas.getBoundingClientRect();
+  return [
+    (event.clientX - rect.left) * window.devicePixelRatio,
+    (event.clientY - rect.top) * window.devicePixelRatio,
+  ];
+}
+
+function showReadout(px, py) {
+  if (!lastGrid) return;
+  const [mx, my] = canvasToMercator(px, py);
+  const [lon, lat] = mercatorToLonLat(mx, my);
+  const pixelM = (2 * HALF_WORLD_M) / 2 ** lastGrid.z / TILE_PX;
+  const ix = Math.floor((mx + HALF_WORLD_M) / pixelM);
+  const iy = Math.floor((HALF_WORLD_M - my) / pixelM);
+  const height = pixelHeight(lastGrid, ix, iy);
+  const tile = `${lastGrid.z}/${Math.floor(ix / TILE_PX)}/${Math.floor(iy / TILE_PX)}`;
+  const col = ix - Math.floor(ix / TILE_PX) * TILE_PX;
+  const row = iy - Math.floor(iy / TILE_PX) * TILE_PX;
+  const reference = ui.heights.value === "egm96" ? "above the EGM96 geoid" : "above the WGS 84 ellipsoid";
+  const r = ui.readout;
+  r.dataset.lon = lon.toFixed(7);
+  r.dataset.lat = lat.toFixed(7);
+  r.dataset.tile = tile;
+  r.dataset.col = String(col);
+  r.dataset.row = String(row);
+  r.dataset.height = Number.isFinite(height) ? String(height) : "";
+  const where = `${lat.toFixed(6)}°, ${lon.toFixed(6)}°`;
+  r.textContent = Number.isFinite(height)
+    ? `${where}: ${height.toFixed(2)} m ${reference} (tile ${tile}, pixel ${col}, ${row})`
+    : `${where}: no data`;
+}
+
+let drag = null;
+
+canvas.addEventListener("pointerdown", (event) => {
+  canvas.setPointerCapture(event.pointerId);
+  const [px, py] = eventCanvasPixel(event);
+  drag = { px, py, centreX: view.centreX, centreY: view.centreY, moved: false };
+});
+
+canvas.addEventListener("pointermove", (event) => {
+  const [px, py] = eventCanvasPixel(event);
+  if (drag) {
+    const dx = px - drag.px;
+    const dy = py - drag.py;
+    if (Math.hypot(dx, dy) > 3 * window.devicePixelRatio) drag.moved = true;
+    if (drag.moved) {
+      const res = metresPerPixel();
+      view.centreX = drag.centreX - dx * res;
+      view.centreY = drag.centreY + dy * res;
+      scheduleDraw();
+    }
+  }
+  showReadout(px, py);
+});
+
+canvas.addEventListener("pointerup", (event) => {
+  const [px, py] = eventCanvasPixel(event);
+  if (drag && !drag.moved && profileMode) {
+    profileVertices.push(mercatorToLonLat(...canvasToMercator(px, py)));
+    ui.profileCompute.disabled = profileVertices.length < 2;
+    scheduleDraw();
+  }
+  drag = null;
+});
+
+canvas.addEventListener(
+  "wheel",
+  (event) => {
+    event.preventDefault();
+    const [px, py] = eventCanvasPixel(event);
+    zoomAbout(px, py, view.zoom - Math.sign(event.deltaY) * 0.5);
+  },
+  { passive: false },
+);
+
+document.getElementById("zoom-in").addEventListener("click", () => {
+  zoomAbout(canvas.width / 2, canvas.height / 2, view.zoom + 1);
+});
+document.getElementById("zoom-out").addEventListener("click", () => {
+  zoomAbout(canvas.width / 2, canvas.height / 2, view.zoom - 1);
+});
+document.getElementById("zoom-fit").addEventListener("click", () => {
+  fitToBounds();
+  scheduleDraw();
+});
+ui.heights.addEventListener("change", () => {
+  setStatus("");
+  scheduleDraw();
+});
+ui.shading.addEventListener("change", scheduleDraw);
+window.addEventListener("resize", () => {
+  resizeCanvas();
+  scheduleDraw();
+});
+
+// --- profile ---------------------------------------------------------------------------
+
+ui.profileButton.addEventListener("click", () => {
+  profileMode = !profileMode;
+  ui.profileButton.classList.toggle("active", profileMode);
+  ui.profileButton.textContent = profileMode ? "Drawing: click the map" : "Draw profile";
+});
+
+ui.profileClear.addEventListener("click", () => {
+  profileVertices = [];
+  ui.profileCompute.disabled = true;
+  ui.profile.hidden = true;
+  delete ui.profile.dataset.state;
+  scheduleDraw();
+});
+
+ui.profileCompute.addEventListener("click", computeProfile);
+
+/** Sample spacing: the layer's resolution, coarser where the line would pass the API's limit. */
+function profileStep(vertices) {
+  let length = 0;
+  for (let i = 1; i < vertices.length; i++) {
+    const lat = ((vertices[i][1] + vertices[i - 1][1]) / 2) * (Math.PI / 180);
+    const dx = (vertices[i][0] - vertices[i - 1][0]) * 111320 * Math.cos(lat);
+    const dy = (vertices[i][1] - vertices[i - 1][1]) * 110540;
+    length += Math.hypot(dx, dy);
+  }
+  return Math.max(layer.native_gsd_m, length / 2000);
+}
+
+async function computeProfile() {
+  const coordinates = profileVertices.map(([lon, lat]) => [Number(lon.toFixed(7)), Number(lat.toFixed(7))]);
+  const body = {
+    geometry: { type: "LineString", coordinates },
+    step_m: Number(profileStep(coordinates).toFixed(3)),
+    heights: ui.heights.value,
+  };
+  ui.profile.hidden = false;
+  ui.profile.dataset.state = "loading";
+  ui.profileSummary.textContent = "sampling…";
+  const response = await fetch(`/layers/${encodeURIComponent(layerName)}/profile`, {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify(body),
+  });
+  if (!response.ok) {
+    ui.profile.dataset.state = "failed";
+    ui.profileSummary.textContent = `profile failed: ${await problemDetail(response)}`;
+    return;
+  }
+  const profile = await response.json();
+  showProfile(body, profile);
+}
+
+function showProfile(request, profile) {
+  const valid = profile.samples.filter((s) => s.height_m !== null);
+  const p = ui.profile;
+  p.dataset.request = JSON.stringify(request);
+  p.dataset.count = String(profile.samples.length);
+  p.dataset.valid = String(profile.valid);
+  if (valid.length === 0) {
+    p.dataset.state = "ready";
+    ui.profileSummary.textContent = `${profile.samples.length} samples, none with data`;
+    ui.profileChart.replaceChildren();
+    return;
+  }
+  const low = Math.min(...valid.map((s) => s.height_m));
+  const high = Math.max(...valid.map((s) => s.height_m));
+  p.dataset.min = String(low);
+  p.dataset.max = String(high);
+  ui.profileSummary.textContent =
+    `${profile.valid} of ${profile.samples.length} samples with data, every ${request.step_m} m ` +
+    `along ${profile.length_m.toFixed(1)} m; ${low.toFixed(2)} to ${high.toFixed(2)} m`;
+  drawChart(profile, low, high);
+  p.dataset.state = "ready";
+}
+
+function drawChart(profile, low, high) {
+  const svgNs = "http://www.w3.org/2000/svg";
+  const width = 800;
+  const height = 160;
+  const pad = 36;
+  const svg = ui.profileChart;
+  svg.setAttribute("viewBox", `0 0 ${width} ${height}`);
+  svg.replaceChildren();
+  const length = Math.max(profile.length_m, 1e-9);
+  const span = Math.max(high - low, 0.5);
+  const x = (d) => pad + ((width - 2 * pad) * d) / length;
+  const y = (h) => height - pad / 2 - ((height - pad) * (h - low)) / span;
+  let points = [];
+  const flush = () => {
+    if (points.length > 1) {
+      const line = document.createElementNS(svgNs, "polyline");
+      line.setAttribute("points", points.join(" "));
+      svg.appendChild(line);
+    }
+    points = [];
+  };
+  for (const s of profile.samples) {
+    if (s.height_m === null) flush();
+    else points.push(`${x(s.distance_m).toFixed(1)},${y(s.height_m).toFixed(1)}`);
+  }
+  flush();
+  const label = (text, lx, ly, anchor) => {
+    const t = document.createElementNS(svgNs, "text");
+    t.setAttribute("x", lx);
+    t.setAttribute("y", ly);
+    t.setAttribute("text-anchor", anchor);
+    t.textContent = text;
+    svg.appendChild(t);
+  };
+  label(`${high.toFixed(1)} m`, pad - 4, y(high) + 4, "end");
+  label(`${low.toFixed(1)} m`, pad - 4, y(low), "end");
+  label("0 m", pad, height - 2, "start");
+  label(`${profile.length_m.toFixed(0)} m`, width - pad, height - 2, "end");
+}
+
+// --- start -----------------------------------------------------------------------------
+
+async function start() {
+  const response = await fetch("/layers");
+  if (!response.ok) throw new Error(`/layers: ${await problemDetail(response)}`);
+  layer = (await response.json()).find((l) => l.name === layerName);
+  if (!layer) throw new Error(`the server has no layer '${layerName}'`);
+  document.getElementById("layer-description").textContent = layer.description;
+  resizeCanvas();
+  if (!viewFromHash()) fitToBounds();
+  scheduleDraw();
+}
+
+start().catch((e) => reportError(e.message));

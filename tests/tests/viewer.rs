@@ -1,0 +1,347 @@
+//! The map viewer in a real browser (headless Chromium): it draws the layer, reads heights
+//! under the pointer exactly as GDAL reads the served GeoTIFF tiles, and draws profiles the
+//! API computes.
+
+use std::f64::consts::PI;
+use std::path::PathBuf;
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use dsmtiles_tests::browser::Browser;
+use dsmtiles_tests::gdal::run;
+use dsmtiles_tests::{http, http_get, simulate_scene, ServerProcess};
+use serde_json::{json, Value};
+
+const WIDTH_PX: u32 = 1000;
+const HEIGHT_PX: u32 = 700;
+/// The canvas's checkerboard colours, where the layer has no data.
+const BACKGROUND: [[u8; 3]; 2] = [[227, 230, 234], [244, 245, 247]];
+
+fn scene_dir() -> &'static PathBuf {
+    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &SCENE
+        .get_or_init(|| {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let scene = simulate_scene(
+                dir.path(),
+                &["--size", "320", "--views", "2", "--seed", "3"],
+            );
+            (dir, scene)
+        })
+        .1
+}
+
+fn start_server() -> ServerProcess {
+    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
+    ServerProcess::start(&["--layer", &layer])
+}
+
+fn layer_info(server: &ServerProcess) -> Value {
+    http_get(&server.url("/layers")).json()[0].clone()
+}
+
+fn wait_until_drawn(browser: &Browser) {
+    browser.wait_for(
+        "return document.body.dataset.state === 'ready' && document.body.dataset.tileZoom",
+        Duration::from_secs(60),
+    );
+    let errors = browser.execute("return document.body.dataset.errors || null", json!([]));
+    let status = browser.execute(
+        "return document.getElementById('status').textContent",
+        json!([]),
+    );
+    assert_eq!(errors, Value::Null, "the page reported errors: {status}");
+}
+
+/// RGB pixels of a screenshot and its width.
+fn screenshot_rgb(browser: &Browser) -> (Vec<[u8; 3]>, usize) {
+    let png = browser.screenshot_png();
+    let decoder = png::Decoder::new(std::io::Cursor::new(png));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let channels = info.color_type.samples();
+    let pixels = buf[..info.buffer_size()]
+        .chunks(channels)
+        .map(|p| [p[0], p[1], p[2]])
+        .collect();
+    (pixels, info.width as usize)
+}
+
+/// The canvas's position in the window (CSS pixels): left, top, width, height.
+fn canvas_rect(browser: &Browser) -> [f64; 4] {
+    let r = browser.execute(
+        "const r = document.getElementById('map').getBoundingClientRect(); \
+         return [r.left, r.top, r.width, r.height];",
+        json!([]),
+    );
+    let v: Vec<f64> = r
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    [v[0], v[1], v[2], v[3]]
+}
+
+/// Global pixel (column, row) of a position at zoom z in 256 px Web Mercator tiles.
+fn global_pixel(lon: f64, lat: f64, z: u32) -> (u64, u64) {
+    let world_px = 256.0 * 2f64.powi(z as i32);
+    let x = (lon + 180.0) / 360.0 * world_px;
+    let y = (1.0 - (PI / 4.0 + lat.to_radians() / 2.0).tan().ln() / PI) / 2.0 * world_px;
+    (x.floor() as u64, y.floor() as u64)
+}
+
+/// The readout after moving the pointer to (x, y) of the canvas.
+fn readout_at(browser: &Browser, x: i64, y: i64) -> Value {
+    browser.mouse_at("#map", x, y, false);
+    browser.execute(
+        "const d = document.getElementById('readout').dataset; \
+         return {lon: d.lon, lat: d.lat, tile: d.tile, col: d.col, row: d.row, height: d.height, \
+                 text: document.getElementById('readout').textContent};",
+        json!([]),
+    )
+}
+
+/// Value of pixel (col, row) of a served GeoTIFF tile, read by GDAL.
+fn gdal_tile_value(server: &ServerProcess, tile: &str, query: &str, col: &str, row: &str) -> f64 {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tile.tif");
+    let response = http_get(&server.url(&format!("/layers/demo/tiles/{tile}.tif{query}")));
+    assert_eq!(response.status, 200, "tile {tile}: {}", response.text());
+    std::fs::write(&path, &response.body).unwrap();
+    let text = run(Command::new("gdallocationinfo")
+        .arg("-valonly")
+        .arg(&path)
+        .args([col, row]));
+    text.trim()
+        .parse()
+        .unwrap_or_else(|e| panic!("gdallocationinfo printed {text:?}: {e}"))
+}
+
+/// Moves the pointer over several canvas positions; each readout must name the tile pixel
+/// under the pointer and show the value GDAL reads there.
+fn assert_readouts_match_gdal(browser: &Browser, server: &ServerProcess, query: &str) -> usize {
+    let [_, _, w, h] = canvas_rect(browser);
+    let zoom: u32 = browser
+        .execute("return document.body.dataset.tileZoom", json!([]))
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let mut compared = 0;
+    for (fx, fy) in [(0.5, 0.5), (0.3, 0.4), (0.62, 0.71), (0.45, 0.2)] {
+        let r = readout_at(browser, (w * fx) as i64, (h * fy) as i64);
+        let num = |k: &str| r[k].as_str().unwrap().parse::<f64>().unwrap();
+        let (lon, lat) = (num("lon"), num("lat"));
+        let tile = r["tile"].as_str().unwrap().to_string();
+        let (col, row) = (r["col"].as_str().unwrap(), r["row"].as_str().unwrap());
+        let parts: Vec<u64> = tile.split('/').map(|p| p.parse().unwrap()).collect();
+        assert_eq!(parts[0], zoom as u64, "{r}");
+        let (gx, gy) = global_pixel(lon, lat, zoom);
+        assert_eq!(
+            (gx, gy),
+            (
+                parts[1] * 256 + col.parse::<u64>().unwrap(),
+                parts[2] * 256 + row.parse::<u64>().unwrap()
+            ),
+            "the readout's pixel is not the one under its position: {r}"
+        );
+        let served = gdal_tile_value(server, &tile, query, col, row);
+        let shown = r["height"].as_str().unwrap();
+        if served.is_nan() {
+            assert_eq!(shown, "", "GDAL reads nodata, the page shows {r}");
+            assert!(r["text"].as_str().unwrap().contains("no data"), "{r}");
+            continue;
+        }
+        let shown: f64 = shown.parse().unwrap_or_else(|_| panic!("no height: {r}"));
+        assert!(
+            (shown - served).abs() < 1e-4,
+            "page {shown} m vs GDAL {served} m at {r}"
+        );
+        assert!(
+            r["text"]
+                .as_str()
+                .unwrap()
+                .contains(&format!("{shown:.2} m")),
+            "{r}"
+        );
+        compared += 1;
+    }
+    compared
+}
+
+#[test]
+fn the_viewer_draws_the_layer_where_it_has_data() {
+    let server = start_server();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    // From the index page, as a user gets there.
+    browser.goto(&server.url("/"));
+    browser.click("a[href='/layers/demo/viewer']");
+    wait_until_drawn(&browser);
+    let (pixels, width) = screenshot_rgb(&browser);
+    let [left, top, w, h] = canvas_rect(&browser);
+    let at = |fx: f64, fy: f64| pixels[(top + h * fy) as usize * width + (left + w * fx) as usize];
+    // Fitted to the layer's bounds with a margin: the corners show no data, the centre does.
+    for corner in [(0.01, 0.01), (0.99, 0.01), (0.01, 0.99), (0.99, 0.99)] {
+        assert!(
+            BACKGROUND.contains(&at(corner.0, corner.1)),
+            "corner {corner:?} is drawn: {:?}",
+            at(corner.0, corner.1)
+        );
+    }
+    let mut colours = std::collections::HashSet::new();
+    let mut drawn = 0;
+    let mut total = 0;
+    for j in 0..50 {
+        for i in 0..50 {
+            let p = at(0.4 + 0.2 * i as f64 / 50.0, 0.4 + 0.2 * j as f64 / 50.0);
+            total += 1;
+            if !BACKGROUND.contains(&p) {
+                drawn += 1;
+                colours.insert(p);
+            }
+        }
+    }
+    assert!(
+        drawn * 10 > total * 9,
+        "{drawn} of {total} centre pixels drawn"
+    );
+    assert!(
+        colours.len() > 100,
+        "a shaded DSM has many colours, the centre has {}",
+        colours.len()
+    );
+    let legend = browser.execute(
+        "return [document.getElementById('legend').hidden, \
+                 document.getElementById('legend-low').textContent, \
+                 document.getElementById('legend-high').textContent]",
+        json!([]),
+    );
+    assert_eq!(legend[0], false, "{legend}");
+    let metres = |v: &Value| -> f64 { v.as_str().unwrap().trim_end_matches(" m").parse().unwrap() };
+    let info = layer_info(&server);
+    let (low, high) = (metres(&legend[1]), metres(&legend[2]));
+    assert!(
+        low < high
+            && low >= info["height_min_m"].as_f64().unwrap() - 0.1
+            && high <= info["height_max_m"].as_f64().unwrap() + 0.1,
+        "legend {low}..{high} m outside the layer's heights: {info}"
+    );
+}
+
+#[test]
+fn the_height_under_the_pointer_is_the_geotiff_tiles_value() {
+    let server = start_server();
+    let info = layer_info(&server);
+    let b: Vec<f64> = info["bounds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (lon, lat) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let maxzoom = info["maxzoom"].as_u64().unwrap();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url(&format!("/layers/demo/viewer#{maxzoom}/{lat:.7}/{lon:.7}")));
+    wait_until_drawn(&browser);
+    let zoom = browser.execute("return document.body.dataset.tileZoom", json!([]));
+    assert_eq!(
+        zoom,
+        json!(maxzoom.to_string()),
+        "the view opened at the URL's zoom"
+    );
+    assert!(assert_readouts_match_gdal(&browser, &server, "") >= 3);
+
+    // Heights above the geoid: the page asks for them and shows what those tiles hold.
+    browser.click("#heights option[value='egm96']");
+    wait_until_drawn(&browser);
+    assert!(assert_readouts_match_gdal(&browser, &server, "?heights=egm96") >= 3);
+    let text = readout_at(&browser, 500, 300)["text"].clone();
+    assert!(text.as_str().unwrap().contains("EGM96"), "{text}");
+}
+
+#[test]
+fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
+    let server = start_server();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url("/layers/demo/viewer"));
+    wait_until_drawn(&browser);
+    let [_, _, w, h] = canvas_rect(&browser);
+    browser.click("#profile-draw");
+    for (fx, fy) in [(0.38, 0.4), (0.6, 0.55), (0.55, 0.65)] {
+        browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
+    }
+    browser.click("#profile-compute");
+    browser.wait_for(
+        "return document.getElementById('profile').dataset.state === 'ready'",
+        Duration::from_secs(60),
+    );
+    let shown = browser.execute(
+        "const d = document.getElementById('profile').dataset; \
+         return {request: JSON.parse(d.request), count: d.count, valid: d.valid, min: d.min, \
+                 max: d.max, lines: document.querySelectorAll('#profile-chart polyline').length};",
+        json!([]),
+    );
+    let request = &shown["request"];
+    assert_eq!(
+        request["geometry"]["coordinates"].as_array().unwrap().len(),
+        3,
+        "three clicks, three vertices: {shown}"
+    );
+    assert!(shown["lines"].as_u64().unwrap() >= 1, "no chart: {shown}");
+    let body = request.to_string();
+    let api = http(
+        "POST",
+        &server.url("/layers/demo/profile"),
+        &[("content-type", "application/json")],
+        Some(body.as_bytes()),
+    );
+    assert_eq!(api.status, 200, "{}", api.text());
+    let api = api.json();
+    let samples = api["samples"].as_array().unwrap();
+    let heights: Vec<f64> = samples
+        .iter()
+        .filter_map(|s| s["height_m"].as_f64())
+        .collect();
+    assert!(heights.len() > 10, "{api}");
+    let num = |k: &str| shown[k].as_str().unwrap().parse::<f64>().unwrap();
+    assert_eq!(num("count") as usize, samples.len());
+    assert_eq!(num("valid") as usize, heights.len());
+    let low = heights.iter().cloned().fold(f64::INFINITY, f64::min);
+    let high = heights.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    assert!(
+        (num("min") - low).abs() < 1e-4 && (num("max") - high).abs() < 1e-4,
+        "{shown}"
+    );
+}
+
+#[test]
+fn pages_are_html_and_an_unknown_layer_has_no_viewer() {
+    let server = start_server();
+    let index = http_get(&server.url("/"));
+    assert_eq!(index.status, 200);
+    assert!(index
+        .header("content-type")
+        .unwrap()
+        .starts_with("text/html"));
+    assert!(index.text().contains("/layers/demo/viewer"));
+    let viewer = http_get(&server.url("/layers/demo/viewer"));
+    assert!(viewer
+        .header("content-security-policy")
+        .unwrap()
+        .contains("default-src 'self'"));
+    let missing = http_get(&server.url("/layers/nope/viewer"));
+    assert_eq!(missing.status, 404);
+    assert!(
+        missing.text().contains("unknown layer 'nope'"),
+        "{}",
+        missing.text()
+    );
+    for (asset, kind) in [("viewer.js", "text/javascript"), ("viewer.css", "text/css")] {
+        let response = http_get(&server.url(&format!("/assets/{asset}")));
+        assert_eq!(response.status, 200);
+        assert!(response.header("content-type").unwrap().starts_with(kind));
+    }
+}
