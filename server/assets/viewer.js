@@ -5,6 +5,9 @@
 const EARTH_RADIUS_M = 6378137;
 const HALF_WORLD_M = Math.PI * EARTH_RADIUS_M;
 const TILE_PX = 256;
+const MAX_CACHED_TILES = 400;
+/** A tile that failed is asked for again when drawn this long after. */
+const RETRY_FAILED_MS = 15000;
 const SUN_AZIMUTH_DEG = 315;
 const SUN_ALTITUDE_DEG = 45;
 const RAMP = [
@@ -39,6 +42,7 @@ const view = { zoom: 0, centreX: 0, centreY: 0 };
 let layer = null;
 const tiles = new Map();
 let drawPending = false;
+let busyRetries = 0;
 let profileMode = false;
 let profileVertices = [];
 const errors = [];
@@ -178,12 +182,39 @@ async function problemDetail(response) {
   }
 }
 
+/** GET with retries while the server is busy (503 + Retry-After), as its API asks. */
+async function fetchRetryingWhenBusy(url, attempts = 12) {
+  for (let attempt = 1; ; attempt++) {
+    const response = await fetch(url);
+    if (response.status !== 503 || attempt === attempts) return response;
+    busyRetries++;
+    document.body.dataset.busyRetries = String(busyRetries);
+    setStatus("the server is busy: retrying");
+    const waitS = Number(response.headers.get("retry-after")) || 1;
+    await new Promise((resolve) => setTimeout(resolve, Math.min(waitS * attempt, 10) * 1000));
+  }
+}
+
+/** Drops the least recently used tiles beyond MAX_CACHED_TILES (each 256 KiB of heights). */
+function evictTiles() {
+  const excess = tiles.size - MAX_CACHED_TILES;
+  if (excess <= 0) return;
+  const settled = [...tiles.entries()].filter(([, t]) => t.state !== "loading");
+  settled.sort((a, b) => a[1].usedAt - b[1].usedAt);
+  for (const [key] of settled.slice(0, excess)) tiles.delete(key);
+}
+
 function loadTile(z, x, y) {
   const key = tileKey(z, x, y);
-  if (tiles.has(key)) return tiles.get(key);
-  const entry = { state: "loading", data: null };
+  let entry = tiles.get(key);
+  if (entry && !(entry.state === "failed" && performance.now() - entry.usedAt > RETRY_FAILED_MS)) {
+    if (entry.state !== "failed") entry.usedAt = performance.now();
+    return entry;
+  }
+  entry = { state: "loading", data: null, usedAt: performance.now() };
   tiles.set(key, entry);
-  fetch(`/layers/${encodeURIComponent(layerName)}/tiles/${z}/${x}/${y}.tif${heightsQuery()}`)
+  const url = `/layers/${encodeURIComponent(layerName)}/tiles/${z}/${x}/${y}.tif${heightsQuery()}`;
+  fetchRetryingWhenBusy(url)
     .then(async (response) => {
       if (response.status === 204) {
         entry.state = "empty";
@@ -367,6 +398,7 @@ let lastGrid = null;
 
 function draw() {
   const grid = visibleTiles(tileZoom());
+  evictTiles();
   lastGrid = grid;
   const heights = viewHeights(grid);
   const range = heightRange(heights);

@@ -9,7 +9,7 @@ use std::sync::OnceLock;
 use std::time::Duration;
 
 use dsmtiles_tests::browser::Browser;
-use dsmtiles_tests::gdal::run;
+use dsmtiles_tests::gdal::{run, ORIGIN_SHIFT_M};
 use dsmtiles_tests::{http, http_get, simulate_scene, ServerProcess};
 use serde_json::{json, Value};
 
@@ -344,4 +344,60 @@ fn pages_are_html_and_an_unknown_layer_has_no_viewer() {
         assert_eq!(response.status, 200);
         assert!(response.header("content-type").unwrap().starts_with(kind));
     }
+}
+
+#[test]
+fn tiles_refused_by_a_busy_server_are_asked_again_until_the_map_is_drawn() {
+    // One worker and one queued task: most of the page's simultaneous tile requests get 503.
+    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
+    let server =
+        ServerProcess::start(&["--layer", &layer, "--workers", "1", "--queue-capacity", "1"]);
+    let info = layer_info(&server);
+    let b: Vec<f64> = info["bounds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (lon, lat) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url(&format!("/layers/demo/viewer#18/{lat:.7}/{lon:.7}")));
+    browser.wait_for(
+        "return document.body.dataset.state === 'ready' && document.body.dataset.tileZoom",
+        Duration::from_secs(150),
+    );
+    let retries = browser.execute("return document.body.dataset.busyRetries || '0'", json!([]));
+    let metrics = http_get(&server.url("/metrics")).text();
+    let refused: u64 = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("dsmtiles_rejected_busy_total "))
+        .and_then(|v| v.trim().parse().ok())
+        .expect("busy counter in /metrics");
+    assert!(
+        refused > 0,
+        "the server refused nothing: the test proves nothing"
+    );
+    assert!(
+        retries.as_str().unwrap().parse::<u64>().unwrap() > 0,
+        "{refused} refusals, but the page never retried"
+    );
+    wait_until_drawn(&browser);
+    // Across the middle row, from the layer's west edge to its east edge at zoom 18.
+    let (pixels, width) = screenshot_rgb(&browser);
+    let [left, top, w, h] = canvas_rect(&browser);
+    let metres_per_px = 2.0 * ORIGIN_SHIFT_M / (256.0 * 2f64.powi(18));
+    let canvas_x =
+        |lon_deg: f64| left + w / 2.0 + (lon_deg - lon) / 180.0 * ORIGIN_SHIFT_M / metres_per_px;
+    let (west_px, east_px) = (canvas_x(b[0]), canvas_x(b[2]));
+    let drawn = (0..100)
+        .filter(|i| {
+            let x = west_px + (east_px - west_px) * (0.03 + 0.0094 * *i as f64);
+            let y = top + h / 2.0;
+            !BACKGROUND.contains(&pixels[y as usize * width + x as usize])
+        })
+        .count();
+    assert!(
+        drawn >= 98,
+        "only {drawn} of 100 pixels across the layer drawn ({west_px:.0}–{east_px:.0} px)"
+    );
 }
