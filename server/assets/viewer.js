@@ -36,6 +36,9 @@ const ui = {
   profile: document.getElementById("profile"),
   profileSummary: document.getElementById("profile-summary"),
   profileChart: document.getElementById("profile-chart"),
+  profileDownloads: document.getElementById("profile-downloads"),
+  profileCsv: document.getElementById("profile-csv"),
+  profileGeojson: document.getElementById("profile-geojson"),
 };
 
 const view = { zoom: 0, centreX: 0, centreY: 0 };
@@ -552,6 +555,24 @@ canvas.addEventListener(
   { passive: false },
 );
 
+canvas.addEventListener("keydown", (event) => {
+  const stepPx = canvas.width / 8;
+  const res = metresPerPixel();
+  const pan = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, 1], ArrowDown: [0, -1] }[event.key];
+  if (pan) {
+    view.centreX += pan[0] * stepPx * res;
+    view.centreY += pan[1] * stepPx * res;
+    scheduleDraw();
+  } else if (event.key === "+" || event.key === "=") {
+    zoomAbout(canvas.width / 2, canvas.height / 2, view.zoom + 1);
+  } else if (event.key === "-") {
+    zoomAbout(canvas.width / 2, canvas.height / 2, view.zoom - 1);
+  } else {
+    return;
+  }
+  event.preventDefault();
+});
+
 document.getElementById("zoom-in").addEventListener("click", () => {
   zoomAbout(canvas.width / 2, canvas.height / 2, view.zoom + 1);
 });
@@ -584,6 +605,7 @@ ui.profileClear.addEventListener("click", () => {
   profileVertices = [];
   ui.profileCompute.disabled = true;
   ui.profile.hidden = true;
+  ui.profileDownloads.hidden = true;
   delete ui.profile.dataset.state;
   scheduleDraw();
 });
@@ -610,6 +632,8 @@ async function computeProfile() {
     heights: ui.heights.value,
   };
   ui.profile.hidden = false;
+  ui.profileDownloads.hidden = true;
+  delete ui.profile.dataset.downloads;
   ui.profile.dataset.state = "loading";
   ui.profileSummary.textContent = "sampling…";
   const response = await fetch(`/layers/${encodeURIComponent(layerName)}/profile`, {
@@ -624,6 +648,23 @@ async function computeProfile() {
   }
   const profile = await response.json();
   showProfile(body, profile);
+  await offerDownloads(body);
+}
+
+/** The same profile as CSV and GeoJSON files, asked of the API in those formats. */
+async function offerDownloads(request) {
+  for (const [format, link] of [["csv", ui.profileCsv], ["geojson", ui.profileGeojson]]) {
+    const response = await fetch(`/layers/${encodeURIComponent(layerName)}/profile`, {
+      method: "POST",
+      headers: { "content-type": "application/json" },
+      body: JSON.stringify({ ...request, format }),
+    });
+    if (!response.ok) throw new Error(`profile as ${format}: ${await problemDetail(response)}`);
+    if (link.href) URL.revokeObjectURL(link.href);
+    link.href = URL.createObjectURL(await response.blob());
+  }
+  ui.profileDownloads.hidden = false;
+  ui.profile.dataset.downloads = "ready";
 }
 
 function showProfile(request, profile) {

@@ -61,9 +61,18 @@ impl Browser {
             format!("--window-size={width},{height}"),
             format!("--user-data-dir={}", profile.path().display()),
         ];
+        let downloads = profile.path().join("downloads");
+        std::fs::create_dir_all(&downloads).unwrap();
         let capabilities = json!({"capabilities": {"alwaysMatch": {
             "browserName": "chrome",
-            "goog:chromeOptions": {"binary": CHROMIUM, "args": args},
+            "goog:chromeOptions": {
+                "binary": CHROMIUM,
+                "args": args,
+                "prefs": {
+                    "download.default_directory": downloads,
+                    "download.prompt_for_download": false,
+                },
+            },
         }}});
         let mut browser = Self {
             driver,
@@ -177,6 +186,42 @@ impl Browser {
                 "id": "mouse",
                 "parameters": {"pointerType": "mouse"},
                 "actions": actions,
+            }]})),
+        );
+    }
+
+    /// Where the browser saves downloads.
+    pub fn downloads_dir(&self) -> std::path::PathBuf {
+        self._profile.path().join("downloads")
+    }
+
+    /// The contents of download `name` once the browser has finished saving it.
+    pub fn downloaded(&self, name: &str, limit: Duration) -> Vec<u8> {
+        let path = self.downloads_dir().join(name);
+        let started = Instant::now();
+        // Chromium writes `NAME.crdownload` and renames it when complete.
+        while !path.exists() {
+            assert!(
+                started.elapsed() < limit,
+                "no download {name} in {limit:?}: {:?}",
+                std::fs::read_dir(self.downloads_dir())
+                    .map(|d| d.flatten().map(|e| e.file_name()).collect::<Vec<_>>())
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        std::fs::read(path).unwrap()
+    }
+
+    /// Presses and releases one key (a character, or a WebDriver key code such as
+    /// `"\u{E014}"`, ArrowRight) in the focused element.
+    pub fn press(&self, key: &str) {
+        self.command(
+            "POST",
+            "/actions",
+            Some(json!({"actions": [{
+                "type": "key",
+                "id": "keyboard",
+                "actions": [{"type": "keyDown", "value": key}, {"type": "keyUp", "value": key}],
             }]})),
         );
     }

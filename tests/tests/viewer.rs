@@ -315,6 +315,66 @@ fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
         (num("min") - low).abs() < 1e-4 && (num("max") - high).abs() < 1e-4,
         "{shown}"
     );
+
+    // The download links hold the API's answer in those formats.
+    browser.wait_for(
+        "return document.getElementById('profile').dataset.downloads === 'ready'",
+        Duration::from_secs(60),
+    );
+    for (link, format) in [("profile-csv", "csv"), ("profile-geojson", "geojson")] {
+        browser.click(&format!("#{link}"));
+        let downloaded = browser.downloaded(&format!("profile.{format}"), Duration::from_secs(30));
+        let mut with_format = request.clone();
+        with_format["format"] = json!(format);
+        let body = with_format.to_string();
+        let api = http(
+            "POST",
+            &server.url("/layers/demo/profile"),
+            &[("content-type", "application/json")],
+            Some(body.as_bytes()),
+        );
+        assert_eq!(api.status, 200, "{}", api.text());
+        assert!(api.text().len() > 100, "{}", api.text());
+        assert_eq!(String::from_utf8(downloaded).unwrap(), api.text(), "{link}");
+    }
+}
+
+#[test]
+fn arrow_keys_pan_and_plus_minus_zoom_the_map() {
+    let server = start_server();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url("/layers/demo/viewer#18/-20.9/55.45"));
+    wait_until_drawn(&browser);
+    browser.click("#map");
+    let hash = || browser.execute("return location.hash", json!([]));
+    let view = |hash: &Value| -> Vec<f64> {
+        hash.as_str().unwrap()[1..]
+            .split('/')
+            .map(|v| v.parse().unwrap())
+            .collect()
+    };
+    let press = |key: &str| {
+        let before = hash();
+        browser.press(key);
+        browser.wait_for(
+            &format!("return location.hash !== '{}'", before.as_str().unwrap()),
+            Duration::from_secs(10),
+        );
+        view(&hash())
+    };
+    let start = view(&hash());
+    let east = press("\u{E014}"); // ArrowRight
+    assert!(
+        east[2] > start[2] && east[1] == start[1],
+        "{start:?} → {east:?}"
+    );
+    let north = press("\u{E013}"); // ArrowUp
+    assert!(
+        north[1] > east[1] && north[2] == east[2],
+        "{east:?} → {north:?}"
+    );
+    assert_eq!(press("+")[0], 19.0);
+    assert_eq!(press("-")[0], 18.0);
 }
 
 #[test]
