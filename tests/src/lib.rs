@@ -173,6 +173,24 @@ impl ServerProcess {
         format!("{}{path}", self.base_url)
     }
 
+    /// A layer's bounds from its TileJSON: west, south, east, north (degrees).
+    pub fn layer_bounds(&self, layer: &str) -> [f64; 4] {
+        let tilejson = http_get(&self.url(&format!("/layers/{layer}/tilejson.json"))).json();
+        let b: Vec<f64> = tilejson["bounds"]
+            .as_array()
+            .unwrap_or_else(|| panic!("no bounds in {tilejson}"))
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        [b[0], b[1], b[2], b[3]]
+    }
+
+    /// Longitude and latitude of the centre of a layer's bounds.
+    pub fn layer_centre(&self, layer: &str) -> (f64, f64) {
+        let b = self.layer_bounds(layer);
+        ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0)
+    }
+
     /// Process id of the server.
     /// Polls `GET /jobs/{id}` until the job succeeds (panics if it fails, is cancelled or
     /// takes over `limit_s`); its last state.

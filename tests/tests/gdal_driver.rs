@@ -49,14 +49,7 @@ fn connection(server: &ServerProcess) -> String {
 
 /// Full-resolution pixel (col, row) of the DSMTILES dataset at the layer's centre.
 fn layer_centre_px(server: &ServerProcess, geotransform: &[f64]) -> (i64, i64) {
-    let tilejson = http_get(&server.url("/layers/demo/tilejson.json")).json();
-    let b: Vec<f64> = tilejson["bounds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    let (lon, lat) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let (lon, lat) = server.layer_centre("demo");
     let x = lon / 180.0 * ORIGIN_SHIFT_M;
     let y = (std::f64::consts::FRAC_PI_4 + lat.to_radians() / 2.0)
         .tan()

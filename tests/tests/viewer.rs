@@ -235,13 +235,7 @@ fn the_viewer_draws_the_layer_where_it_has_data() {
 fn the_height_under_the_pointer_is_the_geotiff_tiles_value() {
     let server = start_server();
     let info = layer_info(&server);
-    let b: Vec<f64> = info["bounds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    let (lon, lat) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let (lon, lat) = server.layer_centre("demo");
     let maxzoom = info["maxzoom"].as_u64().unwrap();
     let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
     browser.goto(&server.url(&format!("/layers/demo/viewer#{maxzoom}/{lat:.7}/{lon:.7}")));
@@ -260,6 +254,19 @@ fn the_height_under_the_pointer_is_the_geotiff_tiles_value() {
     assert!(assert_readouts_match_gdal(&browser, &server, "?heights=egm96") >= 3);
     let text = readout_at(&browser, 500, 300)["text"].clone();
     assert!(text.as_str().unwrap().contains("EGM96"), "{text}");
+}
+
+/// The API's answer to a profile request, which must succeed.
+fn post_profile(server: &ServerProcess, request: &Value) -> dsmtiles_tests::HttpResponse {
+    let body = request.to_string();
+    let response = http(
+        "POST",
+        &server.url("/layers/demo/profile"),
+        &[("content-type", "application/json")],
+        Some(body.as_bytes()),
+    );
+    assert_eq!(response.status, 200, "{}", response.text());
+    response
 }
 
 #[test]
@@ -291,15 +298,7 @@ fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
         "three clicks, three vertices: {shown}"
     );
     assert!(shown["lines"].as_u64().unwrap() >= 1, "no chart: {shown}");
-    let body = request.to_string();
-    let api = http(
-        "POST",
-        &server.url("/layers/demo/profile"),
-        &[("content-type", "application/json")],
-        Some(body.as_bytes()),
-    );
-    assert_eq!(api.status, 200, "{}", api.text());
-    let api = api.json();
+    let api = post_profile(&server, request).json();
     let samples = api["samples"].as_array().unwrap();
     let heights: Vec<f64> = samples
         .iter()
@@ -326,14 +325,7 @@ fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
         let downloaded = browser.downloaded(&format!("profile.{format}"), Duration::from_secs(30));
         let mut with_format = request.clone();
         with_format["format"] = json!(format);
-        let body = with_format.to_string();
-        let api = http(
-            "POST",
-            &server.url("/layers/demo/profile"),
-            &[("content-type", "application/json")],
-            Some(body.as_bytes()),
-        );
-        assert_eq!(api.status, 200, "{}", api.text());
+        let api = post_profile(&server, &with_format);
         assert!(api.text().len() > 100, "{}", api.text());
         assert_eq!(String::from_utf8(downloaded).unwrap(), api.text(), "{link}");
     }
@@ -412,14 +404,8 @@ fn tiles_refused_by_a_busy_server_are_asked_again_until_the_map_is_drawn() {
     let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
     let server =
         ServerProcess::start(&["--layer", &layer, "--workers", "1", "--queue-capacity", "1"]);
-    let info = layer_info(&server);
-    let b: Vec<f64> = info["bounds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    let (lon, lat) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let b = server.layer_bounds("demo");
+    let (lon, lat) = server.layer_centre("demo");
     let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
     browser.goto(&server.url(&format!("/layers/demo/viewer#18/{lat:.7}/{lon:.7}")));
     browser.wait_for(
