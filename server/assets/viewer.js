@@ -20,6 +20,11 @@ const RAMP = [
 ];
 
 const layerName = document.querySelector('meta[name="dsmtiles-layer"]').content;
+// The page is at <service>/layers/<layer>/viewer: every request is relative to <service>,
+// so the viewer works behind a reverse proxy that serves the API under a path prefix.
+const serviceRoot = new URL("../../", location.href);
+const layerPath = `layers/${encodeURIComponent(layerName)}`;
+const serviceUrl = (path) => new URL(path, serviceRoot).href;
 const canvas = document.getElementById("map");
 const ctx = canvas.getContext("2d");
 const ui = {
@@ -216,7 +221,7 @@ function loadTile(z, x, y) {
   }
   entry = { state: "loading", data: null, usedAt: performance.now() };
   tiles.set(key, entry);
-  const url = `/layers/${encodeURIComponent(layerName)}/tiles/${z}/${x}/${y}.tif${heightsQuery()}`;
+  const url = serviceUrl(`${layerPath}/tiles/${z}/${x}/${y}.tif${heightsQuery()}`);
   fetchRetryingWhenBusy(url)
     .then(async (response) => {
       if (response.status === 204) {
@@ -636,7 +641,7 @@ async function computeProfile() {
   delete ui.profile.dataset.downloads;
   ui.profile.dataset.state = "loading";
   ui.profileSummary.textContent = "sampling…";
-  const response = await fetch(`/layers/${encodeURIComponent(layerName)}/profile`, {
+  const response = await fetch(serviceUrl(`${layerPath}/profile`), {
     method: "POST",
     headers: { "content-type": "application/json" },
     body: JSON.stringify(body),
@@ -654,7 +659,7 @@ async function computeProfile() {
 /** The same profile as CSV and GeoJSON files, asked of the API in those formats. */
 async function offerDownloads(request) {
   for (const [format, link] of [["csv", ui.profileCsv], ["geojson", ui.profileGeojson]]) {
-    const response = await fetch(`/layers/${encodeURIComponent(layerName)}/profile`, {
+    const response = await fetch(serviceUrl(`${layerPath}/profile`), {
       method: "POST",
       headers: { "content-type": "application/json" },
       body: JSON.stringify({ ...request, format }),
@@ -733,8 +738,8 @@ function drawChart(profile, low, high) {
 // --- start -----------------------------------------------------------------------------
 
 async function start() {
-  const response = await fetch("/layers");
-  if (!response.ok) throw new Error(`/layers: ${await problemDetail(response)}`);
+  const response = await fetch(serviceUrl("layers"));
+  if (!response.ok) throw new Error(`layers: ${await problemDetail(response)}`);
   layer = (await response.json()).find((l) => l.name === layerName);
   if (!layer) throw new Error(`the server has no layer '${layerName}'`);
   document.getElementById("layer-description").textContent = layer.description;

@@ -77,10 +77,10 @@ pub async fn index(State(state): State<SharedState>) -> Response {
             let b = meta.bounds;
             let name = escape_html(&layer.name);
             format!(
-                "<tr><td><a href=\"/layers/{name}/viewer\">{name}</a></td><td>{}</td>\
+                "<tr><td><a href=\"layers/{name}/viewer\">{name}</a></td><td>{}</td>\
                  <td>{:.5}, {:.5} – {:.5}, {:.5}</td><td>{:.2} m</td>\
-                 <td><a href=\"/layers/{name}/tilejson.json\">TileJSON</a> · \
-                 <a href=\"/layers/{name}/gdal_wms.xml\">GDAL WMS</a></td></tr>\n",
+                 <td><a href=\"layers/{name}/tilejson.json\">TileJSON</a> · \
+                 <a href=\"layers/{name}/gdal_wms.xml\">GDAL WMS</a></td></tr>\n",
                 escape_html(&meta.description),
                 b.west_deg,
                 b.south_deg,
@@ -99,7 +99,7 @@ pub async fn index(State(state): State<SharedState>) -> Response {
     page(format!(
         "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
          <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
-         <title>dsmtiles</title><link rel=\"stylesheet\" href=\"/assets/viewer.css\"></head>\
+         <title>dsmtiles</title><link rel=\"stylesheet\" href=\"assets/viewer.css\"></head>\
          <body class=\"index\"><header><strong>dsmtiles {}</strong> \
          <span>Digital Surface Models from satellite stereo</span></header><main class=\"index\">\
          <table><thead><tr><th>Layer</th><th>Description</th><th>Bounds (W, S – E, N)</th>\
@@ -107,7 +107,7 @@ pub async fn index(State(state): State<SharedState>) -> Response {
          <p>Every layer is also served as XYZ tiles (<code>.tif</code> Float32 GeoTIFF, \
          <code>.png</code> Terrain-RGB, <code>.terrarium.png</code>), to QGIS and GDAL through \
          its GDAL WMS description or the DSMTILES driver, and by point and profile queries: \
-         see the <a href=\"/openapi.json\">OpenAPI document</a>.</p></main></body></html>\n",
+         see the <a href=\"openapi.json\">OpenAPI document</a>.</p></main></body></html>\n",
         env!("CARGO_PKG_VERSION"),
     ))
 }
@@ -169,6 +169,6 @@ mod tests {
         let html = VIEWER_HTML.replace("{{LAYER}}", "demo");
         assert!(!html.contains("{{"), "unfilled placeholder");
         assert!(html.contains("<meta name=\"dsmtiles-layer\" content=\"demo\">"));
-        assert!(html.contains("/assets/viewer.js"));
+        assert!(html.contains("../../assets/viewer.js"));
     }
 }

@@ -178,7 +178,7 @@ fn the_viewer_draws_the_layer_where_it_has_data() {
     let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
     // From the index page, as a user gets there.
     browser.goto(&server.url("/"));
-    browser.click("a[href='/layers/demo/viewer']");
+    browser.click("a[href='layers/demo/viewer']");
     wait_until_drawn(&browser);
     let (pixels, width) = screenshot_rgb(&browser);
     let [left, top, w, h] = canvas_rect(&browser);
@@ -378,7 +378,11 @@ fn pages_are_html_and_an_unknown_layer_has_no_viewer() {
         .header("content-type")
         .unwrap()
         .starts_with("text/html"));
-    assert!(index.text().contains("/layers/demo/viewer"));
+    assert!(
+        index.text().contains("href=\"layers/demo/viewer\""),
+        "{}",
+        index.text()
+    );
     let viewer = http_get(&server.url("/layers/demo/viewer"));
     assert!(viewer
         .header("content-security-policy")
