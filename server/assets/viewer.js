@@ -30,6 +30,7 @@ const ctx = canvas.getContext("2d");
 const ui = {
   status: document.getElementById("status"),
   readout: document.getElementById("readout"),
+  point: document.getElementById("point"),
   legend: document.getElementById("legend"),
   legendLow: document.getElementById("legend-low"),
   legendHigh: document.getElementById("legend-high"),
@@ -546,6 +547,8 @@ canvas.addEventListener("pointerup", (event) => {
     profileVertices.push(mercatorToLonLat(...canvasToMercator(px, py)));
     ui.profileCompute.disabled = profileVertices.length < 2;
     scheduleDraw();
+  } else if (drag && !drag.moved) {
+    queryPoint(...mercatorToLonLat(...canvasToMercator(px, py)));
   }
   drag = null;
 });
@@ -597,6 +600,31 @@ window.addEventListener("resize", () => {
   resizeCanvas();
   scheduleDraw();
 });
+
+/** The layer's point query where the user clicked: its bilinear height and confidence. */
+async function queryPoint(lon, lat) {
+  const p = ui.point;
+  const query = `lon=${lon.toFixed(7)}&lat=${lat.toFixed(7)}${ui.heights.value === "egm96" ? "&heights=egm96" : ""}`;
+  p.dataset.state = "loading";
+  p.dataset.query = query;
+  const response = await fetch(serviceUrl(`${layerPath}/point?${query}`));
+  if (response.status === 404) {
+    p.textContent = `${lat.toFixed(6)}°, ${lon.toFixed(6)}°: no elevation here`;
+    p.dataset.height = "";
+  } else if (!response.ok) {
+    p.textContent = `point query failed: ${await problemDetail(response)}`;
+    p.dataset.state = "failed";
+    return;
+  } else {
+    const point = await response.json();
+    p.dataset.height = String(point.height_m);
+    p.dataset.confidence = String(point.confidence);
+    p.textContent =
+      `clicked ${lat.toFixed(6)}°, ${lon.toFixed(6)}°: ${point.height_m.toFixed(2)} m ` +
+      `(the layer's bilinear height), confidence ${point.confidence.toFixed(2)}`;
+  }
+  p.dataset.state = "ready";
+}
 
 // --- profile ---------------------------------------------------------------------------
 

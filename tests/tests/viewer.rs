@@ -451,3 +451,48 @@ fn tiles_refused_by_a_busy_server_are_asked_again_until_the_map_is_drawn() {
         "only {drawn} of 100 pixels across the layer drawn ({west_px:.0}–{east_px:.0} px)"
     );
 }
+
+#[test]
+fn a_click_shows_the_point_querys_height_and_confidence() {
+    let server = start_server();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url("/layers/demo/viewer"));
+    wait_until_drawn(&browser);
+    let [_, _, w, h] = canvas_rect(&browser);
+    for (fx, fy, expect_height) in [(0.5, 0.5, true), (0.01, 0.01, false)] {
+        browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
+        browser.wait_for(
+            "const d = document.getElementById('point').dataset; \
+             return d.state === 'ready' && d.query",
+            Duration::from_secs(30),
+        );
+        let shown = browser.execute(
+            "const e = document.getElementById('point'); \
+             return {query: e.dataset.query, height: e.dataset.height, \
+                     confidence: e.dataset.confidence, text: e.textContent};",
+            json!([]),
+        );
+        let query = shown["query"].as_str().unwrap();
+        let api = http_get(&server.url(&format!("/layers/demo/point?{query}")));
+        if !expect_height {
+            assert_eq!(api.status, 404, "{}", api.text());
+            assert_eq!(shown["height"], "", "{shown}");
+            assert!(
+                shown["text"].as_str().unwrap().contains("no elevation"),
+                "{shown}"
+            );
+            continue;
+        }
+        assert_eq!(api.status, 200, "{}", api.text());
+        let api = api.json();
+        let num = |k: &str| shown[k].as_str().unwrap().parse::<f64>().unwrap();
+        assert!(
+            (num("height") - api["height_m"].as_f64().unwrap()).abs() < 1e-4,
+            "{shown} vs {api}"
+        );
+        assert!(
+            (num("confidence") - api["confidence"].as_f64().unwrap()).abs() < 1e-6,
+            "{shown} vs {api}"
+        );
+    }
+}
