@@ -62,6 +62,8 @@ pub struct AppState {
     pub public_url: Option<String>,
     /// `Cache-Control` of tiles, e.g. `public, max-age=3600`.
     pub tile_cache_control: HeaderValue,
+    /// Web origins whose pages may read the API (CORS).
+    pub cors_origins: crate::cors::CorsOrigins,
 }
 
 pub type SharedState = Arc<AppState>;
@@ -619,7 +621,7 @@ async fn fallback() -> ApiError {
 
 /// The service's routes with problem+json errors, panic catching and request counting.
 pub fn router(state: SharedState) -> Router {
-    Router::new()
+    let router = Router::new()
         .route("/", get(crate::pages::index))
         .route("/assets/viewer.js", get(crate::pages::viewer_js))
         .route("/assets/viewer.css", get(crate::pages::viewer_css))
@@ -640,8 +642,13 @@ pub fn router(state: SharedState) -> Router {
         .layer(middleware::from_fn_with_state(
             state.clone(),
             count_requests,
-        ))
-        .with_state(state)
+        ));
+    // Outermost, so that preflights are answered and errors carry the headers too.
+    let router = match state.cors_origins.layer() {
+        Some(cors) => router.layer(cors),
+        None => router,
+    };
+    router.with_state(state)
 }
 
 /// The OpenAPI document as YAML, exactly as committed at `openapi/openapi.yaml`.

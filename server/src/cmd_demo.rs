@@ -101,6 +101,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         workers: None,
         queue_capacity: None,
         public_url: None,
+        cors_origins: None,
         tile_max_age_s: 3600,
         max_job_area_km2: None,
         max_job_pixels: None,

@@ -29,7 +29,7 @@ Heights along a line: POST /layers/NAME/profile with a GeoJSON LineString. Heigh
 the EGM96 geoid instead of the ellipsoid: ?heights=egm96 on tiles, points and TileJSON.")]
 pub struct ServeArgs {
     /// TOML configuration: `listen`, `cache_dir`, `memory_cache_mb`, `workers`,
-    /// `queue_capacity`, `max_job_area_km2`, `max_job_pixels` and `[[layer]]` tables
+    /// `queue_capacity`, `max_job_area_km2`, `max_job_pixels`, `cors_origins` and `[[layer]]` tables
     /// (`name`, `path`, `kind`, `nodata_height_m`, `[layer.pipeline]`). Flags override it.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -83,6 +83,13 @@ pub struct ServeArgs {
     /// Base URL written into TileJSON (e.g. https://maps.example.org); the request's Host when absent.
     #[arg(long, value_name = "URL")]
     pub public_url: Option<String>,
+
+    /// Web origins whose pages may read the API from a browser (CORS): * (any: tiles are
+    /// public data and requests carry no browser credentials), none (same-origin pages only),
+    /// or a comma-separated list such as https://maps.example.org,http://localhost:5173
+    /// [default: *].
+    #[arg(long, value_name = "ORIGINS", value_parser = clap::value_parser!(crate::cors::CorsOrigins))]
+    pub cors_origins: Option<crate::cors::CorsOrigins>,
 
     /// `Cache-Control: max-age` of tiles, seconds.
     #[arg(long, value_name = "S", default_value_t = 3600)]
@@ -153,6 +160,11 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
             .unwrap_or(1)
     });
     let queue_capacity = args.queue_capacity.or(config.queue_capacity).unwrap_or(64);
+    let cors_origins = args
+        .cors_origins
+        .clone()
+        .or(config.cors_origins.clone())
+        .unwrap_or_default();
     let defaults = JobLimits::default();
     let limits = JobLimits {
         max_area_km2: args
@@ -206,9 +218,11 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
             args.tile_max_age_s
         ))
         .context("Cache-Control value")?,
+        cors_origins,
     });
 
     let devices: Vec<String> = pool.devices().iter().map(|d| d.to_string()).collect();
+    let cors = state.cors_origins.to_string();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("dsmtiles-http")
@@ -220,7 +234,7 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
             .with_context(|| format!("listening on {listen}"))?;
         let addr = listener.local_addr().context("local address")?;
         tracing::info!(
-            "dsmtiles serving on http://{addr} (compute workers {}, {memory_mb} MiB memory cache)",
+            "dsmtiles serving on http://{addr} (compute workers {}, {memory_mb} MiB memory cache, CORS origins {cors})",
             devices.join(", ")
         );
         axum::serve(listener, router(state))

@@ -5,6 +5,7 @@
 //! listen = "127.0.0.1:8080"
 //! cache_dir = "/var/cache/dsmtiles"
 //! memory_cache_mb = 512
+//! cors_origins = "*"        # or "none", or "https://maps.example.org,http://localhost:5173"
 //!
 //! [[layer]]
 //! name = "reunion"
@@ -55,6 +56,7 @@ pub struct ConfigFile {
     pub queue_capacity: Option<usize>,
     pub max_job_area_km2: Option<f64>,
     pub max_job_pixels: Option<u64>,
+    pub cors_origins: Option<crate::cors::CorsOrigins>,
     #[serde(default, rename = "layer")]
     pub layers: Vec<LayerConfig>,
 }

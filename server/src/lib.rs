@@ -12,6 +12,7 @@ pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod cmd_train;
 pub mod compute;
+pub mod cors;
 pub mod gdal_wms;
 pub mod heights;
 pub mod interrupt;

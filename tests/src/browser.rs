@@ -121,6 +121,16 @@ impl Browser {
         )
     }
 
+    /// Runs `script` asynchronously: it must call `arguments[arguments.length - 1]` with
+    /// its result.
+    pub fn execute_async(&self, script: &str, args: Value) -> Value {
+        self.command(
+            "POST",
+            "/execute/async",
+            Some(json!({"script": script, "args": args})),
+        )
+    }
+
     /// Polls `script` until it returns something truthy: that value.
     pub fn wait_for(&self, script: &str, limit: Duration) -> Value {
         let started = Instant::now();
