@@ -247,6 +247,16 @@ mod tests {
         let c = ConfigFile::read(&path).unwrap();
         assert_eq!(c.memory_cache_mb, Some(64));
         assert_eq!(c.layers[0].path, dir.path().join("dsm.tif"));
+        std::fs::write(&path, "cors_origins = \"https://maps.example.org\"\n").unwrap();
+        assert_eq!(
+            ConfigFile::read(&path).unwrap().cors_origins,
+            Some(crate::cors::CorsOrigins::List(vec![
+                "https://maps.example.org".into()
+            ]))
+        );
+        std::fs::write(&path, "cors_origins = \"maps.example.org\"\n").unwrap();
+        let e = format!("{:#}", ConfigFile::read(&path).unwrap_err());
+        assert!(e.contains("http:// or https://"), "{e}");
         std::fs::write(
             &path,
             "[[layer]]\nname = \"city\"\npath = \"scene\"\nkind = \"images\"\n[layer.pipeline]\npairs_per_tile = 2\nheight_range_m = [10.0, 250.0]\n",
