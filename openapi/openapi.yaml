@@ -435,6 +435,100 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.hillshade.png:
+    get:
+      tags: []
+      summary: 'Hillshade PNG tile, 256 px, for display: grey and alpha, Horn''s gradient, sun at azimuth 315°, altitude 45° (as gdaldem hillshade), shaded with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
+      operationId: tile_hillshade
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: 'Hillshade PNG tile, 256 px, for display: grey and alpha, Horn''s gradient, sun at azimuth 315°, altitude 45° (as gdaldem hillshade), shaded with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/tiles/{z}/{x}/{y}.png:
     get:
       tags: []
@@ -683,6 +777,100 @@ paths:
                 type: string
           content:
             image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.hillshade.png:
+    get:
+      tags: []
+      summary: Hillshade PNG tile, 512 px.
+      operationId: tile_hillshade_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: Hillshade PNG tile, 512 px.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
               schema:
                 type: array
                 items:
@@ -1553,3 +1741,4 @@ components:
       - png
       - terrarium
       - tif
+      - hillshade

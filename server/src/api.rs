@@ -45,6 +45,8 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         tile_png_2x,
         tile_terrarium,
         tile_terrarium_2x,
+        tile_hillshade,
+        tile_hillshade_2x,
         jobs::create_job,
         jobs::get_job,
         jobs::delete_job,
@@ -192,6 +194,8 @@ pub enum TileJsonFormat {
     Terrarium,
     /// Float32 GeoTIFF.
     Tif,
+    /// Grey hillshade PNG, for display (not heights).
+    Hillshade,
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -262,6 +266,7 @@ pub async fn tilejson(
         TileJsonFormat::Png => ("png", Some("mapbox")),
         TileJsonFormat::Terrarium => ("terrarium.png", Some("terrarium")),
         TileJsonFormat::Tif => ("tif", None),
+        TileJsonFormat::Hillshade => ("hillshade.png", None),
     };
     let maxzoom = layer_maxzoom(layer);
     let b = meta.bounds;
@@ -440,7 +445,7 @@ pub struct TileQuery {
     pub heights: Option<crate::heights::Heights>,
 }
 
-/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png}`.
+/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png}`.
 async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
@@ -450,7 +455,7 @@ async fn tile(
     let index = find_layer(&state, &layer)?;
     let (y, size, format) = TileFormat::parse_segment(&file).ok_or_else(|| {
         ApiError::not_found(format!(
-            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png or {{y}}.terrarium.png, optionally with @2x before the extension"
+            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png or {{y}}.hillshade.png, optionally with @2x before the extension"
         ))
     })?;
     let (z, x, y) = (
@@ -469,6 +474,11 @@ async fn tile(
         )));
     }
     let heights = query.heights.unwrap_or_default();
+    // A hillshade is the same from either reference (the geoid is flat over a tile).
+    let cached_heights = match format {
+        TileFormat::Hillshade => crate::heights::Heights::Ellipsoid,
+        _ => heights,
+    };
     let body = state
         .tiles
         .tile(
@@ -476,7 +486,7 @@ async fn tile(
             tile,
             size,
             format,
-            heights.into(),
+            cached_heights.into(),
             Priority::Interactive,
         )
         .await
@@ -593,6 +603,18 @@ tile_doc!(
     "/layers/{layer}/tiles/{z}/{x}/{y}.terrarium.png",
     "image/png",
     "Terrarium PNG tile, 256 px: h = R·256 + G + B/256 − 32768."
+);
+tile_doc!(
+    tile_hillshade,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.hillshade.png",
+    "image/png",
+    "Hillshade PNG tile, 256 px, for display: grey and alpha, Horn's gradient, sun at azimuth 315°, altitude 45° (as gdaldem hillshade), shaded with the neighbouring tiles' edges so tiles join without seams; transparent where there is no data."
+);
+tile_doc!(
+    tile_hillshade_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.hillshade.png",
+    "image/png",
+    "Hillshade PNG tile, 512 px."
 );
 tile_doc!(
     tile_terrarium_2x,

@@ -13,7 +13,7 @@ use crate::layer::{parse_layer_flag, ConfigFile, Layer, LayerConfig, LayerKind};
 use crate::metrics::Metrics;
 use crate::tile_cache::{CacheSettings, TileService};
 
-/// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium), point queries,
+/// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium, hillshade), point queries,
 /// profiles and area jobs over HTTP, with a map viewer per layer.
 #[derive(Debug, Args)]
 #[command(after_help = "Examples:

@@ -13,6 +13,7 @@ use std::time::Instant;
 use axum::body::Bytes;
 use engine::gis::{Geoid, HeightReference};
 use engine::tiles::geotiff::{encode_geotiff, TiffCompression};
+use engine::tiles::hillshade::{encode_hillshade_png, hillshade};
 use engine::tiles::terrain_rgb::{encode_png, RgbEncoding};
 use engine::tiles::{TileId, TileSize};
 use moka::future::Cache;
@@ -29,6 +30,8 @@ pub enum TileFormat {
     GeoTiff,
     TerrainRgb,
     Terrarium,
+    /// Grey hillshade for display, not heights.
+    Hillshade,
 }
 
 impl TileFormat {
@@ -38,13 +41,14 @@ impl TileFormat {
             Self::GeoTiff => "tif",
             Self::TerrainRgb => "png",
             Self::Terrarium => "terrarium.png",
+            Self::Hillshade => "hillshade.png",
         }
     }
 
     pub fn content_type(self) -> &'static str {
         match self {
             Self::GeoTiff => "image/tiff; application=geotiff",
-            Self::TerrainRgb | Self::Terrarium => "image/png",
+            Self::TerrainRgb | Self::Terrarium | Self::Hillshade => "image/png",
         }
     }
 
@@ -52,6 +56,8 @@ impl TileFormat {
     pub fn parse_segment(segment: &str) -> Option<(&str, TileSize, TileFormat)> {
         let (stem, format) = if let Some(s) = segment.strip_suffix(".terrarium.png") {
             (s, Self::Terrarium)
+        } else if let Some(s) = segment.strip_suffix(".hillshade.png") {
+            (s, Self::Hillshade)
         } else if let Some(s) = segment.strip_suffix(".png") {
             (s, Self::TerrainRgb)
         } else if let Some(s) = segment.strip_suffix(".tif") {
@@ -271,6 +277,12 @@ impl TileService {
         let data = self.tile_data(key.data, priority).await?;
         let bytes = match data.as_ref() {
             None => None,
+            Some(centre) if key.format == TileFormat::Hillshade => {
+                let started = Instant::now();
+                let bytes = self.encode_hillshade(key.data, centre, priority).await?;
+                self.metrics.encoded(started.elapsed().as_micros() as u64);
+                Some(Bytes::from(bytes))
+            }
             Some(_) => {
                 let started = Instant::now();
                 let tile = key.data.tile;
@@ -314,6 +326,63 @@ impl TileService {
             }
         }
         Ok(Arc::new(TileBody::new(bytes, etag)))
+    }
+
+    /// The tile's hillshade, shaded with a one-pixel ring of its eight neighbours' heights
+    /// (through the caches) so that adjacent tiles join without a seam.
+    async fn encode_hillshade(
+        &self,
+        key: DataKey,
+        centre: &TileData,
+        priority: Priority,
+    ) -> Result<Vec<u8>, TileServiceError> {
+        let at = |dx: i64, dy: i64| self.neighbour_data(key, dx, dy, priority);
+        let (nw, n, ne, w, e, sw, s, se) = tokio::join!(
+            at(-1, -1),
+            at(0, -1),
+            at(1, -1),
+            at(-1, 0),
+            at(1, 0),
+            at(-1, 1),
+            at(0, 1),
+            at(1, 1)
+        );
+        let ring = [[nw?, n?, ne?], [w?, Arc::new(None), e?], [sw?, s?, se?]];
+        let centre = centre.heights.clone();
+        let tile = key.tile;
+        let pixel_size_m = ground_pixel_size_m(tile, key.size);
+        tokio::task::spawn_blocking(move || {
+            let ring = ring
+                .each_ref()
+                .map(|r| r.each_ref().map(|d| d.as_ref().as_ref()));
+            let padded = pad_with_neighbours(&centre, ring);
+            encode_hillshade_png(&hillshade(&padded, pixel_size_m))
+                .map_err(|e| TileServiceError::Failed(format!("encoding tile {tile}: {e}")))
+        })
+        .await
+        .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
+    }
+
+    /// The tile `dx`, `dy` steps from `key`'s (no data beyond the world's edge or the layer).
+    async fn neighbour_data(
+        &self,
+        key: DataKey,
+        dx: i64,
+        dy: i64,
+        priority: Priority,
+    ) -> TileDataResult {
+        let side = engine::tiles::grid::tiles_per_side(key.tile.z) as i64;
+        let (x, y) = (key.tile.x as i64 + dx, key.tile.y as i64 + dy);
+        if x < 0 || y < 0 || x >= side || y >= side {
+            return Ok(Arc::new(None));
+        }
+        let tile = TileId::new(key.tile.z as u32, x as u32, y as u32)
+            .map_err(|e| TileServiceError::Failed(e.to_string()))?;
+        let bounds = self.layers[key.layer].source.metadata().bounds;
+        if !tile.lonlat_bounds().intersects(&bounds) {
+            return Ok(Arc::new(None));
+        }
+        self.tile_data(DataKey { tile, ..key }, priority).await
     }
 
     /// Heights of a tile (None: no data), computed at most once at a time per tile.
@@ -432,6 +501,47 @@ impl TileService {
 
 type TileDataResult = Result<Arc<Option<TileData>>, TileServiceError>;
 
+/// Ground size of a tile's pixels (m): Web Mercator's at the tile's centre latitude.
+fn ground_pixel_size_m(tile: TileId, size: TileSize) -> f64 {
+    let b = tile.lonlat_bounds();
+    let lat = (b.south_deg + b.north_deg) / 2.0;
+    tile.pixel_grid(size).pixel_size_m * lat.to_radians().cos()
+}
+
+/// The heights with a one-pixel ring around them: the facing edge pixels of the
+/// neighbours (`ring[row][col]`, the centre entry unused), NaN where a neighbour has none.
+fn pad_with_neighbours(
+    centre: &engine::image::Image<f32>,
+    ring: [[Option<&TileData>; 3]; 3],
+) -> engine::image::Image<f32> {
+    let n = centre.width;
+    let mut padded = engine::image::Image::filled(n + 2, n + 2, f32::NAN);
+    for row in 0..n + 2 {
+        for col in 0..n + 2 {
+            // Which tile the padded pixel falls in, and where in it.
+            let (tx, cx) = match col {
+                0 => (0, n - 1),
+                c if c == n + 1 => (2, 0),
+                c => (1, c - 1),
+            };
+            let (ty, cy) = match row {
+                0 => (0, n - 1),
+                r if r == n + 1 => (2, 0),
+                r => (1, r - 1),
+            };
+            let value = if (tx, ty) == (1, 1) {
+                Some(*centre.get(cx, cy))
+            } else {
+                ring[ty][tx].map(|d| *d.heights.get(cx, cy))
+            };
+            if let Some(v) = value {
+                *padded.get_mut(col, row) = v;
+            }
+        }
+    }
+    padded
+}
+
 /// A tile with no data at all, for clients that want a body instead of 204: NaN in GeoTIFF,
 /// the nodata height in PNG encodings.
 pub fn encode_empty(
@@ -503,6 +613,12 @@ fn encode(
         }
         TileFormat::Terrarium => encode_png(&data.heights, RgbEncoding::Terrarium, nodata_height_m)
             .map_err(|e| failed(e.to_string())),
+        // Without neighbours: the edge pixels stay transparent (used for empty tiles).
+        TileFormat::Hillshade => {
+            let padded = pad_with_neighbours(&data.heights, [[None; 3]; 3]);
+            encode_hillshade_png(&hillshade(&padded, ground_pixel_size_m(tile, size)))
+                .map_err(|e| failed(e.to_string()))
+        }
     }
 }
 
@@ -523,6 +639,10 @@ mod tests {
         assert_eq!(
             TileFormat::parse_segment("7@2x.terrarium.png"),
             Some(("7", TileSize::Retina, TileFormat::Terrarium))
+        );
+        assert_eq!(
+            TileFormat::parse_segment("7.hillshade.png"),
+            Some(("7", TileSize::Standard, TileFormat::Hillshade))
         );
         assert_eq!(TileFormat::parse_segment("7.jpg"), None);
     }

@@ -1,8 +1,9 @@
 //! Web map tiles of heights: the WebMercatorQuad grid, GeoTIFF and RGB-PNG encodings,
-//! and resampling existing DSM rasters into tile grids.
+//! hillshade PNG, and resampling existing DSM rasters into tile grids.
 
 pub mod geotiff;
 pub mod grid;
+pub mod hillshade;
 #[cfg(feature = "gis")]
 pub mod resample;
 pub mod terrain_rgb;

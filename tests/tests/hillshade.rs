@@ -1,0 +1,177 @@
+//! Hillshade tiles against `gdaldem hillshade` on the mosaic of the same GeoTIFF tiles and
+//! their neighbours: the same shading, and no seams at tile edges.
+
+use std::f64::consts::PI;
+use std::process::Command;
+
+use dsmtiles_tests::gdal::{gdal_xyz, run, tile_of};
+use dsmtiles_tests::{http_get, simulate_scene, ServerProcess};
+
+/// Grey and alpha of a grey + alpha PNG.
+fn decode_grey_alpha(png_bytes: &[u8]) -> (Vec<(u8, u8)>, u32) {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(png_bytes))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::GrayscaleAlpha);
+    let pixels = buf[..info.buffer_size()]
+        .chunks(2)
+        .map(|p| (p[0], p[1]))
+        .collect();
+    (pixels, info.width)
+}
+
+/// Latitude of the centre of row `y` of zoom `z` tiles.
+fn tile_centre_lat(y: u32, z: u32) -> f64 {
+    let n = 2f64.powi(z as i32);
+    let merc = PI * (1.0 - 2.0 * (y as f64 + 0.5) / n);
+    merc.sinh().atan().to_degrees()
+}
+
+#[test]
+fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate_scene(
+        dir.path(),
+        &["--size", "320", "--views", "2", "--seed", "3"],
+    );
+    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
+    let server = ServerProcess::start(&["--layer", &layer]);
+    let (lon, lat) = server.layer_centre("demo");
+    let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
+        .as_u64()
+        .unwrap() as u32;
+    let z = maxzoom - 1;
+    let (x, y) = tile_of(lon, lat, z);
+
+    // The 3×3 block of GeoTIFF tiles around it, as GDAL mosaics them.
+    let mut tiles = Vec::new();
+    for ty in y - 1..=y + 1 {
+        for tx in x - 1..=x + 1 {
+            let r = http_get(&server.url(&format!("/layers/demo/tiles/{z}/{tx}/{ty}.tif")));
+            if r.status == 200 {
+                let path = dir.path().join(format!("{tx}_{ty}.tif"));
+                std::fs::write(&path, &r.body).unwrap();
+                tiles.push(path);
+            }
+        }
+    }
+    assert!(tiles.len() >= 5, "the block around the centre has data");
+    let vrt = dir.path().join("block.vrt");
+    run(Command::new("gdalbuildvrt")
+        .args(["-q", "-vrtnodata", "nan"])
+        .arg(&vrt)
+        .args(&tiles));
+    let shaded = dir.path().join("gdaldem.tif");
+    let scale = tile_centre_lat(y, z).to_radians().cos().to_string();
+    run(Command::new("gdaldem")
+        .args(["hillshade", "-q", "-az", "315", "-alt", "45", "-s", &scale])
+        .arg(&vrt)
+        .arg(&shaded));
+    // gdaldem's pixels over the centre tile (its place in the block, from the geotransforms).
+    let info = dsmtiles_tests::gdal::gdalinfo_json(&vrt);
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let span = 2.0 * dsmtiles_tests::gdal::ORIGIN_SHIFT_M / 2f64.powi(z as i32);
+    let tile_x0 = -dsmtiles_tests::gdal::ORIGIN_SHIFT_M + x as f64 * span;
+    let tile_y0 = dsmtiles_tests::gdal::ORIGIN_SHIFT_M - y as f64 * span;
+    let (col0, row0) = (
+        ((tile_x0 - gt[0]) / gt[1]).round() as i64,
+        ((tile_y0 - gt[3]) / gt[5]).round() as i64,
+    );
+    let centre = dir.path().join("centre.tif");
+    run(Command::new("gdal_translate")
+        .args([
+            "-q",
+            "-srcwin",
+            &col0.to_string(),
+            &row0.to_string(),
+            "256",
+            "256",
+        ])
+        .arg(&shaded)
+        .arg(&centre));
+    let expected: Vec<f64> = gdal_xyz(&centre).into_iter().map(|p| p.2).collect();
+
+    let served = http_get(&server.url(&format!("/layers/demo/tiles/{z}/{x}/{y}.hillshade.png")));
+    assert_eq!(served.status, 200, "{}", served.text());
+    assert_eq!(served.header("content-type"), Some("image/png"));
+    let (ours, width) = decode_grey_alpha(&served.body);
+    assert_eq!((width, ours.len()), (256, expected.len()));
+    let (mut shaded_px, mut off_by_one) = (0, 0);
+    let mut levels = std::collections::HashSet::new();
+    for (i, (&(grey, alpha), &gdal)) in ours.iter().zip(&expected).enumerate() {
+        let (col, row) = (i % 256, i / 256);
+        if gdal.is_nan() || gdal == 0.0 {
+            assert_eq!(
+                alpha, 0,
+                "pixel ({col}, {row}): gdaldem has nodata, we shade {grey}"
+            );
+            continue;
+        }
+        assert_eq!(
+            alpha, 255,
+            "pixel ({col}, {row}): gdaldem shades {gdal}, ours is transparent"
+        );
+        let diff = (grey as f64 - gdal).abs();
+        assert!(
+            diff <= 1.0,
+            "pixel ({col}, {row}): ours {grey}, gdaldem {gdal}"
+        );
+        off_by_one += usize::from(diff > 0.0);
+        shaded_px += 1;
+        levels.insert(grey);
+    }
+    // Edges included: the ring comes from the neighbouring tiles, as in the mosaic.
+    let edge_shaded = ours
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| {
+            (i % 256 == 0 || i % 256 == 255 || i / 256 == 0 || i / 256 == 255) && p.1 == 255
+        })
+        .count();
+    assert!(shaded_px > 30_000, "{shaded_px} shaded pixels");
+    eprintln!("{shaded_px} pixels shaded, {off_by_one} of them one level off gdaldem");
+    // (Without the neighbours' ring none would be: a 3×3 window needs them.)
+    assert!(
+        edge_shaded > 500,
+        "only {edge_shaded} of the 1020 edge pixels shaded"
+    );
+    assert!(levels.len() > 50, "{} grey levels", levels.len());
+    assert!(
+        off_by_one * 100 < shaded_px,
+        "{off_by_one} of {shaded_px} pixels differ by 1"
+    );
+}
+
+#[test]
+fn hillshade_tiles_are_listed_in_tilejson_and_empty_ones_are_204() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate_scene(
+        dir.path(),
+        &["--size", "256", "--views", "2", "--seed", "5"],
+    );
+    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
+    let server = ServerProcess::start(&["--layer", &layer]);
+    let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=hillshade")).json();
+    let url = tilejson["tiles"][0].as_str().unwrap();
+    assert!(
+        url.ends_with("/tiles/{z}/{x}/{y}.hillshade.png"),
+        "{tilejson}"
+    );
+    assert!(tilejson.get("encoding").is_none(), "{tilejson}");
+    let far = http_get(&server.url("/layers/demo/tiles/18/0/0.hillshade.png"));
+    assert_eq!(far.status, 204);
+    let empty = http_get(&server.url("/layers/demo/tiles/18/0/0.hillshade.png?empty=tile"));
+    assert_eq!(empty.status, 200);
+    let (pixels, _) = decode_grey_alpha(&empty.body);
+    assert!(
+        pixels.iter().all(|p| p.1 == 0),
+        "an empty tile is transparent"
+    );
+}
