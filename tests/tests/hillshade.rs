@@ -175,3 +175,56 @@ fn hillshade_tiles_are_listed_in_tilejson_and_empty_ones_are_204() {
         "an empty tile is transparent"
     );
 }
+
+#[test]
+fn qgis_shows_the_hillshade_as_an_xyz_layer() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate_scene(
+        dir.path(),
+        &["--size", "256", "--views", "2", "--seed", "5"],
+    );
+    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
+    let server = ServerProcess::start(&["--layer", &layer]);
+    let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=hillshade")).json();
+    let b: Vec<String> = tilejson["bounds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_string())
+        .collect();
+    let png = dir.path().join("qgis.png");
+    let out = Command::new("timeout")
+        .args(["180", "/usr/bin/python3"])
+        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/render_xyz.py"))
+        .arg(tilejson["tiles"][0].as_str().unwrap())
+        .arg(tilejson["minzoom"].to_string())
+        .arg(tilejson["maxzoom"].to_string())
+        .args(&b)
+        .arg(&png)
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .expect("python3-qgis is installed (scripts/setup)");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no result: {text}{}", String::from_utf8_lossy(&out.stderr)));
+    let result: serde_json::Value = serde_json::from_str(line).unwrap();
+    assert_eq!(result["valid"], true, "{result}");
+    eprintln!("QGIS rendered the XYZ layer: {result}");
+    let _ = std::fs::copy(&png, std::env::temp_dir().join("dsmtiles-qgis-xyz-hillshade.png"));
+    let (opaque, sampled) = (
+        result["opaque_pixels"].as_u64().unwrap(),
+        result["sampled"].as_u64().unwrap(),
+    );
+    // The layer's bounds fill the view: nearly all of it is shaded, in many greys.
+    assert!(opaque * 10 > sampled * 8, "{result}");
+    assert!(result["grey_levels"].as_u64().unwrap() > 50, "{result}");
+    let log = server.log();
+    assert!(
+        !log.contains("ERROR"),
+        "the server logged errors while QGIS read it:\n{log}"
+    );
+}
