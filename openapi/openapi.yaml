@@ -1229,6 +1229,20 @@ paths:
             text/plain:
               schema:
                 type: string
+  /wmts/1.0.0/WMTSCapabilities.xml:
+    get:
+      tags: []
+      summary: |-
+        OGC WMTS 1.0.0 capabilities (RESTful) of every layer's hillshade tiles, for WMTS clients
+        (ArcGIS, QGIS, OpenLayers, GDAL's WMTS driver): `gdalinfo WMTS:http://HOST/wmts/1.0.0/WMTSCapabilities.xml`.
+      operationId: wmts_capabilities
+      responses:
+        '200':
+          description: WMTS capabilities document
+          content:
+            application/xml:
+              schema:
+                type: string
 components:
   schemas:
     AoiGeometry:

@@ -37,6 +37,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         list_layers,
         tilejson,
         gdal_wms,
+        wmts_capabilities,
         point,
         crate::profile::profile,
         tile_tif,
@@ -355,6 +356,40 @@ pub async fn gdal_wms(
     Ok(([(header::CONTENT_TYPE, "application/xml")], xml))
 }
 
+/// OGC WMTS 1.0.0 capabilities (RESTful) of every layer's hillshade tiles, for WMTS clients
+/// (ArcGIS, QGIS, OpenLayers, GDAL's WMTS driver): `gdalinfo WMTS:http://HOST/wmts/1.0.0/WMTSCapabilities.xml`.
+#[utoipa::path(
+    get,
+    path = "/wmts/1.0.0/WMTSCapabilities.xml",
+    responses(
+        (status = 200, description = "WMTS capabilities document", body = String, content_type = "application/xml")
+    )
+)]
+pub async fn wmts_capabilities(
+    State(state): State<SharedState>,
+    headers: HeaderMap,
+) -> Result<impl IntoResponse, ApiError> {
+    let metas: Vec<_> = state
+        .tiles
+        .layers
+        .iter()
+        .map(|l| (l, l.source.metadata()))
+        .collect();
+    let layers: Vec<crate::wmts::WmtsLayer> = metas
+        .iter()
+        .map(|(l, meta)| crate::wmts::WmtsLayer {
+            name: &l.name,
+            description: &meta.description,
+            bounds: &meta.bounds,
+            min_zoom: l.source.min_served_zoom(),
+            max_zoom: layer_maxzoom(l),
+        })
+        .collect();
+    let xml = crate::wmts::capabilities(&base_url(&state, &headers), &layers)
+        .map_err(|e| ApiError::internal(format!("WMTS capabilities: {e}")))?;
+    Ok(([(header::CONTENT_TYPE, "application/xml")], xml))
+}
+
 /// Elevation at one position.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct PointElevation {
@@ -654,6 +689,7 @@ pub fn router(state: SharedState) -> Router {
         .route("/layers", get(list_layers))
         .route("/layers/{layer}/tilejson.json", get(tilejson))
         .route("/layers/{layer}/gdal_wms.xml", get(gdal_wms))
+        .route("/wmts/1.0.0/WMTSCapabilities.xml", get(wmts_capabilities))
         .route("/layers/{layer}/point", get(point))
         .route("/layers/{layer}/profile", post(crate::profile::profile))
         .route("/layers/{layer}/tiles/{z}/{x}/{file}", get(tile))

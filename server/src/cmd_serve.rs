@@ -25,8 +25,10 @@ Then open http://127.0.0.1:8080/ in a browser (a map viewer per layer: relief, t
 under the pointer, profiles), /layers and /openapi.json; in QGIS or any GDAL tool,
 DSMTILES:http://127.0.0.1:8080/layers/NAME (the driver in target/release/gdalplugins), or
 without the driver http://127.0.0.1:8080/layers/NAME/gdal_wms.xml (GDAL's WMS driver).
-Heights along a line: POST /layers/NAME/profile with a GeoJSON LineString. Heights above
-the EGM96 geoid instead of the ellipsoid: ?heights=egm96 on tiles, points and TileJSON.")]
+Hillshades: /layers/NAME/tiles/{z}/{x}/{y}.hillshade.png (XYZ) and
+/wmts/1.0.0/WMTSCapabilities.xml (WMTS). Heights along a line: POST /layers/NAME/profile
+with a GeoJSON LineString. Heights above the EGM96 geoid instead of the ellipsoid:
+?heights=egm96 on tiles, points and TileJSON.")]
 pub struct ServeArgs {
     /// TOML configuration: `listen`, `cache_dir`, `memory_cache_mb`, `workers`,
     /// `queue_capacity`, `max_job_area_km2`, `max_job_pixels`, `cors_origins` and `[[layer]]` tables

@@ -115,7 +115,7 @@ pub fn service_description(layer: &WmsLayer) -> Result<String, TileError> {
     ))
 }
 
-fn xml_escape(text: &str) -> String {
+pub(crate) fn xml_escape(text: &str) -> String {
     text.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")

@@ -29,6 +29,7 @@ pub mod sgm_settings;
 pub mod source;
 pub mod stac;
 pub mod tile_cache;
+pub mod wmts;
 
 use std::path::Path;
 

@@ -176,31 +176,15 @@ fn hillshade_tiles_are_listed_in_tilejson_and_empty_ones_are_204() {
     );
 }
 
-#[test]
-fn qgis_shows_the_hillshade_as_an_xyz_layer() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = simulate_scene(
-        dir.path(),
-        &["--size", "256", "--views", "2", "--seed", "5"],
-    );
-    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
-    let server = ServerProcess::start(&["--layer", &layer]);
-    let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=hillshade")).json();
-    let b: Vec<String> = tilejson["bounds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.to_string())
-        .collect();
-    let png = dir.path().join("qgis.png");
+/// Renders a QGIS "wms" provider source over `bounds` with tests/qgis/render_tiles.py: its
+/// JSON result, after asserting that the layer is valid and mostly drawn.
+fn qgis_render_tiles(source: &str, bounds: &[f64], png: &std::path::Path) -> serde_json::Value {
     let out = Command::new("timeout")
         .args(["180", "/usr/bin/python3"])
-        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/render_xyz.py"))
-        .arg(tilejson["tiles"][0].as_str().unwrap())
-        .arg(tilejson["minzoom"].to_string())
-        .arg(tilejson["maxzoom"].to_string())
-        .args(&b)
-        .arg(&png)
+        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/render_tiles.py"))
+        .arg(source)
+        .args(bounds.iter().map(|v| v.to_string()))
+        .arg(png)
         .env("QT_QPA_PLATFORM", "offscreen")
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .output()
@@ -212,9 +196,8 @@ fn qgis_shows_the_hillshade_as_an_xyz_layer() {
         .find(|l| l.starts_with('{'))
         .unwrap_or_else(|| panic!("no result: {text}{}", String::from_utf8_lossy(&out.stderr)));
     let result: serde_json::Value = serde_json::from_str(line).unwrap();
+    eprintln!("QGIS rendered {source}: {result}");
     assert_eq!(result["valid"], true, "{result}");
-    eprintln!("QGIS rendered the XYZ layer: {result}");
-    let _ = std::fs::copy(&png, std::env::temp_dir().join("dsmtiles-qgis-xyz-hillshade.png"));
     let (opaque, sampled) = (
         result["opaque_pixels"].as_u64().unwrap(),
         result["sampled"].as_u64().unwrap(),
@@ -222,9 +205,110 @@ fn qgis_shows_the_hillshade_as_an_xyz_layer() {
     // The layer's bounds fill the view: nearly all of it is shaded, in many greys.
     assert!(opaque * 10 > sampled * 8, "{result}");
     assert!(result["grey_levels"].as_u64().unwrap() > 50, "{result}");
+    result
+}
+
+#[test]
+fn qgis_shows_the_hillshade_as_an_xyz_and_as_a_wmts_layer() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate_scene(
+        dir.path(),
+        &["--size", "256", "--views", "2", "--seed", "5"],
+    );
+    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
+    let server = ServerProcess::start(&["--layer", &layer]);
+    let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=hillshade")).json();
+    let bounds = server.layer_bounds("demo");
+    let xyz = format!(
+        "type=xyz&url={}&zmin={}&zmax={}",
+        tilejson["tiles"][0].as_str().unwrap(),
+        tilejson["minzoom"],
+        tilejson["maxzoom"]
+    );
+    qgis_render_tiles(&xyz, &bounds, &dir.path().join("xyz.png"));
+    let wmts = format!(
+        "crs=EPSG:3857&format=image/png&layers=demo&styles=hillshade&tileMatrixSet=WebMercatorQuad&url={}",
+        server.url("/wmts/1.0.0/WMTSCapabilities.xml")
+    );
+    qgis_render_tiles(&wmts, &bounds, &dir.path().join("wmts.png"));
     let log = server.log();
     assert!(
         !log.contains("ERROR"),
         "the server logged errors while QGIS read it:\n{log}"
     );
+}
+
+#[test]
+fn gdals_wmts_driver_reads_the_hillshade_tiles_pixel_for_pixel() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate_scene(
+        dir.path(),
+        &["--size", "256", "--views", "2", "--seed", "5"],
+    );
+    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
+    let server = ServerProcess::start(&["--layer", &layer]);
+    let source = format!(
+        "WMTS:{},layer=demo",
+        server.url("/wmts/1.0.0/WMTSCapabilities.xml")
+    );
+    let info = dsmtiles_tests::gdal::gdalinfo_json(&source);
+    assert_eq!(info["bands"].as_array().unwrap().len(), 4, "RGBA: {info}");
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
+        .as_u64()
+        .unwrap() as u32;
+    let span = 2.0 * dsmtiles_tests::gdal::ORIGIN_SHIFT_M / 2f64.powi(maxzoom as i32);
+    assert!(
+        (gt[1] - span / 256.0).abs() < 1e-9,
+        "full resolution is the max zoom: {gt:?}"
+    );
+    let (lon, lat) = server.layer_centre("demo");
+    let (x, y) = tile_of(lon, lat, maxzoom);
+    let col = (-dsmtiles_tests::gdal::ORIGIN_SHIFT_M + x as f64 * span - gt[0]) / gt[1];
+    let row = (dsmtiles_tests::gdal::ORIGIN_SHIFT_M - y as f64 * span - gt[3]) / gt[5];
+    assert!(
+        (col - col.round()).abs() < 1e-6 && (row - row.round()).abs() < 1e-6,
+        "the dataset's pixels are the tiles' pixels: {col}, {row}"
+    );
+    let (col, row) = (col.round() as i64, row.round() as i64);
+    let served = http_get(&server.url(&format!(
+        "/layers/demo/tiles/{maxzoom}/{x}/{y}.hillshade.png"
+    )));
+    let (ours, _) = decode_grey_alpha(&served.body);
+    let band = |b: &str| -> Vec<f64> {
+        let out = dir.path().join(format!("band{b}.tif"));
+        run(Command::new("gdal_translate")
+            .args([
+                "-q",
+                "-b",
+                b,
+                "-srcwin",
+                &col.to_string(),
+                &row.to_string(),
+                "256",
+                "256",
+            ])
+            .arg(&source)
+            .arg(&out));
+        gdal_xyz(&out).into_iter().map(|p| p.2).collect()
+    };
+    let (grey, alpha) = (band("1"), band("4"));
+    let mut compared = 0;
+    for (i, &(g, a)) in ours.iter().enumerate() {
+        // Pixels of the tile outside the dataset's extent come back transparent from GDAL.
+        if alpha[i] == 0.0 && a == 255 {
+            continue;
+        }
+        assert_eq!(alpha[i], f64::from(a), "alpha of pixel {i}");
+        if a == 255 {
+            assert_eq!(grey[i], f64::from(g), "grey of pixel {i}");
+            compared += 1;
+        }
+    }
+    assert!(compared > 30_000, "{compared} pixels compared");
 }

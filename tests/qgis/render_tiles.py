@@ -1,12 +1,14 @@
-"""Render an XYZ tile layer in real QGIS (headless) over an area, as a user's XYZ connection.
+"""Render a tiled web layer in real QGIS (headless) over an area, as a user's XYZ or WMTS
+connection makes it: a source URI of QGIS's "wms" provider.
 
-Usage: python3 render_xyz.py URL_TEMPLATE ZMIN ZMAX WEST SOUTH EAST NORTH OUT_PNG
+Usage: python3 render_tiles.py SOURCE_URI WEST SOUTH EAST NORTH OUT_PNG
+  XYZ:  type=xyz&url=http://HOST/layers/L/tiles/{z}/{x}/{y}.hillshade.png&zmin=13&zmax=19
+  WMTS: crs=EPSG:3857&format=image/png&layers=L&styles=hillshade&tileMatrixSet=WebMercatorQuad&url=http://HOST/wmts/1.0.0/WMTSCapabilities.xml
 Prints one JSON object: {"valid", "error", "opaque_pixels", "grey_levels", "sampled"}.
 Needs QT_QPA_PLATFORM=offscreen.
 """
 import json
 import sys
-from urllib.parse import quote
 
 from qgis.core import (
     QgsApplication,
@@ -23,13 +25,12 @@ from qgis.PyQt.QtGui import QColor
 
 
 def main():
-    url, zmin, zmax = sys.argv[1], sys.argv[2], sys.argv[3]
-    west, south, east, north = (float(v) for v in sys.argv[4:8])
-    out_png = sys.argv[8]
+    source = sys.argv[1]
+    west, south, east, north = (float(v) for v in sys.argv[2:6])
+    out_png = sys.argv[6]
     app = QgsApplication([], False)
     app.initQgis()
-    source = f"type=xyz&url={quote(url, safe=':/{}')}&zmin={zmin}&zmax={zmax}"
-    layer = QgsRasterLayer(source, "hillshade", "wms")
+    layer = QgsRasterLayer(source, "tiles", "wms")
     result = {"valid": layer.isValid(), "error": "" if layer.isValid() else layer.error().summary()}
     if layer.isValid():
         mercator = QgsCoordinateReferenceSystem("EPSG:3857")
