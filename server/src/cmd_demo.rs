@@ -160,5 +160,7 @@ fn print_urls(listen: &str, source: &dyn TileSource) {
     println!("  zooms      {}–{z}", source.min_served_zoom());
     println!("  GDAL/QGIS  DSMTILES:{base}/layers/demo");
     println!("  no plugin  {base}/layers/demo/gdal_wms.xml   (GDAL's WMS driver)");
+    println!("  hillshade  {base}/layers/demo/tiles/{{z}}/{{x}}/{{y}}.hillshade.png   (XYZ)");
+    println!("  WMTS       {base}/wmts/1.0.0/WMTSCapabilities.xml");
     println!("  API        {base}/openapi.json");
 }
