@@ -44,6 +44,17 @@ pub fn gdalinfo_json(raster: impl AsRef<std::ffi::OsStr>) -> serde_json::Value {
     serde_json::from_str(&run(Command::new("gdalinfo").arg("-json").arg(raster))).unwrap()
 }
 
+/// The six geotransform terms of `gdalinfo -json` output.
+pub fn geotransform(info: &serde_json::Value) -> [f64; 6] {
+    let gt: Vec<f64> = info["geoTransform"]
+        .as_array()
+        .expect("geoTransform")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    gt.try_into().expect("six geotransform terms")
+}
+
 /// The XYZ tile containing lon/lat (the OSM slippy-map formula).
 pub fn tile_of(lon: f64, lat: f64, z: u32) -> (u32, u32) {
     let n = 2f64.powi(z as i32);

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-use dsmtiles_tests::gdal::{assert_labelled_as_heights, gdal_xyz, gdalinfo_json, ORIGIN_SHIFT_M};
+use dsmtiles_tests::gdal::{
+    assert_labelled_as_heights, gdal_xyz, gdalinfo_json, geotransform, ORIGIN_SHIFT_M,
+};
 use dsmtiles_tests::{
     dsmtiles, gdal_plugin_dir, http_get, stderr, stdout, workspace_root, ServerProcess,
 };
@@ -119,16 +121,6 @@ fn read_float_raster(path: &Path) -> (usize, usize, Vec<f32>, [f64; 6]) {
         path.display()
     );
     (w, h, values, geotransform(&info))
-}
-
-fn geotransform(info: &serde_json::Value) -> [f64; 6] {
-    let gt: Vec<f64> = info["geoTransform"]
-        .as_array()
-        .expect("geoTransform")
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    gt.try_into().expect("six geotransform terms")
 }
 
 /// A server tile's values, read by GDAL from the bytes the server sent.

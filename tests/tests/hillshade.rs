@@ -4,8 +4,43 @@
 use std::f64::consts::PI;
 use std::process::Command;
 
-use dsmtiles_tests::gdal::{gdal_xyz, run, tile_of};
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, geotransform, run, tile_of, ORIGIN_SHIFT_M};
 use dsmtiles_tests::{http_get, simulate_scene, ServerProcess};
+
+/// One synthetic city for every test here; each test starts its own server on it.
+fn scene_dir() -> &'static PathBuf {
+    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &SCENE
+        .get_or_init(|| {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let scene = simulate_scene(
+                dir.path(),
+                &["--size", "320", "--views", "2", "--seed", "3"],
+            );
+            (dir, scene)
+        })
+        .1
+}
+
+fn start_server() -> ServerProcess {
+    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
+    ServerProcess::start(&["--layer", &layer])
+}
+
+/// Zoom `z` tile (x, y)'s top-left pixel in a raster of geotransform `gt` (whole pixels).
+fn tile_origin_px(gt: &[f64; 6], z: u32, x: u32, y: u32) -> (i64, i64) {
+    let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(z as i32);
+    let col = (-ORIGIN_SHIFT_M + x as f64 * span - gt[0]) / gt[1];
+    let row = (ORIGIN_SHIFT_M - y as f64 * span - gt[3]) / gt[5];
+    assert!(
+        (col - col.round()).abs() < 1e-6 && (row - row.round()).abs() < 1e-6,
+        "the raster's pixels are the tiles' pixels: {col}, {row}"
+    );
+    (col.round() as i64, row.round() as i64)
+}
 
 /// Grey and alpha of a grey + alpha PNG.
 fn decode_grey_alpha(png_bytes: &[u8]) -> (Vec<(u8, u8)>, u32) {
@@ -32,12 +67,7 @@ fn tile_centre_lat(y: u32, z: u32) -> f64 {
 #[test]
 fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate_scene(
-        dir.path(),
-        &["--size", "320", "--views", "2", "--seed", "3"],
-    );
-    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
-    let server = ServerProcess::start(&["--layer", &layer]);
+    let server = start_server();
     let (lon, lat) = server.layer_centre("demo");
     let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
         .as_u64()
@@ -70,20 +100,7 @@ fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
         .arg(&vrt)
         .arg(&shaded));
     // gdaldem's pixels over the centre tile (its place in the block, from the geotransforms).
-    let info = dsmtiles_tests::gdal::gdalinfo_json(&vrt);
-    let gt: Vec<f64> = info["geoTransform"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    let span = 2.0 * dsmtiles_tests::gdal::ORIGIN_SHIFT_M / 2f64.powi(z as i32);
-    let tile_x0 = -dsmtiles_tests::gdal::ORIGIN_SHIFT_M + x as f64 * span;
-    let tile_y0 = dsmtiles_tests::gdal::ORIGIN_SHIFT_M - y as f64 * span;
-    let (col0, row0) = (
-        ((tile_x0 - gt[0]) / gt[1]).round() as i64,
-        ((tile_y0 - gt[3]) / gt[5]).round() as i64,
-    );
+    let (col0, row0) = tile_origin_px(&geotransform(&gdalinfo_json(&vrt)), z, x, y);
     let centre = dir.path().join("centre.tif");
     run(Command::new("gdal_translate")
         .args([
@@ -151,13 +168,7 @@ fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
 
 #[test]
 fn hillshade_tiles_are_listed_in_tilejson_and_empty_ones_are_204() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = simulate_scene(
-        dir.path(),
-        &["--size", "256", "--views", "2", "--seed", "5"],
-    );
-    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
-    let server = ServerProcess::start(&["--layer", &layer]);
+    let server = start_server();
     let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=hillshade")).json();
     let url = tilejson["tiles"][0].as_str().unwrap();
     assert!(
@@ -211,12 +222,7 @@ fn qgis_render_tiles(source: &str, bounds: &[f64], png: &std::path::Path) -> ser
 #[test]
 fn qgis_shows_the_hillshade_as_an_xyz_and_as_a_wmts_layer() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate_scene(
-        dir.path(),
-        &["--size", "256", "--views", "2", "--seed", "5"],
-    );
-    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
-    let server = ServerProcess::start(&["--layer", &layer]);
+    let server = start_server();
     let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=hillshade")).json();
     let bounds = server.layer_bounds("demo");
     let xyz = format!(
@@ -241,41 +247,25 @@ fn qgis_shows_the_hillshade_as_an_xyz_and_as_a_wmts_layer() {
 #[test]
 fn gdals_wmts_driver_reads_the_hillshade_tiles_pixel_for_pixel() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate_scene(
-        dir.path(),
-        &["--size", "256", "--views", "2", "--seed", "5"],
-    );
-    let layer = format!("demo={}", scene.join("truth_dsm.tif").display());
-    let server = ServerProcess::start(&["--layer", &layer]);
+    let server = start_server();
     let source = format!(
         "WMTS:{},layer=demo",
         server.url("/wmts/1.0.0/WMTSCapabilities.xml")
     );
-    let info = dsmtiles_tests::gdal::gdalinfo_json(&source);
+    let info = gdalinfo_json(&source);
     assert_eq!(info["bands"].as_array().unwrap().len(), 4, "RGBA: {info}");
-    let gt: Vec<f64> = info["geoTransform"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let gt = geotransform(&info);
     let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
         .as_u64()
         .unwrap() as u32;
-    let span = 2.0 * dsmtiles_tests::gdal::ORIGIN_SHIFT_M / 2f64.powi(maxzoom as i32);
+    let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(maxzoom as i32);
     assert!(
         (gt[1] - span / 256.0).abs() < 1e-9,
         "full resolution is the max zoom: {gt:?}"
     );
     let (lon, lat) = server.layer_centre("demo");
     let (x, y) = tile_of(lon, lat, maxzoom);
-    let col = (-dsmtiles_tests::gdal::ORIGIN_SHIFT_M + x as f64 * span - gt[0]) / gt[1];
-    let row = (dsmtiles_tests::gdal::ORIGIN_SHIFT_M - y as f64 * span - gt[3]) / gt[5];
-    assert!(
-        (col - col.round()).abs() < 1e-6 && (row - row.round()).abs() < 1e-6,
-        "the dataset's pixels are the tiles' pixels: {col}, {row}"
-    );
-    let (col, row) = (col.round() as i64, row.round() as i64);
+    let (col, row) = tile_origin_px(&gt, maxzoom, x, y);
     let served = http_get(&server.url(&format!(
         "/layers/demo/tiles/{maxzoom}/{x}/{y}.hillshade.png"
     )));
