@@ -111,6 +111,30 @@ pub fn simulate_scene(dir: &Path, args: &[&str]) -> PathBuf {
     scene
 }
 
+/// A small synthetic city (320² px, 2 views, seed 3), simulated once per test binary: the
+/// folder with its views and `truth_dsm.tif`.
+pub fn small_city() -> &'static Path {
+    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &SCENE
+        .get_or_init(|| {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let scene = simulate_scene(
+                dir.path(),
+                &["--size", "320", "--views", "2", "--seed", "3"],
+            );
+            (dir, scene)
+        })
+        .1
+}
+
+/// `dsmtiles serve` of the small city's true DSM as layer `demo`, with `extra` flags.
+pub fn serve_small_city(extra: &[&str]) -> ServerProcess {
+    let layer = format!("demo={}", small_city().join("truth_dsm.tif").display());
+    let mut args = vec!["--layer", layer.as_str()];
+    args.extend_from_slice(extra);
+    ServerProcess::start(&args)
+}
+
 /// `../shared/data/pleiades-s2p` beside the project, when present.
 pub fn shared_data() -> Option<PathBuf> {
     let path = workspace_root().join("../shared/data/pleiades-s2p");

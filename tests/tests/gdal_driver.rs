@@ -1,48 +1,19 @@
 //! The GDAL driver DSMTILES end to end: real GDAL tools and real QGIS against a running
 //! `dsmtiles serve` on a synthetic scene's DSM.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
 use dsmtiles_tests::gdal::{
     assert_labelled_as_heights, gdal_xyz, gdalinfo_json, geotransform, ORIGIN_SHIFT_M,
 };
 use dsmtiles_tests::{
-    dsmtiles, gdal_plugin_dir, http_get, stderr, stdout, workspace_root, ServerProcess,
+    gdal_plugin_dir, http_get, serve_small_city, small_city, stderr, stdout, workspace_root,
+    ServerProcess,
 };
 
-/// A small synthetic scene, generated once per test process.
-fn scene_dir() -> &'static PathBuf {
-    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &SCENE
-        .get_or_init(|| {
-            let dir = tempfile::tempdir().expect("tempdir");
-            let out = dir.path().join("scene");
-            let run = dsmtiles(&[
-                "sim",
-                "--out",
-                out.to_str().unwrap(),
-                "--size",
-                "320",
-                "--views",
-                "2",
-                "--seed",
-                "3",
-            ]);
-            assert!(
-                run.status.success(),
-                "dsmtiles sim failed: {}",
-                stderr(&run)
-            );
-            (dir, out)
-        })
-        .1
-}
-
 fn start_server() -> ServerProcess {
-    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
-    ServerProcess::start(&["--layer", &layer])
+    serve_small_city(&[])
 }
 
 fn connection(server: &ServerProcess) -> String {
@@ -241,7 +212,7 @@ fn translate_window_equals_the_servers_tiles_pixel_for_pixel() {
 #[test]
 fn gdalwarp_to_utm_matches_the_truth_within_interpolation_error() {
     let server = start_server();
-    let truth = scene_dir().join("truth_dsm.tif");
+    let truth = small_city().join("truth_dsm.tif");
     let (tw, th, truth_values, tgt) = read_float_raster(&truth);
     let info: serde_json::Value =
         serde_json::from_str(&gdal_ok("gdalinfo", &["-json", truth.to_str().unwrap()])).unwrap();

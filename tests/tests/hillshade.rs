@@ -4,30 +4,11 @@
 use std::f64::consts::PI;
 use std::process::Command;
 
-use std::path::PathBuf;
-use std::sync::OnceLock;
-
 use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, geotransform, run, tile_of, ORIGIN_SHIFT_M};
-use dsmtiles_tests::{http_get, simulate_scene, ServerProcess};
-
-/// One synthetic city for every test here; each test starts its own server on it.
-fn scene_dir() -> &'static PathBuf {
-    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &SCENE
-        .get_or_init(|| {
-            let dir = tempfile::tempdir().expect("tempdir");
-            let scene = simulate_scene(
-                dir.path(),
-                &["--size", "320", "--views", "2", "--seed", "3"],
-            );
-            (dir, scene)
-        })
-        .1
-}
+use dsmtiles_tests::{http_get, serve_small_city, ServerProcess};
 
 fn start_server() -> ServerProcess {
-    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
-    ServerProcess::start(&["--layer", &layer])
+    serve_small_city(&[])
 }
 
 /// Zoom `z` tile (x, y)'s top-left pixel in a raster of geotransform `gt` (whole pixels).

@@ -3,14 +3,12 @@
 //! API computes.
 
 use std::f64::consts::PI;
-use std::path::PathBuf;
 use std::process::Command;
-use std::sync::OnceLock;
 use std::time::Duration;
 
 use dsmtiles_tests::browser::Browser;
 use dsmtiles_tests::gdal::{run, ORIGIN_SHIFT_M};
-use dsmtiles_tests::{http, http_get, simulate_scene, ServerProcess};
+use dsmtiles_tests::{http, http_get, serve_small_city, ServerProcess};
 use serde_json::{json, Value};
 
 const WIDTH_PX: u32 = 1000;
@@ -18,23 +16,8 @@ const HEIGHT_PX: u32 = 700;
 /// The canvas's checkerboard colours, where the layer has no data.
 const BACKGROUND: [[u8; 3]; 2] = [[227, 230, 234], [244, 245, 247]];
 
-fn scene_dir() -> &'static PathBuf {
-    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &SCENE
-        .get_or_init(|| {
-            let dir = tempfile::tempdir().expect("tempdir");
-            let scene = simulate_scene(
-                dir.path(),
-                &["--size", "320", "--views", "2", "--seed", "3"],
-            );
-            (dir, scene)
-        })
-        .1
-}
-
 fn start_server() -> ServerProcess {
-    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
-    ServerProcess::start(&["--layer", &layer])
+    serve_small_city(&[])
 }
 
 fn layer_info(server: &ServerProcess) -> Value {
@@ -405,9 +388,7 @@ fn pages_are_html_and_an_unknown_layer_has_no_viewer() {
 #[test]
 fn tiles_refused_by_a_busy_server_are_asked_again_until_the_map_is_drawn() {
     // One worker and one queued task: most of the page's simultaneous tile requests get 503.
-    let layer = format!("demo={}", scene_dir().join("truth_dsm.tif").display());
-    let server =
-        ServerProcess::start(&["--layer", &layer, "--workers", "1", "--queue-capacity", "1"]);
+    let server = serve_small_city(&["--workers", "1", "--queue-capacity", "1"]);
     let b = server.layer_bounds("demo");
     let (lon, lat) = server.layer_centre("demo");
     let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
