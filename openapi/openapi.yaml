@@ -388,6 +388,68 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/statistics:
+    post:
+      tags:
+      - crate::statistics
+      summary: Statistics of the heights inside a GeoJSON Polygon or MultiPolygon.
+      operationId: statistics
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/StatisticsRequest'
+        required: true
+      responses:
+        '200':
+          description: Statistics of the cells inside the area
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/AreaStatistics'
+        '400':
+          description: Malformed JSON
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The area needs too many tiles
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: Body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid geometry, zoom or base
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/tilejson.json:
     get:
       tags: []
@@ -1288,6 +1350,125 @@ components:
       description: |-
         A GeoJSON Polygon or MultiPolygon (lon/lat, WGS 84). A polygon is an outer ring, then
         holes; each position is [longitude, latitude] (an altitude, if given, is ignored).
+    AreaGeometry:
+      oneOf:
+      - type: object
+        required:
+        - coordinates
+        - type
+        properties:
+          coordinates:
+            type: array
+            items:
+              type: array
+              items:
+                $ref: '#/components/schemas/Position'
+            minItems: 1
+          type:
+            type: string
+            enum:
+            - Polygon
+      - type: object
+        required:
+        - coordinates
+        - type
+        properties:
+          coordinates:
+            type: array
+            items:
+              type: array
+              items:
+                type: array
+                items:
+                  $ref: '#/components/schemas/Position'
+            minItems: 1
+          type:
+            type: string
+            enum:
+            - MultiPolygon
+      description: |-
+        The area: a GeoJSON Polygon or MultiPolygon (WGS 84 degrees; first ring outer, the
+        others holes; rings closed).
+    AreaStatistics:
+      type: object
+      description: Statistics of the cells inside the area; the heights' figures are null without data.
+      required:
+      - layer
+      - heights
+      - zoom
+      - cell_size_m
+      - cells
+      - valid
+      - valid_area_m2
+      properties:
+        base_m:
+          type:
+          - number
+          - 'null'
+          format: double
+        cell_size_m:
+          type: number
+          format: double
+          description: Ground size of a cell at the area's centre (m).
+        cells:
+          type: integer
+          description: Cells whose centre is inside the area (and inside the layer's bounds).
+          minimum: 0
+        heights:
+          $ref: '#/components/schemas/Heights'
+        layer:
+          type: string
+        max_m:
+          type:
+          - number
+          - 'null'
+          format: float
+        mean_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Mean, standard deviation and median of the cells' heights (each cell counts once).
+        median_m:
+          type:
+          - number
+          - 'null'
+          format: float
+        min_m:
+          type:
+          - number
+          - 'null'
+          format: float
+        std_m:
+          type:
+          - number
+          - 'null'
+          format: double
+        valid:
+          type: integer
+          description: Of those, cells with a height.
+          minimum: 0
+        valid_area_m2:
+          type: number
+          format: double
+          description: Ground area of the cells with a height (m²).
+        volume_above_base_m3:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Σ max(h − base, 0) × cell area over the cells with a height (m³).
+        volume_below_base_m3:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Σ max(base − h, 0) × cell area (m³).
+        zoom:
+          type: integer
+          format: int32
+          description: Zoom of the tiles used.
+          minimum: 0
     EmptyTile:
       type: string
       description: What to answer for a tile with no data.
@@ -1696,6 +1877,34 @@ components:
         lon:
           type: number
           format: double
+    StatisticsRequest:
+      type: object
+      description: A request for the statistics of the heights inside an area.
+      required:
+      - geometry
+      properties:
+        base_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: 'Volumes above and below this height (m): a stockpile''s or a pit''s base.'
+        geometry:
+          $ref: '#/components/schemas/AreaGeometry'
+        heights:
+          $ref: '#/components/schemas/Heights'
+          description: Heights above the ellipsoid (default, as the layer holds them) or the EGM96 geoid.
+        zoom:
+          type:
+          - integer
+          - 'null'
+          format: int32
+          description: |-
+            Zoom of the tiles whose pixels are the cells; default the finest with at most 64
+            tiles over the area.
+          maximum: 30
+          minimum: 0
+      additionalProperties: false
     TileJson:
       type: object
       description: TileJSON 3.0.0 document of a layer.

@@ -40,6 +40,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         wmts_capabilities,
         point,
         crate::profile::profile,
+        crate::statistics::statistics,
         tile_tif,
         tile_tif_2x,
         tile_png,
@@ -152,7 +153,7 @@ fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
     }
 }
 
-fn layer_maxzoom(layer: &crate::layer::Layer) -> u8 {
+pub(crate) fn layer_maxzoom(layer: &crate::layer::Layer) -> u8 {
     let meta = layer.source.metadata();
     let lat = (meta.bounds.south_deg + meta.bounds.north_deg) / 2.0;
     zoom_for_gsd(meta.native_gsd_m, lat, 256).unwrap_or(18)
@@ -692,6 +693,10 @@ pub fn router(state: SharedState) -> Router {
         .route("/wmts/1.0.0/WMTSCapabilities.xml", get(wmts_capabilities))
         .route("/layers/{layer}/point", get(point))
         .route("/layers/{layer}/profile", post(crate::profile::profile))
+        .route(
+            "/layers/{layer}/statistics",
+            post(crate::statistics::statistics),
+        )
         .route("/layers/{layer}/tiles/{z}/{x}/{file}", get(tile))
         .merge(jobs::routes())
         .fallback(fallback)

@@ -28,6 +28,7 @@ pub mod raster_source;
 pub mod sgm_settings;
 pub mod source;
 pub mod stac;
+pub mod statistics;
 pub mod tile_cache;
 pub mod wmts;
 

@@ -141,7 +141,7 @@ pub struct Profile {
 }
 
 /// Positions as (lon, lat), each checked: two or three finite numbers within Web Mercator.
-fn positions(coordinates: &[Position]) -> Result<Vec<(f64, f64)>, ApiError> {
+pub(crate) fn positions(coordinates: &[Position]) -> Result<Vec<(f64, f64)>, ApiError> {
     coordinates
         .iter()
         .enumerate()

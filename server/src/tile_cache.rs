@@ -568,6 +568,20 @@ fn heights_suffix(heights: HeightReference) -> &'static str {
     }
 }
 
+/// A standard-size tile's heights from `heights`' reference.
+pub(crate) fn heights_in(
+    data: &TileData,
+    tile: TileId,
+    heights: HeightReference,
+) -> Result<engine::image::Image<f32>, TileServiceError> {
+    Ok(
+        match in_reference(data, tile, TileSize::Standard, heights)? {
+            Some(converted) => converted.heights,
+            None => data.heights.clone(),
+        },
+    )
+}
+
 /// The tile's data with heights above the geoid; `None` where they stay ellipsoidal.
 fn in_reference(
     data: &TileData,

@@ -124,6 +124,17 @@ impl LonLatBounds {
             && other.south_deg < self.north_deg
     }
 
+    /// The common part of two boxes, None when they do not overlap.
+    pub fn intersection(&self, other: &LonLatBounds) -> Option<LonLatBounds> {
+        Self::new(
+            self.west_deg.max(other.west_deg),
+            self.south_deg.max(other.south_deg),
+            self.east_deg.min(other.east_deg),
+            self.north_deg.min(other.north_deg),
+        )
+        .ok()
+    }
+
     pub fn contains(&self, lon_deg: f64, lat_deg: f64) -> bool {
         (self.west_deg..=self.east_deg).contains(&lon_deg)
             && (self.south_deg..=self.north_deg).contains(&lat_deg)

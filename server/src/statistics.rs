@@ -1,0 +1,412 @@
+//! Height statistics inside a polygon: `POST /layers/{layer}/statistics` — the elevation
+//! summary of an area of interest, and cut/fill volumes against a base height.
+//!
+//! The cells are the layer's tile pixels at one zoom (by default the finest whose tiles
+//! over the area stay within [`MAX_TILES`]). A cell is inside when its centre is (even-odd
+//! rule, so holes are outside), tested in Web Mercator where tile pixels are squares: the
+//! rule of GDAL's cutlines.
+
+use std::sync::Arc;
+
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{Path, State};
+use axum::Json;
+use engine::tiles::grid::{lonlat_to_mercator, tile_range};
+use engine::tiles::{LonLatBounds, TileId, TileSize};
+use serde::{Deserialize, Serialize};
+use tokio::task::JoinSet;
+use utoipa::ToSchema;
+
+use crate::api::{find_layer, tile_error, SharedState};
+use crate::compute::Priority;
+use crate::heights::Heights;
+use crate::problem::{ApiError, Problem};
+use crate::profile::{positions, Position};
+
+/// A polygon as rings of Web Mercator vertices (m), the first outer, the others holes.
+type MercatorPolygon = Vec<Vec<(f64, f64)>>;
+
+/// The most tiles one request may read.
+pub const MAX_TILES: usize = 64;
+
+/// The area: a GeoJSON Polygon or MultiPolygon (WGS 84 degrees; first ring outer, the
+/// others holes; rings closed).
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(tag = "type")]
+pub enum AreaGeometry {
+    Polygon {
+        #[schema(min_items = 1)]
+        coordinates: Vec<Vec<Position>>,
+    },
+    MultiPolygon {
+        #[schema(min_items = 1)]
+        coordinates: Vec<Vec<Vec<Position>>>,
+    },
+}
+
+/// A request for the statistics of the heights inside an area.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StatisticsRequest {
+    pub geometry: AreaGeometry,
+    /// Heights above the ellipsoid (default, as the layer holds them) or the EGM96 geoid.
+    #[serde(default)]
+    pub heights: Heights,
+    /// Volumes above and below this height (m): a stockpile's or a pit's base.
+    pub base_m: Option<f64>,
+    /// Zoom of the tiles whose pixels are the cells; default the finest with at most 64
+    /// tiles over the area.
+    #[schema(maximum = 30)]
+    pub zoom: Option<u8>,
+}
+
+/// Statistics of the cells inside the area; the heights' figures are null without data.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct AreaStatistics {
+    pub layer: String,
+    pub heights: Heights,
+    /// Zoom of the tiles used.
+    pub zoom: u8,
+    /// Ground size of a cell at the area's centre (m).
+    pub cell_size_m: f64,
+    /// Cells whose centre is inside the area (and inside the layer's bounds).
+    pub cells: usize,
+    /// Of those, cells with a height.
+    pub valid: usize,
+    /// Ground area of the cells with a height (m²).
+    pub valid_area_m2: f64,
+    pub min_m: Option<f32>,
+    pub max_m: Option<f32>,
+    /// Mean, standard deviation and median of the cells' heights (each cell counts once).
+    pub mean_m: Option<f64>,
+    pub std_m: Option<f64>,
+    pub median_m: Option<f32>,
+    pub base_m: Option<f64>,
+    /// Σ max(h − base, 0) × cell area over the cells with a height (m³).
+    pub volume_above_base_m3: Option<f64>,
+    /// Σ max(base − h, 0) × cell area (m³).
+    pub volume_below_base_m3: Option<f64>,
+}
+
+/// Polygons as rings of Web Mercator vertices, each ring checked and closed.
+fn mercator_polygons(geometry: &AreaGeometry) -> Result<Vec<MercatorPolygon>, ApiError> {
+    let polygons: Vec<&Vec<Vec<Position>>> = match geometry {
+        AreaGeometry::Polygon { coordinates } => vec![coordinates],
+        AreaGeometry::MultiPolygon { coordinates } => coordinates.iter().collect(),
+    };
+    if polygons.is_empty() {
+        return Err(ApiError::unprocessable("a MultiPolygon needs a polygon"));
+    }
+    polygons
+        .into_iter()
+        .enumerate()
+        .map(|(p, rings)| {
+            if rings.is_empty() {
+                return Err(ApiError::unprocessable(format!("polygon {p} has no ring")));
+            }
+            rings
+                .iter()
+                .enumerate()
+                .map(|(r, ring)| {
+                    let lonlat = positions(ring)?;
+                    if lonlat.len() < 4 || lonlat.first() != lonlat.last() {
+                        return Err(ApiError::unprocessable(format!(
+                            "ring {r} of polygon {p} must be closed (its last position equal \
+                             to its first) with at least 4 positions"
+                        )));
+                    }
+                    lonlat
+                        .into_iter()
+                        .map(|(lon, lat)| {
+                            lonlat_to_mercator(lon, lat)
+                                .map_err(|e| ApiError::unprocessable(e.to_string()))
+                        })
+                        .collect()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn lonlat_bounds(polygons: &[MercatorPolygon]) -> Result<LonLatBounds, ApiError> {
+    let points = polygons.iter().flatten().flatten();
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for &(x, y) in points {
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    let (w, s) = engine::tiles::grid::mercator_to_lonlat(x0, y0);
+    let (e, n) = engine::tiles::grid::mercator_to_lonlat(x1, y1);
+    LonLatBounds::new(w, s, e, n).map_err(|e| ApiError::unprocessable(e.to_string()))
+}
+
+/// The Mercator x intervals of row `y` inside the polygons (even-odd rule per polygon).
+fn row_spans(polygons: &[MercatorPolygon], y: f64) -> Vec<(f64, f64)> {
+    let mut spans = Vec::new();
+    for rings in polygons {
+        let mut crossings: Vec<f64> = rings
+            .iter()
+            .flat_map(|ring| ring.windows(2))
+            .filter(|e| (e[0].1 > y) != (e[1].1 > y))
+            .map(|e| e[0].0 + (y - e[0].1) / (e[1].1 - e[0].1) * (e[1].0 - e[0].0))
+            .collect();
+        crossings.sort_by(f64::total_cmp);
+        spans.extend(crossings.chunks_exact(2).map(|c| (c[0], c[1])));
+    }
+    spans
+}
+
+/// The tiles' zoom: the one asked for, or the finest whose tiles over `bounds` fit.
+fn choose_zoom(
+    bounds: &LonLatBounds,
+    asked: Option<u8>,
+    min_zoom: u8,
+    max_zoom: u8,
+) -> Result<u8, ApiError> {
+    let count = |z: u8| -> Result<usize, ApiError> {
+        let (xs, ys) = tile_range(bounds, z).map_err(|e| ApiError::unprocessable(e.to_string()))?;
+        Ok(xs.count() * ys.count())
+    };
+    if let Some(z) = asked {
+        if !(min_zoom..=max_zoom).contains(&z) {
+            return Err(ApiError::unprocessable(format!(
+                "zoom {z} is outside the layer's zooms {min_zoom}–{max_zoom}"
+            )));
+        }
+        let n = count(z)?;
+        if n > MAX_TILES {
+            return Err(ApiError::too_large(format!(
+                "the area spans {n} tiles at zoom {z}, over the limit of {MAX_TILES}: ask for a \
+                 lower zoom or a smaller area"
+            )));
+        }
+        return Ok(z);
+    }
+    for z in (min_zoom..=max_zoom).rev() {
+        if count(z)? <= MAX_TILES {
+            return Ok(z);
+        }
+    }
+    Err(ApiError::too_large(format!(
+        "the area spans more than {MAX_TILES} tiles even at the layer's lowest zoom {min_zoom}: \
+         split it, or compute a DSM of it with POST /jobs"
+    )))
+}
+
+/// Running sums over the cells inside.
+#[derive(Default)]
+struct Tally {
+    cells: usize,
+    heights: Vec<f32>,
+    area_m2: f64,
+    above_m3: f64,
+    below_m3: f64,
+}
+
+impl Tally {
+    fn add_tile(
+        &mut self,
+        polygons: &[MercatorPolygon],
+        tile: TileId,
+        heights: Option<&engine::image::Image<f32>>,
+        base_m: Option<f64>,
+    ) {
+        let grid = tile.pixel_grid(TileSize::Standard);
+        let px = grid.pixel_size_m;
+        for row in 0..grid.height {
+            let y = grid.origin_y_m - (row as f64 + 0.5) * px;
+            let lat = engine::tiles::grid::mercator_to_lonlat(0.0, y).1;
+            let cell_area_m2 = (px * lat.to_radians().cos()).powi(2);
+            for (x0, x1) in row_spans(polygons, y) {
+                // Columns whose centre x lies in [x0, x1).
+                let first = ((x0 - grid.origin_x_m) / px - 0.5).ceil().max(0.0) as usize;
+                let end =
+                    (((x1 - grid.origin_x_m) / px - 0.5).ceil().max(0.0) as usize).min(grid.width);
+                for col in first..end {
+                    self.cells += 1;
+                    let Some(h) = heights.map(|h| *h.get(col, row)).filter(|h| h.is_finite())
+                    else {
+                        continue;
+                    };
+                    self.heights.push(h);
+                    self.area_m2 += cell_area_m2;
+                    if let Some(base) = base_m {
+                        let d = f64::from(h) - base;
+                        self.above_m3 += d.max(0.0) * cell_area_m2;
+                        self.below_m3 += (-d).max(0.0) * cell_area_m2;
+                    }
+                }
+            }
+        }
+    }
+
+    fn finish(
+        mut self,
+        layer: String,
+        request: &StatisticsRequest,
+        zoom: u8,
+        cell_size_m: f64,
+    ) -> AreaStatistics {
+        let n = self.heights.len();
+        let mean =
+            (n > 0).then(|| self.heights.iter().map(|&h| f64::from(h)).sum::<f64>() / n as f64);
+        let std = mean.map(|m| {
+            (self
+                .heights
+                .iter()
+                .map(|&h| (f64::from(h) - m).powi(2))
+                .sum::<f64>()
+                / n as f64)
+                .sqrt()
+        });
+        self.heights.sort_by(f32::total_cmp);
+        let with_base = |v: f64| request.base_m.filter(|_| n > 0).map(|_| v);
+        AreaStatistics {
+            layer,
+            heights: request.heights,
+            zoom,
+            cell_size_m,
+            cells: self.cells,
+            valid: n,
+            valid_area_m2: self.area_m2,
+            min_m: self.heights.first().copied(),
+            max_m: self.heights.last().copied(),
+            mean_m: mean,
+            std_m: std,
+            median_m: (n > 0).then(|| self.heights[n / 2]),
+            base_m: request.base_m,
+            volume_above_base_m3: with_base(self.above_m3),
+            volume_below_base_m3: with_base(self.below_m3),
+        }
+    }
+}
+
+/// Statistics of the heights inside a GeoJSON Polygon or MultiPolygon.
+#[utoipa::path(
+    post,
+    path = "/layers/{layer}/statistics",
+    params(("layer" = String, Path, description = "Layer name")),
+    request_body = StatisticsRequest,
+    responses(
+        (status = 200, description = "Statistics of the cells inside the area", body = AreaStatistics),
+        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "The area needs too many tiles", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid geometry, zoom or base", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Compute queue full", body = Problem, content_type = "application/problem+json")
+    )
+)]
+pub async fn statistics(
+    State(state): State<SharedState>,
+    Path(layer): Path<String>,
+    body: Result<Json<StatisticsRequest>, JsonRejection>,
+) -> Result<Json<AreaStatistics>, ApiError> {
+    let Json(request) = body.map_err(|e| ApiError::new(e.status(), e.body_text()))?;
+    let index = find_layer(&state, &layer)?;
+    if request.base_m.is_some_and(|b| !b.is_finite()) {
+        return Err(ApiError::unprocessable("base_m must be a finite number"));
+    }
+    let polygons = Arc::new(mercator_polygons(&request.geometry)?);
+    let layer_ref = &state.tiles.layers[index];
+    let (min_zoom, max_zoom) = (
+        layer_ref.source.min_served_zoom(),
+        crate::api::layer_maxzoom(layer_ref),
+    );
+    crate::heights::check_available(request.heights).await?;
+    // Only the tiles where the area and the layer meet hold data.
+    let Some(bounds) = lonlat_bounds(&polygons)?.intersection(&layer_ref.source.metadata().bounds)
+    else {
+        let zoom = request.zoom.unwrap_or(max_zoom);
+        return Ok(Json(Tally::default().finish(layer, &request, zoom, 0.0)));
+    };
+    let zoom = choose_zoom(&bounds, request.zoom, min_zoom, max_zoom)?;
+    let (xs, ys) = tile_range(&bounds, zoom).map_err(|e| ApiError::unprocessable(e.to_string()))?;
+    let mut pending: Vec<TileId> = ys
+        .flat_map(|y| xs.clone().map(move |x| (x, y)))
+        .map(|(x, y)| {
+            TileId::new(zoom.into(), x, y).map_err(|e| ApiError::unprocessable(e.to_string()))
+        })
+        .collect::<Result<_, _>>()?;
+    let mut tally = Tally::default();
+    let in_flight = state.tiles.pool.devices().len().max(1);
+    let mut running = JoinSet::new();
+    while !pending.is_empty() || !running.is_empty() {
+        while running.len() < in_flight {
+            let Some(tile) = pending.pop() else { break };
+            let tiles = Arc::clone(&state.tiles);
+            let heights = request.heights;
+            running.spawn(async move {
+                let data = tiles
+                    .data(index, tile, TileSize::Standard, Priority::Interactive)
+                    .await
+                    .map_err(tile_error)?;
+                let heights = match data.as_ref() {
+                    Some(d) => Some(
+                        crate::tile_cache::heights_in(d, tile, heights.into())
+                            .map_err(tile_error)?,
+                    ),
+                    None => None,
+                };
+                Ok::<_, ApiError>((tile, heights))
+            });
+        }
+        let Some(done) = running.join_next().await else {
+            break;
+        };
+        let (tile, heights) = done.map_err(|e| ApiError::internal(e.to_string()))??;
+        tally.add_tile(&polygons, tile, heights.as_ref(), request.base_m);
+    }
+    let centre_lat = (bounds.south_deg + bounds.north_deg) / 2.0;
+    let cell_size_m = engine::tiles::grid::resolution_m(zoom, TileSize::Standard.px())
+        * centre_lat.to_radians().cos();
+    Ok(Json(tally.finish(layer, &request, zoom, cell_size_m)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(x0: f64, y0: f64, side: f64) -> Vec<(f64, f64)> {
+        vec![
+            (x0, y0),
+            (x0 + side, y0),
+            (x0 + side, y0 + side),
+            (x0, y0 + side),
+            (x0, y0),
+        ]
+    }
+
+    #[test]
+    fn a_hole_splits_the_rows_that_cross_it() {
+        let polygons = vec![vec![square(0.0, 0.0, 10.0), square(4.0, 4.0, 2.0)]];
+        assert_eq!(row_spans(&polygons, 5.0), vec![(0.0, 4.0), (6.0, 10.0)]);
+        assert_eq!(row_spans(&polygons, 1.0), vec![(0.0, 10.0)]);
+        assert!(row_spans(&polygons, 11.0).is_empty());
+    }
+
+    #[test]
+    fn the_zoom_is_the_finest_whose_tiles_fit_and_too_many_are_refused() {
+        // About 1 km square at 21° S: 64 tiles of 153 m at zoom 18, 256 of 76 m at zoom 19.
+        let b = LonLatBounds::new(55.45, -20.905, 55.4596, -20.896).unwrap();
+        assert_eq!(choose_zoom(&b, None, 13, 19).unwrap(), 18);
+        let e = choose_zoom(&b, Some(19), 13, 19).unwrap_err();
+        assert_eq!(e.status, axum::http::StatusCode::PAYLOAD_TOO_LARGE);
+        assert!(e.detail.contains("over the limit of 64"), "{}", e.detail);
+        let e = choose_zoom(&b, None, 19, 19).unwrap_err();
+        assert!(e.detail.contains("POST /jobs"), "{}", e.detail);
+    }
+
+    #[test]
+    fn open_rings_are_refused_with_their_place() {
+        let p = |lon: f64, lat: f64| Position(vec![lon, lat]);
+        let geometry = AreaGeometry::Polygon {
+            coordinates: vec![vec![p(0.0, 0.0), p(1.0, 0.0), p(1.0, 1.0), p(0.0, 1.0)]],
+        };
+        let e = mercator_polygons(&geometry).unwrap_err();
+        assert!(
+            e.detail.contains("ring 0 of polygon 0 must be closed"),
+            "{}",
+            e.detail
+        );
+    }
+}
