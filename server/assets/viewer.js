@@ -37,6 +37,10 @@ const ui = {
   heights: document.getElementById("heights"),
   shading: document.getElementById("shading"),
   profileButton: document.getElementById("profile-draw"),
+  areaButton: document.getElementById("area-draw"),
+  areaCompute: document.getElementById("area-compute"),
+  area: document.getElementById("area"),
+  areaSummary: document.getElementById("area-summary"),
   profileCompute: document.getElementById("profile-compute"),
   profileClear: document.getElementById("profile-clear"),
   profile: document.getElementById("profile"),
@@ -54,6 +58,8 @@ let drawPending = false;
 let busyRetries = 0;
 let profileMode = false;
 let profileVertices = [];
+let areaMode = false;
+let areaVertices = [];
 const errors = [];
 
 window.addEventListener("error", (e) => reportError(e.message));
@@ -403,6 +409,23 @@ function drawProfileLine() {
   ctx.restore();
 }
 
+function drawArea() {
+  if (areaVertices.length === 0) return;
+  ctx.save();
+  ctx.lineWidth = 2 * window.devicePixelRatio;
+  ctx.strokeStyle = "#1f6feb";
+  ctx.fillStyle = "rgba(31, 111, 235, 0.2)";
+  ctx.beginPath();
+  for (const [lon, lat] of areaVertices) {
+    const [x, y] = mercatorToCanvas(...lonLatToMercator(lon, lat));
+    ctx.lineTo(x, y);
+  }
+  ctx.closePath();
+  ctx.fill();
+  ctx.stroke();
+  ctx.restore();
+}
+
 let lastGrid = null;
 
 function draw() {
@@ -421,6 +444,7 @@ function draw() {
     ui.legend.hidden = true;
   }
   drawProfileLine();
+  drawArea();
   const failed = [...tiles.values()].filter((t) => t.state === "failed").length;
   document.body.dataset.tileZoom = String(grid.z);
   if (grid.pending > 0) {
@@ -547,6 +571,10 @@ canvas.addEventListener("pointerup", (event) => {
     profileVertices.push(mercatorToLonLat(...canvasToMercator(px, py)));
     ui.profileCompute.disabled = profileVertices.length < 2;
     scheduleDraw();
+  } else if (drag && !drag.moved && areaMode) {
+    areaVertices.push(mercatorToLonLat(...canvasToMercator(px, py)));
+    ui.areaCompute.disabled = areaVertices.length < 3;
+    scheduleDraw();
   } else if (drag && !drag.moved) {
     queryPoint(...mercatorToLonLat(...canvasToMercator(px, py)));
   }
@@ -628,14 +656,25 @@ async function queryPoint(lon, lat) {
 
 // --- profile ---------------------------------------------------------------------------
 
-ui.profileButton.addEventListener("click", () => {
-  profileMode = !profileMode;
+/** One drawing tool at a time: "profile", "area" or none. */
+function setTool(tool) {
+  profileMode = tool === "profile";
+  areaMode = tool === "area";
   ui.profileButton.classList.toggle("active", profileMode);
   ui.profileButton.textContent = profileMode ? "Drawing: click the map" : "Draw profile";
-});
+  ui.areaButton.classList.toggle("active", areaMode);
+  ui.areaButton.textContent = areaMode ? "Drawing: click the corners" : "Draw area";
+}
+
+ui.profileButton.addEventListener("click", () => setTool(profileMode ? null : "profile"));
+ui.areaButton.addEventListener("click", () => setTool(areaMode ? null : "area"));
 
 ui.profileClear.addEventListener("click", () => {
   profileVertices = [];
+  areaVertices = [];
+  ui.areaCompute.disabled = true;
+  ui.area.hidden = true;
+  delete ui.area.dataset.state;
   ui.profileCompute.disabled = true;
   ui.profile.hidden = true;
   ui.profileDownloads.hidden = true;
@@ -644,6 +683,41 @@ ui.profileClear.addEventListener("click", () => {
 });
 
 ui.profileCompute.addEventListener("click", computeProfile);
+ui.areaCompute.addEventListener("click", computeArea);
+
+/** The statistics API on the drawn area: the heights' summary inside it. */
+async function computeArea() {
+  const ring = areaVertices.map(([lon, lat]) => [Number(lon.toFixed(7)), Number(lat.toFixed(7))]);
+  ring.push(ring[0]);
+  const request = { geometry: { type: "Polygon", coordinates: [ring] }, heights: ui.heights.value };
+  const a = ui.area;
+  a.hidden = false;
+  a.dataset.state = "loading";
+  ui.areaSummary.textContent = "computing…";
+  const response = await fetch(serviceUrl(`${layerPath}/statistics`), {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify(request),
+  });
+  if (!response.ok) {
+    a.dataset.state = "failed";
+    ui.areaSummary.textContent = `statistics failed: ${await problemDetail(response)}`;
+    return;
+  }
+  const stats = await response.json();
+  a.dataset.request = JSON.stringify(request);
+  for (const key of ["valid", "min_m", "max_m", "mean_m", "median_m", "zoom"]) {
+    a.dataset[key.replace("_m", "")] = String(stats[key]);
+  }
+  const m = (v) => (v === null ? "—" : `${v.toFixed(2)} m`);
+  ui.areaSummary.textContent =
+    stats.valid === 0
+      ? `no data in the area (${stats.cells} cells)`
+      : `area: ${stats.valid} of ${stats.cells} cells with data (${stats.valid_area_m2.toFixed(0)} m², ` +
+        `cells ${stats.cell_size_m.toFixed(2)} m); heights ${m(stats.min_m)} to ${m(stats.max_m)}, ` +
+        `mean ${m(stats.mean_m)} ± ${m(stats.std_m)}, median ${m(stats.median_m)}`;
+  a.dataset.state = "ready";
+}
 
 /** Sample spacing: the layer's resolution, coarser where the line would pass the API's limit. */
 function profileStep(vertices) {

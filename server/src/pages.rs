@@ -107,8 +107,8 @@ pub async fn index(State(state): State<SharedState>) -> Response {
          <p>Every layer is also served as XYZ tiles (<code>.tif</code> Float32 GeoTIFF, \
          <code>.png</code> Terrain-RGB, <code>.terrarium.png</code>), to QGIS and GDAL through \
          its GDAL WMS description or the DSMTILES driver, as hillshades to WMTS clients \
-         (<a href=\"wmts/1.0.0/WMTSCapabilities.xml\">capabilities</a>), and by point and \
-         profile queries: see the <a href=\"openapi.json\">OpenAPI document</a>.</p></main></body></html>\n",
+         (<a href=\"wmts/1.0.0/WMTSCapabilities.xml\">capabilities</a>), and by point, \
+         profile and area-statistics queries: see the <a href=\"openapi.json\">OpenAPI document</a>.</p></main></body></html>\n",
         env!("CARGO_PKG_VERSION"),
     ))
 }

@@ -477,3 +477,59 @@ fn a_click_shows_the_point_querys_height_and_confidence() {
         );
     }
 }
+
+#[test]
+fn an_area_drawn_on_the_map_gets_the_apis_statistics_of_that_polygon() {
+    let server = start_server();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url("/layers/demo/viewer"));
+    wait_until_drawn(&browser);
+    let [_, _, w, h] = canvas_rect(&browser);
+    browser.click("#area-draw");
+    for (fx, fy) in [(0.42, 0.4), (0.6, 0.45), (0.5, 0.62)] {
+        browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
+    }
+    browser.click("#area-compute");
+    browser.wait_for(
+        "return document.getElementById('area').dataset.state === 'ready'",
+        Duration::from_secs(60),
+    );
+    let shown = browser.execute(
+        "const d = document.getElementById('area').dataset; \
+         return {request: JSON.parse(d.request), valid: d.valid, min: d.min, max: d.max, \
+                 mean: d.mean, median: d.median, text: document.getElementById('area-summary').textContent};",
+        json!([]),
+    );
+    let ring = shown["request"]["geometry"]["coordinates"][0]
+        .as_array()
+        .unwrap();
+    assert_eq!(ring.len(), 4, "three corners, closed: {shown}");
+    assert_eq!(ring[0], ring[3]);
+    let body = shown["request"].to_string();
+    let api = http(
+        "POST",
+        &server.url("/layers/demo/statistics"),
+        &[("content-type", "application/json")],
+        Some(body.as_bytes()),
+    );
+    assert_eq!(api.status, 200, "{}", api.text());
+    let api = api.json();
+    assert!(api["valid"].as_u64().unwrap() > 1000, "{api}");
+    for (page, key) in [
+        ("valid", "valid"),
+        ("min", "min_m"),
+        ("max", "max_m"),
+        ("mean", "mean_m"),
+        ("median", "median_m"),
+    ] {
+        let page_value: f64 = shown[page].as_str().unwrap().parse().unwrap();
+        assert!(
+            (page_value - api[key].as_f64().unwrap()).abs() < 1e-9,
+            "{page}: {shown} vs {api}"
+        );
+    }
+    assert!(
+        shown["text"].as_str().unwrap().contains("cells with data"),
+        "{shown}"
+    );
+}
