@@ -28,6 +28,8 @@ type MercatorPolygon = Vec<Vec<(f64, f64)>>;
 
 /// The most tiles one request may read.
 pub const MAX_TILES: usize = 64;
+/// The most vertices of all rings together (each row of cells crosses every edge).
+pub const MAX_VERTICES: usize = 10_000;
 
 /// The area: a GeoJSON Polygon or MultiPolygon (WGS 84 degrees; first ring outer, the
 /// others holes; rings closed).
@@ -96,6 +98,12 @@ fn mercator_polygons(geometry: &AreaGeometry) -> Result<Vec<MercatorPolygon>, Ap
     };
     if polygons.is_empty() {
         return Err(ApiError::unprocessable("a MultiPolygon needs a polygon"));
+    }
+    let vertices: usize = polygons.iter().flat_map(|p| p.iter()).map(Vec::len).sum();
+    if vertices > MAX_VERTICES {
+        return Err(ApiError::unprocessable(format!(
+            "the area has {vertices} vertices, over the limit of {MAX_VERTICES}: simplify it"
+        )));
     }
     polygons
         .into_iter()
@@ -394,6 +402,21 @@ mod tests {
         assert!(e.detail.contains("over the limit of 64"), "{}", e.detail);
         let e = choose_zoom(&b, None, 19, 19).unwrap_err();
         assert!(e.detail.contains("POST /jobs"), "{}", e.detail);
+    }
+
+    #[test]
+    fn areas_with_too_many_vertices_are_refused() {
+        let ring: Vec<Position> = (0..=MAX_VERTICES)
+            .map(|k| {
+                let a = k as f64 / MAX_VERTICES as f64 * std::f64::consts::TAU;
+                Position(vec![a.cos() * 0.01, a.sin() * 0.01])
+            })
+            .collect();
+        let e = mercator_polygons(&AreaGeometry::Polygon {
+            coordinates: vec![ring],
+        })
+        .unwrap_err();
+        assert!(e.detail.contains("over the limit of 10000"), "{}", e.detail);
     }
 
     #[test]
