@@ -799,16 +799,18 @@ function showProfile(request, profile) {
 
 function drawChart(profile, low, high) {
   const svgNs = "http://www.w3.org/2000/svg";
-  const width = 800;
-  const height = 160;
-  const pad = 36;
   const svg = ui.profileChart;
+  // One unit per CSS pixel, so labels keep their shape at any width.
+  const width = Math.max(svg.clientWidth, 200);
+  const height = 160;
+  const padX = 64;
+  const padY = 16;
   svg.setAttribute("viewBox", `0 0 ${width} ${height}`);
   svg.replaceChildren();
   const length = Math.max(profile.length_m, 1e-9);
   const span = Math.max(high - low, 0.5);
-  const x = (d) => pad + ((width - 2 * pad) * d) / length;
-  const y = (h) => height - pad / 2 - ((height - pad) * (h - low)) / span;
+  const x = (d) => padX + ((width - 2 * padX) * d) / length;
+  const y = (h) => height - padY - ((height - 2 * padY) * (h - low)) / span;
   let points = [];
   const flush = () => {
     if (points.length > 1) {
@@ -831,10 +833,10 @@ function drawChart(profile, low, high) {
     t.textContent = text;
     svg.appendChild(t);
   };
-  label(`${high.toFixed(1)} m`, pad - 4, y(high) + 4, "end");
-  label(`${low.toFixed(1)} m`, pad - 4, y(low), "end");
-  label("0 m", pad, height - 2, "start");
-  label(`${profile.length_m.toFixed(0)} m`, width - pad, height - 2, "end");
+  label(`${high.toFixed(1)} m`, padX - 6, y(high) + 4, "end");
+  label(`${low.toFixed(1)} m`, padX - 6, y(low) + 4, "end");
+  label("0 m", padX, height - 2, "start");
+  label(`${profile.length_m.toFixed(0)} m`, width - padX, height - 2, "end");
 }
 
 // --- start -----------------------------------------------------------------------------
