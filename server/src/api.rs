@@ -705,7 +705,10 @@ pub fn router(state: SharedState) -> Router {
         .layer(middleware::from_fn_with_state(
             state.clone(),
             count_requests,
-        ));
+        ))
+        // gzip where the client asks for it: JSON, XML, HTML, CSV; never the tiles, which
+        // are compressed images already.
+        .layer(tower_http::compression::CompressionLayer::new().gzip(true));
     // Outermost, so that preflights are answered and errors carry the headers too.
     let router = match state.cors_origins.layer() {
         Some(cors) => router.layer(cors),
