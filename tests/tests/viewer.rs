@@ -239,12 +239,16 @@ fn the_height_under_the_pointer_is_the_geotiff_tiles_value() {
     assert!(text.as_str().unwrap().contains("EGM96"), "{text}");
 }
 
-/// The API's answer to a profile request, which must succeed.
-fn post_profile(server: &ServerProcess, request: &Value) -> dsmtiles_tests::HttpResponse {
+/// The API's answer to a JSON request to `/layers/demo/{endpoint}`, which must succeed.
+fn post_api(
+    server: &ServerProcess,
+    endpoint: &str,
+    request: &Value,
+) -> dsmtiles_tests::HttpResponse {
     let body = request.to_string();
     let response = http(
         "POST",
-        &server.url("/layers/demo/profile"),
+        &server.url(&format!("/layers/demo/{endpoint}")),
         &[("content-type", "application/json")],
         Some(body.as_bytes()),
     );
@@ -252,21 +256,32 @@ fn post_profile(server: &ServerProcess, request: &Value) -> dsmtiles_tests::Http
     response
 }
 
-#[test]
-fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
-    let server = start_server();
+/// Opens the viewer, draws `corners` (fractions of the map) with tool `tool` (profile or
+/// area), presses its compute button, and waits for the result section to be ready.
+fn draw_and_compute(server: &ServerProcess, tool: &str, corners: &[(f64, f64)]) -> Browser {
     let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
     browser.goto(&server.url("/layers/demo/viewer"));
     wait_until_drawn(&browser);
     let [_, _, w, h] = canvas_rect(&browser);
-    browser.click("#profile-draw");
-    for (fx, fy) in [(0.38, 0.4), (0.6, 0.55), (0.55, 0.65)] {
+    browser.click(&format!("#{tool}-draw"));
+    for (fx, fy) in corners {
         browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
     }
-    browser.click("#profile-compute");
+    browser.click(&format!("#{tool}-compute"));
     browser.wait_for(
-        "return document.getElementById('profile').dataset.state === 'ready'",
+        &format!("return document.getElementById('{tool}').dataset.state === 'ready'"),
         Duration::from_secs(60),
+    );
+    browser
+}
+
+#[test]
+fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
+    let server = start_server();
+    let browser = draw_and_compute(
+        &server,
+        "profile",
+        &[(0.38, 0.4), (0.6, 0.55), (0.55, 0.65)],
     );
     let shown = browser.execute(
         "const d = document.getElementById('profile').dataset; \
@@ -281,7 +296,7 @@ fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
         "three clicks, three vertices: {shown}"
     );
     assert!(shown["lines"].as_u64().unwrap() >= 1, "no chart: {shown}");
-    let api = post_profile(&server, request).json();
+    let api = post_api(&server, "profile", request).json();
     let samples = api["samples"].as_array().unwrap();
     let heights: Vec<f64> = samples
         .iter()
@@ -308,7 +323,7 @@ fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
         let downloaded = browser.downloaded(&format!("profile.{format}"), Duration::from_secs(30));
         let mut with_format = request.clone();
         with_format["format"] = json!(format);
-        let api = post_profile(&server, &with_format);
+        let api = post_api(&server, "profile", &with_format);
         assert!(api.text().len() > 100, "{}", api.text());
         assert_eq!(String::from_utf8(downloaded).unwrap(), api.text(), "{link}");
     }
@@ -481,19 +496,7 @@ fn a_click_shows_the_point_querys_height_and_confidence() {
 #[test]
 fn an_area_drawn_on_the_map_gets_the_apis_statistics_of_that_polygon() {
     let server = start_server();
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url("/layers/demo/viewer"));
-    wait_until_drawn(&browser);
-    let [_, _, w, h] = canvas_rect(&browser);
-    browser.click("#area-draw");
-    for (fx, fy) in [(0.42, 0.4), (0.6, 0.45), (0.5, 0.62)] {
-        browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
-    }
-    browser.click("#area-compute");
-    browser.wait_for(
-        "return document.getElementById('area').dataset.state === 'ready'",
-        Duration::from_secs(60),
-    );
+    let browser = draw_and_compute(&server, "area", &[(0.42, 0.4), (0.6, 0.45), (0.5, 0.62)]);
     let shown = browser.execute(
         "const d = document.getElementById('area').dataset; \
          return {request: JSON.parse(d.request), valid: d.valid, min: d.min, max: d.max, \
@@ -505,15 +508,7 @@ fn an_area_drawn_on_the_map_gets_the_apis_statistics_of_that_polygon() {
         .unwrap();
     assert_eq!(ring.len(), 4, "three corners, closed: {shown}");
     assert_eq!(ring[0], ring[3]);
-    let body = shown["request"].to_string();
-    let api = http(
-        "POST",
-        &server.url("/layers/demo/statistics"),
-        &[("content-type", "application/json")],
-        Some(body.as_bytes()),
-    );
-    assert_eq!(api.status, 200, "{}", api.text());
-    let api = api.json();
+    let api = post_api(&server, "statistics", &shown["request"]).json();
     assert!(api["valid"].as_u64().unwrap() > 1000, "{api}");
     for (page, key) in [
         ("valid", "valid"),
