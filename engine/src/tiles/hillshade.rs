@@ -3,7 +3,7 @@
 //! computes, so a tile matches gdaldem's output on the same heights. Each tile is shaded
 //! with a one-pixel ring of its neighbours' heights, so tile edges do not show.
 
-use super::terrain_rgb::PngError;
+use super::terrain_rgb::{write_png, PngError};
 use crate::image::Image;
 
 pub const SUN_AZIMUTH_DEG: f64 = 315.0;
@@ -55,17 +55,12 @@ pub fn encode_hillshade_png(shade: &Image<u8>) -> Result<Vec<u8>, PngError> {
         .iter()
         .flat_map(|&v| [v, if v == 0 { 0 } else { 255 }])
         .collect();
-    let mut out = Vec::with_capacity(pixels.len() / 2);
-    {
-        let mut encoder = png::Encoder::new(&mut out, shade.width as u32, shade.height as u32);
-        encoder.set_color(png::ColorType::GrayscaleAlpha);
-        encoder.set_depth(png::BitDepth::Eight);
-        encoder.set_compression(png::Compression::Fast);
-        let mut writer = encoder.write_header()?;
-        writer.write_image_data(&pixels)?;
-        writer.finish()?;
-    }
-    Ok(out)
+    write_png(
+        shade.width,
+        shade.height,
+        png::ColorType::GrayscaleAlpha,
+        &pixels,
+    )
 }
 
 #[cfg(test)]

@@ -90,14 +90,24 @@ pub fn encode_png(
         };
         rgb.extend_from_slice(&px);
     }
-    let mut out = Vec::with_capacity(rgb.len() / 2);
+    write_png(heights.width, heights.height, png::ColorType::Rgb, &rgb)
+}
+
+/// An 8-bit PNG of `pixels` (row-major, `color`'s channels each), fast compression.
+pub(crate) fn write_png(
+    width: usize,
+    height: usize,
+    color: png::ColorType,
+    pixels: &[u8],
+) -> Result<Vec<u8>, PngError> {
+    let mut out = Vec::with_capacity(pixels.len() / 2);
     {
-        let mut encoder = png::Encoder::new(&mut out, heights.width as u32, heights.height as u32);
-        encoder.set_color(png::ColorType::Rgb);
+        let mut encoder = png::Encoder::new(&mut out, width as u32, height as u32);
+        encoder.set_color(color);
         encoder.set_depth(png::BitDepth::Eight);
         encoder.set_compression(png::Compression::Fast);
         let mut writer = encoder.write_header()?;
-        writer.write_image_data(&rgb)?;
+        writer.write_image_data(pixels)?;
         writer.finish()?;
     }
     Ok(out)
