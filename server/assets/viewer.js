@@ -387,18 +387,19 @@ function shade(heights, range) {
   return image;
 }
 
+/** Starts a canvas path through lon/lat vertices. */
+function tracePath(vertices) {
+  ctx.beginPath();
+  for (const [lon, lat] of vertices) ctx.lineTo(...mercatorToCanvas(...lonLatToMercator(lon, lat)));
+}
+
 function drawProfileLine() {
   if (profileVertices.length === 0) return;
   ctx.save();
   ctx.lineWidth = 2 * window.devicePixelRatio;
   ctx.strokeStyle = "#e0218a";
   ctx.fillStyle = "#e0218a";
-  ctx.beginPath();
-  profileVertices.forEach(([lon, lat], i) => {
-    const [x, y] = mercatorToCanvas(...lonLatToMercator(lon, lat));
-    if (i === 0) ctx.moveTo(x, y);
-    else ctx.lineTo(x, y);
-  });
+  tracePath(profileVertices);
   ctx.stroke();
   for (const [lon, lat] of profileVertices) {
     const [x, y] = mercatorToCanvas(...lonLatToMercator(lon, lat));
@@ -415,11 +416,7 @@ function drawArea() {
   ctx.lineWidth = 2 * window.devicePixelRatio;
   ctx.strokeStyle = "#1f6feb";
   ctx.fillStyle = "rgba(31, 111, 235, 0.2)";
-  ctx.beginPath();
-  for (const [lon, lat] of areaVertices) {
-    const [x, y] = mercatorToCanvas(...lonLatToMercator(lon, lat));
-    ctx.lineTo(x, y);
-  }
+  tracePath(areaVertices);
   ctx.closePath();
   ctx.fill();
   ctx.stroke();

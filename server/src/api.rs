@@ -448,6 +448,12 @@ pub async fn point(
     }
 }
 
+impl From<TileServiceError> for ApiError {
+    fn from(e: TileServiceError) -> Self {
+        tile_error(e)
+    }
+}
+
 pub(crate) fn tile_error(e: TileServiceError) -> ApiError {
     match e {
         TileServiceError::Busy(m) => ApiError::busy(m),
@@ -510,11 +516,6 @@ async fn tile(
         )));
     }
     let heights = query.heights.unwrap_or_default();
-    // A hillshade is the same from either reference (the geoid is flat over a tile).
-    let cached_heights = match format {
-        TileFormat::Hillshade => crate::heights::Heights::Ellipsoid,
-        _ => heights,
-    };
     let body = state
         .tiles
         .tile(
@@ -522,7 +523,7 @@ async fn tile(
             tile,
             size,
             format,
-            cached_heights.into(),
+            heights.into(),
             Priority::Interactive,
         )
         .await

@@ -5,16 +5,14 @@
 //! each tile fetched once through the tile cache, a few at a time.
 
 use std::collections::HashMap;
-use std::sync::Arc;
 
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use engine::tiles::{TileId, TileSize};
+use engine::tiles::TileId;
 use serde::{Deserialize, Serialize};
-use tokio::task::JoinSet;
 use utoipa::ToSchema;
 
 use crate::api::{find_layer, tile_error, SharedState};
@@ -404,34 +402,21 @@ pub(crate) async fn sample_points(
             out[i] = s;
         }
     }
-    // Tiles a few at a time: as many as there are workers, so the queue is not flooded.
-    let in_flight = state.tiles.pool.devices().len().max(1);
-    let mut pending: Vec<(TileId, Vec<usize>)> = by_tile.into_iter().collect();
-    let mut running = JoinSet::new();
-    while !pending.is_empty() || !running.is_empty() {
-        while running.len() < in_flight {
-            let Some((tile, indices)) = pending.pop() else {
-                break;
-            };
-            let tiles = Arc::clone(&state.tiles);
-            running.spawn(async move {
-                let data = tiles
-                    .data(index, tile, TileSize::Standard, Priority::Interactive)
-                    .await;
-                (tile, indices, data)
-            });
-        }
-        let Some(done) = running.join_next().await else {
-            break;
-        };
-        let (tile, indices, data) = done.map_err(|e| ApiError::internal(e.to_string()))?;
-        let data = data.map_err(tile_error)?;
-        if let Some(data) = data.as_ref() {
-            for i in indices {
+    let tiles: Vec<TileId> = by_tile.keys().copied().collect();
+    crate::tile_cache::for_each_tile_data(
+        &state.tiles,
+        index,
+        tiles,
+        Priority::Interactive,
+        |tile, data| {
+            let Some(data) = data else { return Ok(()) };
+            for &i in &by_tile[&tile] {
                 out[i] = sample_tile(data, tile, points[i].0, points[i].1).map_err(source_error)?;
             }
-        }
-    }
+            Ok::<_, ApiError>(())
+        },
+    )
+    .await?;
     Ok(out)
 }
 

@@ -6,18 +6,15 @@
 //! rule, so holes are outside), tested in Web Mercator where tile pixels are squares: the
 //! rule of GDAL's cutlines.
 
-use std::sync::Arc;
-
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
 use axum::Json;
 use engine::tiles::grid::{lonlat_to_mercator, tile_range};
 use engine::tiles::{LonLatBounds, TileId, TileSize};
 use serde::{Deserialize, Serialize};
-use tokio::task::JoinSet;
 use utoipa::ToSchema;
 
-use crate::api::{find_layer, tile_error, SharedState};
+use crate::api::{find_layer, SharedState};
 use crate::compute::Priority;
 use crate::heights::Heights;
 use crate::problem::{ApiError, Problem};
@@ -266,7 +263,9 @@ impl Tally {
                 / n as f64)
                 .sqrt()
         });
-        self.heights.sort_by(f32::total_cmp);
+        let min = self.heights.iter().copied().reduce(f32::min);
+        let max = self.heights.iter().copied().reduce(f32::max);
+        let median = (n > 0).then(|| *self.heights.select_nth_unstable_by(n / 2, f32::total_cmp).1);
         let with_base = |v: f64| request.base_m.filter(|_| n > 0).map(|_| v);
         AreaStatistics {
             layer,
@@ -276,11 +275,11 @@ impl Tally {
             cells: self.cells,
             valid: n,
             valid_area_m2: self.area_m2,
-            min_m: self.heights.first().copied(),
-            max_m: self.heights.last().copied(),
+            min_m: min,
+            max_m: max,
             mean_m: mean,
             std_m: std,
-            median_m: (n > 0).then(|| self.heights[n / 2]),
+            median_m: median,
             base_m: request.base_m,
             volume_above_base_m3: with_base(self.above_m3),
             volume_below_base_m3: with_base(self.below_m3),
@@ -314,7 +313,7 @@ pub async fn statistics(
     if request.base_m.is_some_and(|b| !b.is_finite()) {
         return Err(ApiError::unprocessable("base_m must be a finite number"));
     }
-    let polygons = Arc::new(mercator_polygons(&request.geometry)?);
+    let polygons = mercator_polygons(&request.geometry)?;
     let layer_ref = &state.tiles.layers[index];
     let (min_zoom, max_zoom) = (
         layer_ref.source.min_served_zoom(),
@@ -329,41 +328,30 @@ pub async fn statistics(
     };
     let zoom = choose_zoom(&bounds, request.zoom, min_zoom, max_zoom)?;
     let (xs, ys) = tile_range(&bounds, zoom).map_err(|e| ApiError::unprocessable(e.to_string()))?;
-    let mut pending: Vec<TileId> = ys
+    let tiles: Vec<TileId> = ys
         .flat_map(|y| xs.clone().map(move |x| (x, y)))
         .map(|(x, y)| {
             TileId::new(zoom.into(), x, y).map_err(|e| ApiError::unprocessable(e.to_string()))
         })
         .collect::<Result<_, _>>()?;
     let mut tally = Tally::default();
-    let in_flight = state.tiles.pool.devices().len().max(1);
-    let mut running = JoinSet::new();
-    while !pending.is_empty() || !running.is_empty() {
-        while running.len() < in_flight {
-            let Some(tile) = pending.pop() else { break };
-            let tiles = Arc::clone(&state.tiles);
-            let heights = request.heights;
-            running.spawn(async move {
-                let data = tiles
-                    .data(index, tile, TileSize::Standard, Priority::Interactive)
-                    .await
-                    .map_err(tile_error)?;
-                let heights = match data.as_ref() {
-                    Some(d) => Some(
-                        crate::tile_cache::heights_in(d, tile, heights.into())
-                            .map_err(tile_error)?,
-                    ),
-                    None => None,
-                };
-                Ok::<_, ApiError>((tile, heights))
-            });
-        }
-        let Some(done) = running.join_next().await else {
-            break;
-        };
-        let (tile, heights) = done.map_err(|e| ApiError::internal(e.to_string()))??;
-        tally.add_tile(&polygons, tile, heights.as_ref(), request.base_m);
-    }
+    let reference = request.heights.into();
+    crate::tile_cache::for_each_tile_data(
+        &state.tiles,
+        index,
+        tiles,
+        Priority::Interactive,
+        |tile, data| {
+            let converted = match data {
+                Some(d) => crate::tile_cache::in_reference(d, tile, TileSize::Standard, reference)?,
+                None => None,
+            };
+            let heights = converted.as_ref().or(data.as_ref()).map(|d| &d.heights);
+            tally.add_tile(&polygons, tile, heights, request.base_m);
+            Ok::<_, ApiError>(())
+        },
+    )
+    .await?;
     let centre_lat = (bounds.south_deg + bounds.north_deg) / 2.0;
     let cell_size_m = engine::tiles::grid::resolution_m(zoom, TileSize::Standard.px())
         * centre_lat.to_radians().cos();

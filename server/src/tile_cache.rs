@@ -52,6 +52,15 @@ impl TileFormat {
         }
     }
 
+    /// The height reference the encoding depends on: a hillshade is the same from either
+    /// (the geoid is flat over a tile), so it is computed and cached once.
+    fn encoded_reference(self, heights: HeightReference) -> HeightReference {
+        match self {
+            Self::Hillshade => HeightReference::Ellipsoid,
+            _ => heights,
+        }
+    }
+
     /// Splits the last URL segment, e.g. `"12@2x.terrarium.png"` → (`"12"`, Retina, Terrarium).
     pub fn parse_segment(segment: &str) -> Option<(&str, TileSize, TileFormat)> {
         let (stem, format) = if let Some(s) = segment.strip_suffix(".terrarium.png") {
@@ -239,7 +248,7 @@ impl TileService {
                 size,
             },
             format,
-            heights,
+            heights: format.encoded_reference(heights),
         };
         // Fast path for cached tiles: a plain lookup, no initialiser future.
         if let Some(body) = self.encoded.get(&key).await {
@@ -501,6 +510,36 @@ impl TileService {
 
 type TileDataResult = Result<Arc<Option<TileData>>, TileServiceError>;
 
+/// Calls `each` with the data of every tile of `ids` (in no particular order), fetching as
+/// many at a time as there are compute workers, so that one request does not flood the
+/// queue, and holding no more tiles than that.
+pub async fn for_each_tile_data<E: From<TileServiceError>>(
+    tiles: &Arc<TileService>,
+    layer: usize,
+    mut ids: Vec<TileId>,
+    priority: Priority,
+    mut each: impl FnMut(TileId, &Option<TileData>) -> Result<(), E>,
+) -> Result<(), E> {
+    let in_flight = tiles.pool.devices().len().max(1);
+    let mut running = tokio::task::JoinSet::new();
+    loop {
+        while running.len() < in_flight {
+            let Some(tile) = ids.pop() else { break };
+            let tiles = Arc::clone(tiles);
+            running.spawn(async move {
+                let data = tiles.data(layer, tile, TileSize::Standard, priority).await;
+                (tile, data)
+            });
+        }
+        let Some(done) = running.join_next().await else {
+            return Ok(());
+        };
+        let (tile, data) =
+            done.map_err(|e| TileServiceError::Failed(format!("fetching tile data: {e}")))?;
+        each(tile, data?.as_ref())?;
+    }
+}
+
 /// Ground size of a tile's pixels (m): Web Mercator's at the tile's centre latitude.
 fn ground_pixel_size_m(tile: TileId, size: TileSize) -> f64 {
     let b = tile.lonlat_bounds();
@@ -568,22 +607,8 @@ fn heights_suffix(heights: HeightReference) -> &'static str {
     }
 }
 
-/// A standard-size tile's heights from `heights`' reference.
-pub(crate) fn heights_in(
-    data: &TileData,
-    tile: TileId,
-    heights: HeightReference,
-) -> Result<engine::image::Image<f32>, TileServiceError> {
-    Ok(
-        match in_reference(data, tile, TileSize::Standard, heights)? {
-            Some(converted) => converted.heights,
-            None => data.heights.clone(),
-        },
-    )
-}
-
 /// The tile's data with heights above the geoid; `None` where they stay ellipsoidal.
-fn in_reference(
+pub(crate) fn in_reference(
     data: &TileData,
     tile: TileId,
     size: TileSize,
