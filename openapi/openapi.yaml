@@ -212,6 +212,103 @@ paths:
                 type: array
                 items:
                   $ref: '#/components/schemas/LayerInfo'
+  /layers/{layer}/contours:
+    get:
+      tags:
+      - crate::contours
+      summary: Contour lines of the heights in a box, as GeoJSON.
+      operationId: contours
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: bbox
+        in: query
+        description: |-
+          The box: `west,south,east,north` (degrees, WGS 84), e.g.
+          `55.449,-20.901,55.452,-20.898`.
+        required: true
+        schema:
+          type: string
+          pattern: ^-?[0-9]+(\.[0-9]+)?(,-?[0-9]+(\.[0-9]+)?){3}$
+      - name: interval_m
+        in: query
+        description: |-
+          Height between lines (m). Default: 1, 2, 2.5 or 5 × 10ⁿ m, about 20 levels over
+          the box's heights.
+        required: false
+        schema:
+          type: number
+          format: double
+          exclusiveMinimum: 0
+      - name: offset_m
+        in: query
+        description: Lines at `offset_m + k × interval_m` for every integer k (m); default 0.
+        required: false
+        schema:
+          type: number
+          format: double
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default, as the layer holds them) or the EGM96 geoid.
+        required: false
+        schema:
+          type: string
+          description: Where heights are measured from.
+          enum:
+          - ellipsoid
+          - egm96
+      - name: zoom
+        in: query
+        description: |-
+          Zoom of the tiles whose pixels the lines are drawn through; default the finest with
+          at most 64 tiles over the box.
+        required: false
+        schema:
+          type: integer
+          format: int32
+          maximum: 30
+          minimum: 0
+      responses:
+        '200':
+          description: The lines, one feature each
+          content:
+            application/geo+json:
+              schema:
+                $ref: '#/components/schemas/ContourCollection'
+        '400':
+          description: Missing or malformed bbox, or a parameter that is not a number
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The box needs too many tiles, levels or line pieces
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A box outside Web Mercator or inverted, an interval not above 0, a zoom outside the layer's
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/gdal_wms.xml:
     get:
       tags: []
@@ -1469,6 +1566,71 @@ components:
           format: int32
           description: Zoom of the tiles used.
           minimum: 0
+    ContourCollection:
+      type: object
+      description: A GeoJSON FeatureCollection of contour lines, with what they were drawn from.
+      required:
+      - type
+      - layer
+      - heights
+      - interval_m
+      - offset_m
+      - features
+      properties:
+        cell_size_m:
+          type:
+          - number
+          - 'null'
+          format: double
+        features:
+          type: array
+          items:
+            $ref: '#/components/schemas/ContourFeature'
+        heights:
+          $ref: '#/components/schemas/Heights'
+        interval_m:
+          type: number
+          format: double
+        layer:
+          type: string
+        offset_m:
+          type: number
+          format: double
+        type:
+          type: string
+          description: Always `FeatureCollection`.
+        zoom:
+          type:
+          - integer
+          - 'null'
+          format: int32
+          description: |-
+            Zoom of the tiles used, and the ground size of their cells at the box's centre (m);
+            null when the box and the layer do not meet.
+          minimum: 0
+    ContourFeature:
+      type: object
+      required:
+      - type
+      - properties
+      - geometry
+      properties:
+        geometry:
+          $ref: '#/components/schemas/LineStringGeometry'
+        properties:
+          $ref: '#/components/schemas/ContourProperties'
+        type:
+          type: string
+          description: Always `Feature`.
+    ContourProperties:
+      type: object
+      required:
+      - elev_m
+      properties:
+        elev_m:
+          type: number
+          format: double
+          description: The line's height (m).
     EmptyTile:
       type: string
       description: What to answer for a tile with no data.
@@ -1688,6 +1850,24 @@ components:
         viewer:
           type: string
           description: URL path of the layer's map viewer (an HTML page).
+    LineStringGeometry:
+      type: object
+      description: A line, the higher ground on its right; a closed line ends where it starts.
+      required:
+      - type
+      - coordinates
+      properties:
+        coordinates:
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+              format: double
+          description: '`[longitude, latitude]` positions (degrees, 7 decimals: about 1 cm).'
+        type:
+          type: string
+          description: Always `LineString`.
     PointElevation:
       type: object
       description: Elevation at one position.

@@ -6,6 +6,10 @@ const EARTH_RADIUS_M = 6378137;
 const HALF_WORLD_M = Math.PI * EARTH_RADIUS_M;
 const TILE_PX = 256;
 const MAX_CACHED_TILES = 400;
+/** The view must rest this long before its contour lines are asked for. */
+const CONTOURS_AFTER_MS = 350;
+/** Every fifth line (an index contour) is drawn thicker. */
+const INDEX_CONTOUR_EVERY = 5;
 /** A tile that failed is asked for again when drawn this long after. */
 const RETRY_FAILED_MS = 15000;
 const SUN_AZIMUTH_DEG = 315;
@@ -36,6 +40,8 @@ const ui = {
   legendHigh: document.getElementById("legend-high"),
   heights: document.getElementById("heights"),
   shading: document.getElementById("shading"),
+  contours: document.getElementById("contours"),
+  contoursNote: document.getElementById("contours-note"),
   profileButton: document.getElementById("profile-draw"),
   areaButton: document.getElementById("area-draw"),
   areaCompute: document.getElementById("area-compute"),
@@ -61,6 +67,8 @@ let profileVertices = [];
 let areaMode = false;
 let areaVertices = [];
 const errors = [];
+/** The contour lines shown, the request they answer, and the one awaited. */
+const contours = { shownUrl: null, collection: null, wantedUrl: null, timer: null, abort: null };
 
 window.addEventListener("error", (e) => reportError(e.message));
 window.addEventListener("unhandledrejection", (e) => reportError(String(e.reason)));
@@ -423,6 +431,74 @@ function drawArea() {
   ctx.restore();
 }
 
+/** The contours API's URL for the view: its box within the layer, its tiles' zoom. */
+function contoursUrl(z) {
+  const [x0, y1] = canvasToMercator(0, 0);
+  const [x1, y0] = canvasToMercator(canvas.width, canvas.height);
+  const [w0, s0] = mercatorToLonLat(x0, y0);
+  const [e0, n0] = mercatorToLonLat(x1, y1);
+  const [bw, bs, be, bn] = layer.bounds;
+  const box = [Math.max(w0, bw), Math.max(s0, bs), Math.min(e0, be), Math.min(n0, bn)];
+  if (!(box[0] < box[2] && box[1] < box[3])) return null;
+  const bbox = box.map((v) => v.toFixed(7)).join(",");
+  const heights = ui.heights.value === "egm96" ? "&heights=egm96" : "";
+  return serviceUrl(`${layerPath}/contours?bbox=${bbox}&zoom=${z}${heights}`);
+}
+
+/** Asks for the view's contour lines once the view has rested, replacing any request
+ * still running for an earlier view. */
+function requestContours(z) {
+  const url = ui.contours.checked ? contoursUrl(z) : null;
+  if (url === contours.wantedUrl) return;
+  contours.wantedUrl = url;
+  clearTimeout(contours.timer);
+  if (contours.abort) contours.abort.abort();
+  if (!url) return;
+  contours.timer = setTimeout(() => fetchContours(url), CONTOURS_AFTER_MS);
+}
+
+async function fetchContours(url) {
+  const abort = new AbortController();
+  contours.abort = abort;
+  document.body.dataset.contoursState = "loading";
+  try {
+    const response = await fetch(url, { signal: abort.signal });
+    if (!response.ok) {
+      // Too many lines for the view is an answer, not a fault: say it beside the switch.
+      ui.contoursNote.textContent = await problemDetail(response);
+      document.body.dataset.contoursState = `refused ${response.status}`;
+      contours.collection = null;
+      scheduleDraw();
+      return;
+    }
+    const collection = await response.json();
+    if (contours.wantedUrl !== url) return;
+    contours.collection = collection;
+    contours.shownUrl = url;
+    ui.contoursNote.textContent = `${collection.features.length} lines, every ${collection.interval_m} m`;
+    document.body.dataset.contours = String(collection.features.length);
+    document.body.dataset.contoursUrl = url;
+    document.body.dataset.contoursState = "ready";
+    scheduleDraw();
+  } catch (e) {
+    if (e.name !== "AbortError") reportError(`contours: ${e.message}`);
+  }
+}
+
+function drawContours() {
+  if (!ui.contours.checked || !contours.collection) return;
+  const { features, interval_m: interval, offset_m: offset } = contours.collection;
+  ctx.save();
+  ctx.strokeStyle = "rgba(70, 40, 20, 0.75)";
+  for (const f of features) {
+    const k = Math.round((f.properties.elev_m - offset) / interval);
+    ctx.lineWidth = (k % INDEX_CONTOUR_EVERY === 0 ? 1.6 : 0.8) * window.devicePixelRatio;
+    tracePath(f.geometry.coordinates);
+    ctx.stroke();
+  }
+  ctx.restore();
+}
+
 let lastGrid = null;
 
 function draw() {
@@ -440,6 +516,8 @@ function draw() {
   } else {
     ui.legend.hidden = true;
   }
+  drawContours();
+  requestContours(grid.z);
   drawProfileLine();
   drawArea();
   const failed = [...tiles.values()].filter((t) => t.state === "failed").length;
@@ -621,6 +699,13 @@ ui.heights.addEventListener("change", () => {
   scheduleDraw();
 });
 ui.shading.addEventListener("change", scheduleDraw);
+ui.contours.addEventListener("change", () => {
+  if (!ui.contours.checked) {
+    ui.contoursNote.textContent = "";
+    delete document.body.dataset.contours;
+  }
+  scheduleDraw();
+});
 window.addEventListener("resize", () => {
   resizeCanvas();
   scheduleDraw();

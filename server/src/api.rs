@@ -41,6 +41,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         point,
         crate::profile::profile,
         crate::statistics::statistics,
+        crate::contours::contours,
         tile_tif,
         tile_tif_2x,
         tile_png,
@@ -694,6 +695,7 @@ pub fn router(state: SharedState) -> Router {
         .route("/wmts/1.0.0/WMTSCapabilities.xml", get(wmts_capabilities))
         .route("/layers/{layer}/point", get(point))
         .route("/layers/{layer}/profile", post(crate::profile::profile))
+        .route("/layers/{layer}/contours", get(crate::contours::contours))
         .route(
             "/layers/{layer}/statistics",
             post(crate::statistics::statistics),

@@ -35,7 +35,7 @@ pub enum Command {
     Train(crate::cmd_train::TrainArgs),
     /// Evaluate network weights on a dataset source (smooth L1 ×3, EPE, D1, bad-1/2).
     Eval(crate::cmd_eval::EvalArgs),
-    /// Serve DSM layers over HTTP: tiles, TileJSON, point queries, profiles, area jobs.
+    /// Serve DSM layers over HTTP: tiles, TileJSON, points, profiles, statistics, contours, jobs.
     Serve(crate::cmd_serve::ServeArgs),
     /// Rectified stereo windows with ground-truth disparity from a LiDAR DSM (training data).
     Gt(Box<crate::cmd_gt::GtArgs>),

@@ -1,6 +1,7 @@
 //! The dsmtiles service (axum) and the command-line jobs behind the `dsmtiles` binary.
 
 pub mod api;
+pub mod area;
 pub mod child_tiles;
 pub mod cli;
 pub mod cmd_camera;
@@ -12,6 +13,7 @@ pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod cmd_train;
 pub mod compute;
+pub mod contours;
 pub mod cors;
 pub mod gdal_wms;
 pub mod heights;

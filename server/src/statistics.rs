@@ -2,19 +2,20 @@
 //! summary of an area of interest, and cut/fill volumes against a base height.
 //!
 //! The cells are the layer's tile pixels at one zoom (by default the finest whose tiles
-//! over the area stay within [`MAX_TILES`]). A cell is inside when its centre is (even-odd
+//! over the area stay within [`crate::area::MAX_TILES`]). A cell is inside when its centre is (even-odd
 //! rule, so holes are outside), tested in Web Mercator where tile pixels are squares: the
 //! rule of GDAL's cutlines.
 
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
 use axum::Json;
-use engine::tiles::grid::{lonlat_to_mercator, tile_range};
+use engine::tiles::grid::lonlat_to_mercator;
 use engine::tiles::{LonLatBounds, TileId, TileSize};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::api::{find_layer, SharedState};
+use crate::area::{choose_zoom, tiles_over};
 use crate::compute::Priority;
 use crate::heights::Heights;
 use crate::problem::{ApiError, Problem};
@@ -23,8 +24,6 @@ use crate::profile::{positions, Position};
 /// A polygon as rings of Web Mercator vertices (m), the first outer, the others holes.
 type MercatorPolygon = Vec<Vec<(f64, f64)>>;
 
-/// The most tiles one request may read.
-pub const MAX_TILES: usize = 64;
 /// The most vertices of all rings together (each row of cells crosses every edge).
 pub const MAX_VERTICES: usize = 10_000;
 
@@ -160,43 +159,6 @@ fn row_spans(polygons: &[MercatorPolygon], y: f64) -> Vec<(f64, f64)> {
     spans
 }
 
-/// The tiles' zoom: the one asked for, or the finest whose tiles over `bounds` fit.
-fn choose_zoom(
-    bounds: &LonLatBounds,
-    asked: Option<u8>,
-    min_zoom: u8,
-    max_zoom: u8,
-) -> Result<u8, ApiError> {
-    let count = |z: u8| -> Result<usize, ApiError> {
-        let (xs, ys) = tile_range(bounds, z).map_err(|e| ApiError::unprocessable(e.to_string()))?;
-        Ok(xs.count() * ys.count())
-    };
-    if let Some(z) = asked {
-        if !(min_zoom..=max_zoom).contains(&z) {
-            return Err(ApiError::unprocessable(format!(
-                "zoom {z} is outside the layer's zooms {min_zoom}–{max_zoom}"
-            )));
-        }
-        let n = count(z)?;
-        if n > MAX_TILES {
-            return Err(ApiError::too_large(format!(
-                "the area spans {n} tiles at zoom {z}, over the limit of {MAX_TILES}: ask for a \
-                 lower zoom or a smaller area"
-            )));
-        }
-        return Ok(z);
-    }
-    for z in (min_zoom..=max_zoom).rev() {
-        if count(z)? <= MAX_TILES {
-            return Ok(z);
-        }
-    }
-    Err(ApiError::too_large(format!(
-        "the area spans more than {MAX_TILES} tiles even at the layer's lowest zoom {min_zoom}: \
-         split it, or compute a DSM of it with POST /jobs"
-    )))
-}
-
 /// Running sums over the cells inside.
 #[derive(Default)]
 struct Tally {
@@ -327,13 +289,7 @@ pub async fn statistics(
         return Ok(Json(Tally::default().finish(layer, &request, zoom, 0.0)));
     };
     let zoom = choose_zoom(&bounds, request.zoom, min_zoom, max_zoom)?;
-    let (xs, ys) = tile_range(&bounds, zoom).map_err(|e| ApiError::unprocessable(e.to_string()))?;
-    let tiles: Vec<TileId> = ys
-        .flat_map(|y| xs.clone().map(move |x| (x, y)))
-        .map(|(x, y)| {
-            TileId::new(zoom.into(), x, y).map_err(|e| ApiError::unprocessable(e.to_string()))
-        })
-        .collect::<Result<_, _>>()?;
+    let tiles = tiles_over(&bounds, zoom)?;
     let mut tally = Tally::default();
     let reference = request.heights.into();
     crate::tile_cache::for_each_tile_data(
@@ -378,18 +334,6 @@ mod tests {
         assert_eq!(row_spans(&polygons, 5.0), vec![(0.0, 4.0), (6.0, 10.0)]);
         assert_eq!(row_spans(&polygons, 1.0), vec![(0.0, 10.0)]);
         assert!(row_spans(&polygons, 11.0).is_empty());
-    }
-
-    #[test]
-    fn the_zoom_is_the_finest_whose_tiles_fit_and_too_many_are_refused() {
-        // About 1 km square at 21° S: 64 tiles of 153 m at zoom 18, 256 of 76 m at zoom 19.
-        let b = LonLatBounds::new(55.45, -20.905, 55.4596, -20.896).unwrap();
-        assert_eq!(choose_zoom(&b, None, 13, 19).unwrap(), 18);
-        let e = choose_zoom(&b, Some(19), 13, 19).unwrap_err();
-        assert_eq!(e.status, axum::http::StatusCode::PAYLOAD_TOO_LARGE);
-        assert!(e.detail.contains("over the limit of 64"), "{}", e.detail);
-        let e = choose_zoom(&b, None, 19, 19).unwrap_err();
-        assert!(e.detail.contains("POST /jobs"), "{}", e.detail);
     }
 
     #[test]

@@ -135,6 +135,38 @@ pub fn serve_small_city(extra: &[&str]) -> ServerProcess {
     ServerProcess::start(&args)
 }
 
+/// The `.tif` tiles of `layer` at zoom `z` over the box west, south, east, north
+/// (degrees), fetched from `server` into `dir` and mosaicked by `gdalbuildvrt`: the VRT's
+/// path. Every tile must exist (the box lies inside the layer).
+pub fn tiles_vrt(
+    server: &ServerProcess,
+    layer: &str,
+    z: u32,
+    [west, south, east, north]: [f64; 4],
+    dir: &Path,
+) -> PathBuf {
+    let (x0, y0) = gdal::tile_of(west, north, z);
+    let (x1, y1) = gdal::tile_of(east, south, z);
+    let mut tiles = Vec::new();
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let r = http_get(&server.url(&format!("/layers/{layer}/tiles/{z}/{x}/{y}.tif")));
+            assert_eq!(r.status, 200, "tile {z}/{x}/{y} of a box inside the layer");
+            let path = dir.join(format!("{z}_{x}_{y}.tif"));
+            std::fs::write(&path, &r.body).expect("write tile");
+            tiles.push(path);
+        }
+    }
+    let vrt = dir.join(format!("tiles_{z}.vrt"));
+    gdal::run(
+        Command::new("gdalbuildvrt")
+            .arg("-q")
+            .arg(&vrt)
+            .args(&tiles),
+    );
+    vrt
+}
+
 /// `../shared/data/pleiades-s2p` beside the project, when present.
 pub fn shared_data() -> Option<PathBuf> {
     let path = workspace_root().join("../shared/data/pleiades-s2p");

@@ -4,10 +4,8 @@
 use std::f64::consts::PI;
 use std::process::Command;
 
-use dsmtiles_tests::gdal::{
-    cs2cs_egm96_heights, gdal_xyz, gdalinfo_json, geotransform, run, tile_of,
-};
-use dsmtiles_tests::{http, serve_small_city, ServerProcess};
+use dsmtiles_tests::gdal::{cs2cs_egm96_heights, gdal_xyz, gdalinfo_json, geotransform, run};
+use dsmtiles_tests::{http, serve_small_city, tiles_vrt, ServerProcess};
 use serde_json::{json, Value};
 
 fn post_statistics(server: &ServerProcess, body: &Value) -> dsmtiles_tests::HttpResponse {
@@ -52,28 +50,13 @@ fn statistics_of_a_polygon_with_a_hole_are_those_of_gdalwarps_cutline() {
 
     // The same tiles, mosaicked and cut by GDAL.
     let dir = tempfile::tempdir().unwrap();
-    let (x0, y0) = tile_of(lon - 0.0004, lat + 0.0004, z);
-    let (x1, y1) = tile_of(lon + 0.0004, lat - 0.0004, z);
-    let mut tiles = Vec::new();
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            let r = http(
-                "GET",
-                &server.url(&format!("/layers/demo/tiles/{z}/{x}/{y}.tif")),
-                &[],
-                None,
-            );
-            assert_eq!(r.status, 200, "the polygon lies inside the layer");
-            let path = dir.path().join(format!("{x}_{y}.tif"));
-            std::fs::write(&path, &r.body).unwrap();
-            tiles.push(path);
-        }
-    }
-    let vrt = dir.path().join("tiles.vrt");
-    run(Command::new("gdalbuildvrt")
-        .arg("-q")
-        .arg(&vrt)
-        .args(&tiles));
+    let vrt = tiles_vrt(
+        &server,
+        "demo",
+        z,
+        [lon - 0.0004, lat - 0.0004, lon + 0.0004, lat + 0.0004],
+        dir.path(),
+    );
     let info = gdalinfo_json(&vrt);
     let gt = geotransform(&info);
     let size: Vec<f64> = info["size"]

@@ -528,3 +528,106 @@ fn an_area_drawn_on_the_map_gets_the_apis_statistics_of_that_polygon() {
         "{shown}"
     );
 }
+
+/// How many canvas pixels differ from the copy the page kept in `window.kept`, and the
+/// mean brightness (0–765) of those pixels before and after.
+fn pixels_changed_since_kept(browser: &Browser) -> (u64, f64, f64) {
+    let v = browser.execute(
+        "const c = document.getElementById('map'); \
+         const now = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; \
+         let n = 0, before = 0, after = 0; \
+         for (let i = 0; i < now.length; i += 4) { \
+           if (now[i] !== kept[i] || now[i + 1] !== kept[i + 1] || now[i + 2] !== kept[i + 2]) { \
+             n++; before += kept[i] + kept[i + 1] + kept[i + 2]; after += now[i] + now[i + 1] + now[i + 2]; } } \
+         return [n, n ? before / n : 0, n ? after / n : 0];",
+        json!([]),
+    );
+    (
+        v[0].as_u64().unwrap(),
+        v[1].as_f64().unwrap(),
+        v[2].as_f64().unwrap(),
+    )
+}
+
+#[test]
+fn contours_switched_on_are_the_apis_lines_of_the_view_drawn_over_the_map() {
+    let server = start_server();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url("/layers/demo/viewer"));
+    wait_until_drawn(&browser);
+    browser.execute(
+        "const c = document.getElementById('map'); \
+         window.kept = c.getContext('2d').getImageData(0, 0, c.width, c.height).data.slice();",
+        json!([]),
+    );
+    browser.click("#contours");
+    browser.wait_for(
+        "return document.body.dataset.contoursState === 'ready' && document.body.dataset.state === 'ready'",
+        Duration::from_secs(60),
+    );
+    let (url, count, zoom) = {
+        let v = browser.execute(
+            "return [document.body.dataset.contoursUrl, document.body.dataset.contours, \
+                     document.body.dataset.tileZoom]",
+            json!([]),
+        );
+        (
+            v[0].as_str().unwrap().to_string(),
+            v[1].as_str().unwrap().parse::<usize>().unwrap(),
+            v[2].as_str().unwrap().to_string(),
+        )
+    };
+    // The page drew what the API answers for the view's box at the view's tile zoom.
+    assert!(url.contains(&format!("&zoom={zoom}")), "{url}");
+    let api = http_get(&url);
+    assert_eq!(api.status, 200, "{}", api.text());
+    let collection = api.json();
+    let features = collection["features"].as_array().unwrap();
+    assert_eq!(features.len(), count);
+    assert!(count > 10, "{count} lines over the city");
+    let note = browser.execute(
+        "return document.getElementById('contours-note').textContent",
+        json!([]),
+    );
+    assert_eq!(
+        note.as_str().unwrap(),
+        format!(
+            "{count} lines, every {} m",
+            collection["interval_m"].as_f64().unwrap()
+        )
+    );
+    // Dark lines over the relief, through the lines' vertices.
+    let (changed, before, after) = pixels_changed_since_kept(&browser);
+    assert!(
+        changed > 2000 && after < before - 30.0,
+        "{changed} pixels changed, brightness {before:.0} → {after:.0}"
+    );
+    let vertex_pixels_changed = browser.execute(
+        "const c = document.getElementById('map'); \
+         const now = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; \
+         const features = arguments[0]; let hit = 0; \
+         for (const f of features) { \
+           const [lon, lat] = f.geometry.coordinates[Math.floor(f.geometry.coordinates.length / 2)]; \
+           const [x, y] = mercatorToCanvas(...lonLatToMercator(lon, lat)).map(Math.round); \
+           let near = false; \
+           for (let dy = -1; dy <= 1; dy++) for (let dx = -1; dx <= 1; dx++) { \
+             const i = 4 * ((y + dy) * c.width + x + dx); \
+             if (now[i] !== kept[i] || now[i + 1] !== kept[i + 1] || now[i + 2] !== kept[i + 2]) near = true; } \
+           if (near) hit++; } \
+         return hit;",
+        json!([features]),
+    );
+    assert_eq!(
+        vertex_pixels_changed.as_u64().unwrap() as usize,
+        count,
+        "every line is drawn through its middle vertex"
+    );
+    // Switched off, the map is as it was.
+    browser.click("#contours");
+    browser.wait_for(
+        "return document.body.dataset.contours === undefined && document.body.dataset.state === 'ready'",
+        Duration::from_secs(10),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(pixels_changed_since_kept(&browser).0, 0);
+}

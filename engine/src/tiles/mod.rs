@@ -1,6 +1,7 @@
 //! Web map tiles of heights: the WebMercatorQuad grid, GeoTIFF and RGB-PNG encodings,
-//! hillshade PNG, and resampling existing DSM rasters into tile grids.
+//! hillshade PNG, contour lines, and resampling existing DSM rasters into tile grids.
 
+pub mod contours;
 pub mod geotiff;
 pub mod grid;
 pub mod hillshade;

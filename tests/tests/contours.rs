@@ -1,0 +1,308 @@
+//! `GET /layers/{layer}/contours` against GDAL: `gdal_contour` draws the same levels
+//! through the same tiles, and OGR opens the answer straight from its URL.
+
+use std::collections::HashMap;
+use std::process::Command;
+
+use dsmtiles_tests::gdal::{cs2cs_egm96_heights, gdalinfo_json, geotransform, run};
+use dsmtiles_tests::{http_get, serve_small_city, tiles_vrt, ServerProcess};
+use serde_json::Value;
+
+fn contours(server: &ServerProcess, query: &str) -> dsmtiles_tests::HttpResponse {
+    http_get(&server.url(&format!("/layers/demo/contours?{query}")))
+}
+
+fn lonlat_to_mercator(lon: f64, lat: f64) -> (f64, f64) {
+    let x = lon.to_radians() * 6_378_137.0;
+    let y = (std::f64::consts::FRAC_PI_4 + lat.to_radians() / 2.0)
+        .tan()
+        .ln()
+        * 6_378_137.0;
+    (x, y)
+}
+
+/// Every vertex of every line, with its level.
+fn vertices(collection: &Value) -> Vec<(f64, [f64; 2])> {
+    collection["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|f| {
+            let level = f["properties"]["elev_m"]
+                .as_f64()
+                .or_else(|| f["properties"]["elev"].as_f64())
+                .unwrap();
+            f["geometry"]["coordinates"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(move |p| (level, [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()]))
+        })
+        .collect()
+}
+
+/// Vertices of one level, hashed on a 0.1 px grid, to find each other's nearest.
+struct VertexIndex(HashMap<(i64, i64, i64), Vec<[f64; 2]>>);
+
+impl VertexIndex {
+    fn new(points: &[(f64, [f64; 2])]) -> Self {
+        let mut map: HashMap<(i64, i64, i64), Vec<[f64; 2]>> = HashMap::new();
+        for &(level, p) in points {
+            map.entry(key(level, p)).or_default().push(p);
+        }
+        Self(map)
+    }
+
+    fn has_within(&self, level: f64, p: [f64; 2], tolerance_px: f64) -> bool {
+        let (l, kx, ky) = key(level, p);
+        (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| {
+                self.0.get(&(l, kx + dx, ky + dy)).is_some_and(|ps| {
+                    ps.iter()
+                        .any(|q| (q[0] - p[0]).hypot(q[1] - p[1]) <= tolerance_px)
+                })
+            })
+        })
+    }
+}
+
+fn key(level: f64, p: [f64; 2]) -> (i64, i64, i64) {
+    (
+        (level * 1000.0).round() as i64,
+        (p[0] * 10.0).floor() as i64,
+        (p[1] * 10.0).floor() as i64,
+    )
+}
+
+#[test]
+fn contours_are_gdal_contours_of_the_same_tiles_and_ogr_reads_them_from_the_url() {
+    let server = serve_small_city(&[]);
+    let [w, s, e, n] = server.layer_bounds("demo");
+    // A box inside the layer, off the tile grid.
+    let (dw, dh) = (e - w, n - s);
+    let bbox = [w + 0.13 * dw, s + 0.17 * dh, e - 0.11 * dw, n - 0.19 * dh];
+    let bbox_text = bbox.map(|v| v.to_string()).join(",");
+    let query = format!("bbox={bbox_text}&interval_m=2.5&offset_m=0.3");
+    let response = contours(&server, &query);
+    assert_eq!(response.status, 200, "{}", response.text());
+    assert_eq!(
+        response.header("content-type"),
+        Some("application/geo+json")
+    );
+    let ours = response.json();
+    assert_eq!(ours["type"], "FeatureCollection");
+    assert_eq!(ours["interval_m"], 2.5);
+    let z = ours["zoom"].as_u64().unwrap() as u32;
+    let features = ours["features"].as_array().unwrap();
+    assert!(features.len() > 20, "{} lines", features.len());
+    for f in features {
+        let level = f["properties"]["elev_m"].as_f64().unwrap();
+        let k = (level - 0.3) / 2.5;
+        assert!((k - k.round()).abs() < 1e-6, "level {level}");
+        assert_eq!(f["geometry"]["type"], "LineString");
+    }
+
+    // GDAL's lines through the same tiles, in the VRT's pixel coordinates.
+    let dir = tempfile::tempdir().unwrap();
+    let vrt = tiles_vrt(&server, "demo", z, bbox, dir.path());
+    let gt = geotransform(&gdalinfo_json(&vrt));
+    let to_px = |x_m: f64, y_m: f64| [(x_m - gt[0]) / gt[1], (y_m - gt[3]) / gt[5]];
+    let gdal_lines = dir.path().join("gdal.geojson");
+    run(Command::new("gdal_contour")
+        .args([
+            "-q", "-a", "elev", "-i", "2.5", "-off", "0.3", "-f", "GeoJSON",
+        ])
+        .arg(&vrt)
+        .arg(&gdal_lines));
+    let theirs: Value =
+        serde_json::from_str(&std::fs::read_to_string(&gdal_lines).unwrap()).unwrap();
+    let theirs: Vec<(f64, [f64; 2])> = vertices(&theirs)
+        .into_iter()
+        .map(|(l, p)| (l, to_px(p[0], p[1])))
+        .collect();
+    let ours_px: Vec<(f64, [f64; 2])> = vertices(&ours)
+        .into_iter()
+        .map(|(l, p)| {
+            let (x, y) = lonlat_to_mercator(p[0], p[1]);
+            (l, to_px(x, y))
+        })
+        .collect();
+
+    // Compared away from the box's edges, where only ours stop.
+    let (bx0, by0) = lonlat_to_mercator(bbox[0], bbox[3]);
+    let (bx1, by1) = lonlat_to_mercator(bbox[2], bbox[1]);
+    let ([x0, y0], [x1, y1]) = (to_px(bx0, by0), to_px(bx1, by1));
+    let inside =
+        |p: &[f64; 2]| p[0] > x0 + 1.5 && p[0] < x1 - 1.5 && p[1] > y0 + 1.5 && p[1] < y1 - 1.5;
+    let (ours_in, theirs_in): (Vec<_>, Vec<_>) = (
+        ours_px.iter().filter(|v| inside(&v.1)).copied().collect(),
+        theirs.iter().filter(|v| inside(&v.1)).copied().collect(),
+    );
+    assert!(ours_in.len() > 2000, "{} vertices", ours_in.len());
+    // 7 decimals of a degree are about 1 cm, 0.04 px at these zooms.
+    let tolerance_px = 0.05;
+    let (our_index, their_index) = (VertexIndex::new(&ours_in), VertexIndex::new(&theirs_in));
+    let unmatched_ours = ours_in
+        .iter()
+        .filter(|(l, p)| !their_index.has_within(*l, *p, tolerance_px))
+        .count();
+    let unmatched_theirs = theirs_in
+        .iter()
+        .filter(|(l, p)| !our_index.has_within(*l, *p, tolerance_px))
+        .count();
+    eprintln!(
+        "zoom {z}: {unmatched_ours} of our {} vertices, {unmatched_theirs} of GDAL's {} unmatched",
+        ours_in.len(),
+        theirs_in.len()
+    );
+    // Vertices are where the levels cross the sides between cell centres: the same
+    // points, whichever way a saddle is joined.
+    assert!(
+        unmatched_ours * 1000 <= ours_in.len() && unmatched_theirs * 1000 <= theirs_in.len(),
+        "{unmatched_ours} of our {} vertices and {unmatched_theirs} of GDAL's {} unmatched",
+        ours_in.len(),
+        theirs_in.len()
+    );
+
+    // OGR opens the URL itself, with the height as a real field.
+    let info = run(Command::new("ogrinfo")
+        .args(["-ro", "-so", "-al"])
+        .arg(server.url(&format!("/layers/demo/contours?{query}"))));
+    assert!(
+        info.contains(&format!("Feature Count: {}", features.len())),
+        "{info}"
+    );
+    assert!(info.contains("elev_m: Real"), "{info}");
+
+    // Above the geoid, the default levels: the lowest line lowered by about the undulation.
+    let egm = contours(
+        &server,
+        &format!("bbox={bbox_text}&interval_m=1&heights=egm96"),
+    )
+    .json();
+    let ell = contours(&server, &format!("bbox={bbox_text}&interval_m=1")).json();
+    let lowest = |c: &Value| {
+        vertices(c)
+            .iter()
+            .map(|v| v.0)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (lon, lat) = server.layer_centre("demo");
+    let undulation = 100.0 - cs2cs_egm96_heights(&[(lon, lat, 100.0)])[0];
+    assert_eq!(egm["heights"], "egm96");
+    assert!(
+        (lowest(&ell) - lowest(&egm) - undulation).abs() <= 1.0,
+        "lowest lines {} / {} m, N = {undulation} m",
+        lowest(&ell),
+        lowest(&egm)
+    );
+}
+
+#[test]
+fn bad_queries_get_problems_that_name_them_and_a_box_elsewhere_gets_no_lines() {
+    let server = serve_small_city(&[]);
+    let [w, s, e, n] = server.layer_bounds("demo");
+    let inside = format!("{w},{s},{e},{n}");
+    let cases = [
+        ("bbox=1,2,3".to_string(), 400, "has 3 numbers"),
+        ("bbox=a,b,c,d".to_string(), 400, "is not four numbers"),
+        (format!("bbox={e},{s},{w},{n}"), 422, "bbox:"),
+        (format!("bbox={w},-89,{e},{n}"), 422, "bbox:"),
+        ("interval_m=5".to_string(), 400, "bbox"),
+        (
+            format!("bbox={inside}&interval_m=0"),
+            422,
+            "interval_m must be positive",
+        ),
+        (
+            format!("bbox={inside}&interval_m=0.001"),
+            413,
+            "over the limit of 1000",
+        ),
+        (
+            format!("bbox={inside}&zoom=30"),
+            422,
+            "outside the layer's zooms",
+        ),
+        (format!("bbox={inside}&offset_m=inf"), 422, "offset_m"),
+        (format!("bbox={inside}&offset_m=x"), 400, "offset_m"),
+    ];
+    for (query, status, says) in cases {
+        let r = contours(&server, &query);
+        assert_eq!(r.status, status, "{query}: {}", r.text());
+        assert!(r.text().contains(says), "{query}: {}", r.text());
+        assert_eq!(
+            r.header("content-type"),
+            Some("application/problem+json"),
+            "{query}"
+        );
+    }
+    let unknown = http_get(&server.url(&format!("/layers/nope/contours?bbox={inside}")));
+    assert_eq!(unknown.status, 404);
+
+    let elsewhere = contours(&server, "bbox=10,10,10.01,10.01");
+    assert_eq!(elsewhere.status, 200, "{}", elsewhere.text());
+    let empty = elsewhere.json();
+    assert_eq!(empty["features"].as_array().unwrap().len(), 0);
+    assert!(empty["zoom"].is_null(), "{empty}");
+}
+
+#[test]
+fn qgis_opens_the_contours_url_as_a_vector_layer() {
+    let server = serve_small_city(&[]);
+    let [w, s, e, n] = server.layer_bounds("demo");
+    let url = server.url(&format!(
+        "/layers/demo/contours?bbox={w},{s},{e},{n}&interval_m=5"
+    ));
+    let ours = http_get(&url).json();
+    let out = Command::new("timeout")
+        .args(["180", "/usr/bin/python3"])
+        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/open_vector.py"))
+        .arg(&url)
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .expect("python3-qgis is installed (scripts/setup)");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no result: {text}{}", String::from_utf8_lossy(&out.stderr)));
+    let layer: Value = serde_json::from_str(line).unwrap();
+    eprintln!("QGIS opened {url}: {}", {
+        let mut l = layer.clone();
+        l["values"] = Value::Null;
+        l
+    });
+    assert_eq!(layer["valid"], true, "{layer}");
+    assert_eq!(layer["crs"], "EPSG:4326");
+    assert_eq!(layer["geometry_type"], "LineString");
+    assert_eq!(layer["fields"]["elev_m"], "Real", "{layer}");
+    let levels: Vec<f64> = ours["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["properties"]["elev_m"].as_f64().unwrap())
+        .collect();
+    assert_eq!(layer["features"].as_u64().unwrap() as usize, levels.len());
+    let read: Vec<f64> = layer["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(read, levels);
+    // The lines lie inside the layer.
+    let extent: Vec<f64> = layer["extent"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(
+        extent[0] >= w && extent[1] >= s && extent[2] <= e && extent[3] <= n,
+        "{extent:?} in {:?}",
+        [w, s, e, n]
+    );
+}
