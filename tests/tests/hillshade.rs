@@ -265,7 +265,9 @@ fn gdals_wmts_driver_reads_the_hillshade_tiles_pixel_for_pixel() {
                 "256",
             ])
             .arg(&source)
-            .arg(&out));
+            .arg(&out)
+            // The WMTS driver caches tiles, by default in ./gdalwmscache.
+            .env("GDAL_DEFAULT_WMS_CACHE_PATH", dir.path().join("wmscache")));
         gdal_xyz(&out).into_iter().map(|p| p.2).collect()
     };
     let (grey, alpha) = (band("1"), band("4"));
