@@ -575,6 +575,16 @@ paths:
           enum:
           - ellipsoid
           - egm96
+      - name: interval_m
+        in: query
+        description: |-
+          For `format=contours`: the height between lines (m); default about 20 levels over
+          the layer's heights. The `tiles` URLs carry it, so every tile has the same levels.
+        required: false
+        schema:
+          type: number
+          format: double
+          exclusiveMinimum: 0
       responses:
         '200':
           description: TileJSON
@@ -590,6 +600,128 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: interval_m not a positive number
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.contours.mvt:
+    get:
+      tags: []
+      summary: Documents the contour vector tiles, served by [`tile`].
+      operationId: tile_contours
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: interval_m
+        in: query
+        description: Height between lines (m); default the same on every tile of the layer, about 20 levels over its heights (TileJSON `?format=contours` names it)
+        required: false
+        schema:
+          type: number
+          format: double
+          exclusiveMinimum: 0
+      - name: offset_m
+        in: query
+        description: Lines at offset_m + k × interval_m (m); default 0
+        required: false
+        schema:
+          type: number
+          format: double
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` an empty vector tile'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: 'Mapbox Vector Tile 2.1, extent 4096: layer `contours`, one MultiLineString per level with `elev_m` (m) and `index` (every fifth level from offset_m); clipped to the tile, lines continuing into the neighbouring tiles'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+          content:
+            application/vnd.mapbox-vector-tile:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile holds no data
+        '400':
+          description: z, x or y is not an integer, or a bad parameter
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix or below the layer's zooms
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: interval_m too small for the tile's heights
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: interval_m not above 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
           content:
             application/problem+json:
               schema:
@@ -2137,6 +2269,13 @@ components:
           type: array
           items:
             type: string
+        vector_layers:
+          type:
+          - array
+          - 'null'
+          items:
+            $ref: '#/components/schemas/VectorLayer'
+          description: The layers of vector tiles (contours).
     TileJsonFormat:
       type: string
       description: Tile encoding a TileJSON points at.
@@ -2145,3 +2284,33 @@ components:
       - terrarium
       - tif
       - hillshade
+      - contours
+    VectorLayer:
+      type: object
+      description: A layer of vector tiles, as TileJSON 3.0.0 describes it.
+      required:
+      - id
+      - description
+      - fields
+      - minzoom
+      - maxzoom
+      properties:
+        description:
+          type: string
+        fields:
+          type: object
+          description: Each attribute's name and type ("Number", "Boolean").
+          additionalProperties:
+            type: string
+          propertyNames:
+            type: string
+        id:
+          type: string
+        maxzoom:
+          type: integer
+          format: int32
+          minimum: 0
+        minzoom:
+          type: integer
+          format: int32
+          minimum: 0

@@ -50,6 +50,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         tile_terrarium_2x,
         tile_hillshade,
         tile_hillshade_2x,
+        tile_contours,
         jobs::create_job,
         jobs::get_job,
         jobs::delete_job,
@@ -184,6 +185,20 @@ pub struct TileJson {
     /// "mapbox" (Terrain-RGB) or "terrarium" for PNG tiles; absent for GeoTIFF.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub encoding: Option<String>,
+    /// The layers of vector tiles (contours).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vector_layers: Option<Vec<VectorLayer>>,
+}
+
+/// A layer of vector tiles, as TileJSON 3.0.0 describes it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct VectorLayer {
+    pub id: String,
+    pub description: String,
+    /// Each attribute's name and type ("Number", "Boolean").
+    pub fields: std::collections::BTreeMap<String, String>,
+    pub minzoom: u8,
+    pub maxzoom: u8,
 }
 
 /// Tile encoding a TileJSON points at.
@@ -199,6 +214,8 @@ pub enum TileJsonFormat {
     Tif,
     /// Grey hillshade PNG, for display (not heights).
     Hillshade,
+    /// Contour lines as Mapbox Vector Tiles (layer `contours`).
+    Contours,
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -209,6 +226,10 @@ pub struct TileJsonQuery {
     /// Heights the `tiles` URLs give: above the ellipsoid (default) or the EGM96 geoid.
     #[param(inline)]
     pub heights: Option<crate::heights::Heights>,
+    /// For `format=contours`: the height between lines (m); default about 20 levels over
+    /// the layer's heights. The `tiles` URLs carry it, so every tile has the same levels.
+    #[param(exclusive_minimum = 0.0)]
+    pub interval_m: Option<f64>,
 }
 
 /// The query a tile URL carries for `heights` ("" for the default, ellipsoidal heights).
@@ -216,6 +237,14 @@ fn heights_query(heights: Option<crate::heights::Heights>) -> &'static str {
     match heights.unwrap_or_default() {
         crate::heights::Heights::Ellipsoid => "",
         crate::heights::Heights::Egm96 => "?heights=egm96",
+    }
+}
+
+/// The query of a contour tile URL: its interval, and heights above the geoid if asked.
+fn contours_query(interval_m: f64, heights: Option<crate::heights::Heights>) -> String {
+    match heights_query(heights).strip_prefix('?') {
+        Some(h) => format!("?interval_m={interval_m}&{h}"),
+        None => format!("?interval_m={interval_m}"),
     }
 }
 
@@ -252,7 +281,8 @@ pub(crate) fn find_layer(state: &AppState, name: &str) -> Result<usize, ApiError
     responses(
         (status = 200, description = "TileJSON", body = TileJson),
         (status = 400, description = "Bad query", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json")
+        (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "interval_m not a positive number", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn tilejson(
@@ -270,8 +300,37 @@ pub async fn tilejson(
         TileJsonFormat::Terrarium => ("terrarium.png", Some("terrarium")),
         TileJsonFormat::Tif => ("tif", None),
         TileJsonFormat::Hillshade => ("hillshade.png", None),
+        TileJsonFormat::Contours => ("contours.mvt", None),
     };
     let maxzoom = layer_maxzoom(layer);
+    let minzoom = layer.source.min_served_zoom();
+    let interval_m = match query.interval_m {
+        Some(i) if i > 0.0 && i.is_finite() => i,
+        Some(_) => {
+            return Err(ApiError::unprocessable(
+                "interval_m must be a positive number",
+            ))
+        }
+        None => crate::contours::default_tile_interval_m(meta.height_range_m),
+    };
+    let (url_query, vector_layers) = match format {
+        TileJsonFormat::Contours => (
+            contours_query(interval_m, query.heights),
+            Some(vec![VectorLayer {
+                id: crate::contours::TILE_LAYER.into(),
+                description: format!(
+                    "Contour lines every {interval_m} m: elev_m the height (m), index every fifth line"
+                ),
+                fields: [("elev_m", "Number"), ("index", "Boolean")]
+                    .into_iter()
+                    .map(|(k, v)| (k.to_string(), v.to_string()))
+                    .collect(),
+                minzoom,
+                maxzoom,
+            }]),
+        ),
+        _ => (heights_query(query.heights).to_string(), None),
+    };
     let b = meta.bounds;
     Ok(Json(TileJson {
         tilejson: "3.0.0".into(),
@@ -284,12 +343,11 @@ pub async fn tilejson(
         },
         scheme: "xyz".into(),
         tiles: vec![format!(
-            "{}/layers/{}/tiles/{{z}}/{{x}}/{{y}}.{suffix}{}",
+            "{}/layers/{}/tiles/{{z}}/{{x}}/{{y}}.{suffix}{url_query}",
             base_url(&state, &headers),
             layer.name,
-            heights_query(query.heights)
         )],
-        minzoom: layer.source.min_served_zoom(),
+        minzoom,
         maxzoom,
         bounds: b.as_array(),
         center: [
@@ -298,6 +356,7 @@ pub async fn tilejson(
             maxzoom.saturating_sub(2) as f64,
         ],
         encoding: encoding.map(String::from),
+        vector_layers,
     }))
 }
 
@@ -493,12 +552,16 @@ async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
     Query(query): Query<TileQuery>,
+    Query(contour_query): Query<crate::contours::ContourTileQuery>,
     headers: HeaderMap,
 ) -> Result<Response<Body>, ApiError> {
     let index = find_layer(&state, &layer)?;
+    if let Some(y) = file.strip_suffix(".contours.mvt") {
+        return contour_tile(&state, index, (&z, &x, y), &query, &contour_query).await;
+    }
     let (y, size, format) = TileFormat::parse_segment(&file).ok_or_else(|| {
         ApiError::not_found(format!(
-            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png or {{y}}.hillshade.png, optionally with @2x before the extension"
+            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png (optionally with @2x before the extension) or {{y}}.contours.mvt"
         ))
     })?;
     let (z, x, y) = (
@@ -506,16 +569,7 @@ async fn tile(
         parse_coordinate("x", &x)?,
         parse_coordinate("y", y)?,
     );
-    let tile = TileId::new(z, x, y).map_err(|e| ApiError::not_found(e.to_string()))?;
-    let source = &state.tiles.layers[index].source;
-    let min_zoom = source.min_served_zoom();
-    if tile.z < min_zoom {
-        return Err(ApiError::not_found(format!(
-            "zoom {z} is below layer '{layer}''s minimum zoom {min_zoom}: tiles this coarse would cost too much to build ({} zooms are down-sampled below the lowest computed zoom {})",
-            source.zooms_from_children(),
-            source.min_compute_zoom()
-        )));
-    }
+    let tile = served_tile(&state, index, z, x, y)?;
     let heights = query.heights.unwrap_or_default();
     let body = state
         .tiles
@@ -579,6 +633,89 @@ async fn tile(
     h.insert(header::CACHE_CONTROL, state.tile_cache_control.clone());
     Ok(response)
 }
+
+/// Tile z/x/y of the layer, refused below the layer's minimum zoom.
+fn served_tile(state: &AppState, index: usize, z: u32, x: u32, y: u32) -> Result<TileId, ApiError> {
+    let tile = TileId::new(z, x, y).map_err(|e| ApiError::not_found(e.to_string()))?;
+    let layer = &state.tiles.layers[index];
+    let source = &layer.source;
+    let min_zoom = source.min_served_zoom();
+    if tile.z < min_zoom {
+        return Err(ApiError::not_found(format!(
+            "zoom {z} is below layer '{}''s minimum zoom {min_zoom}: tiles this coarse would cost too much to build ({} zooms are down-sampled below the lowest computed zoom {})",
+            layer.name,
+            source.zooms_from_children(),
+            source.min_compute_zoom()
+        )));
+    }
+    Ok(tile)
+}
+
+/// A contour vector tile (`{y}.contours.mvt`).
+async fn contour_tile(
+    state: &SharedState,
+    index: usize,
+    (z, x, y): (&str, &str, &str),
+    query: &TileQuery,
+    contour_query: &crate::contours::ContourTileQuery,
+) -> Result<Response<Body>, ApiError> {
+    let (z, x, y) = (
+        parse_coordinate("z", z)?,
+        parse_coordinate("x", x)?,
+        parse_coordinate("y", y)?,
+    );
+    let tile = served_tile(state, index, z, x, y)?;
+    let heights = query.heights.unwrap_or_default();
+    let bytes = crate::contours::contour_tile(state, index, tile, heights, contour_query).await?;
+    let mut response = match bytes {
+        None if query.empty != Some(EmptyTile::Tile) => {
+            let mut r = Response::new(Body::empty());
+            *r.status_mut() = StatusCode::NO_CONTENT;
+            r
+        }
+        bytes => {
+            let mut r = Response::new(Body::from(bytes.unwrap_or_default()));
+            r.headers_mut().insert(
+                header::CONTENT_TYPE,
+                HeaderValue::from_static(crate::contours::MVT_CONTENT_TYPE),
+            );
+            r
+        }
+    };
+    response
+        .headers_mut()
+        .insert(header::CACHE_CONTROL, state.tile_cache_control.clone());
+    Ok(response)
+}
+
+/// Documents the contour vector tiles, served by [`tile`].
+#[utoipa::path(
+    get,
+    path = "/layers/{layer}/tiles/{z}/{x}/{y}.contours.mvt",
+    params(
+        ("layer" = String, Path, description = "Layer name"),
+        ("z" = u32, Path, description = "Zoom level, 0–30"),
+        ("x" = u32, Path, description = "Column, 0 to 2^z − 1, west to east"),
+        ("y" = u32, Path, description = "Row, 0 to 2^z − 1, north to south"),
+        ("interval_m" = Option<f64>, Query, description = "Height between lines (m); default the same on every tile of the layer, about 20 levels over its heights (TileJSON `?format=contours` names it)", exclusive_minimum = 0.0),
+        ("offset_m" = Option<f64>, Query, description = "Lines at offset_m + k × interval_m (m); default 0"),
+        ("empty" = Option<EmptyTile>, Query, description = "Where the tile holds no data: `204` (default) answers 204 No Content, `tile` an empty vector tile"),
+        ("heights" = Option<crate::heights::Heights>, Query, description = "Heights above the ellipsoid (default) or the EGM96 geoid")
+    ),
+    responses(
+        (status = 200, description = "Mapbox Vector Tile 2.1, extent 4096: layer `contours`, one MultiLineString per level with `elev_m` (m) and `index` (every fifth level from offset_m); clipped to the tile, lines continuing into the neighbouring tiles", content_type = "application/vnd.mapbox-vector-tile", body = Vec<u8>,
+         headers(("Cache-Control" = String))),
+        (status = 204, description = "The tile holds no data"),
+        (status = 400, description = "z, x or y is not an integer, or a bad parameter", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown layer, or z/x/y outside the tile matrix or below the layer's zooms", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "interval_m too small for the tile's heights", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "interval_m not above 0", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Compute queue full; retry after Retry-After seconds", body = Problem, content_type = "application/problem+json",
+         headers(("Retry-After" = u32)))
+    )
+)]
+#[allow(dead_code)]
+fn tile_contours() {}
 
 /// Documents one tile URL form; all are served by [`tile`] through one route, since the
 /// router matches whole path segments and `{y}.tif` is one segment.

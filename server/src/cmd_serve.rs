@@ -29,7 +29,8 @@ Hillshades: /layers/NAME/tiles/{z}/{x}/{y}.hillshade.png (XYZ) and
 /wmts/1.0.0/WMTSCapabilities.xml (WMTS). Heights along a line: POST /layers/NAME/profile
 with a GeoJSON LineString; statistics and volumes of an area: POST /layers/NAME/statistics
 with a Polygon; contour lines of a box as GeoJSON (QGIS opens the URL as a vector layer):
-GET /layers/NAME/contours?bbox=W,S,E,N&interval_m=5. Heights above the EGM96 geoid instead
+GET /layers/NAME/contours?bbox=W,S,E,N&interval_m=5, or as vector tiles (MVT):
+/layers/NAME/tiles/{z}/{x}/{y}.contours.mvt. Heights above the EGM96 geoid instead
 of the ellipsoid: ?heights=egm96 on tiles, points, contours and TileJSON.")]
 pub struct ServeArgs {
     /// TOML configuration: `listen`, `cache_dir`, `memory_cache_mb`, `workers`,

@@ -208,14 +208,15 @@ impl Mosaic {
         );
         [round_7(lon), round_7(lat)]
     }
+}
 
-    fn height_range(&self) -> Option<(f64, f64)> {
-        let finite = self.heights.data.iter().filter(|h| h.is_finite());
-        let (min, max) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &h| {
-            (lo.min(h), hi.max(h))
-        });
-        (min <= max).then_some((f64::from(min), f64::from(max)))
-    }
+/// The lowest and highest finite heights.
+fn height_range(heights: &Image<f32>) -> Option<(f64, f64)> {
+    let finite = heights.data.iter().filter(|h| h.is_finite());
+    let (min, max) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &h| {
+        (lo.min(h), hi.max(h))
+    });
+    (min <= max).then_some((f64::from(min), f64::from(max)))
 }
 
 fn round_7(degrees: f64) -> f64 {
@@ -245,17 +246,21 @@ fn levels(query: &ContoursQuery, range: Option<(f64, f64)>) -> Result<Levels, Ap
     Ok(levels)
 }
 
-fn feature(mosaic: &Mosaic, line: &ContourLine) -> ContourFeature {
-    ContourFeature {
+/// The line as a feature; `None` when it shrinks to one position at 7 decimals.
+fn feature(mosaic: &Mosaic, line: &ContourLine) -> Option<ContourFeature> {
+    let mut coordinates: Vec<[f64; 2]> = line.points_px.iter().map(|&p| mosaic.lonlat(p)).collect();
+    // Points closer than the rounding (a steep wall's levels) would repeat.
+    coordinates.dedup();
+    (coordinates.len() >= 2).then(|| ContourFeature {
         kind: "Feature",
         properties: ContourProperties {
             elev_m: (line.level_m * 1e6).round() / 1e6,
         },
         geometry: LineStringGeometry {
             kind: "LineString",
-            coordinates: line.points_px.iter().map(|&p| mosaic.lonlat(p)).collect(),
+            coordinates,
         },
-    }
+    })
 }
 
 /// Contour lines of the heights in a box, as GeoJSON.
@@ -320,7 +325,7 @@ pub async fn contours(
         },
     )
     .await?;
-    let levels = levels(&query, mosaic.height_range())?;
+    let levels = levels(&query, height_range(&mosaic.heights))?;
     let (mosaic, lines) = tokio::task::spawn_blocking(move || {
         let lines = contour_lines(&mosaic.heights, levels, MAX_SEGMENTS);
         (mosaic, lines)
@@ -336,7 +341,7 @@ pub async fn contours(
     collection.zoom = Some(zoom);
     collection.cell_size_m = Some(mosaic.pixel_size_m * centre_lat.to_radians().cos());
     collection.interval_m = levels.interval_m;
-    collection.features = lines.iter().map(|l| feature(&mosaic, l)).collect();
+    collection.features = lines.iter().filter_map(|l| feature(&mosaic, l)).collect();
     Ok(geojson(collection))
 }
 
@@ -411,4 +416,125 @@ mod tests {
             5.0
         );
     }
+}
+
+/// The parameters of contour vector tiles.
+#[derive(Debug, Deserialize)]
+pub struct ContourTileQuery {
+    pub interval_m: Option<f64>,
+    pub offset_m: Option<f64>,
+}
+
+/// The media type of contour tiles.
+pub const MVT_CONTENT_TYPE: &str = "application/vnd.mapbox-vector-tile";
+
+/// The MVT layer of contour tiles.
+pub const TILE_LAYER: &str = "contours";
+
+/// The default interval of a layer's contour tiles: the same on every tile and zoom (so
+/// lines join across tiles), about 20 levels over the layer's heights.
+pub fn default_tile_interval_m(height_range_m: Option<(f32, f32)>) -> f64 {
+    match height_range_m {
+        Some((lo, hi)) => nice_interval_m(f64::from(hi - lo), DEFAULT_LEVELS),
+        None => 5.0,
+    }
+}
+
+/// A tile's contour lines as a Mapbox Vector Tile: layer `contours`, one MultiLineString
+/// per level with `elev_m` and `index` (every fifth level from `offset_m`), clipped to the
+/// tile. The tile is contoured with a ring of its neighbours' cells, so a line leaves one
+/// tile exactly where it enters the next. `None`: the tile has no data.
+pub async fn contour_tile(
+    state: &SharedState,
+    index: usize,
+    tile: TileId,
+    heights: Heights,
+    query: &ContourTileQuery,
+) -> Result<Option<Vec<u8>>, ApiError> {
+    check_finite("interval_m", query.interval_m)?;
+    check_finite("offset_m", query.offset_m)?;
+    let meta = state.tiles.layers[index].source.metadata();
+    let levels = Levels {
+        interval_m: match query.interval_m {
+            Some(i) if i > 0.0 => i,
+            Some(_) => return Err(ApiError::unprocessable("interval_m must be positive")),
+            None => default_tile_interval_m(meta.height_range_m),
+        },
+        offset_m: query.offset_m.unwrap_or(0.0),
+    };
+    crate::heights::check_available(heights).await?;
+    let Some(mut padded) = state
+        .tiles
+        .heights_with_ring(index, tile, Priority::Interactive)
+        .await
+        .map_err(crate::api::tile_error)?
+    else {
+        return Ok(None);
+    };
+    tokio::task::spawn_blocking(move || {
+        if heights == Heights::Egm96 {
+            let grid = tile.pixel_grid(TileSize::Standard);
+            let window = engine::tiles::PixelGrid {
+                origin_x_m: grid.origin_x_m - grid.pixel_size_m,
+                origin_y_m: grid.origin_y_m + grid.pixel_size_m,
+                width: grid.width + 2,
+                height: grid.height + 2,
+                ..grid
+            }
+            .grid_spec();
+            engine::gis::Geoid::with_egm96(|g| g.to_geoid_heights(&mut padded, &window))
+                .and_then(|r| r)
+                .map_err(|e| ApiError::internal(format!("geoid heights of tile {tile}: {e}")))?;
+        }
+        if let Some((min, max)) = height_range(&padded) {
+            let count = levels.count_between(min, max);
+            if count > MAX_LEVELS {
+                return Err(ApiError::too_large(format!(
+                    "interval_m {} gives {count} levels over tile {tile}'s heights, over the \
+                     limit of {MAX_LEVELS}: use a larger interval_m",
+                    levels.interval_m
+                )));
+            }
+        }
+        let lines = contour_lines(&padded, levels, MAX_SEGMENTS).map_err(|e| {
+            ApiError::too_large(format!("tile {tile}: {e}: use a larger interval_m"))
+        })?;
+        Ok(Some(tile_mvt(&lines, levels)))
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("contouring tile {tile}: {e}")))?
+}
+
+/// The lines (in the padded grid's pixels) clipped to the tile and grouped by level.
+fn tile_mvt(lines: &[ContourLine], levels: Levels) -> Vec<u8> {
+    use engine::tiles::mvt::{clip_to_square, encode_lines, LineFeature, Value};
+    let side = TileSize::Standard.px() as f64;
+    let mut features: Vec<LineFeature> = Vec::new();
+    for line in lines {
+        // The padded grid's first cell is the western / northern neighbour's last.
+        let in_tile: Vec<(f64, f64)> = line
+            .points_px
+            .iter()
+            .map(|&(x, y)| (x - 1.0, y - 1.0))
+            .collect();
+        let parts = clip_to_square(&in_tile, side);
+        if parts.is_empty() {
+            continue;
+        }
+        let elev_m = (line.level_m * 1e6).round() / 1e6;
+        match features.last_mut() {
+            Some(f) if f.properties[0].1 == Value::Double(elev_m) => f.lines.extend(parts),
+            _ => {
+                let k = ((line.level_m - levels.offset_m) / levels.interval_m).round() as i64;
+                features.push(LineFeature {
+                    properties: vec![
+                        ("elev_m", Value::Double(elev_m)),
+                        ("index", Value::Bool(k.rem_euclid(5) == 0)),
+                    ],
+                    lines: parts,
+                });
+            }
+        }
+    }
+    encode_lines(TILE_LAYER, &features, side, 4096)
 }

@@ -345,6 +345,44 @@ impl TileService {
         centre: &TileData,
         priority: Priority,
     ) -> Result<Vec<u8>, TileServiceError> {
+        let padded = self.pad_with_ring(key, centre, priority).await?;
+        let tile = key.tile;
+        let pixel_size_m = ground_pixel_size_m(tile, key.size);
+        tokio::task::spawn_blocking(move || {
+            encode_hillshade_png(&hillshade(&padded, pixel_size_m))
+                .map_err(|e| TileServiceError::Failed(format!("encoding tile {tile}: {e}")))
+        })
+        .await
+        .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
+    }
+
+    /// The heights of a 256 px tile with a one-pixel ring of its eight neighbours' (NaN
+    /// where they have none): 258² cells, the tile's own from (1, 1). `None` when the tile
+    /// itself has no data.
+    pub async fn heights_with_ring(
+        &self,
+        layer: usize,
+        tile: TileId,
+        priority: Priority,
+    ) -> Result<Option<engine::image::Image<f32>>, TileServiceError> {
+        let key = DataKey {
+            layer,
+            tile,
+            size: TileSize::Standard,
+        };
+        let centre = self.tile_data(key, priority).await?;
+        match centre.as_ref() {
+            Some(centre) => Ok(Some(self.pad_with_ring(key, centre, priority).await?)),
+            None => Ok(None),
+        }
+    }
+
+    async fn pad_with_ring(
+        &self,
+        key: DataKey,
+        centre: &TileData,
+        priority: Priority,
+    ) -> Result<engine::image::Image<f32>, TileServiceError> {
         let at = |dx: i64, dy: i64| self.neighbour_data(key, dx, dy, priority);
         let (nw, n, ne, w, e, sw, s, se) = tokio::join!(
             at(-1, -1),
@@ -357,19 +395,10 @@ impl TileService {
             at(1, 1)
         );
         let ring = [[nw?, n?, ne?], [w?, Arc::new(None), e?], [sw?, s?, se?]];
-        let centre = centre.heights.clone();
-        let tile = key.tile;
-        let pixel_size_m = ground_pixel_size_m(tile, key.size);
-        tokio::task::spawn_blocking(move || {
-            let ring = ring
-                .each_ref()
-                .map(|r| r.each_ref().map(|d| d.as_ref().as_ref()));
-            let padded = pad_with_neighbours(&centre, ring);
-            encode_hillshade_png(&hillshade(&padded, pixel_size_m))
-                .map_err(|e| TileServiceError::Failed(format!("encoding tile {tile}: {e}")))
-        })
-        .await
-        .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
+        let ring = ring
+            .each_ref()
+            .map(|r| r.each_ref().map(|d| d.as_ref().as_ref()));
+        Ok(pad_with_neighbours(&centre.heights, ring))
     }
 
     /// The tile `dx`, `dy` steps from `key`'s (no data beyond the world's edge or the layer).

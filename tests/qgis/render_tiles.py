@@ -1,9 +1,11 @@
 """Render a tiled web layer in real QGIS (headless) over an area, as a user's XYZ or WMTS
 connection makes it: a source URI of QGIS's "wms" provider.
 
-Usage: python3 render_tiles.py SOURCE_URI WEST SOUTH EAST NORTH OUT_PNG
+Usage: python3 render_tiles.py SOURCE_URI WEST SOUTH EAST NORTH OUT_PNG [vectortile]
   XYZ:  type=xyz&url=http://HOST/layers/L/tiles/{z}/{x}/{y}.hillshade.png&zmin=13&zmax=19
   WMTS: crs=EPSG:3857&format=image/png&layers=L&styles=hillshade&tileMatrixSet=WebMercatorQuad&url=http://HOST/wmts/1.0.0/WMTSCapabilities.xml
+  with "vectortile": an XYZ source of Mapbox Vector Tiles (QGIS's vector tile layer, its
+  default style)
 Prints one JSON object: {"valid", "error", "opaque_pixels", "grey_levels", "sampled"}.
 Needs QT_QPA_PLATFORM=offscreen.
 """
@@ -19,6 +21,7 @@ from qgis.core import (
     QgsProject,
     QgsRasterLayer,
     QgsRectangle,
+    QgsVectorTileLayer,
 )
 from qgis.PyQt.QtCore import QSize
 from qgis.PyQt.QtGui import QColor
@@ -30,7 +33,10 @@ def main():
     out_png = sys.argv[6]
     app = QgsApplication([], False)
     app.initQgis()
-    layer = QgsRasterLayer(source, "tiles", "wms")
+    if sys.argv[7:8] == ["vectortile"]:
+        layer = QgsVectorTileLayer(source, "tiles")
+    else:
+        layer = QgsRasterLayer(source, "tiles", "wms")
     result = {"valid": layer.isValid(), "error": "" if layer.isValid() else layer.error().summary()}
     if layer.isValid():
         mercator = QgsCoordinateReferenceSystem("EPSG:3857")
@@ -53,7 +59,8 @@ def main():
         for y in range(0, image.height(), 4):
             for x in range(0, image.width(), 4):
                 sampled += 1
-                colour = QColor(image.pixel(x, y))
+                # QColor(QRgb) would drop the alpha.
+                colour = QColor.fromRgba(image.pixel(x, y))
                 if colour.alpha() > 0:
                     opaque += 1
                     greys.add(colour.red())

@@ -100,6 +100,12 @@ fn contours_are_gdal_contours_of_the_same_tiles_and_ogr_reads_them_from_the_url(
         let k = (level - 0.3) / 2.5;
         assert!((k - k.round()).abs() < 1e-6, "level {level}");
         assert_eq!(f["geometry"]["type"], "LineString");
+        let positions = f["geometry"]["coordinates"].as_array().unwrap();
+        assert!(positions.len() >= 2);
+        assert!(
+            positions.windows(2).all(|p| p[0] != p[1]),
+            "a line repeats a position: {f}"
+        );
     }
 
     // GDAL's lines through the same tiles, in the VRT's pixel coordinates.
@@ -141,7 +147,8 @@ fn contours_are_gdal_contours_of_the_same_tiles_and_ogr_reads_them_from_the_url(
     assert!(ours_in.len() > 2000, "{} vertices", ours_in.len());
     // 7 decimals of a degree are about 1 cm, 0.04 px at these zooms.
     let tolerance_px = 0.05;
-    let (our_index, their_index) = (VertexIndex::new(&ours_in), VertexIndex::new(&theirs_in));
+    // Each checked vertex looks for its partner among all the other's, near the limits too.
+    let (our_index, their_index) = (VertexIndex::new(&ours_px), VertexIndex::new(&theirs));
     let unmatched_ours = ours_in
         .iter()
         .filter(|(l, p)| !their_index.has_within(*l, *p, tolerance_px))
@@ -237,6 +244,44 @@ fn bad_queries_get_problems_that_name_them_and_a_box_elsewhere_gets_no_lines() {
             "{query}"
         );
     }
+    let (lon, lat) = server.layer_centre("demo");
+    let (x, y) = dsmtiles_tests::gdal::tile_of(lon, lat, 19);
+    let tile_cases = [
+        (
+            format!("19/{x}/{y}.contours.mvt?interval_m=0"),
+            422,
+            "interval_m must be positive",
+        ),
+        (
+            format!("19/{x}/{y}.contours.mvt?interval_m=0.00001"),
+            413,
+            "over the limit of 1000",
+        ),
+        (
+            format!("19/{x}/{y}.contours.mvt?interval_m=x"),
+            400,
+            "interval_m",
+        ),
+        (format!("19/{x}/a.contours.mvt"), 400, "tile y 'a'"),
+        (
+            format!("19/{x}/{}.contours.mvt", 1u64 << 20),
+            404,
+            "out of range",
+        ),
+    ];
+    for (path, status, says) in tile_cases {
+        let r = http_get(&server.url(&format!("/layers/demo/tiles/{path}")));
+        assert_eq!(r.status, status, "{path}: {}", r.text());
+        assert!(r.text().contains(says), "{path}: {}", r.text());
+    }
+    let far = http_get(&server.url("/layers/demo/tiles/19/0/0.contours.mvt"));
+    assert_eq!(far.status, 204);
+    let far = http_get(&server.url("/layers/demo/tiles/19/0/0.contours.mvt?empty=tile"));
+    assert_eq!(
+        (far.status, far.body.len()),
+        (200, 0),
+        "an empty vector tile"
+    );
     let unknown = http_get(&server.url(&format!("/layers/nope/contours?bbox={inside}")));
     assert_eq!(unknown.status, 404);
 
@@ -304,5 +349,244 @@ fn qgis_opens_the_contours_url_as_a_vector_layer() {
         extent[0] >= w && extent[1] >= s && extent[2] <= e && extent[3] <= n,
         "{extent:?} in {:?}",
         [w, s, e, n]
+    );
+}
+
+/// Vertices of a Mapbox Vector Tile as GDAL's MVT driver reads it (EPSG:3857 m), with each
+/// feature's `elev_m` and `index`.
+fn mvt_vertices(tile_path: &std::path::Path) -> Vec<(f64, bool, [f64; 2])> {
+    let geojson = tile_path.with_extension("geojson");
+    run(Command::new("ogr2ogr")
+        .args(["-f", "GeoJSON", "-oo", "CLIP=NO"])
+        .arg(&geojson)
+        .arg(tile_path));
+    let doc: Value = serde_json::from_str(&std::fs::read_to_string(&geojson).unwrap()).unwrap();
+    let mut out = Vec::new();
+    for f in doc["features"].as_array().unwrap() {
+        let level = f["properties"]["elev_m"].as_f64().unwrap();
+        let index = f["properties"]["index"].as_bool().unwrap();
+        let g = &f["geometry"];
+        let lines: Vec<&Value> = match g["type"].as_str().unwrap() {
+            "LineString" => vec![&g["coordinates"]],
+            "MultiLineString" => g["coordinates"].as_array().unwrap().iter().collect(),
+            other => panic!("a {other} in a contour tile"),
+        };
+        for line in lines {
+            for p in line.as_array().unwrap() {
+                out.push((
+                    level,
+                    index,
+                    [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()],
+                ));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn contour_tiles_hold_the_areas_lines_and_join_their_neighbours() {
+    let server = serve_small_city(&[]);
+    let tilejson =
+        http_get(&server.url("/layers/demo/tilejson.json?format=contours&interval_m=2.5")).json();
+    assert_eq!(tilejson["vector_layers"][0]["id"], "contours", "{tilejson}");
+    let template = tilejson["tiles"][0].as_str().unwrap();
+    assert!(
+        template.ends_with("{y}.contours.mvt?interval_m=2.5"),
+        "{template}"
+    );
+    let z = tilejson["maxzoom"].as_u64().unwrap() as u32;
+    // A 2 × 2 block of tiles around the layer's centre, all inside the layer.
+    let (lon, lat) = server.layer_centre("demo");
+    let (cx, cy) = dsmtiles_tests::gdal::tile_of(lon, lat, z);
+    let dir = tempfile::tempdir().unwrap();
+    let mut ours = Vec::new();
+    for (x, y) in [(cx, cy), (cx + 1, cy), (cx, cy + 1), (cx + 1, cy + 1)] {
+        let url = template
+            .replace("{z}", &z.to_string())
+            .replace("{x}", &x.to_string())
+            .replace("{y}", &y.to_string())
+            .replace("localhost", "127.0.0.1");
+        let r = http_get(&url);
+        assert_eq!(r.status, 200, "{url}: {}", r.text());
+        assert_eq!(
+            r.header("content-type"),
+            Some("application/vnd.mapbox-vector-tile")
+        );
+        // GDAL georeferences a tile from its z/x/y path.
+        let path = dir.path().join(format!("{z}/{x}/{y}.pbf"));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, &r.body).unwrap();
+        ours.extend(mvt_vertices(&path));
+    }
+    for &(level, index, _) in &ours {
+        let k = level / 2.5;
+        assert!((k - k.round()).abs() < 1e-9, "level {level}");
+        assert_eq!(
+            index,
+            (k.round() as i64).rem_euclid(5) == 0,
+            "level {level}"
+        );
+    }
+
+    // In the block's pixels (of zoom z), against GET /contours over the same block.
+    let world_px = 256.0 * 2f64.powi(z as i32);
+    let m_per_px = 2.0 * dsmtiles_tests::gdal::ORIGIN_SHIFT_M / world_px;
+    let to_px = |x_m: f64, y_m: f64| {
+        [
+            (x_m + dsmtiles_tests::gdal::ORIGIN_SHIFT_M) / m_per_px - 256.0 * cx as f64,
+            (dsmtiles_tests::gdal::ORIGIN_SHIFT_M - y_m) / m_per_px - 256.0 * cy as f64,
+        ]
+    };
+    let tile_px: Vec<(f64, [f64; 2])> = ours
+        .iter()
+        .map(|&(l, _, p)| (l, to_px(p[0], p[1])))
+        .collect();
+    let lonlat = |px: f64, py: f64| {
+        let x_m = (px + 256.0 * cx as f64) * m_per_px - dsmtiles_tests::gdal::ORIGIN_SHIFT_M;
+        let y_m = dsmtiles_tests::gdal::ORIGIN_SHIFT_M - (py + 256.0 * cy as f64) * m_per_px;
+        let lat =
+            (2.0 * (y_m / 6_378_137.0).exp().atan() - std::f64::consts::FRAC_PI_2).to_degrees();
+        ((x_m / 6_378_137.0).to_degrees(), lat)
+    };
+    let ((w, n), (e, s)) = (lonlat(0.0, 0.0), lonlat(512.0, 512.0));
+    let area = contours(
+        &server,
+        &format!("bbox={w},{s},{e},{n}&interval_m=2.5&zoom={z}"),
+    )
+    .json();
+    let area_px: Vec<(f64, [f64; 2])> = vertices(&area)
+        .into_iter()
+        .map(|(l, p)| {
+            let (x, y) = lonlat_to_mercator(p[0], p[1]);
+            (l, to_px(x, y))
+        })
+        .collect();
+    let on_a_tile_edge = |p: &[f64; 2]| {
+        p.iter()
+            .any(|v| (v / 256.0 - (v / 256.0).round()).abs() * 256.0 < 0.01)
+    };
+    let inside = |p: &[f64; 2]| p.iter().all(|&v| v > 1.5 && v < 510.5);
+    let tiles_in: Vec<_> = tile_px
+        .iter()
+        .filter(|v| inside(&v.1) && !on_a_tile_edge(&v.1))
+        .copied()
+        .collect();
+    let area_in: Vec<_> = area_px.iter().filter(|v| inside(&v.1)).copied().collect();
+    assert!(tiles_in.len() > 1000, "{} vertices", tiles_in.len());
+    // Tile units are 1/16 px; the GeoJSON's 7 decimals ≈ 0.04 px.
+    let tolerance_px = 0.1;
+    let (tile_index, area_index) = (VertexIndex::new(&tile_px), VertexIndex::new(&area_px));
+    let unmatched_tiles = tiles_in
+        .iter()
+        .filter(|(l, p)| !area_index.has_within(*l, *p, tolerance_px))
+        .count();
+    let unmatched_area = area_in
+        .iter()
+        .filter(|(l, p)| !tile_index.has_within(*l, *p, tolerance_px))
+        .count();
+    eprintln!(
+        "zoom {z}: {unmatched_tiles} of the tiles' {} vertices, {unmatched_area} of the area's {} unmatched",
+        tiles_in.len(),
+        area_in.len()
+    );
+    assert!(
+        unmatched_tiles * 1000 <= tiles_in.len() && unmatched_area * 1000 <= area_in.len(),
+        "{unmatched_tiles} of the tiles' {} vertices and {unmatched_area} of the area's {} unmatched",
+        tiles_in.len(),
+        area_in.len()
+    );
+
+    // Where a line crosses from one tile of the block into the next, both tiles end it at
+    // the same point of their shared edge.
+    let shared_edge = |p: &[f64; 2]| {
+        ((p[0] - 256.0).abs() < 0.01 && p[1] > 1.0 && p[1] < 511.0)
+            || ((p[1] - 256.0).abs() < 0.01 && p[0] > 1.0 && p[0] < 511.0)
+    };
+    let ends: Vec<(f64, [f64; 2])> = tile_px
+        .iter()
+        .filter(|v| shared_edge(&v.1))
+        .copied()
+        .collect();
+    assert!(
+        ends.len() > 20,
+        "{} line ends on the shared edges",
+        ends.len()
+    );
+    let mut by_place: HashMap<(i64, i64, i64), usize> = HashMap::new();
+    for &(l, p) in &ends {
+        *by_place
+            .entry((
+                (l * 1000.0).round() as i64,
+                (p[0] * 16.0).round() as i64,
+                (p[1] * 16.0).round() as i64,
+            ))
+            .or_default() += 1;
+    }
+    let unpaired = by_place.values().filter(|&&n| n % 2 == 1).count();
+    eprintln!("{unpaired} of {} edge crossings unpaired", by_place.len());
+    assert!(
+        unpaired * 50 <= by_place.len(),
+        "{unpaired} of {} edge crossings have no partner in the neighbouring tile",
+        by_place.len()
+    );
+}
+
+#[test]
+fn qgis_draws_the_contour_tiles_as_a_vector_tile_layer() {
+    let server = serve_small_city(&[]);
+    let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=contours")).json();
+    let template = tilejson["tiles"][0]
+        .as_str()
+        .unwrap()
+        .replace("localhost", "127.0.0.1");
+    // The URL is a value inside QGIS's source URI: percent-encoded.
+    let encoded: String = template
+        .chars()
+        .map(|c| match c {
+            '{' => "%7B".to_string(),
+            '}' => "%7D".to_string(),
+            '?' => "%3F".to_string(),
+            '=' => "%3D".to_string(),
+            '&' => "%26".to_string(),
+            c => c.to_string(),
+        })
+        .collect();
+    let source = format!(
+        "type=xyz&url={encoded}&zmin={}&zmax={}",
+        tilejson["minzoom"], tilejson["maxzoom"]
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let bounds = server.layer_bounds("demo");
+    let out = Command::new("timeout")
+        .args(["180", "/usr/bin/python3"])
+        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/render_tiles.py"))
+        .arg(&source)
+        .args(bounds.iter().map(|v| v.to_string()))
+        .arg(dir.path().join("contours.png"))
+        .arg("vectortile")
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .env("XDG_RUNTIME_DIR", dir.path())
+        .output()
+        .expect("python3-qgis is installed (scripts/setup)");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no result: {text}{}", String::from_utf8_lossy(&out.stderr)));
+    let result: Value = serde_json::from_str(line).unwrap();
+    eprintln!("QGIS rendered {source}: {result}");
+    assert_eq!(result["valid"], true, "{result}");
+    // Lines over a transparent background: some of the view, not all of it.
+    let (opaque, sampled) = (
+        result["opaque_pixels"].as_u64().unwrap(),
+        result["sampled"].as_u64().unwrap(),
+    );
+    assert!(opaque * 100 > sampled && opaque * 2 < sampled, "{result}");
+    let log = server.log();
+    assert!(
+        !log.contains("ERROR"),
+        "the server logged errors while QGIS read it:\n{log}"
     );
 }

@@ -1,10 +1,11 @@
 //! Web map tiles of heights: the WebMercatorQuad grid, GeoTIFF and RGB-PNG encodings,
-//! hillshade PNG, contour lines, and resampling existing DSM rasters into tile grids.
+//! hillshade PNG, contour lines and their vector tiles, and resampling existing DSM rasters into tile grids.
 
 pub mod contours;
 pub mod geotiff;
 pub mod grid;
 pub mod hillshade;
+pub mod mvt;
 #[cfg(feature = "gis")]
 pub mod resample;
 pub mod terrain_rgb;
