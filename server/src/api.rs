@@ -70,6 +70,8 @@ pub struct AppState {
     pub tile_cache_control: HeaderValue,
     /// Web origins whose pages may read the API (CORS).
     pub cors_origins: crate::cors::CorsOrigins,
+    /// Encoded contour vector tiles.
+    pub contour_tiles: crate::contours::ContourTileCache,
 }
 
 pub type SharedState = Arc<AppState>;

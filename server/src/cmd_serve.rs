@@ -15,6 +15,9 @@ use crate::tile_cache::{CacheSettings, TileService};
 
 /// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium, hillshade), point queries,
 /// profiles and area jobs over HTTP, with a map viewer per layer.
+/// Memory for encoded contour vector tiles (MiB), beside the height tiles' cache.
+const CONTOUR_TILE_CACHE_MIB: u64 = 64;
+
 #[derive(Debug, Args)]
 #[command(after_help = "Examples:
   dsmtiles serve --layer reunion=dsm.tif
@@ -224,6 +227,7 @@ pub fn run_with(args: ServeArgs, on_ready: impl FnOnce(&[Layer])) -> Result<()> 
         ))
         .context("Cache-Control value")?,
         cors_origins,
+        contour_tiles: crate::contours::contour_tile_cache(CONTOUR_TILE_CACHE_MIB),
     });
 
     let devices: Vec<String> = pool.devices().iter().map(|d| d.to_string()).collect();

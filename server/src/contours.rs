@@ -6,6 +6,8 @@
 //! the finest whose tiles over the box stay within [`crate::area::MAX_TILES`]), on the
 //! cells whose centre lies in the box, with `gdal_contour`'s interpolation.
 
+use std::sync::Arc;
+
 use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
@@ -425,6 +427,28 @@ pub struct ContourTileQuery {
     pub offset_m: Option<f64>,
 }
 
+/// Encoded contour tiles by layer, tile and levels (`None`: the tile has no data).
+pub type ContourTileCache = moka::future::Cache<ContourTileKey, Arc<Option<Vec<u8>>>>;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ContourTileKey {
+    layer: usize,
+    tile: TileId,
+    heights: Heights,
+    interval_bits: u64,
+    offset_bits: u64,
+}
+
+/// A cache of at most `mib` MiB of encoded tiles.
+pub fn contour_tile_cache(mib: u64) -> ContourTileCache {
+    moka::future::Cache::builder()
+        .weigher(|_, v: &Arc<Option<Vec<u8>>>| {
+            v.as_ref().as_ref().map_or(64, |b| b.len().max(64) as u32)
+        })
+        .max_capacity(mib << 20)
+        .build()
+}
+
 /// The media type of contour tiles.
 pub const MVT_CONTENT_TYPE: &str = "application/vnd.mapbox-vector-tile";
 
@@ -463,6 +487,28 @@ pub async fn contour_tile(
         offset_m: query.offset_m.unwrap_or(0.0),
     };
     crate::heights::check_available(heights).await?;
+    let key = ContourTileKey {
+        layer: index,
+        tile,
+        heights,
+        interval_bits: levels.interval_m.to_bits(),
+        offset_bits: levels.offset_m.to_bits(),
+    };
+    if let Some(cached) = state.contour_tiles.get(&key).await {
+        return Ok(cached.as_ref().clone());
+    }
+    let encoded = Arc::new(contour_tile_uncached(state, index, tile, heights, levels).await?);
+    state.contour_tiles.insert(key, Arc::clone(&encoded)).await;
+    Ok(encoded.as_ref().clone())
+}
+
+async fn contour_tile_uncached(
+    state: &SharedState,
+    index: usize,
+    tile: TileId,
+    heights: Heights,
+    levels: Levels,
+) -> Result<Option<Vec<u8>>, ApiError> {
     let Some(mut padded) = state
         .tiles
         .heights_with_ring(index, tile, Priority::Interactive)

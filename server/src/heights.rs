@@ -8,7 +8,7 @@ use utoipa::ToSchema;
 use crate::problem::ApiError;
 
 /// Where heights are measured from.
-#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq, Eq, Hash)]
 #[serde(rename_all = "lowercase")]
 pub enum Heights {
     /// The WGS 84 ellipsoid, as the layers' heights are.
