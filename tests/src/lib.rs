@@ -167,6 +167,56 @@ pub fn tiles_vrt(
     vrt
 }
 
+/// Runs `tests/qgis/SCRIPT` with real QGIS (headless, Debian's python3-qgis) and `args`:
+/// the JSON object it prints last.
+pub fn qgis_script(script: &str, args: &[&str]) -> serde_json::Value {
+    let runtime_dir = tempfile::tempdir().expect("tempdir");
+    let out = Command::new("timeout")
+        .args(["180", "/usr/bin/python3"])
+        .arg(workspace_root().join("tests/qgis").join(script))
+        .args(args)
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .env("XDG_RUNTIME_DIR", runtime_dir.path())
+        .output()
+        .expect("python3-qgis is installed (scripts/setup)");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| {
+            panic!(
+                "{script}: no result: {text}{}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    serde_json::from_str(line).expect("the script prints JSON")
+}
+
+/// Renders a tiled web layer over `bounds` in real QGIS (`tests/qgis/render_tiles.py`,
+/// 512 px into `png`): a source URI of its "wms" provider (XYZ, WMTS), or with
+/// `vector_tiles` an XYZ source of Mapbox Vector Tiles. Its JSON result, the layer valid.
+pub fn qgis_render_tiles(
+    source: &str,
+    bounds: &[f64],
+    png: &Path,
+    vector_tiles: bool,
+) -> serde_json::Value {
+    let mut args: Vec<String> = vec![source.to_string()];
+    args.extend(bounds.iter().map(|v| v.to_string()));
+    args.push(png.display().to_string());
+    if vector_tiles {
+        args.push("vectortile".into());
+    }
+    let result = qgis_script(
+        "render_tiles.py",
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    eprintln!("QGIS rendered {source}: {result}");
+    assert_eq!(result["valid"], true, "{result}");
+    result
+}
+
 /// `../shared/data/pleiades-s2p` beside the project, when present.
 pub fn shared_data() -> Option<PathBuf> {
     let path = workspace_root().join("../shared/data/pleiades-s2p");

@@ -5,7 +5,9 @@ use std::collections::HashMap;
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{cs2cs_egm96_heights, gdalinfo_json, geotransform, run};
-use dsmtiles_tests::{http_get, serve_small_city, tiles_vrt, ServerProcess};
+use dsmtiles_tests::{
+    http_get, qgis_render_tiles, qgis_script, serve_small_city, tiles_vrt, ServerProcess,
+};
 use serde_json::Value;
 
 fn contours(server: &ServerProcess, query: &str) -> dsmtiles_tests::HttpResponse {
@@ -72,6 +74,38 @@ fn key(level: f64, p: [f64; 2]) -> (i64, i64, i64) {
         (p[0] * 10.0).floor() as i64,
         (p[1] * 10.0).floor() as i64,
     )
+}
+
+/// A vertex and its line's level.
+type LevelVertex = (f64, [f64; 2]);
+
+/// Asserts that at most 0.1 % of the checked vertices of each side (`a_checked`,
+/// `b_checked`) lack a vertex of the same level within `tolerance_px` among all the other
+/// side's vertices (`a_all`, `b_all`: partners near the checked area's limits count too).
+fn assert_vertices_match(
+    [a_name, b_name]: [&str; 2],
+    (a_checked, a_all): (&[LevelVertex], &[LevelVertex]),
+    (b_checked, b_all): (&[LevelVertex], &[LevelVertex]),
+    tolerance_px: f64,
+) {
+    let unmatched = |checked: &[LevelVertex], others: &[LevelVertex]| {
+        let index = VertexIndex::new(others);
+        checked
+            .iter()
+            .filter(|(l, p)| !index.has_within(*l, *p, tolerance_px))
+            .count()
+    };
+    let (a_unmatched, b_unmatched) = (unmatched(a_checked, b_all), unmatched(b_checked, a_all));
+    let summary = format!(
+        "{a_unmatched} of {a_name} {} vertices and {b_unmatched} of {b_name} {} unmatched",
+        a_checked.len(),
+        b_checked.len()
+    );
+    eprintln!("{summary}");
+    assert!(
+        a_unmatched * 1000 <= a_checked.len() && b_unmatched * 1000 <= b_checked.len(),
+        "{summary}"
+    );
 }
 
 #[test]
@@ -147,28 +181,13 @@ fn contours_are_gdal_contours_of_the_same_tiles_and_ogr_reads_them_from_the_url(
     assert!(ours_in.len() > 2000, "{} vertices", ours_in.len());
     // 7 decimals of a degree are about 1 cm, 0.04 px at these zooms.
     let tolerance_px = 0.05;
-    // Each checked vertex looks for its partner among all the other's, near the limits too.
-    let (our_index, their_index) = (VertexIndex::new(&ours_px), VertexIndex::new(&theirs));
-    let unmatched_ours = ours_in
-        .iter()
-        .filter(|(l, p)| !their_index.has_within(*l, *p, tolerance_px))
-        .count();
-    let unmatched_theirs = theirs_in
-        .iter()
-        .filter(|(l, p)| !our_index.has_within(*l, *p, tolerance_px))
-        .count();
-    eprintln!(
-        "zoom {z}: {unmatched_ours} of our {} vertices, {unmatched_theirs} of GDAL's {} unmatched",
-        ours_in.len(),
-        theirs_in.len()
-    );
     // Vertices are where the levels cross the sides between cell centres: the same
     // points, whichever way a saddle is joined.
-    assert!(
-        unmatched_ours * 1000 <= ours_in.len() && unmatched_theirs * 1000 <= theirs_in.len(),
-        "{unmatched_ours} of our {} vertices and {unmatched_theirs} of GDAL's {} unmatched",
-        ours_in.len(),
-        theirs_in.len()
+    assert_vertices_match(
+        ["our", "GDAL's"],
+        (&ours_in, &ours_px),
+        (&theirs_in, &theirs),
+        tolerance_px,
     );
 
     // OGR opens the URL itself, with the height as a real field.
@@ -300,21 +319,7 @@ fn qgis_opens_the_contours_url_as_a_vector_layer() {
         "/layers/demo/contours?bbox={w},{s},{e},{n}&interval_m=5"
     ));
     let ours = http_get(&url).json();
-    let out = Command::new("timeout")
-        .args(["180", "/usr/bin/python3"])
-        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/open_vector.py"))
-        .arg(&url)
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
-        .output()
-        .expect("python3-qgis is installed (scripts/setup)");
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no result: {text}{}", String::from_utf8_lossy(&out.stderr)));
-    let layer: Value = serde_json::from_str(line).unwrap();
+    let layer = qgis_script("open_vector.py", &[&url]);
     eprintln!("QGIS opened {url}: {}", {
         let mut l = layer.clone();
         l["values"] = Value::Null;
@@ -476,25 +481,11 @@ fn contour_tiles_hold_the_areas_lines_and_join_their_neighbours() {
     assert!(tiles_in.len() > 1000, "{} vertices", tiles_in.len());
     // Tile units are 1/16 px; the GeoJSON's 7 decimals ≈ 0.04 px.
     let tolerance_px = 0.1;
-    let (tile_index, area_index) = (VertexIndex::new(&tile_px), VertexIndex::new(&area_px));
-    let unmatched_tiles = tiles_in
-        .iter()
-        .filter(|(l, p)| !area_index.has_within(*l, *p, tolerance_px))
-        .count();
-    let unmatched_area = area_in
-        .iter()
-        .filter(|(l, p)| !tile_index.has_within(*l, *p, tolerance_px))
-        .count();
-    eprintln!(
-        "zoom {z}: {unmatched_tiles} of the tiles' {} vertices, {unmatched_area} of the area's {} unmatched",
-        tiles_in.len(),
-        area_in.len()
-    );
-    assert!(
-        unmatched_tiles * 1000 <= tiles_in.len() && unmatched_area * 1000 <= area_in.len(),
-        "{unmatched_tiles} of the tiles' {} vertices and {unmatched_area} of the area's {} unmatched",
-        tiles_in.len(),
-        area_in.len()
+    assert_vertices_match(
+        ["the tiles'", "the area's"],
+        (&tiles_in, &tile_px),
+        (&area_in, &area_px),
+        tolerance_px,
     );
 
     // Where a line crosses from one tile of the block into the next, both tiles end it at
@@ -558,26 +549,7 @@ fn qgis_draws_the_contour_tiles_as_a_vector_tile_layer() {
     );
     let dir = tempfile::tempdir().unwrap();
     let bounds = server.layer_bounds("demo");
-    let out = Command::new("timeout")
-        .args(["180", "/usr/bin/python3"])
-        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/render_tiles.py"))
-        .arg(&source)
-        .args(bounds.iter().map(|v| v.to_string()))
-        .arg(dir.path().join("contours.png"))
-        .arg("vectortile")
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .env("XDG_RUNTIME_DIR", dir.path())
-        .output()
-        .expect("python3-qgis is installed (scripts/setup)");
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no result: {text}{}", String::from_utf8_lossy(&out.stderr)));
-    let result: Value = serde_json::from_str(line).unwrap();
-    eprintln!("QGIS rendered {source}: {result}");
-    assert_eq!(result["valid"], true, "{result}");
+    let result = qgis_render_tiles(&source, &bounds, &dir.path().join("contours.png"), true);
     // Lines over a transparent background: some of the view, not all of it.
     let (opaque, sampled) = (
         result["opaque_pixels"].as_u64().unwrap(),

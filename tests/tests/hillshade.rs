@@ -170,26 +170,8 @@ fn hillshade_tiles_are_listed_in_tilejson_and_empty_ones_are_204() {
 
 /// Renders a QGIS "wms" provider source over `bounds` with tests/qgis/render_tiles.py: its
 /// JSON result, after asserting that the layer is valid and mostly drawn.
-fn qgis_render_tiles(source: &str, bounds: &[f64], png: &std::path::Path) -> serde_json::Value {
-    let out = Command::new("timeout")
-        .args(["180", "/usr/bin/python3"])
-        .arg(dsmtiles_tests::workspace_root().join("tests/qgis/render_tiles.py"))
-        .arg(source)
-        .args(bounds.iter().map(|v| v.to_string()))
-        .arg(png)
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
-        .output()
-        .expect("python3-qgis is installed (scripts/setup)");
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no result: {text}{}", String::from_utf8_lossy(&out.stderr)));
-    let result: serde_json::Value = serde_json::from_str(line).unwrap();
-    eprintln!("QGIS rendered {source}: {result}");
-    assert_eq!(result["valid"], true, "{result}");
+fn qgis_render_shaded(source: &str, bounds: &[f64], png: &std::path::Path) -> serde_json::Value {
+    let result = dsmtiles_tests::qgis_render_tiles(source, bounds, png, false);
     let (opaque, sampled) = (
         result["opaque_pixels"].as_u64().unwrap(),
         result["sampled"].as_u64().unwrap(),
@@ -212,12 +194,12 @@ fn qgis_shows_the_hillshade_as_an_xyz_and_as_a_wmts_layer() {
         tilejson["minzoom"],
         tilejson["maxzoom"]
     );
-    qgis_render_tiles(&xyz, &bounds, &dir.path().join("xyz.png"));
+    qgis_render_shaded(&xyz, &bounds, &dir.path().join("xyz.png"));
     let wmts = format!(
         "crs=EPSG:3857&format=image/png&layers=demo&styles=hillshade&tileMatrixSet=WebMercatorQuad&url={}",
         server.url("/wmts/1.0.0/WMTSCapabilities.xml")
     );
-    qgis_render_tiles(&wmts, &bounds, &dir.path().join("wmts.png"));
+    qgis_render_shaded(&wmts, &bounds, &dir.path().join("wmts.png"));
     let log = server.log();
     assert!(
         !log.contains("ERROR"),
