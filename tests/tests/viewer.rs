@@ -381,6 +381,13 @@ fn pages_are_html_and_an_unknown_layer_has_no_viewer() {
         "{}",
         index.text()
     );
+    assert!(
+        index
+            .text()
+            .contains("href=\"layers/demo/tilejson.json?format=contours\""),
+        "{}",
+        index.text()
+    );
     let viewer = http_get(&server.url("/layers/demo/viewer"));
     assert!(viewer
         .header("content-security-policy")
