@@ -6,6 +6,8 @@ const EARTH_RADIUS_M = 6378137;
 const HALF_WORLD_M = Math.PI * EARTH_RADIUS_M;
 const TILE_PX = 256;
 const MAX_CACHED_TILES = 400;
+/** How often a running export job is asked for its progress. */
+const EXPORT_POLL_MS = 500;
 /** The view must rest this long before its contour lines are asked for. */
 const CONTOURS_AFTER_MS = 350;
 /** Every fifth line (an index contour) is drawn thicker. */
@@ -45,6 +47,10 @@ const ui = {
   profileButton: document.getElementById("profile-draw"),
   areaButton: document.getElementById("area-draw"),
   areaCompute: document.getElementById("area-compute"),
+  areaExport: document.getElementById("area-export"),
+  export: document.getElementById("export"),
+  exportStatus: document.getElementById("export-status"),
+  exportLink: document.getElementById("export-link"),
   area: document.getElementById("area"),
   areaSummary: document.getElementById("area-summary"),
   profileCompute: document.getElementById("profile-compute"),
@@ -649,6 +655,7 @@ canvas.addEventListener("pointerup", (event) => {
   } else if (drag && !drag.moved && areaMode) {
     areaVertices.push(mercatorToLonLat(...canvasToMercator(px, py)));
     ui.areaCompute.disabled = areaVertices.length < 3;
+    ui.areaExport.disabled = areaVertices.length < 3;
     scheduleDraw();
   } else if (drag && !drag.moved) {
     queryPoint(...mercatorToLonLat(...canvasToMercator(px, py)));
@@ -755,8 +762,11 @@ ui.profileClear.addEventListener("click", () => {
   profileVertices = [];
   areaVertices = [];
   ui.areaCompute.disabled = true;
+  ui.areaExport.disabled = true;
   ui.area.hidden = true;
   delete ui.area.dataset.state;
+  ui.export.hidden = true;
+  delete ui.export.dataset.state;
   ui.profileCompute.disabled = true;
   ui.profile.hidden = true;
   ui.profileDownloads.hidden = true;
@@ -766,12 +776,67 @@ ui.profileClear.addEventListener("click", () => {
 
 ui.profileCompute.addEventListener("click", computeProfile);
 ui.areaCompute.addEventListener("click", computeArea);
+ui.areaExport.addEventListener("click", () => exportArea().catch((e) => showExport("failed", e.message)));
 
 /** The statistics API on the drawn area: the heights' summary inside it. */
-async function computeArea() {
+/** The drawn area as a closed GeoJSON Polygon. */
+function areaPolygon() {
   const ring = areaVertices.map(([lon, lat]) => [Number(lon.toFixed(7)), Number(lat.toFixed(7))]);
   ring.push(ring[0]);
-  const request = { geometry: { type: "Polygon", coordinates: [ring] }, heights: ui.heights.value };
+  return { type: "Polygon", coordinates: [ring] };
+}
+
+function showExport(state, text) {
+  ui.export.hidden = false;
+  ui.export.dataset.state = state;
+  ui.exportStatus.textContent = text;
+}
+
+/** A DSM of the drawn area as a GeoTIFF: a job on the server (its native resolution, the
+ * area's UTM zone, nodata outside the polygon), followed until it is done. */
+async function exportArea() {
+  ui.exportLink.hidden = true;
+  showExport("starting", "export: starting…");
+  const request = { layer: layerName, geometry: areaPolygon(), heights: ui.heights.value };
+  const response = await fetch(serviceUrl("jobs"), {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify(request),
+  });
+  if (!response.ok) {
+    showExport("failed", `export refused: ${await problemDetail(response)}`);
+    return;
+  }
+  let job = await response.json();
+  ui.export.dataset.job = job.id;
+  while (job.state === "queued" || job.state === "running") {
+    const eta = job.eta_s === null ? "" : `, about ${Math.ceil(job.eta_s)} s left`;
+    showExport("running", `export: ${job.tiles_done} of ${job.tiles_total} tiles${eta}`);
+    await new Promise((resolve) => setTimeout(resolve, EXPORT_POLL_MS));
+    const poll = await fetchRetryingWhenBusy(serviceUrl(`jobs/${encodeURIComponent(job.id)}`));
+    if (!poll.ok) {
+      showExport("failed", `export: ${await problemDetail(poll)}`);
+      return;
+    }
+    job = await poll.json();
+  }
+  if (job.state !== "succeeded") {
+    showExport("failed", `export ${job.state}: ${job.error || "no result"}`);
+    return;
+  }
+  ui.exportLink.href = serviceUrl(`jobs/${encodeURIComponent(job.id)}/dsm.tif`);
+  ui.exportLink.download = `${layerName}-dsm.tif`;
+  ui.exportLink.textContent = `download ${layerName}-dsm.tif`;
+  ui.exportLink.hidden = false;
+  showExport(
+    "succeeded",
+    `export: ${job.width} × ${job.height} cells of ${job.resolution_m} m in ${job.crs}, ` +
+      `heights above the ${job.heights === "egm96" ? "EGM96 geoid" : "ellipsoid"} ·`,
+  );
+}
+
+async function computeArea() {
+  const request = { geometry: areaPolygon(), heights: ui.heights.value };
   const a = ui.area;
   a.hidden = false;
   a.dataset.state = "loading";

@@ -638,3 +638,89 @@ fn contours_switched_on_are_the_apis_lines_of_the_view_drawn_over_the_map() {
     std::thread::sleep(Duration::from_millis(300));
     assert_eq!(pixels_changed_since_kept(&browser).0, 0);
 }
+
+#[test]
+fn an_area_exported_from_the_map_downloads_as_a_geotiff_of_that_polygon() {
+    let server = start_server();
+    let browser = draw_and_compute(&server, "area", &[(0.42, 0.4), (0.6, 0.45), (0.5, 0.62)]);
+    browser.click("#area-export");
+    browser.wait_for(
+        "const s = document.getElementById('export').dataset.state; \
+         return s === 'succeeded' || s === 'failed' ? s : null",
+        Duration::from_secs(120),
+    );
+    let (state, text, job_id) = {
+        let v = browser.execute(
+            "const e = document.getElementById('export'); \
+             return [e.dataset.state, e.textContent, e.dataset.job];",
+            json!([]),
+        );
+        (
+            v[0].as_str().unwrap().to_string(),
+            v[1].as_str().unwrap().to_string(),
+            v[2].as_str().unwrap().to_string(),
+        )
+    };
+    assert_eq!(state, "succeeded", "{text}");
+    let job = http_get(&server.url(&format!("/jobs/{job_id}"))).json();
+    assert!(
+        text.contains(job["crs"].as_str().unwrap()),
+        "{text} / {job}"
+    );
+    browser.click("#export-link");
+    let bytes = browser.downloaded("demo-dsm.tif", Duration::from_secs(30));
+    let dir = tempfile::tempdir().unwrap();
+    let tif = dir.path().join("demo-dsm.tif");
+    std::fs::write(&tif, &bytes).unwrap();
+
+    // GDAL reads the download as the job's raster: its grid, CRS and heights.
+    let info: Value = serde_json::from_str(&run(Command::new("gdalinfo")
+        .args(["-json", "-stats"])
+        .arg(&tif)))
+    .unwrap();
+    assert_eq!(info["driverShortName"], "GTiff");
+    assert_eq!(
+        info["size"],
+        json!([job["width"], job["height"]]),
+        "{info} / {job}"
+    );
+    let epsg = job["crs"].as_str().unwrap().trim_start_matches("EPSG:");
+    assert!(
+        info["coordinateSystem"]["wkt"]
+            .as_str()
+            .unwrap()
+            .contains(&format!("ID[\"EPSG\",{epsg}]")),
+        "{info}"
+    );
+    let band = &info["bands"][0];
+    assert_eq!(band["noDataValue"], "NaN", "{band}");
+    let layer = layer_info(&server);
+    let (min, max) = (
+        band["minimum"].as_f64().unwrap(),
+        band["maximum"].as_f64().unwrap(),
+    );
+    assert!(
+        min >= layer["height_min_m"].as_f64().unwrap() - 0.5
+            && max <= layer["height_max_m"].as_f64().unwrap() + 0.5
+            && min < max,
+        "heights {min}..{max} outside the layer's: {layer}"
+    );
+    // A triangle: its bounding box's corners are outside it, so nodata.
+    let values = dsmtiles_tests::gdal::gdal_xyz(&tif);
+    let (w, h) = (
+        job["width"].as_u64().unwrap() as usize,
+        job["height"].as_u64().unwrap() as usize,
+    );
+    for (col, row) in [(0, 0), (w - 1, 0), (0, h - 1), (w - 1, h - 1)] {
+        assert!(
+            values[row * w + col].2.is_nan(),
+            "corner {col},{row} has data"
+        );
+    }
+    let valid = values.iter().filter(|p| p.2.is_finite()).count();
+    assert!(
+        valid * 4 > w * h && valid * 4 < w * h * 3,
+        "a triangle fills about half its box: {valid} of {} cells",
+        w * h
+    );
+}
