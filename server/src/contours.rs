@@ -29,6 +29,8 @@ use crate::problem::{ApiError, Problem};
 pub const MAX_LEVELS: u64 = 1000;
 /// The most line pieces (about one vertex each) of one answer.
 pub const MAX_SEGMENTS: usize = 500_000;
+/// Every fifth level from the offset is an index contour (drawn thicker on maps).
+const INDEX_CONTOUR_EVERY: i64 = 5;
 /// About how many levels the default interval gives over the area's heights.
 const DEFAULT_LEVELS: f64 = 20.0;
 
@@ -225,26 +227,51 @@ fn round_7(degrees: f64) -> f64 {
     (degrees * 1e7).round() / 1e7
 }
 
+/// The levels `offset_m + k × interval_m`, the offset brought within five intervals of 0
+/// (the same levels, and the same index contours, every fifth from the offset), so that
+/// any finite offset gives exact heights.
+fn levels_from(
+    interval_m: Option<f64>,
+    offset_m: Option<f64>,
+    default_interval_m: f64,
+) -> Result<Levels, ApiError> {
+    let interval_m = match interval_m {
+        Some(i) if i > 0.0 => i,
+        Some(_) => return Err(ApiError::unprocessable("interval_m must be positive")),
+        None => default_interval_m,
+    };
+    Ok(Levels {
+        interval_m,
+        offset_m: offset_m
+            .unwrap_or(0.0)
+            .rem_euclid(INDEX_CONTOUR_EVERY as f64 * interval_m),
+    })
+}
+
+/// Refuses more than [`MAX_LEVELS`] levels between `min` and `max` (named `what`).
+fn check_level_count(levels: Levels, (min, max): (f64, f64), what: &str) -> Result<(), ApiError> {
+    let count = match levels.count_between(min, max) {
+        Some(n) if n <= MAX_LEVELS => return Ok(()),
+        Some(n) => n.to_string(),
+        None => "more than 10^15".to_string(),
+    };
+    Err(ApiError::too_large(format!(
+        "interval_m {:?} gives {count} levels over {what} heights {min:.2}–{max:.2} m, over the \
+         limit of {MAX_LEVELS}: use interval_m ≥ {:.3}",
+        levels.interval_m,
+        (max - min) / MAX_LEVELS as f64
+    )))
+}
+
 /// The levels asked for, or the default; refused when they are too many for the heights.
 fn levels(query: &ContoursQuery, range: Option<(f64, f64)>) -> Result<Levels, ApiError> {
     let (min, max) = range.unwrap_or((0.0, 0.0));
-    let interval_m = match query.interval_m {
-        Some(i) if i > 0.0 => i,
-        Some(_) => return Err(ApiError::unprocessable("interval_m must be positive")),
-        None => nice_interval_m(max - min, DEFAULT_LEVELS),
-    };
-    let levels = Levels {
-        interval_m,
-        offset_m: query.offset_m.unwrap_or(0.0),
-    };
-    let count = levels.count_between(min, max);
-    if count > MAX_LEVELS {
-        return Err(ApiError::too_large(format!(
-            "interval_m {interval_m} gives {count} levels over the box's heights {min:.2}–{max:.2} \
-             m, over the limit of {MAX_LEVELS}: use interval_m ≥ {:.3}",
-            (max - min) / MAX_LEVELS as f64
-        )));
-    }
+    let levels = levels_from(
+        query.interval_m,
+        query.offset_m,
+        nice_interval_m(max - min, DEFAULT_LEVELS),
+    )?;
+    check_level_count(levels, (min, max), "the box's")?;
     Ok(levels)
 }
 
@@ -397,6 +424,18 @@ mod tests {
     }
 
     #[test]
+    fn any_finite_offset_gives_the_same_levels_and_index_contours_near_zero() {
+        let l = levels_from(Some(2.0), Some(1003.0), 1.0).unwrap();
+        // 1003 = 100 × 10 + 3: the levels …, 1, 3, 5, … with index contours at 3, 13, 23, …
+        assert_eq!((l.interval_m, l.offset_m), (2.0, 3.0));
+        let huge = levels_from(Some(10.0), Some(1e300), 1.0).unwrap();
+        assert!((0.0..50.0).contains(&huge.offset_m), "{huge:?}");
+        assert!(huge.count_between(56.9, 224.0).unwrap() <= 18);
+        let negative = levels_from(Some(0.5), Some(-1e18), 1.0).unwrap();
+        assert!((0.0..2.5).contains(&negative.offset_m), "{negative:?}");
+    }
+
+    #[test]
     fn too_many_levels_are_refused_with_the_interval_that_would_do() {
         let query = ContoursQuery {
             bbox: String::new(),
@@ -478,14 +517,11 @@ pub async fn contour_tile(
     check_finite("interval_m", query.interval_m)?;
     check_finite("offset_m", query.offset_m)?;
     let meta = state.tiles.layers[index].source.metadata();
-    let levels = Levels {
-        interval_m: match query.interval_m {
-            Some(i) if i > 0.0 => i,
-            Some(_) => return Err(ApiError::unprocessable("interval_m must be positive")),
-            None => default_tile_interval_m(meta.height_range_m),
-        },
-        offset_m: query.offset_m.unwrap_or(0.0),
-    };
+    let levels = levels_from(
+        query.interval_m,
+        query.offset_m,
+        default_tile_interval_m(meta.height_range_m),
+    )?;
     crate::heights::check_available(heights).await?;
     let key = ContourTileKey {
         layer: index,
@@ -532,15 +568,8 @@ async fn contour_tile_uncached(
                 .and_then(|r| r)
                 .map_err(|e| ApiError::internal(format!("geoid heights of tile {tile}: {e}")))?;
         }
-        if let Some((min, max)) = height_range(&padded) {
-            let count = levels.count_between(min, max);
-            if count > MAX_LEVELS {
-                return Err(ApiError::too_large(format!(
-                    "interval_m {} gives {count} levels over tile {tile}'s heights, over the \
-                     limit of {MAX_LEVELS}: use a larger interval_m",
-                    levels.interval_m
-                )));
-            }
+        if let Some(range) = height_range(&padded) {
+            check_level_count(levels, range, &format!("tile {tile}'s"))?;
         }
         let lines = contour_lines(&padded, levels, MAX_SEGMENTS).map_err(|e| {
             ApiError::too_large(format!("tile {tile}: {e}: use a larger interval_m"))
@@ -575,7 +604,7 @@ fn tile_mvt(lines: &[ContourLine], levels: Levels) -> Vec<u8> {
                 features.push(LineFeature {
                     properties: vec![
                         ("elev_m", Value::Double(elev_m)),
-                        ("index", Value::Bool(k.rem_euclid(5) == 0)),
+                        ("index", Value::Bool(k.rem_euclid(INDEX_CONTOUR_EVERY) == 0)),
                     ],
                     lines: parts,
                 });

@@ -22,6 +22,9 @@ impl Levels {
     /// The indices k of the levels in `[min, max)`, the heights a square spanning `min`
     /// to `max` crosses (a corner exactly at a level counts as below it).
     fn crossed(&self, min: f64, max: f64) -> std::ops::Range<i64> {
+        if !self.is_exact(min) || !self.is_exact(max) {
+            return 0..0;
+        }
         let first = ((min - self.offset_m) / self.interval_m).floor() as i64;
         let first = if self.height(first) < min {
             first + 1
@@ -41,10 +44,19 @@ impl Levels {
         self.offset_m + k as f64 * self.interval_m
     }
 
-    /// How many levels lie in `[min, max)`.
-    pub fn count_between(&self, min: f64, max: f64) -> u64 {
+    /// How many levels lie in `[min, max)`; `None` when they are too many to say exactly
+    /// (more than about 10¹⁵ intervals from the offset).
+    pub fn count_between(&self, min: f64, max: f64) -> Option<u64> {
+        if !self.is_exact(min) || !self.is_exact(max) {
+            return None;
+        }
         let r = self.crossed(min, max);
-        (r.end - r.start) as u64
+        Some((r.end - r.start) as u64)
+    }
+
+    /// Whether heights near `h_m` are few enough intervals from the offset to be exact.
+    fn is_exact(&self, h_m: f64) -> bool {
+        ((h_m - self.offset_m) / self.interval_m).abs() < 9.0e15
     }
 }
 
@@ -471,7 +483,14 @@ mod tests {
             offset_m: 2.5,
         };
         assert_eq!(offset.crossed(0.0, 10.0), 0..2);
-        assert_eq!(offset.count_between(-100.0, 100.0), 40);
+        assert_eq!(offset.count_between(-100.0, 100.0), Some(40));
+        // Levels too far from the offset to be exact are not counted, never overflow.
+        let far = Levels {
+            interval_m: 1e-300,
+            offset_m: 0.0,
+        };
+        assert_eq!(far.count_between(0.0, 10.0), None);
+        assert!(far.crossed(0.0, 10.0).is_empty());
     }
 
     #[test]
