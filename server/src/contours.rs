@@ -5,6 +5,9 @@
 //! The lines are drawn through the layer's tile pixels at one zoom (as the statistics:
 //! the finest whose tiles over the box stay within [`crate::area::MAX_TILES`]), on the
 //! cells whose centre lies in the box, with `gdal_contour`'s interpolation.
+//!
+//! The same lines tile by tile: `{y}.contours.mvt` ([`contour_tile`]), Mapbox Vector Tiles
+//! for web maps and QGIS's vector tile layers, cached once encoded.
 
 use std::sync::Arc;
 
