@@ -73,8 +73,8 @@ let profileVertices = [];
 let areaMode = false;
 let areaVertices = [];
 const errors = [];
-/** The contour lines shown, the request they answer, and the one awaited. */
-const contours = { shownUrl: null, collection: null, wantedUrl: null, timer: null, abort: null };
+/** The contour lines shown, and the request awaited (its URL, timer and abort handle). */
+const contours = { collection: null, wantedUrl: null, timer: null, abort: null };
 
 window.addEventListener("error", (e) => reportError(e.message));
 window.addEventListener("unhandledrejection", (e) => reportError(String(e.reason)));
@@ -469,6 +469,7 @@ async function fetchContours(url) {
   document.body.dataset.contoursState = "loading";
   try {
     const response = await fetch(url, { signal: abort.signal });
+    if (contours.wantedUrl !== url) return;
     if (!response.ok) {
       // Too many lines for the view is an answer, not a fault: say it beside the switch.
       ui.contoursNote.textContent = await problemDetail(response);
@@ -480,7 +481,6 @@ async function fetchContours(url) {
     const collection = await response.json();
     if (contours.wantedUrl !== url) return;
     contours.collection = collection;
-    contours.shownUrl = url;
     ui.contoursNote.textContent = `${collection.features.length} lines, every ${collection.interval_m} m`;
     document.body.dataset.contours = String(collection.features.length);
     document.body.dataset.contoursUrl = url;
