@@ -6,6 +6,8 @@ const EARTH_RADIUS_M = 6378137;
 const HALF_WORLD_M = Math.PI * EARTH_RADIUS_M;
 const TILE_PX = 256;
 const MAX_CACHED_TILES = 400;
+/** The scale bar's longest length on screen (CSS pixels). */
+const SCALE_BAR_MAX_PX = 120;
 /** How often a running export job is asked for its progress. */
 const EXPORT_POLL_MS = 500;
 /** The view must rest this long before its contour lines are asked for. */
@@ -40,6 +42,9 @@ const ui = {
   legend: document.getElementById("legend"),
   legendLow: document.getElementById("legend-low"),
   legendHigh: document.getElementById("legend-high"),
+  scale: document.getElementById("scale"),
+  scaleBar: document.getElementById("scale-bar"),
+  scaleLabel: document.getElementById("scale-label"),
   heights: document.getElementById("heights"),
   shading: document.getElementById("shading"),
   contours: document.getElementById("contours"),
@@ -505,6 +510,20 @@ function drawContours() {
   ctx.restore();
 }
 
+/** A scale bar of 1, 2 or 5 × 10ⁿ m at the view's centre (Web Mercator's scale varies
+ * with latitude), at most SCALE_BAR_MAX_PX long. */
+function drawScaleBar() {
+  const [, lat] = mercatorToLonLat(view.centreX, view.centreY);
+  const groundPerCssPx = metresPerPixel() * window.devicePixelRatio * Math.cos((lat * Math.PI) / 180);
+  const most = SCALE_BAR_MAX_PX * groundPerCssPx;
+  const decade = 10 ** Math.floor(Math.log10(most));
+  const length = [5, 2, 1].map((m) => m * decade).find((l) => l <= most);
+  ui.scaleBar.style.width = `${length / groundPerCssPx}px`;
+  ui.scaleLabel.textContent = length >= 1000 ? `${length / 1000} km` : `${length} m`;
+  ui.scale.dataset.metres = String(length);
+  ui.scale.hidden = false;
+}
+
 let lastGrid = null;
 
 function draw() {
@@ -524,6 +543,7 @@ function draw() {
   }
   drawContours();
   requestContours(grid.z);
+  drawScaleBar();
   drawProfileLine();
   drawArea();
   const failed = [...tiles.values()].filter((t) => t.state === "failed").length;

@@ -724,3 +724,66 @@ fn an_area_exported_from_the_map_downloads_as_a_geotiff_of_that_polygon() {
         w * h
     );
 }
+
+/// The scale bar: its length on screen (CSS px), what it says (m) and the view (zoom, lat).
+fn scale_bar(browser: &Browser) -> (f64, f64, f64, f64) {
+    let v = browser.execute(
+        "const r = document.getElementById('scale-bar').getBoundingClientRect(); \
+         const [zoom, lat] = location.hash.slice(1).split('/').map(Number); \
+         return [r.width, Number(document.getElementById('scale').dataset.metres), zoom, lat, \
+                 document.getElementById('scale-label').textContent];",
+        json!([]),
+    );
+    let label = v[4].as_str().unwrap();
+    let metres = v[1].as_f64().unwrap();
+    let said: f64 = match label.strip_suffix(" km") {
+        Some(km) => km.parse::<f64>().unwrap() * 1000.0,
+        None => label.strip_suffix(" m").unwrap().parse().unwrap(),
+    };
+    assert_eq!(said, metres, "the label says the bar's length: {label}");
+    (
+        v[0].as_f64().unwrap(),
+        metres,
+        v[2].as_f64().unwrap(),
+        v[3].as_f64().unwrap(),
+    )
+}
+
+#[test]
+fn the_scale_bar_is_as_long_as_it_says_at_the_views_latitude() {
+    let server = start_server();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url("/layers/demo/viewer"));
+    wait_until_drawn(&browser);
+    let mut lengths = Vec::new();
+    for step in 0..3 {
+        if step > 0 {
+            let before = browser.execute("return location.hash", json!([]));
+            browser.click("#zoom-in");
+            browser.wait_for(
+                &format!("return location.hash !== {before}"),
+                Duration::from_secs(10),
+            );
+            wait_until_drawn(&browser);
+        }
+        let (width_px, metres, zoom, lat) = scale_bar(&browser);
+        // Web Mercator: 2πR / (256 · 2^zoom) m per CSS pixel at the equator, × cos(lat).
+        let ground_per_px =
+            2.0 * ORIGIN_SHIFT_M / (256.0 * 2f64.powf(zoom)) * lat.to_radians().cos();
+        assert!(
+            (width_px * ground_per_px / metres - 1.0).abs() < 0.01,
+            "{width_px} px × {ground_per_px} m/px against {metres} m"
+        );
+        assert!((48.0..=120.0).contains(&width_px), "{width_px} px");
+        let first = metres / 10f64.powf(metres.log10().floor());
+        assert!(
+            [1.0, 2.0, 5.0].iter().any(|m| (first - m).abs() < 1e-9),
+            "{metres} m is not 1, 2 or 5 × 10ⁿ"
+        );
+        lengths.push(metres);
+    }
+    assert!(
+        lengths[2] < lengths[0],
+        "zooming in shortens the bar's length: {lengths:?}"
+    );
+}
