@@ -37,6 +37,15 @@ fn wait_until_drawn(browser: &Browser) {
     assert_eq!(errors, Value::Null, "the page reported errors: {status}");
 }
 
+/// A browser showing the layer's viewer at `view` (`""`, or a `#zoom/lat/lon` fragment),
+/// drawn without errors.
+fn open_viewer(server: &ServerProcess, view: &str) -> Browser {
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url(&format!("/layers/demo/viewer{view}")));
+    wait_until_drawn(&browser);
+    browser
+}
+
 /// RGB pixels of a screenshot and its width.
 fn screenshot_rgb(browser: &Browser) -> (Vec<[u8; 3]>, usize) {
     let png = browser.screenshot_png();
@@ -220,9 +229,7 @@ fn the_height_under_the_pointer_is_the_geotiff_tiles_value() {
     let info = layer_info(&server);
     let (lon, lat) = server.layer_centre("demo");
     let maxzoom = info["maxzoom"].as_u64().unwrap();
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url(&format!("/layers/demo/viewer#{maxzoom}/{lat:.7}/{lon:.7}")));
-    wait_until_drawn(&browser);
+    let browser = open_viewer(&server, &format!("#{maxzoom}/{lat:.7}/{lon:.7}"));
     let zoom = browser.execute("return document.body.dataset.tileZoom", json!([]));
     assert_eq!(
         zoom,
@@ -259,9 +266,7 @@ fn post_api(
 /// Opens the viewer, draws `corners` (fractions of the map) with tool `tool` (profile or
 /// area), presses its compute button, and waits for the result section to be ready.
 fn draw_and_compute(server: &ServerProcess, tool: &str, corners: &[(f64, f64)]) -> Browser {
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url("/layers/demo/viewer"));
-    wait_until_drawn(&browser);
+    let browser = open_viewer(server, "");
     let [_, _, w, h] = canvas_rect(&browser);
     browser.click(&format!("#{tool}-draw"));
     for (fx, fy) in corners {
@@ -332,9 +337,7 @@ fn a_profile_drawn_on_the_map_is_the_apis_profile_of_that_line() {
 #[test]
 fn arrow_keys_pan_and_plus_minus_zoom_the_map() {
     let server = start_server();
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url("/layers/demo/viewer#18/-20.9/55.45"));
-    wait_until_drawn(&browser);
+    let browser = open_viewer(&server, "#18/-20.9/55.45");
     browser.click("#map");
     let hash = || browser.execute("return location.hash", json!([]));
     let view = |hash: &Value| -> Vec<f64> {
@@ -458,9 +461,7 @@ fn tiles_refused_by_a_busy_server_are_asked_again_until_the_map_is_drawn() {
 #[test]
 fn a_click_shows_the_point_querys_height_and_confidence() {
     let server = start_server();
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url("/layers/demo/viewer"));
-    wait_until_drawn(&browser);
+    let browser = open_viewer(&server, "");
     let [_, _, w, h] = canvas_rect(&browser);
     for (fx, fy, expect_height) in [(0.5, 0.5, true), (0.01, 0.01, false)] {
         browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
@@ -559,9 +560,7 @@ fn pixels_changed_since_kept(browser: &Browser) -> (u64, f64, f64) {
 #[test]
 fn contours_switched_on_are_the_apis_lines_of_the_view_drawn_over_the_map() {
     let server = start_server();
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url("/layers/demo/viewer"));
-    wait_until_drawn(&browser);
+    let browser = open_viewer(&server, "");
     browser.execute(
         "const c = document.getElementById('map'); \
          window.kept = c.getContext('2d').getImageData(0, 0, c.width, c.height).data.slice();",
@@ -752,9 +751,7 @@ fn scale_bar(browser: &Browser) -> (f64, f64, f64, f64) {
 #[test]
 fn the_scale_bar_is_as_long_as_it_says_at_the_views_latitude() {
     let server = start_server();
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url("/layers/demo/viewer"));
-    wait_until_drawn(&browser);
+    let browser = open_viewer(&server, "");
     let mut lengths = Vec::new();
     for step in 0..3 {
         if step > 0 {
