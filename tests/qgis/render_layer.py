@@ -12,14 +12,12 @@ from qgis.core import (
     QgsApplication,
     QgsCoordinateReferenceSystem,
     QgsCoordinateTransform,
-    QgsMapRendererParallelJob,
-    QgsMapSettings,
     QgsPointXY,
     QgsProject,
     QgsRasterLayer,
 )
-from qgis.PyQt.QtCore import QSize
-from qgis.PyQt.QtGui import QColor
+
+from rendering import render, sampled_colours
 
 
 def main():
@@ -39,23 +37,8 @@ def main():
         value, ok = layer.dataProvider().sample(point, 1)
         result["value"] = value if ok else None
 
-        settings = QgsMapSettings()
-        settings.setLayers([layer])
-        settings.setDestinationCrs(layer.crs())
-        settings.setExtent(layer.extent())
-        settings.setOutputSize(QSize(512, 512))
-        settings.setBackgroundColor(QColor(255, 255, 255, 0))
-        job = QgsMapRendererParallelJob(settings)
-        job.start()
-        job.waitForFinished()
-        image = job.renderedImage()
-        image.save(out_png, "PNG")
-        nonempty = 0
-        for y in range(0, image.height(), 4):
-            for x in range(0, image.width(), 4):
-                if QColor(image.pixel(x, y)).alpha() > 0:
-                    nonempty += 1
-        result["nonempty_pixels"] = nonempty
+        image = render(layer, layer.crs(), layer.extent(), out_png)
+        result["nonempty_pixels"] = sum(1 for c in sampled_colours(image) if c.alpha() > 0)
     print(json.dumps(result))
     app.exitQgis()
 

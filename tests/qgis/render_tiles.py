@@ -16,15 +16,13 @@ from qgis.core import (
     QgsApplication,
     QgsCoordinateReferenceSystem,
     QgsCoordinateTransform,
-    QgsMapRendererParallelJob,
-    QgsMapSettings,
     QgsProject,
     QgsRasterLayer,
     QgsRectangle,
     QgsVectorTileLayer,
 )
-from qgis.PyQt.QtCore import QSize
-from qgis.PyQt.QtGui import QColor
+
+from rendering import render, sampled_colours
 
 
 def main():
@@ -44,26 +42,13 @@ def main():
             QgsCoordinateReferenceSystem("EPSG:4326"), mercator, QgsProject.instance()
         )
         extent = to_mercator.transformBoundingBox(QgsRectangle(west, south, east, north))
-        settings = QgsMapSettings()
-        settings.setLayers([layer])
-        settings.setDestinationCrs(mercator)
-        settings.setExtent(extent)
-        settings.setOutputSize(QSize(512, 512))
-        settings.setBackgroundColor(QColor(255, 255, 255, 0))
-        job = QgsMapRendererParallelJob(settings)
-        job.start()
-        job.waitForFinished()
-        image = job.renderedImage()
-        image.save(out_png, "PNG")
+        image = render(layer, mercator, extent, out_png)
         opaque, sampled, greys = 0, 0, set()
-        for y in range(0, image.height(), 4):
-            for x in range(0, image.width(), 4):
-                sampled += 1
-                # QColor(QRgb) would drop the alpha.
-                colour = QColor.fromRgba(image.pixel(x, y))
-                if colour.alpha() > 0:
-                    opaque += 1
-                    greys.add(colour.red())
+        for colour in sampled_colours(image):
+            sampled += 1
+            if colour.alpha() > 0:
+                opaque += 1
+                greys.add(colour.red())
         result.update(opaque_pixels=opaque, grey_levels=len(greys), sampled=sampled)
     print(json.dumps(result))
     app.exitQgis()

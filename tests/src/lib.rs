@@ -170,13 +170,25 @@ pub fn tiles_vrt(
 /// Runs `tests/qgis/SCRIPT` with real QGIS (headless, Debian's python3-qgis) and `args`:
 /// the JSON object it prints last.
 pub fn qgis_script(script: &str, args: &[&str]) -> serde_json::Value {
+    qgis_script_with(script, args, |_| {})
+}
+
+/// [`qgis_script`], with `configure` setting up the command further (its environment).
+pub fn qgis_script_with(
+    script: &str,
+    args: &[&str],
+    configure: impl FnOnce(&mut Command),
+) -> serde_json::Value {
     let runtime_dir = tempfile::tempdir().expect("tempdir");
-    let out = Command::new("timeout")
+    let mut command = Command::new("timeout");
+    command
         .args(["180", "/usr/bin/python3"])
         .arg(workspace_root().join("tests/qgis").join(script))
         .args(args)
         .env("QT_QPA_PLATFORM", "offscreen")
-        .env("XDG_RUNTIME_DIR", runtime_dir.path())
+        .env("XDG_RUNTIME_DIR", runtime_dir.path());
+    configure(&mut command);
+    let out = command
         .output()
         .expect("python3-qgis is installed (scripts/setup)");
     let text = String::from_utf8_lossy(&out.stdout);

@@ -8,8 +8,7 @@ use dsmtiles_tests::gdal::{
     assert_labelled_as_heights, gdal_xyz, gdalinfo_json, geotransform, ORIGIN_SHIFT_M,
 };
 use dsmtiles_tests::{
-    gdal_plugin_dir, http_get, serve_small_city, small_city, stderr, stdout, workspace_root,
-    ServerProcess,
+    gdal_plugin_dir, http_get, serve_small_city, small_city, stderr, stdout, ServerProcess,
 };
 
 fn start_server() -> ServerProcess {
@@ -534,27 +533,18 @@ fn qgis_renders_the_layer_and_samples_the_servers_value() {
 /// Runs tests/qgis/render_layer.py on a raster source: its JSON result.
 fn qgis_render(source: &str, with_plugin: bool, lon: f64, lat: f64) -> serde_json::Value {
     let png = std::env::temp_dir().join(format!("dsmtiles-qgis-render-{with_plugin}.png"));
-    let mut command = Command::new("timeout");
-    command
-        .args(["180", "/usr/bin/python3"])
-        .arg(workspace_root().join("tests/qgis/render_layer.py"))
-        .args([
+    let result = dsmtiles_tests::qgis_script_with(
+        "render_layer.py",
+        &[
             source,
             png.to_str().unwrap(),
             &lon.to_string(),
             &lat.to_string(),
-        ])
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let out = with_plugin_or_not(&mut command, with_plugin)
-        .output()
-        .expect("run QGIS script");
-    let text = stdout(&out);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("{source}: no result:\n{text}{}", stderr(&out)));
-    eprintln!("QGIS rendered {source} to {}", png.display());
-    serde_json::from_str(line).unwrap()
+        ],
+        |command| {
+            with_plugin_or_not(command, with_plugin);
+        },
+    );
+    eprintln!("QGIS rendered {source} to {}: {result}", png.display());
+    result
 }
