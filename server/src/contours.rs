@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use crate::api::{find_layer, SharedState};
-use crate::area::{choose_zoom, tiles_over};
+use crate::area::AreaTiles;
 use crate::compute::Priority;
 use crate::heights::Heights;
 use crate::problem::{ApiError, Problem};
@@ -320,11 +320,6 @@ pub async fn contours(
     check_finite("offset_m", query.offset_m)?;
     let heights = query.heights.unwrap_or_default();
     crate::heights::check_available(heights).await?;
-    let layer_ref = &state.tiles.layers[index];
-    let (min_zoom, max_zoom) = (
-        layer_ref.source.min_served_zoom(),
-        crate::api::layer_maxzoom(layer_ref),
-    );
     let mut collection = ContourCollection {
         kind: "FeatureCollection",
         layer,
@@ -335,27 +330,16 @@ pub async fn contours(
         offset_m: query.offset_m.unwrap_or(0.0),
         features: Vec::new(),
     };
-    let Some(bounds) = bbox.intersection(&layer_ref.source.metadata().bounds) else {
+    let Some(area) = AreaTiles::over(&state, index, &bbox, query.zoom)? else {
         collection.interval_m = levels(&query, None)?.interval_m;
         return Ok(geojson(collection));
     };
-    let zoom = choose_zoom(&bounds, query.zoom, min_zoom, max_zoom)?;
-    let tiles = tiles_over(&bounds, zoom)?;
-    let mut mosaic = Mosaic::over(&tiles, &bounds)?;
-    let reference = heights.into();
-    crate::tile_cache::for_each_tile_data(
-        &state.tiles,
-        index,
-        tiles,
-        Priority::Interactive,
-        |tile, data| {
-            let Some(data) = data else { return Ok(()) };
-            let converted =
-                crate::tile_cache::in_reference(data, tile, TileSize::Standard, reference)?;
-            mosaic.paste(tile, &converted.as_ref().unwrap_or(data).heights);
-            Ok::<_, ApiError>(())
-        },
-    )
+    let mut mosaic = Mosaic::over(&area.tiles, &area.bounds)?;
+    area.for_each_heights(&state, index, heights, |tile, data| {
+        if let Some(data) = data {
+            mosaic.paste(tile, data);
+        }
+    })
     .await?;
     let levels = levels(&query, height_range(&mosaic.heights))?;
     let (mosaic, lines) = tokio::task::spawn_blocking(move || {
@@ -369,9 +353,8 @@ pub async fn contours(
             "{e}: use a larger interval_m, a smaller box or a lower zoom"
         ))
     })?;
-    let centre_lat = (bounds.south_deg + bounds.north_deg) / 2.0;
-    collection.zoom = Some(zoom);
-    collection.cell_size_m = Some(mosaic.pixel_size_m * centre_lat.to_radians().cos());
+    collection.zoom = Some(area.zoom);
+    collection.cell_size_m = Some(area.cell_size_m());
     collection.interval_m = levels.interval_m;
     collection.features = lines.iter().filter_map(|l| feature(&mosaic, l)).collect();
     Ok(geojson(collection))

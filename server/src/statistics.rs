@@ -15,8 +15,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::api::{find_layer, SharedState};
-use crate::area::{choose_zoom, tiles_over};
-use crate::compute::Priority;
+use crate::area::AreaTiles;
 use crate::heights::Heights;
 use crate::problem::{ApiError, Problem};
 use crate::profile::{positions, Position};
@@ -276,42 +275,25 @@ pub async fn statistics(
         return Err(ApiError::unprocessable("base_m must be a finite number"));
     }
     let polygons = mercator_polygons(&request.geometry)?;
-    let layer_ref = &state.tiles.layers[index];
-    let (min_zoom, max_zoom) = (
-        layer_ref.source.min_served_zoom(),
-        crate::api::layer_maxzoom(layer_ref),
-    );
     crate::heights::check_available(request.heights).await?;
-    // Only the tiles where the area and the layer meet hold data.
-    let Some(bounds) = lonlat_bounds(&polygons)?.intersection(&layer_ref.source.metadata().bounds)
+    let Some(area) = AreaTiles::over(&state, index, &lonlat_bounds(&polygons)?, request.zoom)?
     else {
-        let zoom = request.zoom.unwrap_or(max_zoom);
+        let zoom = request
+            .zoom
+            .unwrap_or_else(|| crate::api::layer_maxzoom(&state.tiles.layers[index]));
         return Ok(Json(Tally::default().finish(layer, &request, zoom, 0.0)));
     };
-    let zoom = choose_zoom(&bounds, request.zoom, min_zoom, max_zoom)?;
-    let tiles = tiles_over(&bounds, zoom)?;
     let mut tally = Tally::default();
-    let reference = request.heights.into();
-    crate::tile_cache::for_each_tile_data(
-        &state.tiles,
-        index,
-        tiles,
-        Priority::Interactive,
-        |tile, data| {
-            let converted = match data {
-                Some(d) => crate::tile_cache::in_reference(d, tile, TileSize::Standard, reference)?,
-                None => None,
-            };
-            let heights = converted.as_ref().or(data.as_ref()).map(|d| &d.heights);
-            tally.add_tile(&polygons, tile, heights, request.base_m);
-            Ok::<_, ApiError>(())
-        },
-    )
+    area.for_each_heights(&state, index, request.heights, |tile, heights| {
+        tally.add_tile(&polygons, tile, heights, request.base_m)
+    })
     .await?;
-    let centre_lat = (bounds.south_deg + bounds.north_deg) / 2.0;
-    let cell_size_m = engine::tiles::grid::resolution_m(zoom, TileSize::Standard.px())
-        * centre_lat.to_radians().cos();
-    Ok(Json(tally.finish(layer, &request, zoom, cell_size_m)))
+    Ok(Json(tally.finish(
+        layer,
+        &request,
+        area.zoom,
+        area.cell_size_m(),
+    )))
 }
 
 #[cfg(test)]
