@@ -200,8 +200,9 @@ async function decodeFloatTiff(buffer) {
   return { width, height, values };
 }
 
-function heightsQuery() {
-  return ui.heights.value === "egm96" ? "?heights=egm96" : "";
+/** The query parameter for the chosen heights, after `separator` ("" for the ellipsoid). */
+function heightsQuery(separator = "?") {
+  return ui.heights.value === "egm96" ? `${separator}heights=egm96` : "";
 }
 
 function tileKey(z, x, y) {
@@ -452,8 +453,7 @@ function contoursUrl(z) {
   const box = [Math.max(w0, bw), Math.max(s0, bs), Math.min(e0, be), Math.min(n0, bn)];
   if (!(box[0] < box[2] && box[1] < box[3])) return null;
   const bbox = box.map((v) => v.toFixed(7)).join(",");
-  const heights = ui.heights.value === "egm96" ? "&heights=egm96" : "";
-  return serviceUrl(`${layerPath}/contours?bbox=${bbox}&zoom=${z}${heights}`);
+  return serviceUrl(`${layerPath}/contours?bbox=${bbox}&zoom=${z}${heightsQuery("&")}`);
 }
 
 /** Asks for the view's contour lines once the view has rested, replacing any request
@@ -741,7 +741,7 @@ window.addEventListener("resize", () => {
 /** The layer's point query where the user clicked: its bilinear height and confidence. */
 async function queryPoint(lon, lat) {
   const p = ui.point;
-  const query = `lon=${lon.toFixed(7)}&lat=${lat.toFixed(7)}${ui.heights.value === "egm96" ? "&heights=egm96" : ""}`;
+  const query = `lon=${lon.toFixed(7)}&lat=${lat.toFixed(7)}${heightsQuery("&")}`;
   p.dataset.state = "loading";
   p.dataset.query = query;
   const response = await fetch(serviceUrl(`${layerPath}/point?${query}`));

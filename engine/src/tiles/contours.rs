@@ -83,19 +83,6 @@ pub struct ContourLine {
     pub points_px: Vec<(f64, f64)>,
 }
 
-impl ContourLine {
-    pub fn is_closed(&self) -> bool {
-        self.points_px.len() > 2 && self.points_px.first() == self.points_px.last()
-    }
-
-    pub fn length_px(&self) -> f64 {
-        self.points_px
-            .windows(2)
-            .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-            .sum()
-    }
-}
-
 /// More segments than the caller allows.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("the contours need more than {limit} segments")]
@@ -343,6 +330,17 @@ mod tests {
         Image::from_vec(w, h, data).unwrap()
     }
 
+    fn is_closed(line: &ContourLine) -> bool {
+        line.points_px.len() > 2 && line.points_px.first() == line.points_px.last()
+    }
+
+    fn length_px(line: &ContourLine) -> f64 {
+        line.points_px
+            .windows(2)
+            .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+            .sum()
+    }
+
     const EVERY_METRE: Levels = Levels {
         interval_m: 1.0,
         offset_m: 0.0,
@@ -361,7 +359,7 @@ mod tests {
         let levels: Vec<f64> = lines.iter().map(|l| l.level_m).collect();
         assert_eq!(levels, (0..19).map(|k| k as f64 + 0.5).collect::<Vec<_>>());
         for line in &lines {
-            assert!(line.is_closed(), "level {} is open", line.level_m);
+            assert!(is_closed(line), "level {} is open", line.level_m);
             let radius = 20.0 - line.level_m;
             if radius < 3.0 {
                 // Near the apex, straight pieces between a few cell centres.
@@ -369,10 +367,10 @@ mod tests {
             }
             let circumference = std::f64::consts::TAU * radius;
             assert!(
-                (line.length_px() / circumference - 1.0).abs() < 0.02,
+                (length_px(line) / circumference - 1.0).abs() < 0.02,
                 "level {}: {} px against {circumference}",
                 line.level_m,
-                line.length_px()
+                length_px(line)
             );
             for &(x, y) in &line.points_px {
                 assert!(((x - 32.0).hypot(y - 32.0) - radius).abs() < 0.1);
@@ -396,7 +394,7 @@ mod tests {
         let lines = contour_lines(&cone, EVERY_METRE, 100_000).unwrap();
         let at_0: Vec<&ContourLine> = lines.iter().filter(|l| l.level_m == 0.0).collect();
         assert_eq!(at_0.len(), 1);
-        assert!(at_0[0].is_closed());
+        assert!(is_closed(at_0[0]));
     }
 
     #[test]
@@ -406,7 +404,7 @@ mod tests {
         let lines = contour_lines(&slope, EVERY_METRE, 1000).unwrap();
         assert_eq!(lines.len(), 4);
         for line in &lines {
-            assert!(!line.is_closed());
+            assert!(!is_closed(line));
             let x = 2.0 * line.level_m;
             assert!(line.points_px.iter().all(|p| (p.0 - x).abs() < 1e-9));
             // High ground east, on the right: the line runs north (rows decreasing).
