@@ -51,7 +51,10 @@ impl utoipa::PartialSchema for Position {
             ))
             .prefix_items([
                 number("longitude (degrees)", 180.0),
-                number("latitude (degrees), within Web Mercator's limit", 85.0511),
+                number(
+                    "latitude (degrees), within Web Mercator's limit",
+                    engine::tiles::grid::MAX_LATITUDE_DEG,
+                ),
             ])
             .items(ObjectBuilder::new().schema_type(Type::Number).build())
             .min_items(Some(2))
