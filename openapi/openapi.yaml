@@ -381,8 +381,8 @@ paths:
         schema:
           type: number
           format: double
-          maximum: 85.0511
-          minimum: -85.0511
+          maximum: 85.05112877980659
+          minimum: -85.05112877980659
       - name: heights
         in: query
         description: Height above the ellipsoid (default, as the layer holds it) or the EGM96 geoid.
@@ -914,6 +914,194 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.slope.png:
+    get:
+      tags: []
+      summary: 'Slope PNG tile, 256 px, for display: RGBA, the slope (Horn''s gradient, as gdaldem slope) in the colours of the legend of TileJSON `?format=slope` (light flat, dark steep: 0, 5, 15, 30, 45, 60, 90°), computed with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
+      operationId: tile_slope
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: 'Slope PNG tile, 256 px, for display: RGBA, the slope (Horn''s gradient, as gdaldem slope) in the colours of the legend of TileJSON `?format=slope` (light flat, dark steep: 0, 5, 15, 30, 45, 60, 90°), computed with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.slope.tif:
+    get:
+      tags: []
+      summary: 'Slope GeoTIFF tile, 256 px, EPSG:3857: Float32 degrees from horizontal (0–90, Horn''s gradient, as gdaldem slope), NaN nodata, computed with the neighbouring tiles'' edges.'
+      operationId: tile_slope_tif
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: 'Slope GeoTIFF tile, 256 px, EPSG:3857: Float32 degrees from horizontal (0–90, Horn''s gradient, as gdaldem slope), NaN nodata, computed with the neighbouring tiles'' edges.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/tiles/{z}/{x}/{y}.terrarium.png:
     get:
       tags: []
@@ -1290,6 +1478,194 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.slope.png:
+    get:
+      tags: []
+      summary: Slope PNG tile, 512 px.
+      operationId: tile_slope_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: Slope PNG tile, 512 px.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.slope.tif:
+    get:
+      tags: []
+      summary: Slope GeoTIFF tile, 512 px.
+      operationId: tile_slope_tif_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: Slope GeoTIFF tile, 512 px.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/tiles/{z}/{x}/{y}@2x.terrarium.png:
     get:
       tags: []
@@ -1483,7 +1859,7 @@ paths:
       tags:
       - crate::pages
       summary: |-
-        A map of the layer in the browser: colour relief and hillshade from its GeoTIFF tiles,
+        A map of the layer in the browser: colour relief and hillshade, or slope, from its GeoTIFF tiles,
         the height under the pointer, and profiles along lines drawn on it.
       operationId: viewer
       parameters:
@@ -1524,7 +1900,7 @@ paths:
     get:
       tags: []
       summary: |-
-        OGC WMTS 1.0.0 capabilities (RESTful) of every layer's hillshade tiles, for WMTS clients
+        OGC WMTS 1.0.0 capabilities (RESTful) of every layer's hillshade and slope tiles (styles), for WMTS clients
         (ArcGIS, QGIS, OpenLayers, GDAL's WMTS driver): `gdalinfo WMTS:http://HOST/wmts/1.0.0/WMTSCapabilities.xml`.
       operationId: wmts_capabilities
       responses:
@@ -1982,6 +2358,39 @@ components:
         viewer:
           type: string
           description: URL path of the layer's map viewer (an HTML page).
+    Legend:
+      type: object
+      description: |-
+        The colour ramp of display tiles: colours at values, interpolated linearly between them,
+        the first and last colours beyond them; as `gdaldem color-relief` reads a colour table.
+      required:
+      - title
+      - unit
+      - stops
+      properties:
+        stops:
+          type: array
+          items:
+            $ref: '#/components/schemas/LegendStop'
+          description: Values in increasing order with their colours.
+        title:
+          type: string
+          description: What the values are, e.g. "slope".
+        unit:
+          type: string
+          description: Their unit, e.g. "degree".
+    LegendStop:
+      type: object
+      required:
+      - value
+      - colour
+      properties:
+        colour:
+          type: string
+          description: '"#rrggbb".'
+        value:
+          type: number
+          format: double
     LineStringGeometry:
       type: object
       description: A line, the higher ground on its right; a closed line ends where it starts.
@@ -2038,8 +2447,8 @@ components:
         minimum: -180
       - type: number
         description: latitude (degrees), within Web Mercator's limit
-        maximum: 85.0511
-        minimum: -85.0511
+        maximum: 85.05112877980659
+        minimum: -85.05112877980659
       description: '[longitude, latitude] in degrees (WGS 84); an altitude is ignored'
       maxItems: 3
       minItems: 2
@@ -2250,6 +2659,11 @@ components:
           - string
           - 'null'
           description: '"mapbox" (Terrain-RGB) or "terrarium" for PNG tiles; absent for GeoTIFF.'
+        legend:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/Legend'
+            description: 'What the colours of display tiles (slope) mean: a legend.'
         maxzoom:
           type: integer
           format: int32
@@ -2284,6 +2698,7 @@ components:
       - terrarium
       - tif
       - hillshade
+      - slope
       - contours
     VectorLayer:
       type: object

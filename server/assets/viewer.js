@@ -1,5 +1,5 @@
 // dsmtiles map viewer: one layer's Float32 GeoTIFF tiles, decoded in the browser and drawn
-// as colour relief with hillshade. No external scripts: it talks only to this server.
+// as colour relief with hillshade, or as slope. No external scripts: it talks only to this server.
 "use strict";
 
 const EARTH_RADIUS_M = 6378137;
@@ -42,6 +42,7 @@ const ui = {
   legend: document.getElementById("legend"),
   legendLow: document.getElementById("legend-low"),
   legendHigh: document.getElementById("legend-high"),
+  legendRamp: document.querySelector("#legend .ramp"),
   scale: document.getElementById("scale"),
   scaleBar: document.getElementById("scale-bar"),
   scaleLabel: document.getElementById("scale-label"),
@@ -70,6 +71,8 @@ const ui = {
 
 const view = { zoom: 0, centreX: 0, centreY: 0 };
 let layer = null;
+/** The slope tiles' legend from TileJSON: [[degrees, [r, g, b]], …], or null. */
+let slopeStops = null;
 const tiles = new Map();
 let drawPending = false;
 let busyRetries = 0;
@@ -355,17 +358,29 @@ function heightRange(heights) {
   return [low, Math.max(at(0.98), low + 0.5)];
 }
 
-function rampColour(t) {
-  const u = Math.min(1, Math.max(0, t));
-  for (let i = 1; i < RAMP.length; i++) {
-    if (u <= RAMP[i][0]) {
-      const [t0, c0] = RAMP[i - 1];
-      const [t1, c1] = RAMP[i];
+/** The colour of `value` on `stops` ([[value, [r, g, b]], …] increasing), linear between. */
+function stopsColour(stops, value) {
+  const u = Math.min(stops[stops.length - 1][0], Math.max(stops[0][0], value));
+  for (let i = 1; i < stops.length; i++) {
+    if (u <= stops[i][0]) {
+      const [t0, c0] = stops[i - 1];
+      const [t1, c1] = stops[i];
       const f = (u - t0) / (t1 - t0);
       return c0.map((c, k) => c + (c1[k] - c) * f);
     }
   }
-  return RAMP[RAMP.length - 1][1];
+  return stops[stops.length - 1][1];
+}
+
+function rampColour(t) {
+  return stopsColour(RAMP, t);
+}
+
+/** A CSS gradient through `stops`, laid out over their values. */
+function cssGradient(stops) {
+  const [v0, v1] = [stops[0][0], stops[stops.length - 1][0]];
+  const parts = stops.map(([v, c]) => `rgb(${c.join(",")}) ${(100 * (v - v0)) / (v1 - v0)}%`);
+  return `linear-gradient(to right, ${parts.join(", ")})`;
 }
 
 function shade(heights, range) {
@@ -393,7 +408,9 @@ function shade(heights, range) {
       const lit = Math.max(0, (-dzdx * sun[0] - dzdy * sun[1] + sun[2]) / Math.hypot(dzdx, dzdy, 1));
       let rgb;
       if (mode === "hillshade") rgb = [255 * lit, 255 * lit, 255 * lit];
-      else {
+      else if (mode === "slope") {
+        rgb = stopsColour(slopeStops, (Math.atan(Math.hypot(dzdx, dzdy)) * 180) / Math.PI);
+      } else {
         const colour = rampColour((h - range[0]) / (range[1] - range[0]));
         const light = mode === "colour" ? 1 : 0.3 + 0.7 * lit;
         rgb = colour.map((c) => c * light);
@@ -524,6 +541,22 @@ function drawScaleBar() {
   ui.scale.hidden = false;
 }
 
+/** The legend of the style: the heights' range on the colour ramp, or the slope's stops. */
+function drawLegend(range) {
+  const mode = ui.shading.value;
+  ui.legend.hidden = mode === "hillshade";
+  ui.legend.dataset.style = mode;
+  if (mode === "slope") {
+    ui.legendLow.textContent = `${slopeStops[0][0]}°`;
+    ui.legendHigh.textContent = `${slopeStops[slopeStops.length - 1][0]}° slope`;
+    ui.legendRamp.style.background = cssGradient(slopeStops);
+  } else {
+    ui.legendLow.textContent = `${range[0].toFixed(1)} m`;
+    ui.legendHigh.textContent = `${range[1].toFixed(1)} m`;
+    ui.legendRamp.style.background = "";
+  }
+}
+
 let lastGrid = null;
 
 function draw() {
@@ -535,9 +568,7 @@ function draw() {
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (range) {
     ctx.putImageData(shade(heights, range), 0, 0);
-    ui.legendLow.textContent = `${range[0].toFixed(1)} m`;
-    ui.legendHigh.textContent = `${range[1].toFixed(1)} m`;
-    ui.legend.hidden = ui.shading.value === "hillshade";
+    drawLegend(range);
   } else {
     ui.legend.hidden = true;
   }
@@ -1008,12 +1039,29 @@ function drawChart(profile, low, high) {
 
 // --- start -----------------------------------------------------------------------------
 
+/** The slope style's colours, from the slope tiles' TileJSON (the same as the tiles'). */
+async function loadSlopeLegend() {
+  const option = ui.shading.querySelector('option[value="slope"]');
+  const response = await fetch(serviceUrl(`${layerPath}/tilejson.json?format=slope`));
+  if (!response.ok) {
+    option.disabled = true;
+    reportError(`slope legend: ${await problemDetail(response)}`);
+    return;
+  }
+  const legend = (await response.json()).legend;
+  slopeStops = legend.stops.map((s) => [
+    s.value,
+    [1, 3, 5].map((k) => parseInt(s.colour.slice(k, k + 2), 16)),
+  ]);
+}
+
 async function start() {
   const response = await fetch(serviceUrl("layers"));
   if (!response.ok) throw new Error(`layers: ${await problemDetail(response)}`);
   layer = (await response.json()).find((l) => l.name === layerName);
   if (!layer) throw new Error(`the server has no layer '${layerName}'`);
   document.getElementById("layer-description").textContent = layer.description;
+  await loadSlopeLegend();
   resizeCanvas();
   if (!viewFromHash()) fitToBounds();
   scheduleDraw();

@@ -50,13 +50,17 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         tile_terrarium_2x,
         tile_hillshade,
         tile_hillshade_2x,
+        tile_slope,
+        tile_slope_2x,
+        tile_slope_tif,
+        tile_slope_tif_2x,
         tile_contours,
         jobs::create_job,
         jobs::get_job,
         jobs::delete_job,
         jobs::job_dsm
     ),
-    components(schemas(Problem, TileJsonFormat, EmptyTile))
+    components(schemas(Problem, TileJsonFormat, EmptyTile, Legend, LegendStop))
 )]
 pub struct ApiDoc;
 
@@ -190,6 +194,43 @@ pub struct TileJson {
     /// The layers of vector tiles (contours).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub vector_layers: Option<Vec<VectorLayer>>,
+    /// What the colours of display tiles (slope) mean: a legend.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub legend: Option<Legend>,
+}
+
+/// The colour ramp of display tiles: colours at values, interpolated linearly between them,
+/// the first and last colours beyond them; as `gdaldem color-relief` reads a colour table.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Legend {
+    /// What the values are, e.g. "slope".
+    pub title: String,
+    /// Their unit, e.g. "degree".
+    pub unit: String,
+    /// Values in increasing order with their colours.
+    pub stops: Vec<LegendStop>,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub struct LegendStop {
+    pub value: f64,
+    /// "#rrggbb".
+    pub colour: String,
+}
+
+/// The legend of slope tiles.
+fn slope_legend() -> Legend {
+    Legend {
+        title: "slope".into(),
+        unit: "degree".into(),
+        stops: engine::tiles::slope::SLOPE_COLOUR_STOPS
+            .iter()
+            .map(|&(value, [r, g, b])| LegendStop {
+                value: value.into(),
+                colour: format!("#{r:02x}{g:02x}{b:02x}"),
+            })
+            .collect(),
+    }
 }
 
 /// A layer of vector tiles, as TileJSON 3.0.0 describes it.
@@ -216,6 +257,8 @@ pub enum TileJsonFormat {
     Tif,
     /// Grey hillshade PNG, for display (not heights).
     Hillshade,
+    /// Slope PNG in colours, for display (the TileJSON's `legend` says which).
+    Slope,
     /// Contour lines as Mapbox Vector Tiles (layer `contours`).
     Contours,
 }
@@ -302,6 +345,7 @@ pub async fn tilejson(
         TileJsonFormat::Terrarium => ("terrarium.png", Some("terrarium")),
         TileJsonFormat::Tif => ("tif", None),
         TileJsonFormat::Hillshade => ("hillshade.png", None),
+        TileJsonFormat::Slope => ("slope.png", None),
         TileJsonFormat::Contours => ("contours.mvt", None),
     };
     let maxzoom = layer_maxzoom(layer);
@@ -359,6 +403,7 @@ pub async fn tilejson(
         ],
         encoding: encoding.map(String::from),
         vector_layers,
+        legend: matches!(format, TileJsonFormat::Slope).then(slope_legend),
     }))
 }
 
@@ -369,7 +414,7 @@ pub struct PointQuery {
     #[param(minimum = -180.0, maximum = 180.0)]
     pub lon: f64,
     /// Latitude (degrees, WGS 84), within Web Mercator's ±85.0511°.
-    #[param(minimum = -85.0511, maximum = 85.0511)]
+    #[param(minimum = -85.05112877980659, maximum = 85.05112877980659)]
     pub lat: f64,
     /// Height above the ellipsoid (default, as the layer holds it) or the EGM96 geoid.
     #[param(inline)]
@@ -419,7 +464,7 @@ pub async fn gdal_wms(
     Ok(([(header::CONTENT_TYPE, "application/xml")], xml))
 }
 
-/// OGC WMTS 1.0.0 capabilities (RESTful) of every layer's hillshade tiles, for WMTS clients
+/// OGC WMTS 1.0.0 capabilities (RESTful) of every layer's hillshade and slope tiles (styles), for WMTS clients
 /// (ArcGIS, QGIS, OpenLayers, GDAL's WMTS driver): `gdalinfo WMTS:http://HOST/wmts/1.0.0/WMTSCapabilities.xml`.
 #[utoipa::path(
     get,
@@ -549,7 +594,7 @@ pub struct TileQuery {
     pub heights: Option<crate::heights::Heights>,
 }
 
-/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png}`.
+/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif}`.
 async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
@@ -563,7 +608,7 @@ async fn tile(
     }
     let (y, size, format) = TileFormat::parse_segment(&file).ok_or_else(|| {
         ApiError::not_found(format!(
-            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png (optionally with @2x before the extension) or {{y}}.contours.mvt"
+            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png, {{y}}.slope.png, {{y}}.slope.tif (optionally with @2x before the extension) or {{y}}.contours.mvt"
         ))
     })?;
     let (z, x, y) = (
@@ -792,6 +837,30 @@ tile_doc!(
     "/layers/{layer}/tiles/{z}/{x}/{y}@2x.hillshade.png",
     "image/png",
     "Hillshade PNG tile, 512 px."
+);
+tile_doc!(
+    tile_slope,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.slope.png",
+    "image/png",
+    "Slope PNG tile, 256 px, for display: RGBA, the slope (Horn's gradient, as gdaldem slope) in the colours of the legend of TileJSON `?format=slope` (light flat, dark steep: 0, 5, 15, 30, 45, 60, 90°), computed with the neighbouring tiles' edges so tiles join without seams; transparent where there is no data."
+);
+tile_doc!(
+    tile_slope_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.slope.png",
+    "image/png",
+    "Slope PNG tile, 512 px."
+);
+tile_doc!(
+    tile_slope_tif,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.slope.tif",
+    "image/tiff; application=geotiff",
+    "Slope GeoTIFF tile, 256 px, EPSG:3857: Float32 degrees from horizontal (0–90, Horn's gradient, as gdaldem slope), NaN nodata, computed with the neighbouring tiles' edges."
+);
+tile_doc!(
+    tile_slope_tif_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.slope.tif",
+    "image/tiff; application=geotiff",
+    "Slope GeoTIFF tile, 512 px."
 );
 tile_doc!(
     tile_terrarium_2x,

@@ -161,6 +161,7 @@ fn print_urls(listen: &str, source: &dyn TileSource) {
     println!("  GDAL/QGIS  DSMTILES:{base}/layers/demo");
     println!("  no plugin  {base}/layers/demo/gdal_wms.xml   (GDAL's WMS driver)");
     println!("  hillshade  {base}/layers/demo/tiles/{{z}}/{{x}}/{{y}}.hillshade.png   (XYZ)");
+    println!("  slope      {base}/layers/demo/tiles/{{z}}/{{x}}/{{y}}.slope.png   (XYZ; .slope.tif in degrees)");
     println!("  WMTS       {base}/wmts/1.0.0/WMTSCapabilities.xml");
     println!("  API        {base}/openapi.json");
 }

@@ -13,7 +13,7 @@ use crate::layer::{parse_layer_flag, ConfigFile, Layer, LayerConfig, LayerKind};
 use crate::metrics::Metrics;
 use crate::tile_cache::{CacheSettings, TileService};
 
-/// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium, hillshade), point queries,
+/// Serve DSM layers as web map tiles (GeoTIFF, Terrain-RGB, Terrarium, hillshade, slope), point queries,
 /// profiles and area jobs over HTTP, with a map viewer per layer.
 /// Memory for encoded contour vector tiles (MiB), beside the height tiles' cache.
 const CONTOUR_TILE_CACHE_MIB: u64 = 64;
@@ -28,8 +28,8 @@ Then open http://127.0.0.1:8080/ in a browser (a map viewer per layer: relief, t
 under the pointer, profiles), /layers and /openapi.json; in QGIS or any GDAL tool,
 DSMTILES:http://127.0.0.1:8080/layers/NAME (the driver in target/release/gdalplugins), or
 without the driver http://127.0.0.1:8080/layers/NAME/gdal_wms.xml (GDAL's WMS driver).
-Hillshades: /layers/NAME/tiles/{z}/{x}/{y}.hillshade.png (XYZ) and
-/wmts/1.0.0/WMTSCapabilities.xml (WMTS). Heights along a line: POST /layers/NAME/profile
+Hillshades and slopes: /layers/NAME/tiles/{z}/{x}/{y}.hillshade.png, .slope.png (XYZ; slope
+in degrees as Float32 GeoTIFF: .slope.tif) and /wmts/1.0.0/WMTSCapabilities.xml (WMTS). Heights along a line: POST /layers/NAME/profile
 with a GeoJSON LineString; statistics and volumes of an area: POST /layers/NAME/statistics
 with a Polygon; contour lines of a box as GeoJSON (QGIS opens the URL as a vector layer):
 GET /layers/NAME/contours?bbox=W,S,E,N&interval_m=5, or as vector tiles (MVT):

@@ -81,7 +81,8 @@ pub async fn index(State(state): State<SharedState>) -> Response {
                  <td>{:.5}, {:.5} – {:.5}, {:.5}</td><td>{:.2} m</td>\
                  <td><a href=\"layers/{name}/tilejson.json\">TileJSON</a> · \
                  <a href=\"layers/{name}/gdal_wms.xml\">GDAL WMS</a> · \
-                 <a href=\"layers/{name}/tilejson.json?format=contours\">contour tiles</a></td></tr>\n",
+                 <a href=\"layers/{name}/tilejson.json?format=contours\">contour tiles</a> · \
+                 <a href=\"layers/{name}/tilejson.json?format=slope\">slope tiles</a></td></tr>\n",
                 escape_html(&meta.description),
                 b.west_deg,
                 b.south_deg,
@@ -107,15 +108,16 @@ pub async fn index(State(state): State<SharedState>) -> Response {
          <th>Resolution</th><th>Services</th></tr></thead><tbody>\n{rows}{empty}</tbody></table>\
          <p>Every layer is also served as XYZ tiles (<code>.tif</code> Float32 GeoTIFF, \
          <code>.png</code> Terrain-RGB, <code>.terrarium.png</code>), to QGIS and GDAL through \
-         its GDAL WMS description or the DSMTILES driver, as hillshades to WMTS clients \
-         (<a href=\"wmts/1.0.0/WMTSCapabilities.xml\">capabilities</a>), as contour lines \
+         its GDAL WMS description or the DSMTILES driver, as hillshades and slopes (XYZ \
+         <code>.hillshade.png</code>, <code>.slope.png</code>, <code>.slope.tif</code>; and to WMTS clients \
+         (<a href=\"wmts/1.0.0/WMTSCapabilities.xml\">capabilities</a>)), as contour lines \
          (GeoJSON of a box, or vector tiles <code>.contours.mvt</code>), and by point, \
          profile and area-statistics queries: see the <a href=\"openapi.json\">OpenAPI document</a>.</p></main></body></html>\n",
         env!("CARGO_PKG_VERSION"),
     ))
 }
 
-/// A map of the layer in the browser: colour relief and hillshade from its GeoTIFF tiles,
+/// A map of the layer in the browser: colour relief and hillshade, or slope, from its GeoTIFF tiles,
 /// the height under the pointer, and profiles along lines drawn on it.
 #[utoipa::path(
     get,

@@ -12,8 +12,9 @@ use std::time::Instant;
 
 use axum::body::Bytes;
 use engine::gis::{Geoid, HeightReference};
-use engine::tiles::geotiff::{encode_geotiff, TiffCompression};
+use engine::tiles::geotiff::{encode_geotiff, TiffCompression, TileBand};
 use engine::tiles::hillshade::{encode_hillshade_png, hillshade};
+use engine::tiles::slope::{encode_slope_png, slope_deg};
 use engine::tiles::terrain_rgb::{encode_png, RgbEncoding};
 use engine::tiles::{TileId, TileSize};
 use moka::future::Cache;
@@ -32,6 +33,10 @@ pub enum TileFormat {
     Terrarium,
     /// Grey hillshade for display, not heights.
     Hillshade,
+    /// Slope coloured for display.
+    Slope,
+    /// Slope in degrees, Float32 GeoTIFF.
+    SlopeTiff,
 }
 
 impl TileFormat {
@@ -42,22 +47,31 @@ impl TileFormat {
             Self::TerrainRgb => "png",
             Self::Terrarium => "terrarium.png",
             Self::Hillshade => "hillshade.png",
+            Self::Slope => "slope.png",
+            Self::SlopeTiff => "slope.tif",
         }
     }
 
     pub fn content_type(self) -> &'static str {
         match self {
-            Self::GeoTiff => "image/tiff; application=geotiff",
-            Self::TerrainRgb | Self::Terrarium | Self::Hillshade => "image/png",
+            Self::GeoTiff | Self::SlopeTiff => "image/tiff; application=geotiff",
+            Self::TerrainRgb | Self::Terrarium | Self::Hillshade | Self::Slope => "image/png",
         }
     }
 
-    /// The height reference the encoding depends on: a hillshade is the same from either
-    /// (the geoid is flat over a tile), so it is computed and cached once.
+    /// Whether the encoding shows the surface's shape from its 3×3 gradients, computed with
+    /// a ring of the neighbouring tiles' heights.
+    fn is_relief(self) -> bool {
+        matches!(self, Self::Hillshade | Self::Slope | Self::SlopeTiff)
+    }
+
+    /// The height reference the encoding depends on: a hillshade or a slope is the same
+    /// from either (the geoid is flat over a tile), so it is computed and cached once.
     fn encoded_reference(self, heights: HeightReference) -> HeightReference {
-        match self {
-            Self::Hillshade => HeightReference::Ellipsoid,
-            _ => heights,
+        if self.is_relief() {
+            HeightReference::Ellipsoid
+        } else {
+            heights
         }
     }
 
@@ -67,6 +81,10 @@ impl TileFormat {
             (s, Self::Terrarium)
         } else if let Some(s) = segment.strip_suffix(".hillshade.png") {
             (s, Self::Hillshade)
+        } else if let Some(s) = segment.strip_suffix(".slope.png") {
+            (s, Self::Slope)
+        } else if let Some(s) = segment.strip_suffix(".slope.tif") {
+            (s, Self::SlopeTiff)
         } else if let Some(s) = segment.strip_suffix(".png") {
             (s, Self::TerrainRgb)
         } else if let Some(s) = segment.strip_suffix(".tif") {
@@ -286,9 +304,11 @@ impl TileService {
         let data = self.tile_data(key.data, priority).await?;
         let bytes = match data.as_ref() {
             None => None,
-            Some(centre) if key.format == TileFormat::Hillshade => {
+            Some(centre) if key.format.is_relief() => {
                 let started = Instant::now();
-                let bytes = self.encode_hillshade(key.data, centre, priority).await?;
+                let bytes = self
+                    .encode_relief(key.data, centre, key.format, priority)
+                    .await?;
                 self.metrics.encoded(started.elapsed().as_micros() as u64);
                 Some(Bytes::from(bytes))
             }
@@ -337,23 +357,20 @@ impl TileService {
         Ok(Arc::new(TileBody::new(bytes, etag)))
     }
 
-    /// The tile's hillshade, shaded with a one-pixel ring of its eight neighbours' heights
-    /// (through the caches) so that adjacent tiles join without a seam.
-    async fn encode_hillshade(
+    /// The tile's hillshade or slope, computed with a one-pixel ring of its eight
+    /// neighbours' heights (through the caches) so that adjacent tiles join without a seam.
+    async fn encode_relief(
         &self,
         key: DataKey,
         centre: &TileData,
+        format: TileFormat,
         priority: Priority,
     ) -> Result<Vec<u8>, TileServiceError> {
         let padded = self.pad_with_ring(key, centre, priority).await?;
-        let tile = key.tile;
-        let pixel_size_m = ground_pixel_size_m(tile, key.size);
-        tokio::task::spawn_blocking(move || {
-            encode_hillshade_png(&hillshade(&padded, pixel_size_m))
-                .map_err(|e| TileServiceError::Failed(format!("encoding tile {tile}: {e}")))
-        })
-        .await
-        .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
+        let (tile, size) = (key.tile, key.size);
+        tokio::task::spawn_blocking(move || encode_relief_of(&padded, tile, size, format))
+            .await
+            .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
     }
 
     /// The heights of a 256 px tile with a one-pixel ring of its eight neighbours' (NaN
@@ -671,7 +688,7 @@ fn encode(
         TileFormat::GeoTiff => encode_geotiff(
             &data.heights,
             &tile.pixel_grid(size),
-            heights,
+            TileBand::Heights(heights),
             TiffCompression::Deflate,
         )
         .map_err(|e| failed(e.to_string())),
@@ -681,12 +698,40 @@ fn encode(
         }
         TileFormat::Terrarium => encode_png(&data.heights, RgbEncoding::Terrarium, nodata_height_m)
             .map_err(|e| failed(e.to_string())),
-        // Without neighbours: the edge pixels stay transparent (used for empty tiles).
-        TileFormat::Hillshade => {
+        // Without neighbours: the edge pixels stay nodata (used for empty tiles).
+        TileFormat::Hillshade | TileFormat::Slope | TileFormat::SlopeTiff => {
             let padded = pad_with_neighbours(&data.heights, [[None; 3]; 3]);
-            encode_hillshade_png(&hillshade(&padded, ground_pixel_size_m(tile, size)))
-                .map_err(|e| failed(e.to_string()))
+            encode_relief_of(&padded, tile, size, format)
         }
+    }
+}
+
+/// A relief encoding (hillshade, slope) of heights padded with a one-pixel ring.
+fn encode_relief_of(
+    padded: &engine::image::Image<f32>,
+    tile: TileId,
+    size: TileSize,
+    format: TileFormat,
+) -> Result<Vec<u8>, TileServiceError> {
+    let failed = |e: String| TileServiceError::Failed(format!("encoding tile {tile}: {e}"));
+    let pixel_size_m = ground_pixel_size_m(tile, size);
+    match format {
+        TileFormat::Hillshade => encode_hillshade_png(&hillshade(padded, pixel_size_m))
+            .map_err(|e| failed(e.to_string())),
+        TileFormat::Slope => {
+            encode_slope_png(&slope_deg(padded, pixel_size_m)).map_err(|e| failed(e.to_string()))
+        }
+        TileFormat::SlopeTiff => encode_geotiff(
+            &slope_deg(padded, pixel_size_m),
+            &tile.pixel_grid(size),
+            TileBand::SlopeDeg,
+            TiffCompression::Deflate,
+        )
+        .map_err(|e| failed(e.to_string())),
+        other => Err(failed(format!(
+            "{} is not a relief encoding",
+            other.suffix()
+        ))),
     }
 }
 
@@ -711,6 +756,14 @@ mod tests {
         assert_eq!(
             TileFormat::parse_segment("7.hillshade.png"),
             Some(("7", TileSize::Standard, TileFormat::Hillshade))
+        );
+        assert_eq!(
+            TileFormat::parse_segment("7@2x.slope.png"),
+            Some(("7", TileSize::Retina, TileFormat::Slope))
+        );
+        assert_eq!(
+            TileFormat::parse_segment("7.slope.tif"),
+            Some(("7", TileSize::Standard, TileFormat::SlopeTiff))
         );
         assert_eq!(TileFormat::parse_segment("7.jpg"), None);
     }

@@ -1,4 +1,4 @@
-//! OGC WMTS 1.0.0 capabilities (RESTful) of the layers' hillshade tiles, so that WMTS
+//! OGC WMTS 1.0.0 capabilities (RESTful) of the layers' hillshade and slope tiles, so that WMTS
 //! clients — ArcGIS, QGIS, OpenLayers, GDAL's WMTS driver — find every layer with its
 //! extent, zooms and tile URL. WebMercatorQuad, the XYZ tiles' own grid.
 
@@ -52,17 +52,18 @@ fn layer_contents(service_url: &str, layer: &WmtsLayer) -> Result<String, TileEr
     let b = layer.bounds;
     let name = xml_escape(layer.name);
     Ok(format!(
-        "<Layer><ows:Title>{name} (hillshade)</ows:Title>\
+        "<Layer><ows:Title>{name} (hillshade, slope)</ows:Title>\
          <ows:Abstract>{}</ows:Abstract>\
          <ows:WGS84BoundingBox><ows:LowerCorner>{} {}</ows:LowerCorner>\
          <ows:UpperCorner>{} {}</ows:UpperCorner></ows:WGS84BoundingBox>\
          <ows:Identifier>{name}</ows:Identifier>\
          <Style isDefault=\"true\"><ows:Identifier>hillshade</ows:Identifier></Style>\
+         <Style><ows:Identifier>slope</ows:Identifier></Style>\
          <Format>image/png</Format>\
          <TileMatrixSetLink><TileMatrixSet>{TILE_MATRIX_SET}</TileMatrixSet>\
          <TileMatrixSetLimits>{limits}</TileMatrixSetLimits></TileMatrixSetLink>\
          <ResourceURL format=\"image/png\" resourceType=\"tile\" \
-         template=\"{}/layers/{name}/tiles/{{TileMatrix}}/{{TileCol}}/{{TileRow}}.hillshade.png\"/>\
+         template=\"{}/layers/{name}/tiles/{{TileMatrix}}/{{TileCol}}/{{TileRow}}.{{Style}}.png\"/>\
          </Layer>",
         xml_escape(layer.description),
         b.west_deg,
@@ -87,7 +88,8 @@ pub fn capabilities(service_url: &str, layers: &[WmtsLayer]) -> Result<String, T
          xmlns:ows=\"http://www.opengis.net/ows/1.1\" \
          xmlns:xlink=\"http://www.w3.org/1999/xlink\" version=\"1.0.0\">\
          <ows:ServiceIdentification><ows:Title>dsmtiles</ows:Title>\
-         <ows:Abstract>Hillshades of Digital Surface Models from satellite stereo; the heights \
+         <ows:Abstract>Hillshades and slopes of Digital Surface Models from satellite stereo \
+         (styles hillshade and slope); the heights \
          themselves are Float32 GeoTIFF tiles of the same grid (see /openapi.json).</ows:Abstract>\
          <ows:ServiceType>OGC WMTS</ows:ServiceType>\
          <ows:ServiceTypeVersion>1.0.0</ows:ServiceTypeVersion></ows:ServiceIdentification>\
@@ -133,7 +135,7 @@ mod tests {
             .unwrap();
         assert_eq!(
             url,
-            "http://h:1/layers/demo/tiles/{TileMatrix}/{TileCol}/{TileRow}.hillshade.png"
+            "http://h:1/layers/demo/tiles/{TileMatrix}/{TileCol}/{TileRow}.{Style}.png"
         );
         assert!(xml.contains("a &lt;test&gt; &amp; more"));
     }

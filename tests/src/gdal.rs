@@ -65,6 +65,76 @@ pub fn tile_of(lon: f64, lat: f64, z: u32) -> (u32, u32) {
     (x, y)
 }
 
+/// Zoom `z` tile (x, y)'s top-left pixel in a raster of geotransform `gt` (whole pixels).
+pub fn tile_origin_px(gt: &[f64; 6], z: u32, x: u32, y: u32) -> (i64, i64) {
+    let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(z as i32);
+    let col = (-ORIGIN_SHIFT_M + x as f64 * span - gt[0]) / gt[1];
+    let row = (ORIGIN_SHIFT_M - y as f64 * span - gt[3]) / gt[5];
+    assert!(
+        (col - col.round()).abs() < 1e-6 && (row - row.round()).abs() < 1e-6,
+        "the raster's pixels are the tiles' pixels: {col}, {row}"
+    );
+    (col.round() as i64, row.round() as i64)
+}
+
+/// Latitude of the centre of row `y` of zoom `z` tiles.
+pub fn tile_centre_lat(y: u32, z: u32) -> f64 {
+    let n = 2f64.powi(z as i32);
+    let merc = std::f64::consts::PI * (1.0 - 2.0 * (y as f64 + 0.5) / n);
+    merc.sinh().atan().to_degrees()
+}
+
+/// `gdaldem MODE ARGS` (with `-s` for ground metres at the tile's latitude) of the 3×3 block
+/// of `.tif` tiles around zoom `z` tile (x, y), as GDAL mosaics them, cropped to that tile:
+/// the cropped raster (256 × 256, so that edge pixels see the neighbours as in the mosaic).
+/// At least five of the block's tiles must hold data.
+pub fn gdaldem_of_tile(
+    tile_url: impl Fn(u32, u32) -> String,
+    (z, x, y): (u32, u32, u32),
+    mode: &str,
+    args: &[&str],
+    dir: &Path,
+) -> std::path::PathBuf {
+    let mut tiles = Vec::new();
+    for ty in y - 1..=y + 1 {
+        for tx in x - 1..=x + 1 {
+            let r = crate::http_get(&tile_url(tx, ty));
+            if r.status == 200 {
+                let path = dir.join(format!("{z}_{tx}_{ty}.tif"));
+                std::fs::write(&path, &r.body).unwrap();
+                tiles.push(path);
+            }
+        }
+    }
+    assert!(tiles.len() >= 5, "the block around the tile has data");
+    let vrt = dir.join(format!("block_{mode}.vrt"));
+    run(Command::new("gdalbuildvrt")
+        .args(["-q", "-vrtnodata", "nan"])
+        .arg(&vrt)
+        .args(&tiles));
+    let out = dir.join(format!("gdaldem_{mode}.tif"));
+    let scale = tile_centre_lat(y, z).to_radians().cos().to_string();
+    run(Command::new("gdaldem")
+        .args([mode, "-q", "-s", &scale])
+        .args(args)
+        .arg(&vrt)
+        .arg(&out));
+    let (col0, row0) = tile_origin_px(&geotransform(&gdalinfo_json(&vrt)), z, x, y);
+    let centre = dir.join(format!("gdaldem_{mode}_tile.tif"));
+    run(Command::new("gdal_translate")
+        .args([
+            "-q",
+            "-srcwin",
+            &col0.to_string(),
+            &row0.to_string(),
+            "256",
+            "256",
+        ])
+        .arg(&out)
+        .arg(&centre));
+    centre
+}
+
 /// Asserts that `gdalinfo -json` output describes band 1 as dsmtiles labels heights: the
 /// description, the unit m and the vertical reference.
 pub fn assert_labelled_as_heights(info: &serde_json::Value) {

@@ -1,26 +1,16 @@
 //! Hillshade tiles against `gdaldem hillshade` on the mosaic of the same GeoTIFF tiles and
 //! their neighbours: the same shading, and no seams at tile edges.
 
-use std::f64::consts::PI;
 use std::process::Command;
 
-use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, geotransform, run, tile_of, ORIGIN_SHIFT_M};
+use dsmtiles_tests::gdal::{
+    gdal_xyz, gdaldem_of_tile, gdalinfo_json, geotransform, run, tile_of, tile_origin_px,
+    ORIGIN_SHIFT_M,
+};
 use dsmtiles_tests::{http_get, serve_small_city, ServerProcess};
 
 fn start_server() -> ServerProcess {
     serve_small_city(&[])
-}
-
-/// Zoom `z` tile (x, y)'s top-left pixel in a raster of geotransform `gt` (whole pixels).
-fn tile_origin_px(gt: &[f64; 6], z: u32, x: u32, y: u32) -> (i64, i64) {
-    let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(z as i32);
-    let col = (-ORIGIN_SHIFT_M + x as f64 * span - gt[0]) / gt[1];
-    let row = (ORIGIN_SHIFT_M - y as f64 * span - gt[3]) / gt[5];
-    assert!(
-        (col - col.round()).abs() < 1e-6 && (row - row.round()).abs() < 1e-6,
-        "the raster's pixels are the tiles' pixels: {col}, {row}"
-    );
-    (col.round() as i64, row.round() as i64)
 }
 
 /// Grey and alpha of a grey + alpha PNG.
@@ -38,13 +28,6 @@ fn decode_grey_alpha(png_bytes: &[u8]) -> (Vec<(u8, u8)>, u32) {
     (pixels, info.width)
 }
 
-/// Latitude of the centre of row `y` of zoom `z` tiles.
-fn tile_centre_lat(y: u32, z: u32) -> f64 {
-    let n = 2f64.powi(z as i32);
-    let merc = PI * (1.0 - 2.0 * (y as f64 + 0.5) / n);
-    merc.sinh().atan().to_degrees()
-}
-
 #[test]
 fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
     let dir = tempfile::tempdir().unwrap();
@@ -56,44 +39,14 @@ fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
     let z = maxzoom - 1;
     let (x, y) = tile_of(lon, lat, z);
 
-    // The 3×3 block of GeoTIFF tiles around it, as GDAL mosaics them.
-    let mut tiles = Vec::new();
-    for ty in y - 1..=y + 1 {
-        for tx in x - 1..=x + 1 {
-            let r = http_get(&server.url(&format!("/layers/demo/tiles/{z}/{tx}/{ty}.tif")));
-            if r.status == 200 {
-                let path = dir.path().join(format!("{tx}_{ty}.tif"));
-                std::fs::write(&path, &r.body).unwrap();
-                tiles.push(path);
-            }
-        }
-    }
-    assert!(tiles.len() >= 5, "the block around the centre has data");
-    let vrt = dir.path().join("block.vrt");
-    run(Command::new("gdalbuildvrt")
-        .args(["-q", "-vrtnodata", "nan"])
-        .arg(&vrt)
-        .args(&tiles));
-    let shaded = dir.path().join("gdaldem.tif");
-    let scale = tile_centre_lat(y, z).to_radians().cos().to_string();
-    run(Command::new("gdaldem")
-        .args(["hillshade", "-q", "-az", "315", "-alt", "45", "-s", &scale])
-        .arg(&vrt)
-        .arg(&shaded));
-    // gdaldem's pixels over the centre tile (its place in the block, from the geotransforms).
-    let (col0, row0) = tile_origin_px(&geotransform(&gdalinfo_json(&vrt)), z, x, y);
-    let centre = dir.path().join("centre.tif");
-    run(Command::new("gdal_translate")
-        .args([
-            "-q",
-            "-srcwin",
-            &col0.to_string(),
-            &row0.to_string(),
-            "256",
-            "256",
-        ])
-        .arg(&shaded)
-        .arg(&centre));
+    // gdaldem's shading of the 3×3 block of GeoTIFF tiles around it, over that tile.
+    let centre = gdaldem_of_tile(
+        |tx, ty| server.url(&format!("/layers/demo/tiles/{z}/{tx}/{ty}.tif")),
+        (z, x, y),
+        "hillshade",
+        &["-az", "315", "-alt", "45"],
+        dir.path(),
+    );
     let expected: Vec<f64> = gdal_xyz(&centre).into_iter().map(|p| p.2).collect();
 
     let served = http_get(&server.url(&format!("/layers/demo/tiles/{z}/{x}/{y}.hillshade.png")));
@@ -207,63 +160,80 @@ fn qgis_shows_the_hillshade_as_an_xyz_and_as_a_wmts_layer() {
     );
 }
 
+/// RGBA pixels of a grey + alpha or RGBA PNG (grey repeated into R, G and B).
+fn decode_rgba(png_bytes: &[u8]) -> Vec<[u8; 4]> {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(png_bytes))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let pixels = &buf[..info.buffer_size()];
+    match info.color_type {
+        png::ColorType::GrayscaleAlpha => {
+            pixels.chunks(2).map(|p| [p[0], p[0], p[0], p[1]]).collect()
+        }
+        png::ColorType::Rgba => pixels.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect(),
+        other => panic!("unexpected PNG colour type {other:?}"),
+    }
+}
+
 #[test]
-fn gdals_wmts_driver_reads_the_hillshade_tiles_pixel_for_pixel() {
+fn gdals_wmts_driver_reads_the_hillshade_and_slope_tiles_pixel_for_pixel() {
     let dir = tempfile::tempdir().unwrap();
     let server = start_server();
-    let source = format!(
-        "WMTS:{},layer=demo",
-        server.url("/wmts/1.0.0/WMTSCapabilities.xml")
-    );
-    let info = gdalinfo_json(&source);
-    assert_eq!(info["bands"].as_array().unwrap().len(), 4, "RGBA: {info}");
-    let gt = geotransform(&info);
     let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
         .as_u64()
         .unwrap() as u32;
-    let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(maxzoom as i32);
-    assert!(
-        (gt[1] - span / 256.0).abs() < 1e-9,
-        "full resolution is the max zoom: {gt:?}"
-    );
     let (lon, lat) = server.layer_centre("demo");
     let (x, y) = tile_of(lon, lat, maxzoom);
-    let (col, row) = tile_origin_px(&gt, maxzoom, x, y);
-    let served = http_get(&server.url(&format!(
-        "/layers/demo/tiles/{maxzoom}/{x}/{y}.hillshade.png"
-    )));
-    let (ours, _) = decode_grey_alpha(&served.body);
-    let band = |b: &str| -> Vec<f64> {
-        let out = dir.path().join(format!("band{b}.tif"));
-        run(Command::new("gdal_translate")
-            .args([
-                "-q",
-                "-b",
-                b,
-                "-srcwin",
-                &col.to_string(),
-                &row.to_string(),
-                "256",
-                "256",
-            ])
-            .arg(&source)
-            .arg(&out)
-            // The WMTS driver caches tiles, by default in ./gdalwmscache.
-            .env("GDAL_DEFAULT_WMS_CACHE_PATH", dir.path().join("wmscache")));
-        gdal_xyz(&out).into_iter().map(|p| p.2).collect()
-    };
-    let (grey, alpha) = (band("1"), band("4"));
-    let mut compared = 0;
-    for (i, &(g, a)) in ours.iter().enumerate() {
-        // Pixels of the tile outside the dataset's extent come back transparent from GDAL.
-        if alpha[i] == 0.0 && a == 255 {
-            continue;
+    for (style, suffix) in [("", "hillshade"), (",style=slope", "slope")] {
+        let source = format!(
+            "WMTS:{},layer=demo{style}",
+            server.url("/wmts/1.0.0/WMTSCapabilities.xml")
+        );
+        let info = gdalinfo_json(&source);
+        assert_eq!(info["bands"].as_array().unwrap().len(), 4, "RGBA: {info}");
+        let gt = geotransform(&info);
+        let span = 2.0 * ORIGIN_SHIFT_M / 2f64.powi(maxzoom as i32);
+        assert!(
+            (gt[1] - span / 256.0).abs() < 1e-9,
+            "full resolution is the max zoom: {gt:?}"
+        );
+        let (col, row) = tile_origin_px(&gt, maxzoom, x, y);
+        let served = http_get(&server.url(&format!(
+            "/layers/demo/tiles/{maxzoom}/{x}/{y}.{suffix}.png"
+        )));
+        let ours = decode_rgba(&served.body);
+        let band = |b: usize| -> Vec<f64> {
+            let out = dir.path().join(format!("{suffix}_band{b}.tif"));
+            run(Command::new("gdal_translate")
+                .args(["-q", "-b", &b.to_string(), "-srcwin"])
+                .args([col, row, 256, 256].map(|v| v.to_string()))
+                .arg(&source)
+                .arg(&out)
+                // The WMTS driver caches tiles, by default in ./gdalwmscache.
+                .env("GDAL_DEFAULT_WMS_CACHE_PATH", dir.path().join("wmscache")));
+            gdal_xyz(&out).into_iter().map(|p| p.2).collect()
+        };
+        let bands: Vec<Vec<f64>> = (1..=4).map(band).collect();
+        let mut compared = 0;
+        for (i, px) in ours.iter().enumerate() {
+            // Pixels of the tile outside the dataset's extent come back transparent from GDAL.
+            if bands[3][i] == 0.0 && px[3] == 255 {
+                continue;
+            }
+            assert_eq!(
+                bands[3][i],
+                f64::from(px[3]),
+                "{suffix}: alpha of pixel {i}"
+            );
+            if px[3] == 255 {
+                for k in 0..3 {
+                    assert_eq!(bands[k][i], f64::from(px[k]), "{suffix}: pixel {i} {px:?}");
+                }
+                compared += 1;
+            }
         }
-        assert_eq!(alpha[i], f64::from(a), "alpha of pixel {i}");
-        if a == 255 {
-            assert_eq!(grey[i], f64::from(g), "grey of pixel {i}");
-            compared += 1;
-        }
+        assert!(compared > 30_000, "{suffix}: {compared} pixels compared");
     }
-    assert!(compared > 30_000, "{compared} pixels compared");
 }

@@ -384,13 +384,15 @@ fn pages_are_html_and_an_unknown_layer_has_no_viewer() {
         "{}",
         index.text()
     );
-    assert!(
-        index
-            .text()
-            .contains("href=\"layers/demo/tilejson.json?format=contours\""),
-        "{}",
-        index.text()
-    );
+    for format in ["contours", "slope"] {
+        assert!(
+            index.text().contains(&format!(
+                "href=\"layers/demo/tilejson.json?format={format}\""
+            )),
+            "{}",
+            index.text()
+        );
+    }
     let viewer = http_get(&server.url("/layers/demo/viewer"));
     assert!(viewer
         .header("content-security-policy")
@@ -782,5 +784,104 @@ fn the_scale_bar_is_as_long_as_it_says_at_the_views_latitude() {
     assert!(
         lengths[2] < lengths[0],
         "zooming in shortens the bar's length: {lengths:?}"
+    );
+}
+
+/// The slope legend's first colour (flat ground), from TileJSON.
+fn flat_slope_colour(server: &ServerProcess) -> [u8; 3] {
+    let tilejson = http_get(&server.url("/layers/demo/tilejson.json?format=slope")).json();
+    let hex = tilejson["legend"]["stops"][0]["colour"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    [1, 3, 5].map(|k| u8::from_str_radix(&hex[k..k + 2], 16).unwrap())
+}
+
+/// RGBA pixels of a served slope PNG tile.
+fn slope_tile_rgba(server: &ServerProcess, tile: &str) -> Vec<[u8; 4]> {
+    let response = http_get(&server.url(&format!("/layers/demo/tiles/{tile}.slope.png")));
+    assert_eq!(response.status, 200, "tile {tile}: {}", response.text());
+    let mut reader = png::Decoder::new(std::io::Cursor::new(response.body))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgba);
+    buf[..info.buffer_size()]
+        .chunks(4)
+        .map(|p| [p[0], p[1], p[2], p[3]])
+        .collect()
+}
+
+#[test]
+fn the_slope_style_draws_the_slope_tiles_colours_with_their_legend() {
+    let server = start_server();
+    let info = layer_info(&server);
+    let (lon, lat) = server.layer_centre("demo");
+    let z = info["maxzoom"].as_u64().unwrap() - 1;
+    let browser = open_viewer(&server, &format!("#{z}/{lat:.7}/{lon:.7}"));
+    browser.click("#shading option[value='slope']");
+    browser.wait_for(
+        "return document.getElementById('legend').dataset.style === 'slope'",
+        Duration::from_secs(10),
+    );
+    wait_until_drawn(&browser);
+    let legend = browser.execute(
+        "return [document.getElementById('legend').hidden, \
+                 document.getElementById('legend-low').textContent, \
+                 document.getElementById('legend-high').textContent]",
+        json!([]),
+    );
+    assert_eq!(legend, json!([false, "0°", "90° slope"]));
+
+    // The page computes slopes from the heights it shows; the tiles with Horn's gradient
+    // on the tile grid. Compared under the pointer, where the readout names the tile pixel.
+    let (pixels, width) = screenshot_rgb(&browser);
+    let [left, top, w, h] = canvas_rect(&browser);
+    let mut tiles = std::collections::HashMap::new();
+    let mut differences = Vec::new();
+    let flat = flat_slope_colour(&server);
+    for j in 0..12 {
+        for i in 0..12 {
+            let (x, y) = (w * (0.2 + 0.055 * i as f64), h * (0.2 + 0.055 * j as f64));
+            let r = readout_at(&browser, x as i64, y as i64);
+            if r["height"].as_str() == Some("") {
+                continue;
+            }
+            let tile = r["tile"].as_str().unwrap().to_string();
+            let rgba = tiles
+                .entry(tile.clone())
+                .or_insert_with(|| slope_tile_rgba(&server, &tile));
+            let (col, row): (usize, usize) = (
+                r["col"].as_str().unwrap().parse().unwrap(),
+                r["row"].as_str().unwrap().parse().unwrap(),
+            );
+            let served = rgba[row * 256 + col];
+            // Flat pixels are the first colour on both sides whatever the scale; compare
+            // where there is a slope to get right.
+            if served[3] == 0 || served[..3] == flat {
+                continue;
+            }
+            let shown = pixels[(top + y) as usize * width + (left + x) as usize];
+            let difference = (0..3)
+                .map(|k| (shown[k] as i32 - served[k] as i32).abs())
+                .max()
+                .unwrap();
+            differences.push(difference);
+        }
+    }
+    differences.sort_unstable();
+    eprintln!("colour differences, page vs slope tiles: {differences:?}");
+    assert!(
+        differences.len() >= 20,
+        "{} sloping pixels compared",
+        differences.len()
+    );
+    // A slope off by the latitude's cos (0.67 here) gives a median 7 and a 3rd quartile 13.
+    let median = differences[differences.len() / 2];
+    let upper_quartile = differences[differences.len() * 3 / 4];
+    assert!(
+        median <= 2 && upper_quartile <= 8,
+        "median {median}, 3rd quartile {upper_quartile}: {differences:?}"
     );
 }

@@ -43,16 +43,39 @@ const EPSG_WEB_MERCATOR: u16 = 3857;
 /// TIFF tag GDAL_METADATA: GDAL's XML of dataset and band metadata.
 const GDAL_METADATA_TAG: u16 = 42112;
 
-/// The band's description and unit and the heights' vertical reference, in GDAL's XML.
-fn elevation_metadata(reference: HeightReference) -> String {
+/// What a tile's band holds, written into GDAL's metadata tag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TileBand {
+    /// Heights (m) from a vertical reference.
+    Heights(HeightReference),
+    /// Slope of the surface, degrees from horizontal.
+    SlopeDeg,
+}
+
+impl Default for TileBand {
+    fn default() -> Self {
+        Self::Heights(HeightReference::default())
+    }
+}
+
+/// The band's description and unit (and the heights' vertical reference), in GDAL's XML.
+fn band_metadata(band: TileBand) -> String {
+    let (dataset_items, description, unit) = match band {
+        TileBand::Heights(reference) => (
+            format!(
+                "<Item name=\"VERTICAL_REFERENCE\">{}</Item>",
+                reference.vertical_reference()
+            ),
+            reference.description(),
+            "m",
+        ),
+        TileBand::SlopeDeg => (String::new(), "slope, degrees from horizontal", "degree"),
+    };
     format!(
-        "<GDALMetadata>\
-         <Item name=\"VERTICAL_REFERENCE\">{}</Item>\
-         <Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">{}</Item>\
-         <Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">m</Item>\
-         </GDALMetadata>",
-        reference.vertical_reference(),
-        reference.description()
+        "<GDALMetadata>{dataset_items}\
+         <Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">{description}</Item>\
+         <Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">{unit}</Item>\
+         </GDALMetadata>"
     )
 }
 
@@ -83,11 +106,11 @@ fn geo_key_directory() -> [u16; 16] {
     ]
 }
 
-/// Encodes heights (NaN = nodata) laid on `grid`, measured from `reference`, as a GeoTIFF.
+/// Encodes values (NaN = nodata) laid on `grid`, holding `band`, as a GeoTIFF.
 pub fn encode_geotiff(
     heights: &Image<f32>,
     grid: &PixelGrid,
-    reference: HeightReference,
+    band: TileBand,
     compression: TiffCompression,
 ) -> Result<Vec<u8>, GeoTiffError> {
     if heights.width != grid.width || heights.height != grid.height {
@@ -125,7 +148,7 @@ pub fn encode_geotiff(
             .map_err(GeoTiffError::Encode)?;
         dir.write_tag(
             Tag::Unknown(GDAL_METADATA_TAG),
-            elevation_metadata(reference).as_str(),
+            band_metadata(band).as_str(),
         )
         .map_err(GeoTiffError::Encode)?;
         dir.write_tag(Tag::GdalNodata, "nan")
@@ -272,5 +295,26 @@ mod tests {
         assert_eq!(ds.raster_count(), 1);
         let buf = band.read_band_as::<f32>().unwrap();
         assert_eq!(buf.data()[10], heights.data[10]);
+        assert_eq!(band.unit(), "m");
+    }
+
+    #[cfg(feature = "gis")]
+    #[test]
+    fn gdal_reads_what_a_slope_tile_holds() {
+        use gdal::Metadata;
+        let (values, grid) = sample_tile();
+        let bytes =
+            encode_geotiff(&values, &grid, TileBand::SlopeDeg, TiffCompression::Deflate).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("slope.tif");
+        std::fs::write(&path, &bytes).unwrap();
+        let ds = gdal::Dataset::open(&path).unwrap();
+        let band = ds.rasterband(1).unwrap();
+        assert_eq!(band.unit(), "degree");
+        assert_eq!(
+            band.description().unwrap(),
+            "slope, degrees from horizontal"
+        );
+        assert_eq!(ds.metadata_item("VERTICAL_REFERENCE", ""), None);
     }
 }

@@ -13,14 +13,34 @@ pub const SUN_ALTITUDE_DEG: f64 = 45.0;
 /// whose pixels measure `pixel_size_m` on the ground: 1 (facing away from the sun) to 255
 /// (facing it), 0 where any height of the 3×3 window is missing.
 pub fn hillshade(padded: &Image<f32>, pixel_size_m: f64) -> Image<u8> {
+    let az = SUN_AZIMUTH_DEG.to_radians();
+    let alt = SUN_ALTITUDE_DEG.to_radians();
+    let (sin_az, cos_az) = az.sin_cos();
+    map_gradients(padded, pixel_size_m, 0u8, |[east, north]| {
+        let lit = (alt.sin() - alt.cos() * (east * sin_az + north * cos_az))
+            / (1.0 + east * east + north * north).sqrt();
+        if lit <= 0.0 {
+            1
+        } else {
+            (1.0 + 254.0 * lit).round() as u8
+        }
+    })
+}
+
+/// `each` of the Horn gradient (rise per metre towards east and north) of every inner pixel
+/// of `padded`, `missing` where any height of its 3×3 window is missing: what gdaldem's
+/// hillshade and slope start from.
+pub(crate) fn map_gradients<T: Copy>(
+    padded: &Image<f32>,
+    pixel_size_m: f64,
+    missing: T,
+    mut each: impl FnMut([f64; 2]) -> T,
+) -> Image<T> {
     let (w, h) = (
         padded.width.saturating_sub(2),
         padded.height.saturating_sub(2),
     );
-    let az = SUN_AZIMUTH_DEG.to_radians();
-    let alt = SUN_ALTITUDE_DEG.to_radians();
-    let (sin_az, cos_az) = az.sin_cos();
-    let mut out = Image::filled(w, h, 0u8);
+    let mut out = Image::filled(w, h, missing);
     for row in 0..h {
         for col in 0..w {
             let z = |dc: usize, dr: usize| *padded.get(col + dc, row + dr) as f64;
@@ -33,16 +53,9 @@ pub fn hillshade(padded: &Image<f32>, pixel_size_m: f64) -> Image<u8> {
                 continue;
             }
             let [[a, b, c], [d, _, f], [g, hh, i]] = window;
-            // Horn: slopes towards east and north.
             let east = ((c + 2.0 * f + i) - (a + 2.0 * d + g)) / (8.0 * pixel_size_m);
             let north = ((a + 2.0 * b + c) - (g + 2.0 * hh + i)) / (8.0 * pixel_size_m);
-            let lit = (alt.sin() - alt.cos() * (east * sin_az + north * cos_az))
-                / (1.0 + east * east + north * north).sqrt();
-            *out.get_mut(col, row) = if lit <= 0.0 {
-                1
-            } else {
-                (1.0 + 254.0 * lit).round() as u8
-            };
+            *out.get_mut(col, row) = each([east, north]);
         }
     }
     out
