@@ -229,6 +229,25 @@ pub fn qgis_render_tiles(
     result
 }
 
+/// RGBA pixels of a PNG (grey repeated into R, G and B; opaque without alpha), row-major.
+pub fn png_rgba(png_bytes: &[u8]) -> Vec<[u8; 4]> {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(png_bytes))
+        .read_info()
+        .expect("a PNG");
+    let mut buf = vec![0; reader.output_buffer_size().expect("PNG size")];
+    let info = reader.next_frame(&mut buf).expect("a PNG frame");
+    let pixels = &buf[..info.buffer_size()];
+    match info.color_type {
+        png::ColorType::GrayscaleAlpha => {
+            pixels.chunks(2).map(|p| [p[0], p[0], p[0], p[1]]).collect()
+        }
+        png::ColorType::Grayscale => pixels.iter().map(|&g| [g, g, g, 255]).collect(),
+        png::ColorType::Rgb => pixels.chunks(3).map(|p| [p[0], p[1], p[2], 255]).collect(),
+        png::ColorType::Rgba => pixels.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect(),
+        other => panic!("unexpected PNG colour type {other:?}"),
+    }
+}
+
 /// `../shared/data/pleiades-s2p` beside the project, when present.
 pub fn shared_data() -> Option<PathBuf> {
     let path = workspace_root().join("../shared/data/pleiades-s2p");
@@ -301,6 +320,14 @@ impl ServerProcess {
             .map(|v| v.as_f64().unwrap())
             .collect();
         [b[0], b[1], b[2], b[3]]
+    }
+
+    /// A layer's finest zoom, from its TileJSON.
+    pub fn layer_maxzoom(&self, layer: &str) -> u32 {
+        let tilejson = http_get(&self.url(&format!("/layers/{layer}/tilejson.json"))).json();
+        tilejson["maxzoom"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no maxzoom in {tilejson}")) as u32
     }
 
     /// Longitude and latitude of the centre of a layer's bounds.

@@ -7,7 +7,7 @@ use dsmtiles_tests::gdal::{
     gdal_xyz, gdaldem_of_tile, gdalinfo_json, geotransform, run, tile_of, tile_origin_px,
     ORIGIN_SHIFT_M,
 };
-use dsmtiles_tests::{http_get, serve_small_city, ServerProcess};
+use dsmtiles_tests::{http_get, png_rgba, serve_small_city, ServerProcess};
 
 fn start_server() -> ServerProcess {
     serve_small_city(&[])
@@ -33,9 +33,7 @@ fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
     let dir = tempfile::tempdir().unwrap();
     let server = start_server();
     let (lon, lat) = server.layer_centre("demo");
-    let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
-        .as_u64()
-        .unwrap() as u32;
+    let maxzoom = server.layer_maxzoom("demo");
     let z = maxzoom - 1;
     let (x, y) = tile_of(lon, lat, z);
 
@@ -160,30 +158,11 @@ fn qgis_shows_the_hillshade_as_an_xyz_and_as_a_wmts_layer() {
     );
 }
 
-/// RGBA pixels of a grey + alpha or RGBA PNG (grey repeated into R, G and B).
-fn decode_rgba(png_bytes: &[u8]) -> Vec<[u8; 4]> {
-    let mut reader = png::Decoder::new(std::io::Cursor::new(png_bytes))
-        .read_info()
-        .unwrap();
-    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    let pixels = &buf[..info.buffer_size()];
-    match info.color_type {
-        png::ColorType::GrayscaleAlpha => {
-            pixels.chunks(2).map(|p| [p[0], p[0], p[0], p[1]]).collect()
-        }
-        png::ColorType::Rgba => pixels.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect(),
-        other => panic!("unexpected PNG colour type {other:?}"),
-    }
-}
-
 #[test]
 fn gdals_wmts_driver_reads_the_hillshade_and_slope_tiles_pixel_for_pixel() {
     let dir = tempfile::tempdir().unwrap();
     let server = start_server();
-    let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
-        .as_u64()
-        .unwrap() as u32;
+    let maxzoom = server.layer_maxzoom("demo");
     let (lon, lat) = server.layer_centre("demo");
     let (x, y) = tile_of(lon, lat, maxzoom);
     for (style, suffix) in [("", "hillshade"), (",style=slope", "slope")] {
@@ -203,7 +182,7 @@ fn gdals_wmts_driver_reads_the_hillshade_and_slope_tiles_pixel_for_pixel() {
         let served = http_get(&server.url(&format!(
             "/layers/demo/tiles/{maxzoom}/{x}/{y}.{suffix}.png"
         )));
-        let ours = decode_rgba(&served.body);
+        let ours = png_rgba(&served.body);
         let band = |b: usize| -> Vec<f64> {
             let out = dir.path().join(format!("{suffix}_band{b}.tif"));
             run(Command::new("gdal_translate")

@@ -5,31 +5,14 @@
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{gdal_xyz, gdaldem_of_tile, gdalinfo_json, run, tile_of};
-use dsmtiles_tests::{http_get, serve_small_city, ServerProcess};
+use dsmtiles_tests::{http_get, png_rgba, serve_small_city, ServerProcess};
 
 /// The zoom below the layer's finest and the tile there at the layer's centre.
 fn centre_tile(server: &ServerProcess) -> (u32, u32, u32) {
     let (lon, lat) = server.layer_centre("demo");
-    let maxzoom = http_get(&server.url("/layers/demo/tilejson.json")).json()["maxzoom"]
-        .as_u64()
-        .unwrap() as u32;
-    let z = maxzoom - 1;
+    let z = server.layer_maxzoom("demo") - 1;
     let (x, y) = tile_of(lon, lat, z);
     (z, x, y)
-}
-
-/// RGBA pixels of a PNG.
-fn decode_rgba(png_bytes: &[u8]) -> Vec<[u8; 4]> {
-    let mut reader = png::Decoder::new(std::io::Cursor::new(png_bytes))
-        .read_info()
-        .unwrap();
-    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    assert_eq!(info.color_type, png::ColorType::Rgba);
-    buf[..info.buffer_size()]
-        .chunks(4)
-        .map(|p| [p[0], p[1], p[2], p[3]])
-        .collect()
 }
 
 /// Values of band `band` of a raster, row-major.
@@ -147,7 +130,7 @@ fn slope_pngs_are_gdaldems_colour_relief_of_the_slope_in_the_legends_colours() {
     let served = http_get(&server.url(&format!("/layers/demo/tiles/{z}/{x}/{y}.slope.png")));
     assert_eq!(served.status, 200, "{}", served.text());
     assert_eq!(served.header("content-type"), Some("image/png"));
-    let ours = decode_rgba(&served.body);
+    let ours = png_rgba(&served.body);
     assert_eq!(ours.len(), bands[0].len());
     let (mut opaque, mut colours) = (0, std::collections::HashSet::new());
     for (i, px) in ours.iter().enumerate() {
@@ -184,7 +167,7 @@ fn empty_slope_tiles_are_204_or_nodata_and_qgis_draws_the_slope_layer() {
     );
     let empty = http_get(&server.url("/layers/demo/tiles/18/0/0.slope.png?empty=tile"));
     assert_eq!(empty.status, 200);
-    assert!(decode_rgba(&empty.body).iter().all(|p| p[3] == 0));
+    assert!(png_rgba(&empty.body).iter().all(|p| p[3] == 0));
     let empty = http_get(&server.url("/layers/demo/tiles/18/0/0.slope.tif?empty=tile"));
     assert_eq!(empty.status, 200);
     let path = dir.path().join("empty.tif");

@@ -801,16 +801,7 @@ fn flat_slope_colour(server: &ServerProcess) -> [u8; 3] {
 fn slope_tile_rgba(server: &ServerProcess, tile: &str) -> Vec<[u8; 4]> {
     let response = http_get(&server.url(&format!("/layers/demo/tiles/{tile}.slope.png")));
     assert_eq!(response.status, 200, "tile {tile}: {}", response.text());
-    let mut reader = png::Decoder::new(std::io::Cursor::new(response.body))
-        .read_info()
-        .unwrap();
-    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    assert_eq!(info.color_type, png::ColorType::Rgba);
-    buf[..info.buffer_size()]
-        .chunks(4)
-        .map(|p| [p[0], p[1], p[2], p[3]])
-        .collect()
+    dsmtiles_tests::png_rgba(&response.body)
 }
 
 #[test]
