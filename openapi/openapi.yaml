@@ -315,7 +315,8 @@ paths:
       summary: |-
         A `<GDAL_WMS>` service description of a layer: GDAL's own WMS driver (any GDAL tool,
         QGIS) reads it as a Float32 EPSG:3857 raster with overviews over the layer's GeoTIFF
-        tiles, without the DSMTILES plugin: `gdalinfo http://HOST/layers/LAYER/gdal_wms.xml`.
+        tiles (heights, or with `?values=confidence` their confidence), without the DSMTILES
+        plugin: `gdalinfo http://HOST/layers/LAYER/gdal_wms.xml`.
       operationId: gdal_wms
       parameters:
       - name: layer
@@ -334,6 +335,18 @@ paths:
           enum:
           - ellipsoid
           - egm96
+      - name: values
+        in: query
+        description: |-
+          What the described raster holds: the heights (default) or their confidence (0–1,
+          the `.confidence.tif` tiles).
+        required: false
+        schema:
+          type: string
+          description: What a GDAL WMS description's raster holds.
+          enum:
+          - heights
+          - confidence
       responses:
         '200':
           description: GDAL WMS service description (TMS mini-driver)
@@ -606,6 +619,100 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: interval_m not a positive number
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.confidence.tif:
+    get:
+      tags: []
+      summary: 'Confidence GeoTIFF tile, 256 px, EPSG:3857: Float32 0 to 1 per pixel, how far the height is to be trusted (stereo layers: the share of pairwise DSMs supporting it, divided by 1 + their spread in metres; 1 where a DSM raster has data), NaN or 0 where there is no height.'
+      operationId: tile_confidence
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: 'Confidence GeoTIFF tile, 256 px, EPSG:3857: Float32 0 to 1 per pixel, how far the height is to be trusted (stereo layers: the share of pairwise DSMs supporting it, divided by 1 + their spread in metres; 1 where a DSM raster has data), NaN or 0 where there is no height.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
           content:
             application/problem+json:
               schema:
@@ -1247,6 +1354,100 @@ paths:
       responses:
         '200':
           description: Float32 GeoTIFF tile, 256 px, EPSG:3857, NaN nodata, single band.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.confidence.tif:
+    get:
+      tags: []
+      summary: Confidence GeoTIFF tile, 512 px.
+      operationId: tile_confidence_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: Confidence GeoTIFF tile, 512 px.
           headers:
             Cache-Control:
               schema:
@@ -2699,6 +2900,7 @@ components:
       - tif
       - hillshade
       - slope
+      - confidence
       - contours
     VectorLayer:
       type: object

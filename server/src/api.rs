@@ -54,6 +54,8 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         tile_slope_2x,
         tile_slope_tif,
         tile_slope_tif_2x,
+        tile_confidence,
+        tile_confidence_2x,
         tile_contours,
         jobs::create_job,
         jobs::get_job,
@@ -259,6 +261,8 @@ pub enum TileJsonFormat {
     Hillshade,
     /// Slope PNG in colours, for display (the TileJSON's `legend` says which).
     Slope,
+    /// The heights' confidence (0–1), Float32 GeoTIFF.
+    Confidence,
     /// Contour lines as Mapbox Vector Tiles (layer `contours`).
     Contours,
 }
@@ -346,6 +350,7 @@ pub async fn tilejson(
         TileJsonFormat::Tif => ("tif", None),
         TileJsonFormat::Hillshade => ("hillshade.png", None),
         TileJsonFormat::Slope => ("slope.png", None),
+        TileJsonFormat::Confidence => ("confidence.tif", None),
         TileJsonFormat::Contours => ("contours.mvt", None),
     };
     let maxzoom = layer_maxzoom(layer);
@@ -427,11 +432,25 @@ pub struct GdalWmsQuery {
     /// Heights the described tiles give: above the ellipsoid (default) or the EGM96 geoid.
     #[param(inline)]
     pub heights: Option<crate::heights::Heights>,
+    /// What the described raster holds: the heights (default) or their confidence (0–1,
+    /// the `.confidence.tif` tiles).
+    #[param(inline)]
+    pub values: Option<WmsValues>,
+}
+
+/// What a GDAL WMS description's raster holds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum WmsValues {
+    #[default]
+    Heights,
+    Confidence,
 }
 
 /// A `<GDAL_WMS>` service description of a layer: GDAL's own WMS driver (any GDAL tool,
 /// QGIS) reads it as a Float32 EPSG:3857 raster with overviews over the layer's GeoTIFF
-/// tiles, without the DSMTILES plugin: `gdalinfo http://HOST/layers/LAYER/gdal_wms.xml`.
+/// tiles (heights, or with `?values=confidence` their confidence), without the DSMTILES
+/// plugin: `gdalinfo http://HOST/layers/LAYER/gdal_wms.xml`.
 #[utoipa::path(
     get,
     path = "/layers/{layer}/gdal_wms.xml",
@@ -458,7 +477,14 @@ pub async fn gdal_wms(
         min_zoom: layer.source.min_served_zoom(),
         max_zoom: layer_maxzoom(layer),
         max_connections: state.tiles.pool.devices().len().clamp(2, 16),
-        tile_query: heights_query(query.heights),
+        tile_suffix: match query.values.unwrap_or_default() {
+            WmsValues::Heights => "tif",
+            WmsValues::Confidence => "confidence.tif",
+        },
+        tile_query: match query.values.unwrap_or_default() {
+            WmsValues::Heights => heights_query(query.heights),
+            WmsValues::Confidence => "",
+        },
     })
     .map_err(|e| ApiError::internal(format!("layer '{}': {e}", layer.name)))?;
     Ok(([(header::CONTENT_TYPE, "application/xml")], xml))
@@ -594,7 +620,7 @@ pub struct TileQuery {
     pub heights: Option<crate::heights::Heights>,
 }
 
-/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif}`.
+/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif|confidence.tif}`.
 async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
@@ -608,7 +634,7 @@ async fn tile(
     }
     let (y, size, format) = TileFormat::parse_segment(&file).ok_or_else(|| {
         ApiError::not_found(format!(
-            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png, {{y}}.slope.png, {{y}}.slope.tif (optionally with @2x before the extension) or {{y}}.contours.mvt"
+            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png, {{y}}.slope.png, {{y}}.slope.tif, {{y}}.confidence.tif (optionally with @2x before the extension) or {{y}}.contours.mvt"
         ))
     })?;
     let (z, x, y) = (
@@ -861,6 +887,18 @@ tile_doc!(
     "/layers/{layer}/tiles/{z}/{x}/{y}@2x.slope.tif",
     "image/tiff; application=geotiff",
     "Slope GeoTIFF tile, 512 px."
+);
+tile_doc!(
+    tile_confidence,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.confidence.tif",
+    "image/tiff; application=geotiff",
+    "Confidence GeoTIFF tile, 256 px, EPSG:3857: Float32 0 to 1 per pixel, how far the height is to be trusted (stereo layers: the share of pairwise DSMs supporting it, divided by 1 + their spread in metres; 1 where a DSM raster has data), NaN or 0 where there is no height."
+);
+tile_doc!(
+    tile_confidence_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.confidence.tif",
+    "image/tiff; application=geotiff",
+    "Confidence GeoTIFF tile, 512 px."
 );
 tile_doc!(
     tile_terrarium_2x,

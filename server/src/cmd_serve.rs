@@ -27,7 +27,8 @@ const CONTOUR_TILE_CACHE_MIB: u64 = 64;
 Then open http://127.0.0.1:8080/ in a browser (a map viewer per layer: relief, the height
 under the pointer, profiles), /layers and /openapi.json; in QGIS or any GDAL tool,
 DSMTILES:http://127.0.0.1:8080/layers/NAME (the driver in target/release/gdalplugins), or
-without the driver http://127.0.0.1:8080/layers/NAME/gdal_wms.xml (GDAL's WMS driver).
+without the driver http://127.0.0.1:8080/layers/NAME/gdal_wms.xml (GDAL's WMS driver;
+?values=confidence for the heights' confidence, also as {z}/{x}/{y}.confidence.tif tiles).
 Hillshades and slopes: /layers/NAME/tiles/{z}/{x}/{y}.hillshade.png, .slope.png (XYZ; slope
 in degrees as Float32 GeoTIFF: .slope.tif) and /wmts/1.0.0/WMTSCapabilities.xml (WMTS). Heights along a line: POST /layers/NAME/profile
 with a GeoJSON LineString; statistics and volumes of an area: POST /layers/NAME/statistics

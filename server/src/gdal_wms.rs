@@ -25,6 +25,8 @@ pub struct WmsLayer<'a> {
     pub max_zoom: u8,
     /// Parallel tile requests GDAL may make.
     pub max_connections: usize,
+    /// The tiles' file suffix: `tif` (heights) or `confidence.tif`.
+    pub tile_suffix: &'a str,
     /// Appended to every tile URL, e.g. `?heights=egm96`.
     pub tile_query: &'a str,
 }
@@ -74,8 +76,8 @@ pub fn service_description(layer: &WmsLayer) -> Result<String, TileError> {
     let lrx = ulx + l.tiles_x as f64 * tile_m;
     let lry = uly - l.tiles_y as f64 * tile_m;
     let url = xml_escape(&format!(
-        "{}/tiles/${{z}}/${{x}}/${{y}}.tif{}",
-        layer.layer_url, layer.tile_query
+        "{}/tiles/${{z}}/${{x}}/${{y}}.{}{}",
+        layer.layer_url, layer.tile_suffix, layer.tile_query
     ));
     Ok(format!(
         r#"<GDAL_WMS>
@@ -161,6 +163,7 @@ mod tests {
             min_zoom: 0,
             max_zoom: 19,
             max_connections: 4,
+            tile_suffix: "tif",
             tile_query: "",
         })
         .unwrap();

@@ -37,6 +37,8 @@ pub enum TileFormat {
     Slope,
     /// Slope in degrees, Float32 GeoTIFF.
     SlopeTiff,
+    /// The heights' confidence (0–1), Float32 GeoTIFF.
+    ConfidenceTiff,
 }
 
 impl TileFormat {
@@ -49,12 +51,15 @@ impl TileFormat {
             Self::Hillshade => "hillshade.png",
             Self::Slope => "slope.png",
             Self::SlopeTiff => "slope.tif",
+            Self::ConfidenceTiff => "confidence.tif",
         }
     }
 
     pub fn content_type(self) -> &'static str {
         match self {
-            Self::GeoTiff | Self::SlopeTiff => "image/tiff; application=geotiff",
+            Self::GeoTiff | Self::SlopeTiff | Self::ConfidenceTiff => {
+                "image/tiff; application=geotiff"
+            }
             Self::TerrainRgb | Self::Terrarium | Self::Hillshade | Self::Slope => "image/png",
         }
     }
@@ -65,10 +70,11 @@ impl TileFormat {
         matches!(self, Self::Hillshade | Self::Slope | Self::SlopeTiff)
     }
 
-    /// The height reference the encoding depends on: a hillshade or a slope is the same
-    /// from either (the geoid is flat over a tile), so it is computed and cached once.
+    /// The height reference the encoding depends on: a hillshade, a slope or a confidence
+    /// is the same from either (the geoid is flat over a tile), so it is computed and cached
+    /// once.
     fn encoded_reference(self, heights: HeightReference) -> HeightReference {
-        if self.is_relief() {
+        if self.is_relief() || self == Self::ConfidenceTiff {
             HeightReference::Ellipsoid
         } else {
             heights
@@ -85,6 +91,8 @@ impl TileFormat {
             (s, Self::Slope)
         } else if let Some(s) = segment.strip_suffix(".slope.tif") {
             (s, Self::SlopeTiff)
+        } else if let Some(s) = segment.strip_suffix(".confidence.tif") {
+            (s, Self::ConfidenceTiff)
         } else if let Some(s) = segment.strip_suffix(".png") {
             (s, Self::TerrainRgb)
         } else if let Some(s) = segment.strip_suffix(".tif") {
@@ -692,6 +700,13 @@ fn encode(
             TiffCompression::Deflate,
         )
         .map_err(|e| failed(e.to_string())),
+        TileFormat::ConfidenceTiff => encode_geotiff(
+            &data.confidence,
+            &tile.pixel_grid(size),
+            TileBand::Confidence,
+            TiffCompression::Deflate,
+        )
+        .map_err(|e| failed(e.to_string())),
         TileFormat::TerrainRgb => {
             encode_png(&data.heights, RgbEncoding::TerrainRgb, nodata_height_m)
                 .map_err(|e| failed(e.to_string()))
@@ -764,6 +779,10 @@ mod tests {
         assert_eq!(
             TileFormat::parse_segment("7.slope.tif"),
             Some(("7", TileSize::Standard, TileFormat::SlopeTiff))
+        );
+        assert_eq!(
+            TileFormat::parse_segment("7@2x.confidence.tif"),
+            Some(("7", TileSize::Retina, TileFormat::ConfidenceTiff))
         );
         assert_eq!(TileFormat::parse_segment("7.jpg"), None);
     }

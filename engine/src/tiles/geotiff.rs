@@ -50,6 +50,8 @@ pub enum TileBand {
     Heights(HeightReference),
     /// Slope of the surface, degrees from horizontal.
     SlopeDeg,
+    /// Confidence of the heights, 0 to 1.
+    Confidence,
 }
 
 impl Default for TileBand {
@@ -67,15 +69,26 @@ fn band_metadata(band: TileBand) -> String {
                 reference.vertical_reference()
             ),
             reference.description(),
-            "m",
+            Some("m"),
         ),
-        TileBand::SlopeDeg => (String::new(), "slope, degrees from horizontal", "degree"),
+        TileBand::SlopeDeg => (
+            String::new(),
+            "slope, degrees from horizontal",
+            Some("degree"),
+        ),
+        TileBand::Confidence => (
+            String::new(),
+            "confidence of the height, 0 (none) to 1 (every pair agrees, no spread)",
+            None,
+        ),
     };
+    let unit = unit
+        .map(|u| format!("<Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">{u}</Item>"))
+        .unwrap_or_default();
     format!(
         "<GDALMetadata>{dataset_items}\
          <Item name=\"DESCRIPTION\" sample=\"0\" role=\"description\">{description}</Item>\
-         <Item name=\"UNITTYPE\" sample=\"0\" role=\"unittype\">{unit}</Item>\
-         </GDALMetadata>"
+         {unit}</GDALMetadata>"
     )
 }
 
