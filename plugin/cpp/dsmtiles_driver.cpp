@@ -44,7 +44,7 @@ class DSMTILESRasterBand final : public GDALPamRasterBand {
                      int buf_y_size, GDALDataType buf_type, GSpacing pixel_space, GSpacing line_space,
                      GDALRasterIOExtraArg *extra) override;
     double GetNoDataValue(int *success) override;
-    const char *GetUnitType() override { return "m"; }
+    const char *GetUnitType() override;
     int GetOverviewCount() override;
     GDALRasterBand *GetOverview(int index) override;
     CPLErr ComputeRasterMinMax(int approx_ok, double *min_max) override;
@@ -111,7 +111,8 @@ bool DSMTILESDataset::Init() {
     geotransform_[5] = full[5] * scale;
     SetBand(1, new DSMTILESRasterBand(this, level_));
     SetMetadataItem("ZOOM", CPLSPrintf("%d", zoom));
-    SetMetadataItem("VERTICAL_REFERENCE", dsmtiles_height_label(connection_, 1));
+    const char *reference = dsmtiles_height_label(connection_, 1);
+    if (reference[0] != '\0') SetMetadataItem("VERTICAL_REFERENCE", reference);
     return true;
 }
 
@@ -188,6 +189,10 @@ double DSMTILESRasterBand::GetNoDataValue(int *success) {
     return std::numeric_limits<double>::quiet_NaN();
 }
 
+const char *DSMTILESRasterBand::GetUnitType() {
+    return dsmtiles_height_label(static_cast<DSMTILESDataset *>(poDS)->connection(), 2);
+}
+
 int DSMTILESRasterBand::GetOverviewCount() {
     if (level_ != 0) return 0;
     return static_cast<DSMTILESDataset *>(poDS)->overview_count();
@@ -234,6 +239,9 @@ extern "C" void dsmtiles_register_driver() {
         "  <Option name='TOKEN' type='string' description='Bearer token sent in the Authorization header'/>"
         "  <Option name='HEIGHTS' type='string-select' description='Heights above the ellipsoid or the EGM96 geoid' default='ELLIPSOID'>"
         "    <Value>ELLIPSOID</Value><Value>EGM96</Value>"
+        "  </Option>"
+        "  <Option name='VALUES' type='string-select' description='The heights, or their confidence (0 to 1)' default='HEIGHTS'>"
+        "    <Value>HEIGHTS</Value><Value>CONFIDENCE</Value>"
         "  </Option>"
         "</OpenOptionList>");
     driver->pfnIdentify = DSMTILESDataset::Identify;

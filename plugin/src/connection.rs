@@ -20,6 +20,8 @@ pub struct OpenOptions {
     pub token: Option<String>,
     /// Heights above the EGM96 geoid (the server converts them) instead of the ellipsoid.
     pub geoid_heights: bool,
+    /// The heights' confidence (0–1, the `.confidence.tif` tiles) instead of the heights.
+    pub confidence: bool,
 }
 
 impl Default for OpenOptions {
@@ -31,6 +33,7 @@ impl Default for OpenOptions {
             userpwd: None,
             token: None,
             geoid_heights: false,
+            confidence: false,
         }
     }
 }
@@ -62,7 +65,14 @@ impl OpenOptions {
                         _ => return Err(format!("open option HEIGHTS={value}: expected ELLIPSOID or EGM96")),
                     }
                 }
-                other => return Err(format!("unknown open option '{other}' (known: MAXZOOM, TIMEOUT, MAX_CONNECTIONS, USERPWD, TOKEN, HEIGHTS)")),
+                "VALUES" => {
+                    options.confidence = match value.trim().to_ascii_uppercase().as_str() {
+                        "HEIGHTS" => false,
+                        "CONFIDENCE" => true,
+                        _ => return Err(format!("open option VALUES={value}: expected HEIGHTS or CONFIDENCE")),
+                    }
+                }
+                other => return Err(format!("unknown open option '{other}' (known: MAXZOOM, TIMEOUT, MAX_CONNECTIONS, USERPWD, TOKEN, HEIGHTS, VALUES)")),
             }
         }
         Ok(options)
@@ -106,12 +116,19 @@ type TileKey = (u32, u32, u32);
 const PREFETCH_LIMIT: usize = 256;
 
 impl Connection {
-    /// The band description and the vertical reference of the heights read.
-    pub fn height_labels(&self) -> (&'static std::ffi::CStr, &'static std::ffi::CStr) {
-        if self.options.geoid_heights {
-            (c"height above the EGM96 geoid", c"EGM96 geoid")
+    /// The band's description, the heights' vertical reference ("" for a confidence) and
+    /// the band's unit ("" for a confidence).
+    pub fn band_labels(&self) -> [&'static std::ffi::CStr; 3] {
+        if self.options.confidence {
+            [c"confidence of the height, 0 to 1", c"", c""]
+        } else if self.options.geoid_heights {
+            [c"height above the EGM96 geoid", c"EGM96 geoid", c"m"]
         } else {
-            (c"height above the WGS 84 ellipsoid", c"WGS 84 ellipsoid")
+            [
+                c"height above the WGS 84 ellipsoid",
+                c"WGS 84 ellipsoid",
+                c"m",
+            ]
         }
     }
 
@@ -146,9 +163,13 @@ impl Connection {
         let tilejson = connection.get_json("tilejson.json")?;
         connection.layer = parse_tilejson(&tilejson)?;
         // The server's range is ellipsoidal: a geoid layer reports none rather than a wrong one.
-        if !connection.options.geoid_heights {
-            connection.layer.height_range_m = connection.height_range_from_layer_list();
-        }
+        connection.layer.height_range_m = if connection.options.confidence {
+            Some((0.0, 1.0))
+        } else if connection.options.geoid_heights {
+            None
+        } else {
+            connection.height_range_from_layer_list()
+        };
         let max_zoom = connection
             .options
             .max_zoom
@@ -257,12 +278,12 @@ impl Connection {
     }
 
     fn fetch_tile(&self, zoom: u32, x: u32, y: u32) -> Result<TileRead, String> {
-        let query = if self.options.geoid_heights {
-            "?heights=egm96"
-        } else {
-            ""
+        let (suffix, query) = match (self.options.confidence, self.options.geoid_heights) {
+            (true, _) => ("confidence.tif", ""),
+            (false, true) => ("tif", "?heights=egm96"),
+            (false, false) => ("tif", ""),
         };
-        let path = format!("tiles/{zoom}/{x}/{y}.tif{query}");
+        let path = format!("tiles/{zoom}/{x}/{y}.{suffix}{query}");
         let response = self
             .request(&path)
             .call()
@@ -408,6 +429,15 @@ mod tests {
         assert!(OpenOptions::parse(["MAXZOOM=high"])
             .unwrap_err()
             .contains("whole number"));
+        assert!(
+            OpenOptions::parse(["values=confidence"])
+                .unwrap()
+                .confidence
+        );
+        assert!(!OpenOptions::parse(["VALUES=HEIGHTS"]).unwrap().confidence);
+        assert!(OpenOptions::parse(["VALUES=slope"])
+            .unwrap_err()
+            .contains("expected HEIGHTS or CONFIDENCE"));
     }
 
     #[test]

@@ -209,7 +209,8 @@ pub unsafe extern "C" fn dsmtiles_height_range(
     }
 }
 
-/// The band description (`which` 0) or the vertical reference (`which` 1) of the heights.
+/// The band's description (`which` 0), the heights' vertical reference (1; "" for a
+/// confidence) or the band's unit (2; "" for a confidence).
 ///
 /// # Safety
 /// `connection` is a live handle.
@@ -219,12 +220,8 @@ pub unsafe extern "C" fn dsmtiles_height_label(
     which: c_int,
 ) -> *const c_char {
     // SAFETY: live handle per the contract.
-    let (description, reference) = unsafe { &*connection }.height_labels();
-    if which == 0 {
-        description.as_ptr()
-    } else {
-        reference.as_ptr()
-    }
+    let labels = unsafe { &*connection }.band_labels();
+    labels[usize::try_from(which).unwrap_or(0).min(2)].as_ptr()
 }
 
 /// The tile behind block (`block_x`, `block_y`) of a level.

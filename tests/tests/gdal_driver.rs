@@ -470,6 +470,64 @@ fn geoid_heights_through_the_plugin_and_the_wms_description() {
     );
 }
 
+/// `-oo VALUES=CONFIDENCE` reads the heights' confidence: the point query's, labelled as
+/// a confidence (no unit, no vertical reference).
+#[test]
+fn the_plugin_reads_the_confidence_with_values_confidence() {
+    let server = start_server();
+    let conn = connection(&server);
+    let (lon, lat, _) = flat_pixel(&server, &conn);
+    let read: f64 = gdal_ok(
+        "gdallocationinfo",
+        &[
+            "-valonly",
+            "-wgs84",
+            "-oo",
+            "VALUES=CONFIDENCE",
+            &conn,
+            &lon.to_string(),
+            &lat.to_string(),
+        ],
+    )
+    .trim()
+    .parse()
+    .expect("gdallocationinfo prints a number");
+    let point = http_get(&server.url(&format!("/layers/demo/point?lon={lon}&lat={lat}"))).json();
+    let served = point["confidence"].as_f64().expect("confidence");
+    assert!(
+        (read - served).abs() < 1e-6,
+        "plugin {read}, /point {served}"
+    );
+    let info: serde_json::Value = serde_json::from_str(&gdal_ok(
+        "gdalinfo",
+        &["-json", "-mm", "-oo", "VALUES=CONFIDENCE", &conn],
+    ))
+    .unwrap();
+    let band = &info["bands"][0];
+    assert_eq!(
+        band["description"], "confidence of the height, 0 to 1",
+        "{info}"
+    );
+    assert!(band.get("unit").is_none(), "{info}");
+    assert!(
+        info["metadata"][""].get("VERTICAL_REFERENCE").is_none(),
+        "{info}"
+    );
+    // A DSM raster's heights are measured: confidence 1 wherever it has data.
+    assert_eq!(
+        (band["computedMin"].as_f64(), band["computedMax"].as_f64()),
+        (Some(1.0), Some(1.0)),
+        "{info}"
+    );
+    let bad = gdal_command("gdalinfo", &["-oo", "VALUES=SLOPE", &conn], true);
+    assert!(!bad.status.success());
+    assert!(
+        stderr(&bad).contains("expected HEIGHTS or CONFIDENCE"),
+        "{}",
+        stderr(&bad)
+    );
+}
+
 #[test]
 fn a_server_that_goes_away_mid_read_gives_a_gdal_error_not_a_hang() {
     let server = start_server();
