@@ -1,5 +1,5 @@
 // dsmtiles map viewer: one layer's Float32 GeoTIFF tiles, decoded in the browser and drawn
-// as colour relief with hillshade, or as slope. No external scripts: it talks only to this server.
+// as colour relief with hillshade, slope or confidence. No external scripts: it talks only to this server.
 "use strict";
 
 const EARTH_RADIUS_M = 6378137;
@@ -25,6 +25,15 @@ const RAMP = [
   [0.7, [232, 190, 100]],
   [0.88, [190, 120, 80]],
   [1.0, [250, 250, 250]],
+];
+
+/** The confidence style's colours (0 to 1): dark where no pair agrees, light where all do. */
+const CONFIDENCE_RAMP = [
+  [0.0, [68, 1, 84]],
+  [0.25, [59, 82, 139]],
+  [0.5, [33, 145, 140]],
+  [0.75, [94, 201, 98]],
+  [1.0, [253, 231, 37]],
 ];
 
 const layerName = document.querySelector('meta[name="dsmtiles-layer"]').content;
@@ -208,8 +217,10 @@ function heightsQuery(separator = "?") {
   return ui.heights.value === "egm96" ? `${separator}heights=egm96` : "";
 }
 
-function tileKey(z, x, y) {
-  return `${z}/${x}/${y}${heightsQuery()}`;
+/** A tile's URL: its heights (`.tif`, in the chosen reference) or their confidence. */
+function tileUrl(z, x, y, values) {
+  const tile = `${layerPath}/tiles/${z}/${x}/${y}`;
+  return serviceUrl(values === "confidence" ? `${tile}.confidence.tif` : `${tile}.tif${heightsQuery()}`);
 }
 
 async function problemDetail(response) {
@@ -242,8 +253,8 @@ function evictTiles() {
   for (const [key] of settled.slice(0, excess)) tiles.delete(key);
 }
 
-function loadTile(z, x, y) {
-  const key = tileKey(z, x, y);
+function loadTile(z, x, y, values) {
+  const key = tileUrl(z, x, y, values);
   let entry = tiles.get(key);
   if (entry && !(entry.state === "failed" && performance.now() - entry.usedAt > RETRY_FAILED_MS)) {
     if (entry.state !== "failed") entry.usedAt = performance.now();
@@ -251,8 +262,7 @@ function loadTile(z, x, y) {
   }
   entry = { state: "loading", data: null, usedAt: performance.now() };
   tiles.set(key, entry);
-  const url = serviceUrl(`${layerPath}/tiles/${z}/${x}/${y}.tif${heightsQuery()}`);
-  fetchRetryingWhenBusy(url)
+  fetchRetryingWhenBusy(key)
     .then(async (response) => {
       if (response.status === 204) {
         entry.state = "empty";
@@ -283,8 +293,9 @@ function scheduleDraw() {
   });
 }
 
-/** The visible tiles of zoom z as a grid, loading those not yet asked for. */
-function visibleTiles(z) {
+/** The visible tiles of zoom z as a grid, loading those not yet asked for: their heights,
+ * or with `values` "confidence" their confidence. */
+function visibleTiles(z, values = "heights") {
   const span = (2 * HALF_WORLD_M) / 2 ** z;
   const [x0, y1] = canvasToMercator(0, 0);
   const [x1, y0] = canvasToMercator(canvas.width, canvas.height);
@@ -297,7 +308,7 @@ function visibleTiles(z) {
   const grid = { z, tx0, ty0, nx: tx1 - tx0 + 1, ny: ty1 - ty0 + 1, cells: [], pending: 0 };
   for (let ty = ty0; ty <= ty1; ty++) {
     for (let tx = tx0; tx <= tx1; tx++) {
-      const entry = loadTile(z, tx, ty);
+      const entry = loadTile(z, tx, ty, values);
       if (entry.state === "loading") grid.pending++;
       grid.cells.push(entry.state === "ready" ? entry.data : null);
     }
@@ -331,20 +342,21 @@ function sampleHeight(grid, gx, gy) {
   return pixelHeight(grid, Math.round(gx), Math.round(gy));
 }
 
-function viewHeights(grid) {
+/** The grid's values (heights or confidence) at the canvas's pixel centres, bilinear. */
+function viewValues(grid) {
   const { width, height } = canvas;
   const pixelM = (2 * HALF_WORLD_M) / 2 ** grid.z / TILE_PX;
   const res = metresPerPixel();
-  const heights = new Float32Array(width * height);
+  const values = new Float32Array(width * height);
   for (let py = 0; py < height; py++) {
     const my = view.centreY - (py + 0.5 - height / 2) * res;
     const gy = (HALF_WORLD_M - my) / pixelM - 0.5;
     for (let px = 0; px < width; px++) {
       const mx = view.centreX + (px + 0.5 - width / 2) * res;
-      heights[py * width + px] = sampleHeight(grid, (mx + HALF_WORLD_M) / pixelM - 0.5, gy);
+      values[py * width + px] = sampleHeight(grid, (mx + HALF_WORLD_M) / pixelM - 0.5, gy);
     }
   }
-  return heights;
+  return values;
 }
 
 /** 2nd and 98th percentiles of the finite heights (every 7th pixel). */
@@ -383,7 +395,8 @@ function cssGradient(stops) {
   return `linear-gradient(to right, ${parts.join(", ")})`;
 }
 
-function shade(heights, range) {
+/** The view's pixels in the style: `heights` shaded, or `confidence` in its colours. */
+function shade(heights, range, confidence) {
   const { width, height } = canvas;
   const image = ctx.createImageData(width, height);
   const res = metresPerPixel();
@@ -408,7 +421,11 @@ function shade(heights, range) {
       const lit = Math.max(0, (-dzdx * sun[0] - dzdy * sun[1] + sun[2]) / Math.hypot(dzdx, dzdy, 1));
       let rgb;
       if (mode === "hillshade") rgb = [255 * lit, 255 * lit, 255 * lit];
-      else if (mode === "slope") {
+      else if (mode === "confidence") {
+        const c = confidence[i];
+        if (!Number.isFinite(c)) continue;
+        rgb = stopsColour(CONFIDENCE_RAMP, c);
+      } else if (mode === "slope") {
         rgb = stopsColour(slopeStops, (Math.atan(Math.hypot(dzdx, dzdy)) * 180) / Math.PI);
       } else {
         const colour = rampColour((h - range[0]) / (range[1] - range[0]));
@@ -546,7 +563,11 @@ function drawLegend(range) {
   const mode = ui.shading.value;
   ui.legend.hidden = mode === "hillshade";
   ui.legend.dataset.style = mode;
-  if (mode === "slope") {
+  if (mode === "confidence") {
+    ui.legendLow.textContent = "0";
+    ui.legendHigh.textContent = "1 confidence";
+    ui.legendRamp.style.background = cssGradient(CONFIDENCE_RAMP);
+  } else if (mode === "slope") {
     ui.legendLow.textContent = `${slopeStops[0][0]}°`;
     ui.legendHigh.textContent = `${slopeStops[slopeStops.length - 1][0]}° slope`;
     ui.legendRamp.style.background = cssGradient(slopeStops);
@@ -561,13 +582,15 @@ let lastGrid = null;
 
 function draw() {
   const grid = visibleTiles(tileZoom());
+  const confidenceGrid = ui.shading.value === "confidence" ? visibleTiles(grid.z, "confidence") : null;
   evictTiles();
   lastGrid = grid;
-  const heights = viewHeights(grid);
+  const heights = viewValues(grid);
   const range = heightRange(heights);
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (range) {
-    ctx.putImageData(shade(heights, range), 0, 0);
+    const confidence = confidenceGrid && viewValues(confidenceGrid);
+    ctx.putImageData(shade(heights, range, confidence), 0, 0);
     drawLegend(range);
   } else {
     ui.legend.hidden = true;
@@ -579,9 +602,10 @@ function draw() {
   drawArea();
   const failed = [...tiles.values()].filter((t) => t.state === "failed").length;
   document.body.dataset.tileZoom = String(grid.z);
-  if (grid.pending > 0) {
+  const pending = grid.pending + (confidenceGrid ? confidenceGrid.pending : 0);
+  if (pending > 0) {
     document.body.dataset.state = "loading";
-    if (!ui.status.classList.contains("error")) setStatus(`loading ${grid.pending} tile(s)…`);
+    if (!ui.status.classList.contains("error")) setStatus(`loading ${pending} tile(s)…`);
   } else {
     document.body.dataset.state = "ready";
     if (failed === 0 && !ui.status.classList.contains("error")) {

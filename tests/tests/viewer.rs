@@ -876,3 +876,117 @@ fn the_slope_style_draws_the_slope_tiles_colours_with_their_legend() {
         "median {median}, 3rd quartile {upper_quartile}: {differences:?}"
     );
 }
+
+#[test]
+fn the_confidence_style_draws_each_pixels_confidence_in_its_colours() {
+    let dir = tempfile::tempdir().unwrap();
+    // A stereo layer (three views of one pass), whose confidence varies.
+    let scene = dsmtiles_tests::simulate_scene(
+        dir.path(),
+        &[
+            "--size",
+            "320",
+            "--views",
+            "3",
+            "--seed",
+            "3",
+            "--same-pass",
+        ],
+    );
+    let layer = format!("city={}", scene.join("view_*.tif").display());
+    let server = ServerProcess::start(&["--layer", &layer]);
+    let z = server.layer_maxzoom("city");
+    let (lon, lat) = server.layer_centre("city");
+    // The view centred so that at the tiles' zoom every canvas pixel centre is a tile pixel
+    // centre (on a pixel corner where the canvas has an even number of pixels, on a centre
+    // where odd): the page's bilinear sampling then returns the pixels' own values.
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url(&format!("/layers/city/viewer#{z}/{lat}/{lon}")));
+    wait_until_drawn(&browser);
+    let size = browser.execute(
+        "const c = document.getElementById('map'); return [c.width, c.height];",
+        json!([]),
+    );
+    let odd = |k: usize| (size[k].as_u64().unwrap() % 2) as f64 / 2.0;
+    let (gx, gy) = global_pixel(lon, lat, z);
+    let world_px = 256.0 * 2f64.powi(z as i32);
+    let centre_lon = (gx as f64 + odd(0)) / world_px * 360.0 - 180.0;
+    let centre_lat = (PI * (1.0 - 2.0 * (gy as f64 + odd(1)) / world_px))
+        .sinh()
+        .atan()
+        .to_degrees();
+    browser.goto("about:blank");
+    browser.goto(&server.url(&format!(
+        "/layers/city/viewer#{z}/{centre_lat:.10}/{centre_lon:.10}"
+    )));
+    wait_until_drawn(&browser);
+    browser.click("#shading option[value='confidence']");
+    browser.wait_for(
+        "return document.getElementById('legend').dataset.style === 'confidence'",
+        Duration::from_secs(10),
+    );
+    wait_until_drawn(&browser);
+    let legend = browser.execute(
+        "return [document.getElementById('legend-low').textContent, \
+                 document.getElementById('legend-high').textContent]",
+        json!([]),
+    );
+    assert_eq!(legend, json!(["0", "1 confidence"]));
+
+    // What the page drew, read back from its canvas, against the tile pixel under each.
+    let (width_px, height_px) = (size[0].as_u64().unwrap(), size[1].as_u64().unwrap());
+    let drawn = |px: u64, py: u64| -> Vec<f64> {
+        let v = browser.execute(
+            "return Array.from(document.getElementById('map').getContext('2d')\
+             .getImageData(arguments[0], arguments[1], 1, 1).data)",
+            json!([px, py]),
+        );
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_f64().unwrap())
+            .collect()
+    };
+    let mut tiles = std::collections::HashMap::new();
+    let (mut compared, mut distinct) = (0, std::collections::BTreeSet::new());
+    for j in 0..8 {
+        for i in 0..8 {
+            let (px, py) = (width_px * (6 + i) / 20, height_px * (6 + j) / 20);
+            let (tx_px, ty_px) = (gx + px - width_px / 2, gy + py - height_px / 2);
+            let tile = format!("{z}/{}/{}", tx_px / 256, ty_px / 256);
+            let (col, row) = ((tx_px % 256) as usize, (ty_px % 256) as usize);
+            let values = tiles.entry(tile.clone()).or_insert_with(|| {
+                let response =
+                    http_get(&server.url(&format!("/layers/city/tiles/{tile}.confidence.tif")));
+                assert_eq!(response.status, 200, "{tile}: {}", response.text());
+                let path = dir.path().join(format!("{}.tif", tile.replace('/', "_")));
+                std::fs::write(&path, &response.body).unwrap();
+                dsmtiles_tests::gdal::gdal_xyz(&path)
+                    .into_iter()
+                    .map(|p| p.2)
+                    .collect::<Vec<f64>>()
+            });
+            let confidence = values[row * 256 + col];
+            let shown = drawn(px, py);
+            if confidence.is_nan() || shown[3] == 0.0 {
+                continue;
+            }
+            let expected = browser.execute(
+                "return stopsColour(CONFIDENCE_RAMP, arguments[0]).map(Math.round)",
+                json!([confidence]),
+            );
+            for k in 0..3 {
+                let want = expected[k].as_f64().unwrap();
+                assert!(
+                    (shown[k] - want).abs() <= 1.0,
+                    "canvas ({px}, {py}), tile {tile} pixel ({col}, {row}): confidence \
+                     {confidence} is {expected}, the page shows {shown:?}"
+                );
+            }
+            compared += 1;
+            distinct.insert((confidence * 100.0).round() as i64);
+        }
+    }
+    assert!(compared >= 30, "{compared} pixels compared");
+    assert!(distinct.len() >= 3, "confidences compared: {distinct:?}");
+}
