@@ -623,6 +623,100 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.aspect.tif:
+    get:
+      tags: []
+      summary: 'Aspect GeoTIFF tile, 256 px, EPSG:3857: Float32 degrees clockwise from north (0 ≤ a < 360), the compass direction the surface faces downhill (Horn''s gradient, as gdaldem aspect), NaN where flat or without data, computed with the neighbouring tiles'' edges.'
+      operationId: tile_aspect_tif
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: 'Aspect GeoTIFF tile, 256 px, EPSG:3857: Float32 degrees clockwise from north (0 ≤ a < 360), the compass direction the surface faces downhill (Horn''s gradient, as gdaldem aspect), NaN where flat or without data, computed with the neighbouring tiles'' edges.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/tiles/{z}/{x}/{y}.confidence.tif:
     get:
       tags: []
@@ -1354,6 +1448,100 @@ paths:
       responses:
         '200':
           description: Float32 GeoTIFF tile, 256 px, EPSG:3857, NaN nodata, single band.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/tiff; application=geotiff:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.aspect.tif:
+    get:
+      tags: []
+      summary: Aspect GeoTIFF tile, 512 px.
+      operationId: tile_aspect_tif_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: Aspect GeoTIFF tile, 512 px.
           headers:
             Cache-Control:
               schema:

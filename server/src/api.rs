@@ -54,6 +54,8 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         tile_slope_2x,
         tile_slope_tif,
         tile_slope_tif_2x,
+        tile_aspect_tif,
+        tile_aspect_tif_2x,
         tile_confidence,
         tile_confidence_2x,
         tile_contours,
@@ -620,7 +622,7 @@ pub struct TileQuery {
     pub heights: Option<crate::heights::Heights>,
 }
 
-/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif|confidence.tif}`.
+/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif|aspect.tif|confidence.tif}`.
 async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
@@ -634,7 +636,7 @@ async fn tile(
     }
     let (y, size, format) = TileFormat::parse_segment(&file).ok_or_else(|| {
         ApiError::not_found(format!(
-            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png, {{y}}.slope.png, {{y}}.slope.tif, {{y}}.confidence.tif (optionally with @2x before the extension) or {{y}}.contours.mvt"
+            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png, {{y}}.slope.png, {{y}}.slope.tif, {{y}}.aspect.tif, {{y}}.confidence.tif (optionally with @2x before the extension) or {{y}}.contours.mvt"
         ))
     })?;
     let (z, x, y) = (
@@ -887,6 +889,18 @@ tile_doc!(
     "/layers/{layer}/tiles/{z}/{x}/{y}@2x.slope.tif",
     "image/tiff; application=geotiff",
     "Slope GeoTIFF tile, 512 px."
+);
+tile_doc!(
+    tile_aspect_tif,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.aspect.tif",
+    "image/tiff; application=geotiff",
+    "Aspect GeoTIFF tile, 256 px, EPSG:3857: Float32 degrees clockwise from north (0 ≤ a < 360), the compass direction the surface faces downhill (Horn's gradient, as gdaldem aspect), NaN where flat or without data, computed with the neighbouring tiles' edges."
+);
+tile_doc!(
+    tile_aspect_tif_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.aspect.tif",
+    "image/tiff; application=geotiff",
+    "Aspect GeoTIFF tile, 512 px."
 );
 tile_doc!(
     tile_confidence,

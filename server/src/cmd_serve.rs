@@ -30,7 +30,8 @@ DSMTILES:http://127.0.0.1:8080/layers/NAME (the driver in target/release/gdalplu
 without the driver http://127.0.0.1:8080/layers/NAME/gdal_wms.xml (GDAL's WMS driver;
 ?values=confidence for the heights' confidence, also as {z}/{x}/{y}.confidence.tif tiles).
 Hillshades and slopes: /layers/NAME/tiles/{z}/{x}/{y}.hillshade.png, .slope.png (XYZ; slope
-in degrees as Float32 GeoTIFF: .slope.tif) and /wmts/1.0.0/WMTSCapabilities.xml (WMTS). Heights along a line: POST /layers/NAME/profile
+in degrees as Float32 GeoTIFF: .slope.tif, aspect: .aspect.tif) and
+/wmts/1.0.0/WMTSCapabilities.xml (WMTS). Heights along a line: POST /layers/NAME/profile
 with a GeoJSON LineString; statistics and volumes of an area: POST /layers/NAME/statistics
 with a Polygon; contour lines of a box as GeoJSON (QGIS opens the URL as a vector layer):
 GET /layers/NAME/contours?bbox=W,S,E,N&interval_m=5, or as vector tiles (MVT):

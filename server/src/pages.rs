@@ -109,7 +109,8 @@ pub async fn index(State(state): State<SharedState>) -> Response {
          <p>Every layer is also served as XYZ tiles (<code>.tif</code> Float32 GeoTIFF, \
          <code>.png</code> Terrain-RGB, <code>.terrarium.png</code>), to QGIS and GDAL through \
          its GDAL WMS description or the DSMTILES driver, as hillshades and slopes (XYZ \
-         <code>.hillshade.png</code>, <code>.slope.png</code>, <code>.slope.tif</code>; and to WMTS clients \
+         <code>.hillshade.png</code>, <code>.slope.png</code>, <code>.slope.tif</code>, aspect \
+         <code>.aspect.tif</code>; and to WMTS clients \
          (<a href=\"wmts/1.0.0/WMTSCapabilities.xml\">capabilities</a>)), as contour lines \
          (GeoJSON of a box, or vector tiles <code>.contours.mvt</code>), and by point, \
          profile and area-statistics queries: see the <a href=\"openapi.json\">OpenAPI document</a>.</p></main></body></html>\n",

@@ -14,7 +14,7 @@ use axum::body::Bytes;
 use engine::gis::{Geoid, HeightReference};
 use engine::tiles::geotiff::{encode_geotiff, TiffCompression, TileBand};
 use engine::tiles::hillshade::{encode_hillshade_png, hillshade};
-use engine::tiles::slope::{encode_slope_png, slope_deg};
+use engine::tiles::slope::{aspect_deg, encode_slope_png, slope_deg};
 use engine::tiles::terrain_rgb::{encode_png, RgbEncoding};
 use engine::tiles::{TileId, TileSize};
 use moka::future::Cache;
@@ -37,6 +37,8 @@ pub enum TileFormat {
     Slope,
     /// Slope in degrees, Float32 GeoTIFF.
     SlopeTiff,
+    /// Aspect in degrees from north, Float32 GeoTIFF.
+    AspectTiff,
     /// The heights' confidence (0–1), Float32 GeoTIFF.
     ConfidenceTiff,
 }
@@ -51,13 +53,14 @@ impl TileFormat {
             Self::Hillshade => "hillshade.png",
             Self::Slope => "slope.png",
             Self::SlopeTiff => "slope.tif",
+            Self::AspectTiff => "aspect.tif",
             Self::ConfidenceTiff => "confidence.tif",
         }
     }
 
     pub fn content_type(self) -> &'static str {
         match self {
-            Self::GeoTiff | Self::SlopeTiff | Self::ConfidenceTiff => {
+            Self::GeoTiff | Self::SlopeTiff | Self::AspectTiff | Self::ConfidenceTiff => {
                 "image/tiff; application=geotiff"
             }
             Self::TerrainRgb | Self::Terrarium | Self::Hillshade | Self::Slope => "image/png",
@@ -67,7 +70,10 @@ impl TileFormat {
     /// Whether the encoding shows the surface's shape from its 3×3 gradients, computed with
     /// a ring of the neighbouring tiles' heights.
     fn is_relief(self) -> bool {
-        matches!(self, Self::Hillshade | Self::Slope | Self::SlopeTiff)
+        matches!(
+            self,
+            Self::Hillshade | Self::Slope | Self::SlopeTiff | Self::AspectTiff
+        )
     }
 
     /// The height reference the encoding depends on: a hillshade, a slope or a confidence
@@ -91,6 +97,8 @@ impl TileFormat {
             (s, Self::Slope)
         } else if let Some(s) = segment.strip_suffix(".slope.tif") {
             (s, Self::SlopeTiff)
+        } else if let Some(s) = segment.strip_suffix(".aspect.tif") {
+            (s, Self::AspectTiff)
         } else if let Some(s) = segment.strip_suffix(".confidence.tif") {
             (s, Self::ConfidenceTiff)
         } else if let Some(s) = segment.strip_suffix(".png") {
@@ -714,7 +722,10 @@ fn encode(
         TileFormat::Terrarium => encode_png(&data.heights, RgbEncoding::Terrarium, nodata_height_m)
             .map_err(|e| failed(e.to_string())),
         // Without neighbours: the edge pixels stay nodata (used for empty tiles).
-        TileFormat::Hillshade | TileFormat::Slope | TileFormat::SlopeTiff => {
+        TileFormat::Hillshade
+        | TileFormat::Slope
+        | TileFormat::SlopeTiff
+        | TileFormat::AspectTiff => {
             let padded = pad_with_neighbours(&data.heights, [[None; 3]; 3]);
             encode_relief_of(&padded, tile, size, format)
         }
@@ -740,6 +751,13 @@ fn encode_relief_of(
             &slope_deg(padded, pixel_size_m),
             &tile.pixel_grid(size),
             TileBand::SlopeDeg,
+            TiffCompression::Deflate,
+        )
+        .map_err(|e| failed(e.to_string())),
+        TileFormat::AspectTiff => encode_geotiff(
+            &aspect_deg(padded, pixel_size_m),
+            &tile.pixel_grid(size),
+            TileBand::AspectDeg,
             TiffCompression::Deflate,
         )
         .map_err(|e| failed(e.to_string())),
@@ -779,6 +797,10 @@ mod tests {
         assert_eq!(
             TileFormat::parse_segment("7.slope.tif"),
             Some(("7", TileSize::Standard, TileFormat::SlopeTiff))
+        );
+        assert_eq!(
+            TileFormat::parse_segment("7.aspect.tif"),
+            Some(("7", TileSize::Standard, TileFormat::AspectTiff))
         );
         assert_eq!(
             TileFormat::parse_segment("7@2x.confidence.tif"),

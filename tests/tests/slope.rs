@@ -1,6 +1,6 @@
-//! Slope tiles against `gdaldem slope` (values) and `gdaldem color-relief` (colours, with the
-//! TileJSON's legend as the colour table) on the mosaic of the same GeoTIFF tiles and their
-//! neighbours; and as QGIS shows them.
+//! Slope and aspect tiles against `gdaldem slope` and `gdaldem aspect` (values) and
+//! `gdaldem color-relief` (colours, with the TileJSON's legend as the colour table) on the
+//! mosaic of the same GeoTIFF tiles and their neighbours; and as QGIS shows them.
 
 use std::process::Command;
 
@@ -81,6 +81,70 @@ fn slope_tiles_are_gdaldems_slope_of_the_heights_across_tile_edges() {
     // (Without the neighbours' ring none would be: a 3×3 window needs them.)
     assert!(edge_compared > 500, "{edge_compared} edge pixels");
     assert!(steep > 100, "a city has walls: {steep} pixels above 30°");
+}
+
+#[test]
+fn aspect_tiles_are_gdaldems_aspect_of_the_heights_across_tile_edges() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = serve_small_city(&[]);
+    let (z, x, y) = centre_tile(&server);
+    let tile_url = |tx: u32, ty: u32| server.url(&format!("/layers/demo/tiles/{z}/{tx}/{ty}.tif"));
+    let aspect_path = gdaldem_of_tile(tile_url, (z, x, y), "aspect", &[], dir.path());
+    let expected: Vec<f64> = gdal_xyz(&aspect_path).into_iter().map(|p| p.2).collect();
+    let nodata = gdalinfo_json(&aspect_path)["bands"][0]["noDataValue"]
+        .as_f64()
+        .unwrap();
+    let slope_path = gdaldem_of_tile(tile_url, (z, x, y), "slope", &[], dir.path());
+    let slope: Vec<f64> = gdal_xyz(&slope_path).into_iter().map(|p| p.2).collect();
+
+    let served = http_get(&server.url(&format!("/layers/demo/tiles/{z}/{x}/{y}.aspect.tif")));
+    assert_eq!(served.status, 200, "{}", served.text());
+    let ours_path = dir.path().join("aspect.tif");
+    std::fs::write(&ours_path, &served.body).unwrap();
+    let info = gdalinfo_json(&ours_path);
+    assert_eq!(info["bands"][0]["unit"], "degree", "{info}");
+    let ours: Vec<f64> = gdal_xyz(&ours_path).into_iter().map(|p| p.2).collect();
+    let (mut compared, mut flat, mut quadrants) = (0, 0, [0; 4]);
+    for (i, (&ours, &gdal)) in ours.iter().zip(&expected).enumerate() {
+        let (col, row) = (i % 256, i / 256);
+        if gdal == nodata || gdal.is_nan() {
+            // Flat (no direction) or missing heights. Single-precision sums can also cancel
+            // a gradient of a few millimetres that double precision keeps.
+            assert!(
+                ours.is_nan() || slope[i] < 0.05,
+                "pixel ({col}, {row}): gdaldem has none, we {ours}° (slope {}°)",
+                slope[i]
+            );
+            flat += 1;
+            continue;
+        }
+        // Directions of nearly flat windows hang on the last bits of the sums.
+        if slope[i] < 0.5 {
+            continue;
+        }
+        assert!(
+            (0.0..360.0).contains(&ours),
+            "pixel ({col}, {row}): {ours}°"
+        );
+        let difference = (ours - gdal).rem_euclid(360.0);
+        let difference = difference.min(360.0 - difference);
+        // gdaldem sums the window in single precision, we in double: on gentle slopes its
+        // directions are a few hundredths of a degree off.
+        let tolerance = if slope[i] > 5.0 { 0.01 } else { 0.05 };
+        assert!(
+            difference < tolerance,
+            "pixel ({col}, {row}): ours {ours}°, gdaldem {gdal}° (slope {}°)",
+            slope[i]
+        );
+        compared += 1;
+        quadrants[(gdal / 90.0) as usize % 4] += 1;
+    }
+    eprintln!("{compared} aspects compared, {flat} flat or empty, per quadrant {quadrants:?}");
+    assert!(compared > 10_000, "{compared} sloping pixels");
+    assert!(
+        quadrants.iter().all(|&q| q > 500),
+        "every way faced: {quadrants:?}"
+    );
 }
 
 #[test]

@@ -50,6 +50,8 @@ pub enum TileBand {
     Heights(HeightReference),
     /// Slope of the surface, degrees from horizontal.
     SlopeDeg,
+    /// Direction the surface faces, degrees clockwise from north.
+    AspectDeg,
     /// Confidence of the heights, 0 to 1.
     Confidence,
 }
@@ -74,6 +76,11 @@ fn band_metadata(band: TileBand) -> String {
         TileBand::SlopeDeg => (
             String::new(),
             "slope, degrees from horizontal",
+            Some("degree"),
+        ),
+        TileBand::AspectDeg => (
+            String::new(),
+            "aspect, degrees clockwise from north (the direction downhill; nodata where flat)",
             Some("degree"),
         ),
         TileBand::Confidence => (

@@ -1,7 +1,8 @@
-//! Slope tiles: the steepness of the surface in degrees from horizontal, from Horn's 3×3
-//! gradient as `gdaldem slope` computes it, as Float32 values for analysis or coloured for
-//! display. Like the hillshade, each tile is computed with a one-pixel ring of its
-//! neighbours' heights, so tile edges do not show.
+//! Slope and aspect tiles: the steepness of the surface in degrees from horizontal and the
+//! direction it faces, from Horn's 3×3 gradient as `gdaldem slope` and `gdaldem aspect`
+//! compute them, as Float32 values for analysis or (slope) coloured for display. Like the
+//! hillshade, each tile is computed with a one-pixel ring of its neighbours' heights, so
+//! tile edges do not show.
 
 use super::hillshade::map_gradients;
 use super::terrain_rgb::{write_png, PngError};
@@ -26,6 +27,26 @@ pub const SLOPE_COLOUR_STOPS: [(f32, [u8; 3]); 7] = [
 pub fn slope_deg(padded: &Image<f32>, pixel_size_m: f64) -> Image<f32> {
     map_gradients(padded, pixel_size_m, f32::NAN, |[east, north]| {
         east.hypot(north).atan().to_degrees() as f32
+    })
+}
+
+/// Aspect (degrees clockwise from north, 0 ≤ a < 360: the compass direction the slope
+/// faces, downhill) of the inner pixels of `padded`, as [`slope_deg`]'s; NaN where the
+/// surface is flat (no direction) or any height of the window is missing, as gdaldem's
+/// nodata.
+pub fn aspect_deg(padded: &Image<f32>, pixel_size_m: f64) -> Image<f32> {
+    map_gradients(padded, pixel_size_m, f32::NAN, |[east, north]| {
+        if east == 0.0 && north == 0.0 {
+            return f32::NAN;
+        }
+        // Downhill is against the gradient: towards (−east, −north).
+        let azimuth = (-east).atan2(-north).to_degrees();
+        let azimuth = if azimuth < 0.0 {
+            azimuth + 360.0
+        } else {
+            azimuth
+        };
+        (azimuth as f32) % 360.0
     })
 }
 
@@ -83,6 +104,27 @@ mod tests {
         );
         let flat = slope_deg(&ramp(0.0), 0.5);
         assert!(flat.data.iter().all(|&d| d == 0.0));
+    }
+
+    #[test]
+    fn aspect_is_the_compass_direction_downhill_and_none_where_flat() {
+        // Rising towards the east: it faces west.
+        let west = aspect_deg(&ramp(1.0), 1.0);
+        assert!(
+            west.data.iter().all(|&a| (a - 270.0).abs() < 1e-4),
+            "{west:?}"
+        );
+        let east = aspect_deg(&ramp(-1.0), 1.0);
+        assert!(
+            east.data.iter().all(|&a| (a - 90.0).abs() < 1e-4),
+            "{east:?}"
+        );
+        // Rows run south: heights growing down the rows rise towards the south, facing north.
+        let rising_south =
+            Image::from_vec(4, 4, (0..16).map(|k| (k / 4) as f32).collect()).unwrap();
+        let north = aspect_deg(&rising_south, 1.0);
+        assert!(north.data.iter().all(|&a| a.abs() < 1e-4), "{north:?}");
+        assert!(aspect_deg(&ramp(0.0), 1.0).data.iter().all(|a| a.is_nan()));
     }
 
     #[test]
