@@ -127,6 +127,30 @@ pub fn small_city() -> &'static Path {
         .1
 }
 
+/// `dsmtiles serve` of a small city's three views of one pass (320² px, seed 3) as the
+/// stereo layer `city`, computed per tile: two or three pairs, whose agreement varies.
+pub fn serve_same_pass_city() -> ServerProcess {
+    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    let (_, scene) = SCENE.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let scene = simulate_scene(
+            dir.path(),
+            &[
+                "--size",
+                "320",
+                "--views",
+                "3",
+                "--seed",
+                "3",
+                "--same-pass",
+            ],
+        );
+        (dir, scene)
+    });
+    let layer = format!("city={}", scene.join("view_*.tif").display());
+    ServerProcess::start(&["--layer", &layer])
+}
+
 /// `dsmtiles serve` of the small city's true DSM as layer `demo`, with `extra` flags.
 pub fn serve_small_city(extra: &[&str]) -> ServerProcess {
     let layer = format!("demo={}", small_city().join("truth_dsm.tif").display());

@@ -5,7 +5,7 @@
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, run, tile_of, ORIGIN_SHIFT_M};
-use dsmtiles_tests::{http_get, serve_small_city, simulate_scene, ServerProcess};
+use dsmtiles_tests::{http_get, serve_same_pass_city, serve_small_city, ServerProcess};
 
 /// Pixel centres (EPSG:3857) and values of a served GeoTIFF tile, read by GDAL.
 fn tile_values(
@@ -67,20 +67,7 @@ fn pixels_inside_data(heights: &[(f64, f64, f64)], count: usize) -> Vec<usize> {
 fn confidence_tiles_of_a_stereo_layer_hold_the_point_querys_confidence_of_each_height() {
     let dir = tempfile::tempdir().unwrap();
     // Three views of one pass: two or three pairs per tile, whose agreement varies.
-    let scene = simulate_scene(
-        dir.path(),
-        &[
-            "--size",
-            "320",
-            "--views",
-            "3",
-            "--seed",
-            "3",
-            "--same-pass",
-        ],
-    );
-    let layer = format!("city={}", scene.join("view_*.tif").display());
-    let server = ServerProcess::start(&["--layer", &layer]);
+    let server = serve_same_pass_city();
     let tile = centre_tile(&server);
     let heights = tile_values(&server, &tile, "tif", dir.path());
     let confidence = tile_values(&server, &tile, "confidence.tif", dir.path());

@@ -72,6 +72,18 @@ fn gdal_command_ok(tool: &str, args: &[&str], with_plugin: bool) -> String {
     stdout(&out)
 }
 
+/// `gdallocationinfo -valonly -wgs84 OPTIONS SOURCE LON LAT`: the value there.
+fn value_at(source: &str, options: &[&str], (lon, lat): (f64, f64), with_plugin: bool) -> f64 {
+    let (lon, lat) = (lon.to_string(), lat.to_string());
+    let mut args = vec!["-valonly", "-wgs84"];
+    args.extend_from_slice(options);
+    args.extend([source, lon.as_str(), lat.as_str()]);
+    gdal_command_ok("gdallocationinfo", &args, with_plugin)
+        .trim()
+        .parse()
+        .expect("gdallocationinfo prints a number")
+}
+
 /// Single-band Float32 raster: (width, height, values, geotransform) through GDAL's own reader.
 fn read_float_raster(path: &Path) -> (usize, usize, Vec<f32>, [f64; 6]) {
     let info = gdalinfo_json(path);
@@ -316,19 +328,7 @@ fn gdallocationinfo_agrees_with_the_servers_point() {
     let server = start_server();
     let conn = connection(&server);
     let (lon, lat, _) = flat_pixel(&server, &conn);
-    let value: f64 = gdal_ok(
-        "gdallocationinfo",
-        &[
-            "-valonly",
-            "-wgs84",
-            &conn,
-            &lon.to_string(),
-            &lat.to_string(),
-        ],
-    )
-    .trim()
-    .parse()
-    .expect("gdallocationinfo prints a number");
+    let value = value_at(&conn, &[], (lon, lat), true);
     let point = http_get(&server.url(&format!("/layers/demo/point?lon={lon}&lat={lat}"))).json();
     let served = point["height_m"].as_f64().expect("height_m");
     assert!(
@@ -425,17 +425,7 @@ fn geoid_heights_through_the_plugin_and_the_wms_description() {
     let server = start_server();
     let conn = connection(&server);
     let (lon, lat, _) = flat_pixel(&server, &conn);
-    let (lon_s, lat_s) = (lon.to_string(), lat.to_string());
-    let value_at = |source: &str, options: &[&str], with_plugin: bool| -> f64 {
-        let mut args = vec!["-valonly", "-wgs84"];
-        args.extend_from_slice(options);
-        args.extend([source, lon_s.as_str(), lat_s.as_str()]);
-        gdal_command_ok("gdallocationinfo", &args, with_plugin)
-            .trim()
-            .parse()
-            .expect("gdallocationinfo prints a number")
-    };
-    let ellipsoidal = value_at(&conn, &[], true);
+    let ellipsoidal = value_at(&conn, &[], (lon, lat), true);
     let want = dsmtiles_tests::gdal::cs2cs_egm96_heights(&[(lon, lat, ellipsoidal)])[0];
     assert!(
         (ellipsoidal - want).abs() > 0.5,
@@ -443,8 +433,11 @@ fn geoid_heights_through_the_plugin_and_the_wms_description() {
     );
     let wms = server.url("/layers/demo/gdal_wms.xml?heights=egm96");
     for (got, how) in [
-        (value_at(&conn, &["-oo", "HEIGHTS=EGM96"], true), "plugin"),
-        (value_at(&wms, &[], false), "GDAL WMS"),
+        (
+            value_at(&conn, &["-oo", "HEIGHTS=EGM96"], (lon, lat), true),
+            "plugin",
+        ),
+        (value_at(&wms, &[], (lon, lat), false), "GDAL WMS"),
     ] {
         assert!(
             (got - want).abs() < 0.01,
@@ -477,21 +470,7 @@ fn the_plugin_reads_the_confidence_with_values_confidence() {
     let server = start_server();
     let conn = connection(&server);
     let (lon, lat, _) = flat_pixel(&server, &conn);
-    let read: f64 = gdal_ok(
-        "gdallocationinfo",
-        &[
-            "-valonly",
-            "-wgs84",
-            "-oo",
-            "VALUES=CONFIDENCE",
-            &conn,
-            &lon.to_string(),
-            &lat.to_string(),
-        ],
-    )
-    .trim()
-    .parse()
-    .expect("gdallocationinfo prints a number");
+    let read = value_at(&conn, &["-oo", "VALUES=CONFIDENCE"], (lon, lat), true);
     let point = http_get(&server.url(&format!("/layers/demo/point?lon={lon}&lat={lat}"))).json();
     let served = point["confidence"].as_f64().expect("confidence");
     assert!(

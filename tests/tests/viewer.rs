@@ -797,6 +797,16 @@ fn flat_slope_colour(server: &ServerProcess) -> [u8; 3] {
     [1, 3, 5].map(|k| u8::from_str_radix(&hex[k..k + 2], 16).unwrap())
 }
 
+/// Chooses the map's style and waits until it is drawn in it.
+fn choose_style(browser: &Browser, style: &str) {
+    browser.click(&format!("#shading option[value='{style}']"));
+    browser.wait_for(
+        &format!("return document.getElementById('legend').dataset.style === '{style}'"),
+        Duration::from_secs(10),
+    );
+    wait_until_drawn(browser);
+}
+
 /// RGBA pixels of a served slope PNG tile.
 fn slope_tile_rgba(server: &ServerProcess, tile: &str) -> Vec<[u8; 4]> {
     let response = http_get(&server.url(&format!("/layers/demo/tiles/{tile}.slope.png")));
@@ -811,12 +821,7 @@ fn the_slope_style_draws_the_slope_tiles_colours_with_their_legend() {
     let (lon, lat) = server.layer_centre("demo");
     let z = info["maxzoom"].as_u64().unwrap() - 1;
     let browser = open_viewer(&server, &format!("#{z}/{lat:.7}/{lon:.7}"));
-    browser.click("#shading option[value='slope']");
-    browser.wait_for(
-        "return document.getElementById('legend').dataset.style === 'slope'",
-        Duration::from_secs(10),
-    );
-    wait_until_drawn(&browser);
+    choose_style(&browser, "slope");
     let legend = browser.execute(
         "return [document.getElementById('legend').hidden, \
                  document.getElementById('legend-low').textContent, \
@@ -880,21 +885,8 @@ fn the_slope_style_draws_the_slope_tiles_colours_with_their_legend() {
 #[test]
 fn the_confidence_style_draws_each_pixels_confidence_in_its_colours() {
     let dir = tempfile::tempdir().unwrap();
-    // A stereo layer (three views of one pass), whose confidence varies.
-    let scene = dsmtiles_tests::simulate_scene(
-        dir.path(),
-        &[
-            "--size",
-            "320",
-            "--views",
-            "3",
-            "--seed",
-            "3",
-            "--same-pass",
-        ],
-    );
-    let layer = format!("city={}", scene.join("view_*.tif").display());
-    let server = ServerProcess::start(&["--layer", &layer]);
+    // A stereo layer, whose confidence varies.
+    let server = dsmtiles_tests::serve_same_pass_city();
     let z = server.layer_maxzoom("city");
     let (lon, lat) = server.layer_centre("city");
     // The view centred so that at the tiles' zoom every canvas pixel centre is a tile pixel
@@ -920,12 +912,7 @@ fn the_confidence_style_draws_each_pixels_confidence_in_its_colours() {
         "/layers/city/viewer#{z}/{centre_lat:.10}/{centre_lon:.10}"
     )));
     wait_until_drawn(&browser);
-    browser.click("#shading option[value='confidence']");
-    browser.wait_for(
-        "return document.getElementById('legend').dataset.style === 'confidence'",
-        Duration::from_secs(10),
-    );
-    wait_until_drawn(&browser);
+    choose_style(&browser, "confidence");
     let legend = browser.execute(
         "return [document.getElementById('legend-low').textContent, \
                  document.getElementById('legend-high').textContent]",
