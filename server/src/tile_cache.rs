@@ -701,20 +701,10 @@ fn encode(
     };
     let failed = |e: String| TileServiceError::Failed(format!("encoding tile {tile}: {e}"));
     match format {
-        TileFormat::GeoTiff => encode_geotiff(
-            &data.heights,
-            &tile.pixel_grid(size),
-            TileBand::Heights(heights),
-            TiffCompression::Deflate,
-        )
-        .map_err(|e| failed(e.to_string())),
-        TileFormat::ConfidenceTiff => encode_geotiff(
-            &data.confidence,
-            &tile.pixel_grid(size),
-            TileBand::Confidence,
-            TiffCompression::Deflate,
-        )
-        .map_err(|e| failed(e.to_string())),
+        TileFormat::GeoTiff => tile_geotiff(&data.heights, tile, size, TileBand::Heights(heights)),
+        TileFormat::ConfidenceTiff => {
+            tile_geotiff(&data.confidence, tile, size, TileBand::Confidence)
+        }
         TileFormat::TerrainRgb => {
             encode_png(&data.heights, RgbEncoding::TerrainRgb, nodata_height_m)
                 .map_err(|e| failed(e.to_string()))
@@ -732,7 +722,23 @@ fn encode(
     }
 }
 
-/// A relief encoding (hillshade, slope) of heights padded with a one-pixel ring.
+/// A Float32 GeoTIFF of a tile's values, saying what its band holds.
+fn tile_geotiff(
+    values: &engine::image::Image<f32>,
+    tile: TileId,
+    size: TileSize,
+    band: TileBand,
+) -> Result<Vec<u8>, TileServiceError> {
+    encode_geotiff(
+        values,
+        &tile.pixel_grid(size),
+        band,
+        TiffCompression::Deflate,
+    )
+    .map_err(|e| TileServiceError::Failed(format!("encoding tile {tile}: {e}")))
+}
+
+/// A relief encoding (hillshade, slope, aspect) of heights padded with a one-pixel ring.
 fn encode_relief_of(
     padded: &engine::image::Image<f32>,
     tile: TileId,
@@ -747,20 +753,18 @@ fn encode_relief_of(
         TileFormat::Slope => {
             encode_slope_png(&slope_deg(padded, pixel_size_m)).map_err(|e| failed(e.to_string()))
         }
-        TileFormat::SlopeTiff => encode_geotiff(
+        TileFormat::SlopeTiff => tile_geotiff(
             &slope_deg(padded, pixel_size_m),
-            &tile.pixel_grid(size),
+            tile,
+            size,
             TileBand::SlopeDeg,
-            TiffCompression::Deflate,
-        )
-        .map_err(|e| failed(e.to_string())),
-        TileFormat::AspectTiff => encode_geotiff(
+        ),
+        TileFormat::AspectTiff => tile_geotiff(
             &aspect_deg(padded, pixel_size_m),
-            &tile.pixel_grid(size),
+            tile,
+            size,
             TileBand::AspectDeg,
-            TiffCompression::Deflate,
-        )
-        .map_err(|e| failed(e.to_string())),
+        ),
         other => Err(failed(format!(
             "{} is not a relief encoding",
             other.suffix()
