@@ -598,6 +598,33 @@ paths:
           type: number
           format: double
           exclusiveMinimum: 0
+      - name: azimuth_deg
+        in: query
+        description: 'For hillshades: where the sun is, degrees clockwise from north (default 315).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 360
+          minimum: 0
+      - name: altitude_deg
+        in: query
+        description: 'For hillshades: how high the sun is, degrees above the horizon (default 45).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 90
+          minimum: 0
+      - name: z_factor
+        in: query
+        description: 'For hillshades: the heights'' vertical exaggeration (default 1; above 1 for subtle relief).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 10000
+          minimum: 0.001
       responses:
         '200':
           description: TileJSON
@@ -618,7 +645,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '422':
-          description: interval_m not a positive number
+          description: interval_m not a positive number, or a lighting value out of range
           content:
             application/problem+json:
               schema:
@@ -694,13 +721,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -788,13 +821,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -930,7 +969,7 @@ paths:
   /layers/{layer}/tiles/{z}/{x}/{y}.hillshade.png:
     get:
       tags: []
-      summary: 'Hillshade PNG tile, 256 px, for display: grey and alpha, Horn''s gradient, sun at azimuth 315°, altitude 45° (as gdaldem hillshade), shaded with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
+      summary: 'Hillshade PNG tile, 256 px, for display: grey and alpha, Horn''s gradient, by default sun at azimuth 315°, altitude 45° (as gdaldem hillshade; azimuth_deg, altitude_deg and z_factor as its -az, -alt and -z), shaded with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
       operationId: tile_hillshade
       parameters:
       - name: layer
@@ -975,9 +1014,36 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/Heights'
+      - name: azimuth_deg
+        in: query
+        description: 'For hillshades: where the sun is, degrees clockwise from north (default 315).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 360
+          minimum: 0
+      - name: altitude_deg
+        in: query
+        description: 'For hillshades: how high the sun is, degrees above the horizon (default 45).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 90
+          minimum: 0
+      - name: z_factor
+        in: query
+        description: 'For hillshades: the heights'' vertical exaggeration (default 1; above 1 for subtle relief).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 10000
+          minimum: 0.001
       responses:
         '200':
-          description: 'Hillshade PNG tile, 256 px, for display: grey and alpha, Horn''s gradient, sun at azimuth 315°, altitude 45° (as gdaldem hillshade), shaded with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
+          description: 'Hillshade PNG tile, 256 px, for display: grey and alpha, Horn''s gradient, by default sun at azimuth 315°, altitude 45° (as gdaldem hillshade; azimuth_deg, altitude_deg and z_factor as its -az, -alt and -z), shaded with the neighbouring tiles'' edges so tiles join without seams; transparent where there is no data.'
           headers:
             Cache-Control:
               schema:
@@ -998,13 +1064,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1092,13 +1164,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1186,13 +1264,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1280,13 +1364,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1374,13 +1464,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1468,13 +1564,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1562,13 +1664,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1656,13 +1764,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1727,6 +1841,33 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/Heights'
+      - name: azimuth_deg
+        in: query
+        description: 'For hillshades: where the sun is, degrees clockwise from north (default 315).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 360
+          minimum: 0
+      - name: altitude_deg
+        in: query
+        description: 'For hillshades: how high the sun is, degrees above the horizon (default 45).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 90
+          minimum: 0
+      - name: z_factor
+        in: query
+        description: 'For hillshades: the heights'' vertical exaggeration (default 1; above 1 for subtle relief).'
+        required: false
+        schema:
+          type: number
+          format: double
+          maximum: 10000
+          minimum: 0.001
       responses:
         '200':
           description: Hillshade PNG tile, 512 px.
@@ -1750,13 +1891,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1844,13 +1991,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -1938,13 +2091,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -2032,13 +2191,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -2126,13 +2291,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:
@@ -2220,13 +2391,19 @@ paths:
         '304':
           description: Not modified (If-None-Match matched the ETag)
         '400':
-          description: z, x or y is not an integer, or a bad `empty` or `heights` value
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
           content:
             application/problem+json:
               schema:

@@ -18,7 +18,7 @@ use utoipa::{IntoParams, OpenApi, ToSchema};
 use crate::compute::Priority;
 use crate::jobs::{self, JobStore};
 use crate::problem::{ensure_problem_json, panic_response, ApiError, Problem};
-use crate::tile_cache::{TileFormat, TileService, TileServiceError};
+use crate::tile_cache::{LightingKey, TileEncoding, TileFormat, TileService, TileServiceError};
 
 #[derive(OpenApi)]
 #[openapi(
@@ -328,18 +328,19 @@ pub(crate) fn find_layer(state: &AppState, name: &str) -> Result<usize, ApiError
 #[utoipa::path(
     get,
     path = "/layers/{layer}/tilejson.json",
-    params(("layer" = String, Path, description = "Layer name"), TileJsonQuery),
+    params(("layer" = String, Path, description = "Layer name"), TileJsonQuery, LightingQuery),
     responses(
         (status = 200, description = "TileJSON", body = TileJson),
         (status = 400, description = "Bad query", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "interval_m not a positive number", body = Problem, content_type = "application/problem+json")
+        (status = 422, description = "interval_m not a positive number, or a lighting value out of range", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn tilejson(
     State(state): State<SharedState>,
     Path(layer): Path<String>,
     Query(query): Query<TileJsonQuery>,
+    Query(lighting): Query<LightingQuery>,
     headers: HeaderMap,
 ) -> Result<Json<TileJson>, ApiError> {
     let index = find_layer(&state, &layer)?;
@@ -366,6 +367,8 @@ pub async fn tilejson(
         }
         None => crate::contours::default_tile_interval_m(meta.height_range_m),
     };
+    // Checked whatever the format, as interval_m is.
+    lighting.key()?;
     let (url_query, vector_layers) = match format {
         TileJsonFormat::Contours => (
             contours_query(interval_m, query.heights),
@@ -382,6 +385,8 @@ pub async fn tilejson(
                 maxzoom,
             }]),
         ),
+        TileJsonFormat::Hillshade => (lighting.url_query(), None),
+        // Like interval_m for contours, the lighting applies to hillshades only.
         _ => (heights_query(query.heights).to_string(), None),
     };
     let b = meta.bounds;
@@ -622,12 +627,56 @@ pub struct TileQuery {
     pub heights: Option<crate::heights::Heights>,
 }
 
+/// A hillshade's lighting, as gdaldem hillshade's `-az`, `-alt` and `-z`.
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct LightingQuery {
+    /// For hillshades: where the sun is, degrees clockwise from north (default 315).
+    #[param(minimum = 0.0, maximum = 360.0)]
+    pub azimuth_deg: Option<f64>,
+    /// For hillshades: how high the sun is, degrees above the horizon (default 45).
+    #[param(minimum = 0.0, maximum = 90.0)]
+    pub altitude_deg: Option<f64>,
+    /// For hillshades: the heights' vertical exaggeration (default 1; above 1 for subtle relief).
+    #[param(minimum = 0.001, maximum = 10000.0)]
+    pub z_factor: Option<f64>,
+}
+
+impl LightingQuery {
+    fn given(&self) -> bool {
+        self.azimuth_deg.is_some() || self.altitude_deg.is_some() || self.z_factor.is_some()
+    }
+
+    fn key(&self) -> Result<LightingKey, ApiError> {
+        LightingKey::new(self.azimuth_deg, self.altitude_deg, self.z_factor)
+            .map_err(ApiError::unprocessable)
+    }
+
+    /// The query string a hillshade tile URL carries ("" when nothing is given).
+    fn url_query(&self) -> String {
+        let parts: Vec<String> = [
+            ("azimuth_deg", self.azimuth_deg),
+            ("altitude_deg", self.altitude_deg),
+            ("z_factor", self.z_factor),
+        ]
+        .iter()
+        .filter_map(|(name, value)| value.map(|v| format!("{name}={v}")))
+        .collect();
+        if parts.is_empty() {
+            String::new()
+        } else {
+            format!("?{}", parts.join("&"))
+        }
+    }
+}
+
 /// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif|aspect.tif|confidence.tif}`.
 async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
     Query(query): Query<TileQuery>,
     Query(contour_query): Query<crate::contours::ContourTileQuery>,
+    Query(lighting): Query<LightingQuery>,
     headers: HeaderMap,
 ) -> Result<Response<Body>, ApiError> {
     let index = find_layer(&state, &layer)?;
@@ -646,14 +695,24 @@ async fn tile(
     );
     let tile = served_tile(&state, index, z, x, y)?;
     let heights = query.heights.unwrap_or_default();
+    if lighting.given() && format != TileFormat::Hillshade {
+        return Err(ApiError::bad_request(format!(
+            "azimuth_deg, altitude_deg and z_factor light hillshade tiles, not .{} tiles",
+            format.suffix()
+        )));
+    }
+    let lighting = lighting.key()?;
     let body = state
         .tiles
         .tile(
             index,
             tile,
             size,
-            format,
-            heights.into(),
+            TileEncoding {
+                format,
+                heights: heights.into(),
+                lighting,
+            },
             Priority::Interactive,
         )
         .await
@@ -795,7 +854,7 @@ fn tile_contours() {}
 /// Documents one tile URL form; all are served by [`tile`] through one route, since the
 /// router matches whole path segments and `{y}.tif` is one segment.
 macro_rules! tile_doc {
-    ($fn_name:ident, $path:literal, $content_type:literal, $what:literal) => {
+    ($fn_name:ident, $path:literal, $content_type:literal, $what:literal $(, $param:tt)*) => {
         #[doc = $what]
         #[utoipa::path(
             get,
@@ -807,14 +866,16 @@ macro_rules! tile_doc {
                 ("y" = u32, Path, description = "Row, 0 to 2^z − 1, north to south"),
                 ("empty" = Option<EmptyTile>, Query, description = "Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata"),
                 ("heights" = Option<crate::heights::Heights>, Query, description = "Heights above the ellipsoid (default) or the EGM96 geoid")
+                $(, $param)*
             ),
             responses(
                 (status = 200, description = $what, content_type = $content_type, body = Vec<u8>,
                  headers(("ETag" = String), ("Cache-Control" = String))),
                 (status = 204, description = "The tile is wholly outside the layer's coverage"),
                 (status = 304, description = "Not modified (If-None-Match matched the ETag)"),
-                (status = 400, description = "z, x or y is not an integer, or a bad `empty` or `heights` value", body = Problem, content_type = "application/problem+json"),
+                (status = 400, description = "z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade", body = Problem, content_type = "application/problem+json"),
                 (status = 404, description = "Unknown layer, or z/x/y outside the tile matrix", body = Problem, content_type = "application/problem+json"),
+                (status = 422, description = "A hillshade's azimuth_deg, altitude_deg or z_factor out of range", body = Problem, content_type = "application/problem+json"),
                 (status = 503, description = "Compute queue full; retry after Retry-After seconds", body = Problem, content_type = "application/problem+json",
                  headers(("Retry-After" = u32)))
             )
@@ -858,13 +919,15 @@ tile_doc!(
     tile_hillshade,
     "/layers/{layer}/tiles/{z}/{x}/{y}.hillshade.png",
     "image/png",
-    "Hillshade PNG tile, 256 px, for display: grey and alpha, Horn's gradient, sun at azimuth 315°, altitude 45° (as gdaldem hillshade), shaded with the neighbouring tiles' edges so tiles join without seams; transparent where there is no data."
+    "Hillshade PNG tile, 256 px, for display: grey and alpha, Horn's gradient, by default sun at azimuth 315°, altitude 45° (as gdaldem hillshade; azimuth_deg, altitude_deg and z_factor as its -az, -alt and -z), shaded with the neighbouring tiles' edges so tiles join without seams; transparent where there is no data.",
+    LightingQuery
 );
 tile_doc!(
     tile_hillshade_2x,
     "/layers/{layer}/tiles/{z}/{x}/{y}@2x.hillshade.png",
     "image/png",
-    "Hillshade PNG tile, 512 px."
+    "Hillshade PNG tile, 512 px.",
+    LightingQuery
 );
 tile_doc!(
     tile_slope,

@@ -13,7 +13,7 @@ use std::time::Instant;
 use axum::body::Bytes;
 use engine::gis::{Geoid, HeightReference};
 use engine::tiles::geotiff::{encode_geotiff, TiffCompression, TileBand};
-use engine::tiles::hillshade::{encode_hillshade_png, hillshade};
+use engine::tiles::hillshade::{encode_hillshade_png, hillshade_lit, Lighting};
 use engine::tiles::slope::{aspect_deg, encode_slope_png, slope_deg};
 use engine::tiles::terrain_rgb::{encode_png, RgbEncoding};
 use engine::tiles::{TileId, TileSize};
@@ -115,6 +115,84 @@ impl TileFormat {
     }
 }
 
+/// How a tile is to be encoded: the format, the heights' reference and (hillshades) the
+/// lighting.
+#[derive(Debug, Clone, Copy)]
+pub struct TileEncoding {
+    pub format: TileFormat,
+    pub heights: HeightReference,
+    pub lighting: LightingKey,
+}
+
+/// A hillshade's lighting as a cache key: sun azimuth and altitude in hundredths of a
+/// degree, the z factor in thousandths (what a tile is computed with, so equal keys give
+/// equal tiles).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct LightingKey {
+    azimuth_centideg: u32,
+    altitude_centideg: u32,
+    z_factor_milli: u32,
+}
+
+impl Default for LightingKey {
+    fn default() -> Self {
+        Self::new(None, None, None).expect("the default lighting is valid")
+    }
+}
+
+impl LightingKey {
+    /// Largest vertical exaggeration accepted.
+    pub const MAX_Z_FACTOR: f64 = 10_000.0;
+
+    /// From a request's values (the defaults where absent), or what is wrong with them.
+    pub fn new(
+        azimuth_deg: Option<f64>,
+        altitude_deg: Option<f64>,
+        z_factor: Option<f64>,
+    ) -> Result<Self, String> {
+        let default = Lighting::default();
+        let azimuth = azimuth_deg.unwrap_or(default.azimuth_deg);
+        let altitude = altitude_deg.unwrap_or(default.altitude_deg);
+        let z = z_factor.unwrap_or(default.z_factor);
+        if !(0.0..=360.0).contains(&azimuth) {
+            return Err(format!("azimuth_deg {azimuth} is not within 0 to 360"));
+        }
+        if !(0.0..=90.0).contains(&altitude) {
+            return Err(format!("altitude_deg {altitude} is not within 0 to 90"));
+        }
+        if !(0.001..=Self::MAX_Z_FACTOR).contains(&z) {
+            return Err(format!(
+                "z_factor {z} is not within 0.001 to {}",
+                Self::MAX_Z_FACTOR
+            ));
+        }
+        Ok(Self {
+            azimuth_centideg: (azimuth * 100.0).round() as u32,
+            altitude_centideg: (altitude * 100.0).round() as u32,
+            z_factor_milli: (z * 1000.0).round() as u32,
+        })
+    }
+
+    pub fn lighting(self) -> Lighting {
+        Lighting {
+            azimuth_deg: f64::from(self.azimuth_centideg) / 100.0,
+            altitude_deg: f64::from(self.altitude_centideg) / 100.0,
+            z_factor: f64::from(self.z_factor_milli) / 1000.0,
+        }
+    }
+
+    /// In entity tags and disk-cache names: "" for the default lighting.
+    fn suffix(self) -> String {
+        if self == Self::default() {
+            return String::new();
+        }
+        format!(
+            ".az{}.alt{}.z{}",
+            self.azimuth_centideg, self.altitude_centideg, self.z_factor_milli
+        )
+    }
+}
+
 #[derive(Debug, Clone, Error)]
 pub enum TileServiceError {
     #[error("the server is busy: {0}")]
@@ -151,6 +229,8 @@ struct TileKey {
     format: TileFormat,
     /// The data are ellipsoidal; geoid heights are converted when encoding.
     heights: HeightReference,
+    /// A hillshade's lighting (the default for other encodings).
+    lighting: LightingKey,
 }
 
 /// An encoded tile (None: no data there) and its entity tag.
@@ -233,14 +313,15 @@ impl TileService {
     fn etag(layer: &Layer, key: &TileKey) -> String {
         let t = key.data.tile;
         format!(
-            "\"{}-{}-{}-{}-{}-{}{}\"",
+            "\"{}-{}-{}-{}-{}-{}{}{}\"",
             layer.cache_version,
             t.z,
             t.x,
             t.y,
             key.data.size.px(),
             key.format.suffix(),
-            heights_suffix(key.heights)
+            heights_suffix(key.heights),
+            key.lighting.suffix()
         )
     }
 
@@ -257,9 +338,10 @@ impl TileService {
                 .join(t.z.to_string())
                 .join(t.x.to_string())
                 .join(format!(
-                    "{}{retina}{}.{}",
+                    "{}{retina}{}{}.{}",
                     t.y,
                     heights_suffix(key.heights),
+                    key.lighting.suffix(),
                     key.format.suffix()
                 ))
         })
@@ -271,10 +353,14 @@ impl TileService {
         layer_index: usize,
         tile: TileId,
         size: TileSize,
-        format: TileFormat,
-        heights: HeightReference,
+        encoding: TileEncoding,
         priority: Priority,
     ) -> Result<Arc<TileBody>, TileServiceError> {
+        let TileEncoding {
+            format,
+            heights,
+            lighting,
+        } = encoding;
         let key = TileKey {
             data: DataKey {
                 layer: layer_index,
@@ -283,6 +369,11 @@ impl TileService {
             },
             format,
             heights: format.encoded_reference(heights),
+            lighting: if format == TileFormat::Hillshade {
+                lighting
+            } else {
+                LightingKey::default()
+            },
         };
         // Fast path for cached tiles: a plain lookup, no initialiser future.
         if let Some(body) = self.encoded.get(&key).await {
@@ -323,7 +414,7 @@ impl TileService {
             Some(centre) if key.format.is_relief() => {
                 let started = Instant::now();
                 let bytes = self
-                    .encode_relief(key.data, centre, key.format, priority)
+                    .encode_relief(key.data, centre, (key.format, key.lighting), priority)
                     .await?;
                 self.metrics.encoded(started.elapsed().as_micros() as u64);
                 Some(Bytes::from(bytes))
@@ -379,14 +470,16 @@ impl TileService {
         &self,
         key: DataKey,
         centre: &TileData,
-        format: TileFormat,
+        (format, lighting): (TileFormat, LightingKey),
         priority: Priority,
     ) -> Result<Vec<u8>, TileServiceError> {
         let padded = self.pad_with_ring(key, centre, priority).await?;
         let (tile, size) = (key.tile, key.size);
-        tokio::task::spawn_blocking(move || encode_relief_of(&padded, tile, size, format))
-            .await
-            .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
+        tokio::task::spawn_blocking(move || {
+            encode_relief_of(&padded, tile, size, (format, lighting))
+        })
+        .await
+        .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
     }
 
     /// The heights of a 256 px tile with a one-pixel ring of its eight neighbours' (NaN
@@ -717,7 +810,7 @@ fn encode(
         | TileFormat::SlopeTiff
         | TileFormat::AspectTiff => {
             let padded = pad_with_neighbours(&data.heights, [[None; 3]; 3]);
-            encode_relief_of(&padded, tile, size, format)
+            encode_relief_of(&padded, tile, size, (format, LightingKey::default()))
         }
     }
 }
@@ -743,13 +836,15 @@ fn encode_relief_of(
     padded: &engine::image::Image<f32>,
     tile: TileId,
     size: TileSize,
-    format: TileFormat,
+    (format, lighting): (TileFormat, LightingKey),
 ) -> Result<Vec<u8>, TileServiceError> {
     let failed = |e: String| TileServiceError::Failed(format!("encoding tile {tile}: {e}"));
     let pixel_size_m = ground_pixel_size_m(tile, size);
     match format {
-        TileFormat::Hillshade => encode_hillshade_png(&hillshade(padded, pixel_size_m))
-            .map_err(|e| failed(e.to_string())),
+        TileFormat::Hillshade => {
+            encode_hillshade_png(&hillshade_lit(padded, pixel_size_m, &lighting.lighting()))
+                .map_err(|e| failed(e.to_string()))
+        }
         TileFormat::Slope => {
             encode_slope_png(&slope_deg(padded, pixel_size_m)).map_err(|e| failed(e.to_string()))
         }

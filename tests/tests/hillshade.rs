@@ -28,26 +28,28 @@ fn decode_grey_alpha(png_bytes: &[u8]) -> (Vec<(u8, u8)>, u32) {
     (pixels, info.width)
 }
 
-#[test]
-fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
-    let dir = tempfile::tempdir().unwrap();
-    let server = start_server();
-    let (lon, lat) = server.layer_centre("demo");
-    let maxzoom = server.layer_maxzoom("demo");
-    let z = maxzoom - 1;
-    let (x, y) = tile_of(lon, lat, z);
-
+/// Asserts that the served hillshade tile z/x/y (`query` its lighting) is gdaldem
+/// hillshade's (`args` the same lighting) of the mosaic of the tile and its neighbours.
+fn assert_hillshade_is_gdaldems(
+    server: &ServerProcess,
+    (z, x, y): (u32, u32, u32),
+    query: &str,
+    args: &[&str],
+    dir: &std::path::Path,
+) -> Vec<(u8, u8)> {
     // gdaldem's shading of the 3×3 block of GeoTIFF tiles around it, over that tile.
     let centre = gdaldem_of_tile(
         |tx, ty| server.url(&format!("/layers/demo/tiles/{z}/{tx}/{ty}.tif")),
         (z, x, y),
         "hillshade",
-        &["-az", "315", "-alt", "45"],
-        dir.path(),
+        args,
+        dir,
     );
     let expected: Vec<f64> = gdal_xyz(&centre).into_iter().map(|p| p.2).collect();
 
-    let served = http_get(&server.url(&format!("/layers/demo/tiles/{z}/{x}/{y}.hillshade.png")));
+    let served = http_get(&server.url(&format!(
+        "/layers/demo/tiles/{z}/{x}/{y}.hillshade.png{query}"
+    )));
     assert_eq!(served.status, 200, "{}", served.text());
     assert_eq!(served.header("content-type"), Some("image/png"));
     let (ours, width) = decode_grey_alpha(&served.body);
@@ -59,18 +61,18 @@ fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
         if gdal.is_nan() || gdal == 0.0 {
             assert_eq!(
                 alpha, 0,
-                "pixel ({col}, {row}): gdaldem has nodata, we shade {grey}"
+                "{query}: pixel ({col}, {row}): gdaldem has nodata, we shade {grey}"
             );
             continue;
         }
         assert_eq!(
             alpha, 255,
-            "pixel ({col}, {row}): gdaldem shades {gdal}, ours is transparent"
+            "{query}: pixel ({col}, {row}): gdaldem shades {gdal}, ours is transparent"
         );
         let diff = (grey as f64 - gdal).abs();
         assert!(
             diff <= 1.0,
-            "pixel ({col}, {row}): ours {grey}, gdaldem {gdal}"
+            "{query}: pixel ({col}, {row}): ours {grey}, gdaldem {gdal}"
         );
         off_by_one += usize::from(diff > 0.0);
         shaded_px += 1;
@@ -84,18 +86,74 @@ fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
             (i % 256 == 0 || i % 256 == 255 || i / 256 == 0 || i / 256 == 255) && p.1 == 255
         })
         .count();
-    assert!(shaded_px > 30_000, "{shaded_px} shaded pixels");
-    eprintln!("{shaded_px} pixels shaded, {off_by_one} of them one level off gdaldem");
+    assert!(shaded_px > 30_000, "{query}: {shaded_px} shaded pixels");
+    eprintln!("{query}: {shaded_px} pixels shaded, {off_by_one} of them one level off gdaldem");
     // (Without the neighbours' ring none would be: a 3×3 window needs them.)
     assert!(
         edge_shaded > 500,
-        "only {edge_shaded} of the 1020 edge pixels shaded"
+        "{query}: only {edge_shaded} of the 1020 edge pixels shaded"
     );
-    assert!(levels.len() > 50, "{} grey levels", levels.len());
+    assert!(levels.len() > 50, "{query}: {} grey levels", levels.len());
     assert!(
         off_by_one * 100 < shaded_px,
-        "{off_by_one} of {shaded_px} pixels differ by 1"
+        "{query}: {off_by_one} of {shaded_px} pixels differ by 1"
     );
+    ours
+}
+
+#[test]
+fn hillshade_tiles_are_gdaldems_hillshade_of_the_heights_across_tile_edges() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start_server();
+    let (lon, lat) = server.layer_centre("demo");
+    let z = server.layer_maxzoom("demo") - 1;
+    let (x, y) = tile_of(lon, lat, z);
+    let default = assert_hillshade_is_gdaldems(
+        &server,
+        (z, x, y),
+        "",
+        &["-az", "315", "-alt", "45"],
+        dir.path(),
+    );
+    // Another sun and exaggerated relief, as gdaldem's -az, -alt and -z.
+    let lit = assert_hillshade_is_gdaldems(
+        &server,
+        (z, x, y),
+        "?azimuth_deg=100&altitude_deg=25.5&z_factor=2.5",
+        &["-az", "100", "-alt", "25.5", "-z", "2.5"],
+        dir.path(),
+    );
+    let changed = default.iter().zip(&lit).filter(|(a, b)| a != b).count();
+    assert!(changed > 20_000, "only {changed} pixels shaded differently");
+}
+
+#[test]
+fn lighting_out_of_range_or_on_other_tiles_is_refused_and_tilejson_carries_it() {
+    let server = start_server();
+    let tile = "/layers/demo/tiles/18/0/0";
+    for (query, status, names) in [
+        ("hillshade.png?azimuth_deg=400", 422, "azimuth_deg"),
+        ("hillshade.png?altitude_deg=-1", 422, "altitude_deg"),
+        ("hillshade.png?z_factor=0", 422, "z_factor"),
+        ("hillshade.png?z_factor=lots", 400, "z_factor"),
+        ("tif?azimuth_deg=90", 400, "hillshade"),
+    ] {
+        let r = http_get(&server.url(&format!("{tile}.{query}")));
+        assert_eq!(r.status, status, "{query}: {}", r.text());
+        assert!(r.text().contains(names), "{query}: {}", r.text());
+    }
+    let tilejson = http_get(
+        &server.url("/layers/demo/tilejson.json?format=hillshade&azimuth_deg=100&z_factor=2"),
+    )
+    .json();
+    let url = tilejson["tiles"][0].as_str().unwrap();
+    assert!(
+        url.ends_with("/tiles/{z}/{x}/{y}.hillshade.png?azimuth_deg=100&z_factor=2"),
+        "{tilejson}"
+    );
+    let refused =
+        http_get(&server.url("/layers/demo/tilejson.json?format=hillshade&altitude_deg=91"));
+    assert_eq!(refused.status, 422, "{}", refused.text());
 }
 
 #[test]

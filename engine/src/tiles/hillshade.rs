@@ -1,7 +1,8 @@
 //! Hillshade tiles: grey PNG any web map or QGIS XYZ layer shows as it is. Horn's 3×3
-//! gradient and a Lambertian sun at azimuth 315°, altitude 45° — what `gdaldem hillshade`
-//! computes, so a tile matches gdaldem's output on the same heights. Each tile is shaded
-//! with a one-pixel ring of its neighbours' heights, so tile edges do not show.
+//! gradient and a Lambertian sun, by default at azimuth 315°, altitude 45° — what `gdaldem
+//! hillshade` computes (also with its `-az`, `-alt` and `-z`), so a tile matches gdaldem's
+//! output on the same heights. Each tile is shaded with a one-pixel ring of its neighbours'
+//! heights, so tile edges do not show.
 
 use super::terrain_rgb::{write_png, PngError};
 use crate::image::Image;
@@ -9,14 +10,42 @@ use crate::image::Image;
 pub const SUN_AZIMUTH_DEG: f64 = 315.0;
 pub const SUN_ALTITUDE_DEG: f64 = 45.0;
 
+/// How a hillshade is lit: the sun's direction and the heights' vertical exaggeration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lighting {
+    /// Where the sun is, degrees clockwise from north.
+    pub azimuth_deg: f64,
+    /// How high the sun is, degrees above the horizon.
+    pub altitude_deg: f64,
+    /// Heights are multiplied by it (gdaldem's `-z`): above 1 for subtle relief.
+    pub z_factor: f64,
+}
+
+impl Default for Lighting {
+    fn default() -> Self {
+        Self {
+            azimuth_deg: SUN_AZIMUTH_DEG,
+            altitude_deg: SUN_ALTITUDE_DEG,
+            z_factor: 1.0,
+        }
+    }
+}
+
 /// Grey levels of the inner (w − 2) × (h − 2) pixels of `padded` (heights, NaN = nodata),
-/// whose pixels measure `pixel_size_m` on the ground: 1 (facing away from the sun) to 255
-/// (facing it), 0 where any height of the 3×3 window is missing.
+/// whose pixels measure `pixel_size_m` on the ground, lit by the default sun: 1 (facing away
+/// from the sun) to 255 (facing it), 0 where any height of the 3×3 window is missing.
 pub fn hillshade(padded: &Image<f32>, pixel_size_m: f64) -> Image<u8> {
-    let az = SUN_AZIMUTH_DEG.to_radians();
-    let alt = SUN_ALTITUDE_DEG.to_radians();
+    hillshade_lit(padded, pixel_size_m, &Lighting::default())
+}
+
+/// [`hillshade`] under `lighting`.
+pub fn hillshade_lit(padded: &Image<f32>, pixel_size_m: f64, lighting: &Lighting) -> Image<u8> {
+    let az = lighting.azimuth_deg.to_radians();
+    let alt = lighting.altitude_deg.to_radians();
     let (sin_az, cos_az) = az.sin_cos();
+    let z = lighting.z_factor;
     map_gradients(padded, pixel_size_m, 0u8, |[east, north]| {
+        let (east, north) = (east * z, north * z);
         let lit = (alt.sin() - alt.cos() * (east * sin_az + north * cos_az))
             / (1.0 + east * east + north * north).sqrt();
         if lit <= 0.0 {
@@ -98,6 +127,32 @@ mod tests {
         let away = hillshade(&plane(-0.5, 0.5), 1.0);
         assert!(facing.data[0] > expected && away.data[0] < expected);
         assert_eq!(facing.width, 3);
+    }
+
+    #[test]
+    fn the_sun_can_move_and_the_relief_be_exaggerated() {
+        let slope_east = plane(0.5, 0.0);
+        let default = hillshade(&slope_east, 1.0).data[0];
+        // A sun in the east lights a slope rising towards the east less than one in the west.
+        let from = |azimuth_deg| Lighting {
+            azimuth_deg,
+            ..Default::default()
+        };
+        let east_sun = hillshade_lit(&slope_east, 1.0, &from(90.0)).data[0];
+        let west_sun = hillshade_lit(&slope_east, 1.0, &from(270.0)).data[0];
+        assert!(
+            east_sun < default && default < west_sun,
+            "{east_sun} {default} {west_sun}"
+        );
+        // Twice the relief: as a slope twice as steep.
+        let doubled = Lighting {
+            z_factor: 2.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            hillshade_lit(&slope_east, 1.0, &doubled).data,
+            hillshade(&plane(1.0, 0.0), 1.0).data
+        );
     }
 
     #[test]
