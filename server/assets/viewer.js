@@ -558,7 +558,8 @@ function drawScaleBar() {
   ui.scale.hidden = false;
 }
 
-/** The legend of the style: the heights' range on the colour ramp, or the slope's stops. */
+/** The legend of the style: the heights' range on the colour ramp, or the slope's or the
+ * confidence's stops. */
 function drawLegend(range) {
   const mode = ui.shading.value;
   ui.legend.hidden = mode === "hillshade";
@@ -574,7 +575,7 @@ function drawLegend(range) {
   } else {
     ui.legendLow.textContent = `${range[0].toFixed(1)} m`;
     ui.legendHigh.textContent = `${range[1].toFixed(1)} m`;
-    ui.legendRamp.style.background = "";
+    ui.legendRamp.style.background = cssGradient(RAMP);
   }
 }
 
@@ -1080,12 +1081,11 @@ async function loadSlopeLegend() {
 }
 
 async function start() {
-  const response = await fetch(serviceUrl("layers"));
+  const [response] = await Promise.all([fetch(serviceUrl("layers")), loadSlopeLegend()]);
   if (!response.ok) throw new Error(`layers: ${await problemDetail(response)}`);
   layer = (await response.json()).find((l) => l.name === layerName);
   if (!layer) throw new Error(`the server has no layer '${layerName}'`);
   document.getElementById("layer-description").textContent = layer.description;
-  await loadSlopeLegend();
   resizeCanvas();
   if (!viewFromHash()) fitToBounds();
   scheduleDraw();

@@ -478,20 +478,18 @@ pub async fn gdal_wms(
     let layer = &state.tiles.layers[index];
     let meta = layer.source.metadata();
     let layer_url = format!("{}/layers/{}", base_url(&state, &headers), layer.name);
+    let (tile_suffix, tile_query) = match query.values.unwrap_or_default() {
+        WmsValues::Heights => ("tif", heights_query(query.heights)),
+        WmsValues::Confidence => ("confidence.tif", ""),
+    };
     let xml = crate::gdal_wms::service_description(&crate::gdal_wms::WmsLayer {
         layer_url: &layer_url,
         bounds: &meta.bounds,
         min_zoom: layer.source.min_served_zoom(),
         max_zoom: layer_maxzoom(layer),
         max_connections: state.tiles.pool.devices().len().clamp(2, 16),
-        tile_suffix: match query.values.unwrap_or_default() {
-            WmsValues::Heights => "tif",
-            WmsValues::Confidence => "confidence.tif",
-        },
-        tile_query: match query.values.unwrap_or_default() {
-            WmsValues::Heights => heights_query(query.heights),
-            WmsValues::Confidence => "",
-        },
+        tile_suffix,
+        tile_query,
     })
     .map_err(|e| ApiError::internal(format!("layer '{}': {e}", layer.name)))?;
     Ok(([(header::CONTENT_TYPE, "application/xml")], xml))
