@@ -18,6 +18,7 @@ use crate::camera::{self, Acquisition, CameraError, GroundBox, Rpc};
 use crate::fusion::{fuse, FusionError, FusionOptions};
 use crate::gis::{crs_units_per_metre, CrsTransform, GisError};
 use crate::image::{GrayImage, Image};
+use crate::las::CloudPoint;
 use crate::matching::{
     guided_median, DisparityMap, DisparityRange, GuidedMedian, MatchError, Matcher, RectifiedPair,
     SgmConfig, SgmMatcher,
@@ -76,6 +77,10 @@ pub struct DsmOptions {
     /// matched disparity, per tile ([`write_rectified_pair`]); `None`: nothing written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub keep_rectified: Option<PathBuf>,
+    /// Keep every tile's triangulated points inside its core ([`TileResult::points`]), for
+    /// a point cloud beside the DSM.
+    #[serde(default)]
+    pub keep_points: bool,
 }
 
 impl Default for DsmOptions {
@@ -97,6 +102,7 @@ impl Default for DsmOptions {
             },
             fusion: FusionOptions::default(),
             keep_rectified: None,
+            keep_points: false,
         }
     }
 }
@@ -168,6 +174,8 @@ pub struct InputImage {
     /// Pyramid level of this view of the file: 1 = full resolution, 2 = every pixel is 2×2
     /// of the file's, …; `rpc`, `width` and `height` are those of the level.
     pub pyramid_scale: usize,
+    /// Dynamic range of the pixel values: the file's `NBITS`, or its data type's width.
+    pub value_bits: u32,
 }
 
 impl InputImage {
@@ -205,6 +213,7 @@ pub fn open_images(paths: &[PathBuf]) -> Result<Vec<InputImage>, DsmError> {
                 });
             }
             let file = camera::read_camera(path)?;
+            let value_bits = value_bits(&dataset);
             Ok(InputImage {
                 name: path
                     .file_name()
@@ -216,9 +225,33 @@ pub fn open_images(paths: &[PathBuf]) -> Result<Vec<InputImage>, DsmError> {
                 height,
                 acquisition: file.acquisition,
                 pyramid_scale: 1,
+                value_bits,
             })
         })
         .collect()
+}
+
+/// Bits of band 1's values: `NBITS` where the file says (12-bit imagery in 16-bit pixels),
+/// otherwise the width of an integer data type; 16 for anything else.
+fn value_bits(dataset: &gdal::Dataset) -> u32 {
+    use gdal::Metadata;
+    let Ok(band) = dataset.rasterband(1) else {
+        return 16;
+    };
+    let nbits = band
+        .metadata_item("NBITS", "IMAGE_STRUCTURE")
+        .and_then(|v| v.trim().parse::<u32>().ok())
+        .filter(|&n| (1..=16).contains(&n));
+    nbits.unwrap_or(match band.band_type() {
+        gdal::raster::GdalDataType::UInt8 => 8,
+        _ => 16,
+    })
+}
+
+/// A pixel value as a LAS intensity: scaled from `value_bits` to 16 bits.
+fn intensity_of(value: f32, value_bits: u32) -> u16 {
+    let scaled = value as f64 * (65_536.0 / (1u64 << value_bits) as f64);
+    scaled.round().clamp(0.0, 65_535.0) as u16
 }
 
 /// Reads array window `(col0, row0, w, h)` of band 1 as f32.
@@ -1048,6 +1081,9 @@ pub struct TileResult {
     pub spec: TileSpec,
     pub elevation_m: Image<f32>,
     pub confidence: Image<f32>,
+    /// The triangulated points over the core (heights above the ellipsoid), when
+    /// [`DsmOptions::keep_points`]; empty otherwise.
+    pub points: Vec<CloudPoint>,
     pub pairs: Vec<PairTileReport>,
     pub timings: Vec<(Stage, Duration)>,
 }
@@ -1155,7 +1191,8 @@ pub fn process_tile(
     let mut reports = Vec::new();
     let mut tri_cfg = options.triangulate;
     tri_cfg.start_height_m = 0.5 * (height_range_m.0 + height_range_m.1);
-    for (i, j) in plan.chosen_pairs() {
+    let mut cloud = Vec::new();
+    for (pair_index, (i, j)) in plan.chosen_pairs().into_iter().enumerate() {
         let (reference, target) = (&images[i], &images[j]);
         let pair = format!("{} / {}", reference.name, target.name);
         let t0 = Instant::now();
@@ -1206,7 +1243,9 @@ pub fn process_tile(
         if let Some(dir) = &options.keep_rectified {
             write_rectified_pair(dir, tile, (reference, target), &rect, &t, &disparity)?;
         }
-        drop(rect);
+        // The point cloud's intensities come from the rectified reference.
+        let reference_pixels = options.keep_points.then_some(rect.reference);
+        drop((rect.target, rect.reference_mask, rect.target_mask));
         add(Stage::Match, t0);
 
         let t0 = Instant::now();
@@ -1231,7 +1270,29 @@ pub fn process_tile(
                 }
             })
             .collect();
-        drop(points);
+        if let Some(pixels) = &reference_pixels {
+            let core = core_extent(tile);
+            let pair_id = u16::try_from(pair_index + 1).unwrap_or(u16::MAX);
+            cloud.extend(
+                points
+                    .iter()
+                    .zip(&map_points)
+                    .filter(|(_, m)| core.contains(m.x, m.y))
+                    .map(|(p, m)| CloudPoint {
+                        x: m.x,
+                        y: m.y,
+                        z_m: m.z,
+                        intensity: intensity_of(
+                            *pixels.get(p.reference_px[0] as usize, p.reference_px[1] as usize),
+                            reference.value_bits,
+                        ),
+                        pair: pair_id,
+                        confidence: p.confidence,
+                        error_m: p.error_m,
+                    }),
+            );
+        }
+        drop((points, reference_pixels));
         let dsm = rasterize(&map_points, grid, &options.rasterize)?;
         add(Stage::Rasterize, t0);
         reports.push(PairTileReport {
@@ -1267,9 +1328,39 @@ pub fn process_tile(
         spec: tile.clone(),
         elevation_m,
         confidence,
+        points: cloud,
         pairs: reports,
         timings,
     })
+}
+
+/// A box in a grid's CRS, the north-up grid's coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CoreExtent {
+    pub x0: f64,
+    pub x1: f64,
+    pub y0: f64,
+    pub y1: f64,
+}
+
+impl CoreExtent {
+    /// Half-open, so that a point on the line between two tiles belongs to one of them.
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        x >= self.x0 && x < self.x1 && y > self.y0 && y <= self.y1
+    }
+}
+
+/// The area of a tile's core cells (its work grid less the overlap).
+pub fn core_extent(tile: &TileSpec) -> CoreExtent {
+    let g = &tile.work_grid;
+    let x0 = g.origin_x + tile.overlap_cells as f64 * g.pixel_size_m;
+    let y1 = g.origin_y - tile.overlap_cells as f64 * g.pixel_size_m;
+    CoreExtent {
+        x0,
+        x1: x0 + tile.width as f64 * g.pixel_size_m,
+        y0: y1 - tile.height as f64 * g.pixel_size_m,
+        y1,
+    }
 }
 
 /// The JSON that [`write_rectified_pair`] writes beside its four rasters.

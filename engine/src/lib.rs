@@ -24,6 +24,7 @@ pub mod ground_camera;
 #[cfg(feature = "gis")]
 pub mod gt;
 pub mod height_reference;
+pub mod las;
 pub mod pairs;
 pub mod partial;
 pub mod rasterize;

@@ -26,6 +26,9 @@ pub struct GroundPoint {
     pub error_m: f32,
     /// The matcher's confidence for this disparity.
     pub confidence: f32,
+    /// `[col, row]` of the reference pixel it was triangulated from: in the rectified grid
+    /// for [`triangulate`], the source pixel rounded for [`intersect`].
+    pub reference_px: [u32; 2],
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -191,6 +194,10 @@ pub fn intersect(
         h_m: p.2,
         error_m: (residual_px * ground_sample_m(&lin)) as f32,
         confidence: 1.0,
+        reference_px: [
+            reference_px.0.round().max(0.0) as u32,
+            reference_px.1.round().max(0.0) as u32,
+        ],
     })
 }
 
@@ -270,6 +277,7 @@ pub fn triangulate(
                                 h_m: p.2,
                                 error_m: error_m as f32,
                                 confidence: *disparity.confidence.get(x, y),
+                                reference_px: [x as u32, y as u32],
                             });
                         } else {
                             stats.dropped_error += 1;

@@ -17,6 +17,7 @@ use engine::gis::{
 use engine::rasterize::{cells_inside, GridSpec};
 
 use crate::matcher_factory::MatcherSpec;
+use crate::point_cloud;
 use crate::sgm_settings::SgmSettings;
 use engine::matching::SgmConfig;
 
@@ -152,6 +153,15 @@ pub struct DsmArgs {
     #[arg(long)]
     pub dry_run: bool,
 
+    /// Also write the triangulated points as a LAS 1.4 point cloud (PDAL, QGIS,
+    /// CloudCompare, laspy read it): every pair's points over the area, in the DSM's CRS and
+    /// height reference, before any rasterisation or fusion. Intensity is the reference
+    /// image's brightness, the point source ID the pair (1 = the first chosen pair, as in
+    /// --report), and two extra dimensions say how far to trust each point: `confidence`
+    /// (the matcher's, 0–1) and `intersection_error` (m).
+    #[arg(long, value_name = "FILE.las")]
+    pub points: Option<PathBuf>,
+
     /// Output DSM (Cloud Optimized GeoTIFF).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -210,6 +220,9 @@ struct Report<'a> {
     totals: RunTotals,
     timings_s: Vec<(String, f64)>,
     outputs: Outputs,
+    /// `--points`: how many points the cloud holds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    point_cloud_points: Option<u64>,
 }
 
 impl<'a> Report<'a> {
@@ -252,7 +265,9 @@ impl<'a> Report<'a> {
             outputs: Outputs {
                 dsm: args.output.display().to_string(),
                 confidence: confidence_path(&args.output).display().to_string(),
+                points: args.points.as_ref().map(|p| p.display().to_string()),
             },
+            point_cloud_points: None,
         }
     }
 
@@ -287,6 +302,8 @@ struct TileReport {
 struct Outputs {
     dsm: String,
     confidence: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    points: Option<String>,
 }
 
 /// `dsm.tif` → `dsm_confidence.tif`.
@@ -340,6 +357,10 @@ pub fn run(args: DsmArgs) -> Result<()> {
     if let Some(report) = &args.report {
         destination_folder(report, "report", "report.json")?;
     }
+    if let Some(points) = &args.points {
+        point_cloud::check_destination(points)?;
+        destination_folder(points, "point cloud", "cloud.las")?;
+    }
     let mut options = DsmOptions {
         resolution_m: args.resolution,
         crs: args.crs.clone(),
@@ -353,6 +374,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
     options.rasterize.sigma_px = Some(args.sigma);
     options.disparity_median.radius_px = args.disparity_median;
     options.keep_rectified = args.keep_rectified.clone();
+    options.keep_points = args.points.is_some();
     let sgm = crate::sgm_settings::with_flags(SgmSettings::default(), &args.sgm)
         .map_err(anyhow::Error::msg)?;
     let spec = MatcherSpec::new(
@@ -415,6 +437,12 @@ pub fn run(args: DsmArgs) -> Result<()> {
     let elevation = DsmBand::Elevation(args.heights);
     let mut dsm_ds = create_work_raster(&work_dsm, &plan, elevation)?;
     let mut conf_ds = create_work_raster(&work_conf, &plan, DsmBand::Confidence)?;
+    let work_cloud = tmp.path().join("cloud.las");
+    let mut cloud = args
+        .points
+        .as_ref()
+        .map(|_| point_cloud::create(&work_cloud, &plan, args.heights))
+        .transpose()?;
 
     let aoi_in_grid = aoi_polygons
         .as_deref()
@@ -457,6 +485,17 @@ pub fn run(args: DsmArgs) -> Result<()> {
         if let Some(inside) = &inside {
             keep_inside(&mut result, inside);
         }
+        if let Some(cloud) = &mut cloud {
+            let points = point_cloud::points_of_tile(
+                std::mem::take(&mut result.points),
+                &window,
+                inside.as_deref(),
+                geoid.as_ref(),
+            )?;
+            cloud
+                .write(&points)
+                .with_context(|| format!("writing the points of tile {}", tile.index + 1))?;
+        }
         if let Some(geoid) = &geoid {
             geoid
                 .to_geoid_heights(&mut result.elevation_m, &window)
@@ -478,6 +517,10 @@ pub fn run(args: DsmArgs) -> Result<()> {
     let cog_conf = tmp.path().join("confidence.tif");
     write_cog(&work_dsm, &cog_dsm)?;
     write_cog(&work_conf, &cog_conf)?;
+    if let Some(cloud) = cloud.take() {
+        report.point_cloud_points = Some(cloud.count());
+        cloud.finish().context("finishing the point cloud")?;
+    }
     let write_s = t_write.elapsed().as_secs_f64();
 
     let conf_path = confidence_path(&args.output);
@@ -502,6 +545,10 @@ pub fn run(args: DsmArgs) -> Result<()> {
     report.write(args.report.as_deref())?;
     std::fs::rename(&cog_conf, &conf_path)
         .with_context(|| format!("moving the confidence raster to {}", conf_path.display()))?;
+    if let Some(points) = &args.points {
+        std::fs::rename(&work_cloud, points)
+            .with_context(|| format!("moving the point cloud to {}", points.display()))?;
+    }
     std::fs::rename(&cog_dsm, &args.output)
         .with_context(|| format!("moving the DSM to {}", args.output.display()))?;
     tracing::info!(

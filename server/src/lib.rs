@@ -24,6 +24,7 @@ pub mod matcher_factory;
 pub mod metrics;
 pub mod pages;
 pub mod pipeline_source;
+pub mod point_cloud;
 pub mod problem;
 pub mod profile;
 pub mod raster_source;

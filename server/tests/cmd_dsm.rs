@@ -1005,3 +1005,211 @@ fn images_from_a_directory_a_glob_or_stac_items() {
         assert!(from_files["time_difference_days"].as_f64().unwrap() >= 12.0);
     }
 }
+
+/// Reads a LAS file with laspy (the project's `.venv`, installed by `scripts/setup`): a JSON
+/// summary of the header, and the points' x, y, z, point source ID, intensity, confidence
+/// and intersection error as rows of f64 in `dump`.
+fn read_las_with_laspy(las: &Path, dump: &Path) -> serde_json::Value {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    let script = r#"
+import json, sys
+import laspy, numpy as np
+las = laspy.read(sys.argv[1])
+h = las.header
+wkt = [v.string for v in h.vlrs if v.record_id == 2112]
+columns = [las.x, las.y, las.z, las.point_source_id, las.intensity,
+           las.confidence, las.intersection_error]
+np.stack([np.asarray(c, dtype=np.float64) for c in columns], axis=1).tofile(sys.argv[2])
+print(json.dumps({
+    "version": str(h.version), "point_format": h.point_format.id,
+    "count": int(h.point_count), "mins": list(h.mins), "maxs": list(h.maxs),
+    "extra_dimensions": list(h.point_format.extra_dimension_names),
+    "wkt": wkt[0] if wkt else None,
+    "return_numbers": sorted(set(int(v) for v in np.unique(las.return_number))),
+}))
+"#;
+    let out = Command::new(&python)
+        .args(["-c", script])
+        .arg(las)
+        .arg(dump)
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e} (run scripts/setup)", python.display()));
+    assert!(
+        out.status.success(),
+        "laspy: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn las_rows(dump: &Path) -> Vec<[f64; 7]> {
+    std::fs::read(dump)
+        .unwrap()
+        .chunks_exact(56)
+        .map(|row| {
+            std::array::from_fn(|i| f64::from_le_bytes(row[i * 8..i * 8 + 8].try_into().unwrap()))
+        })
+        .collect()
+}
+
+/// The cell of each LAS row in a north-up grid (`None` outside it).
+fn cells_of(rows: &[[f64; 7]], gt: &[f64; 6], w: usize, h: usize) -> Vec<Option<usize>> {
+    rows.iter()
+        .map(|r| {
+            let col = ((r[0] - gt[0]) / gt[1]).floor();
+            let row = ((r[1] - gt[3]) / gt[5]).floor();
+            ((0.0..w as f64).contains(&col) && (0.0..h as f64).contains(&row))
+                .then(|| row as usize * w + col as usize)
+        })
+        .collect()
+}
+
+/// `--points` writes every triangulated point as LAS 1.4 that laspy reads: in the DSM's CRS
+/// (GDAL finds the same CRS in its WKT), inside the DSM's grid, each pair named; with one
+/// pair and no Gaussian spreading each DSM cell is the mean of its points; with `--heights
+/// egm96` the points move by the geoid as the DSM's cells do.
+#[test]
+fn point_cloud_holds_the_triangulated_points() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1"]);
+    let dump = dir.path().join("points.f64");
+    let run = |name: &str, extra: &[&str]| {
+        let run_dir = dir.path().join(name);
+        std::fs::create_dir(&run_dir).unwrap();
+        let cloud = run_dir.join("cloud.las");
+        let cloud_arg = cloud.display().to_string();
+        let mut args = vec!["--points", cloud_arg.as_str()];
+        args.extend(extra);
+        let report = dsm_report(&run_dir, &scene, "32,32,192,192", "1", &args);
+        let header = read_las_with_laspy(&cloud, &dump);
+        let dsm = run_dir.join("dsm.tif");
+        (report, header, las_rows(&dump), read_band(&dsm), dsm)
+    };
+
+    let (report, header, rows, (_, w, h, gt), dsm_path) = run("default", &[]);
+    assert_eq!(header["version"], "1.4");
+    assert_eq!(header["point_format"], 6);
+    assert_eq!(header["count"].as_u64().unwrap(), rows.len() as u64);
+    assert_eq!(
+        report["point_cloud_points"].as_u64().unwrap(),
+        rows.len() as u64
+    );
+    assert_eq!(header["return_numbers"], serde_json::json!([1]));
+    assert_eq!(
+        header["extra_dimensions"],
+        serde_json::json!(["confidence", "intersection_error"])
+    );
+    let dsm_srs = gdal::Dataset::open(&dsm_path)
+        .unwrap()
+        .spatial_ref()
+        .unwrap();
+    let las_srs = gdal::spatial_ref::SpatialRef::from_wkt(header["wkt"].as_str().unwrap()).unwrap();
+    assert!(las_srs == dsm_srs, "LAS CRS {:?}", las_srs.name());
+    assert!(
+        rows.len() > w * h,
+        "{} points for {w}×{h} cells",
+        rows.len()
+    );
+    let chosen = pairs_of(&report)
+        .iter()
+        .filter(|p| p["chosen"] == true)
+        .count();
+    assert!(chosen >= 2, "{chosen} pairs chosen");
+    for (r, cell) in rows.iter().zip(cells_of(&rows, &gt, w, h)) {
+        assert!(cell.is_some(), "point {r:?} outside the DSM's grid");
+        assert!(
+            (1.0..=chosen as f64).contains(&r[3]),
+            "point source {}",
+            r[3]
+        );
+        assert!((0.0..=1.0).contains(&r[5]), "confidence {}", r[5]);
+        assert!((0.0..=1.0).contains(&r[6]), "intersection error {} m", r[6]);
+    }
+    for pair in 1..=chosen {
+        assert!(
+            rows.iter().any(|r| r[3] as usize == pair),
+            "no point of pair {pair}"
+        );
+    }
+    let intensities: std::collections::BTreeSet<u64> = rows.iter().map(|r| r[4] as u64).collect();
+    assert!(
+        intensities.len() > 100,
+        "{} distinct intensities",
+        intensities.len()
+    );
+
+    // One pair, each point in its own cell only, in tiles of 64 cells: a DSM cell is the
+    // mean of its points, so no point of a tile's overlap is written twice (but where a
+    // point within a millimetre of a cell edge is stored across it).
+    let one_pair = ["--pairs", "1", "--radius", "0", "--tile-size", "64"];
+    let (report, _, rows, (heights, w, h, gt), _) = run("one_pair", &one_pair);
+    let tiles = report["plan"]["tiles"].as_array().unwrap().len();
+    assert!(tiles >= 9, "{tiles} tiles");
+    let cells = cells_of(&rows, &gt, w, h);
+    let mut sums = vec![(0.0f64, 0usize); w * h];
+    for (r, cell) in rows.iter().zip(&cells) {
+        let s = &mut sums[cell.unwrap()];
+        *s = (s.0 + r[2], s.1 + 1);
+    }
+    let (mut same, mut compared, mut finite) = (0, 0, 0);
+    for (&(sum, n), &height) in sums.iter().zip(&heights) {
+        finite += height.is_finite() as usize;
+        if n > 0 || height.is_finite() {
+            compared += 1;
+            same += (n > 0 && (sum / n as f64 - height as f64).abs() < 0.002) as usize;
+        }
+    }
+    assert!(finite > w * h / 2, "{finite} of {} cells", w * h);
+    assert!(
+        same as f64 > 0.995 * compared as f64,
+        "{same} of {compared} cells are the mean of their points"
+    );
+
+    // Above the geoid: the same points, each moved as its DSM cell is.
+    let (_, header, egm_rows, (egm_heights, ..), _) =
+        run("egm96", &[&one_pair[..], &["--heights", "egm96"]].concat());
+    assert!(header["wkt"].as_str().unwrap().contains("EGM96"));
+    assert_eq!(egm_rows.len(), rows.len());
+    let mut moved = 0;
+    for ((ell, egm), cell) in rows.iter().zip(&egm_rows).zip(&cells) {
+        assert_eq!((ell[0], ell[1]), (egm[0], egm[1]));
+        let cell = cell.unwrap();
+        let cell_shift = (heights[cell] - egm_heights[cell]) as f64;
+        if cell_shift.is_finite() {
+            let shift = ell[2] - egm[2];
+            assert!(
+                (shift - cell_shift).abs() < 0.005,
+                "shift {shift} m vs the DSM cell's {cell_shift} m"
+            );
+            moved += 1;
+        }
+    }
+    assert!(moved > rows.len() / 2, "{moved} points compared");
+}
+
+#[test]
+fn point_cloud_destinations_are_checked_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("dsm.tif");
+    let out = out.to_str().unwrap();
+    let missing = dir.path().join("missing.tif");
+    let missing = missing.to_str().unwrap();
+    for (points, message) in [
+        ("cloud.laz", "LAZ (compressed LAS) is not written"),
+        ("cloud.ply", "give a file name ending in .las"),
+        ("no/such/folder/cloud.las", "point cloud folder"),
+    ] {
+        let points = dir.path().join(points);
+        let args = [
+            missing,
+            missing,
+            "--roi",
+            "0,0,10,10",
+            "--points",
+            points.to_str().unwrap(),
+            "-o",
+            out,
+        ];
+        assert_fails_cleanly(dir.path(), &args, message);
+    }
+}
