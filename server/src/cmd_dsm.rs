@@ -37,6 +37,7 @@ use engine::matching::SgmConfig;
   dsmtiles dsm scene/view_*.tif --aoi parcel.gpkg --crs EPSG:4326 -o dsm.tif
   dsmtiles dsm catalog/items.json --bbox 55.449,-20.901,55.452,-20.898 -o dsm.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --heights egm96 -o dsm_msl.tif
+  dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --points cloud.las -o dsm.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --sgm census=7x7,p1=16,p2=96 -o dsm.tif
   dsmtiles dsm scene/view_*.tif --roi 64,64,640,640 --matcher net \\
       --weights models/compact-synthetic/weights.safetensors -o dsm_net.tif")]
