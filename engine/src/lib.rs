@@ -19,6 +19,7 @@ pub mod net;
 
 #[cfg(feature = "gis")]
 pub mod dsm;
+pub mod dtm;
 pub mod fusion;
 pub mod ground_camera;
 #[cfg(feature = "gis")]

@@ -636,7 +636,7 @@ impl StageBars {
 
 /// The existing folder `path` is to be written in; an error naming `what` where `path` is
 /// a directory itself (suggesting `example` inside it) or its folder does not exist.
-fn destination_folder(path: &Path, what: &str, example: &str) -> Result<PathBuf> {
+pub(crate) fn destination_folder(path: &Path, what: &str, example: &str) -> Result<PathBuf> {
     if path.is_dir() {
         bail!(
             "{what} '{}' is a directory: give a file name, e.g. {}",
@@ -740,7 +740,7 @@ fn write_tile(ds: &mut gdal::Dataset, tile: &TileResult, elevation: bool) -> Res
     Ok(())
 }
 
-fn write_cog(src: &Path, dst: &Path) -> Result<()> {
+pub(crate) fn write_cog(src: &Path, dst: &Path) -> Result<()> {
     let ds = gdal::Dataset::open(src).with_context(|| format!("reopening {}", src.display()))?;
     let driver = gdal::DriverManager::get_driver_by_name("COG").context("GDAL COG driver")?;
     let options = gdal::cpl::CslStringList::from_iter([

@@ -7,6 +7,7 @@ pub mod cli;
 pub mod cmd_camera;
 pub mod cmd_demo;
 pub mod cmd_dsm;
+pub mod cmd_dtm;
 pub mod cmd_eval;
 pub mod cmd_gt;
 pub mod cmd_serve;

@@ -214,7 +214,13 @@ pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(
     let mut band = dataset.rasterband(1).map_err(|e| gdal_message(&e))?;
     band.set_description(description)
         .map_err(|e| gdal_message(&e))?;
-    let unit = std::ffi::CString::new(unit).expect("no NUL in a unit name");
+    set_band_unit(dataset, unit)
+}
+
+/// Sets band 1's unit (GDAL's unit type, e.g. "m"), which the gdal crate cannot.
+pub fn set_band_unit(dataset: &gdal::Dataset, unit: &str) -> Result<(), String> {
+    let band = dataset.rasterband(1).map_err(|e| gdal_message(&e))?;
+    let unit = std::ffi::CString::new(unit).map_err(|_| "a unit name without NUL".to_string())?;
     // SAFETY: the band handle is valid while `band` lives; GDAL copies the string.
     let status = unsafe { gdal_sys::GDALSetRasterUnitType(band.c_rasterband(), unit.as_ptr()) };
     if status != gdal_sys::CPLErr::CE_None {

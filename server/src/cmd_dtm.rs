@@ -1,0 +1,258 @@
+//! `dsmtiles dtm`: the bare-ground terrain (DTM) under a DSM's buildings and trees, and
+//! optionally their heights above it (nDSM), as Cloud Optimized GeoTIFFs on the DSM's grid.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use gdal::Metadata;
+
+use engine::dtm::{DtmError, GroundFilter};
+use engine::gis::{open_raster, set_band_unit, CrsTransform};
+use engine::image::Image;
+
+use crate::cmd_dsm::{destination_folder, write_cog};
+
+/// The bare ground (Digital Terrain Model) under a DSM, by SMRF ground filtering, as PDAL's
+/// `filters.smrf` does it for point clouds: successive morphological openings of growing
+/// windows lift off whatever is narrower than the window (buildings, trees, cars), and the
+/// ground cells left are interpolated under them.
+///
+/// The window must exceed half the width of the widest building (default 18 m: buildings
+/// up to 36 m across); in steep terrain raise `--slope` so that ridges stay ground. With
+/// `--ndsm` it also writes the heights above the ground (DSM − DTM): buildings' and trees'
+/// heights. Both rasters are on the DSM's grid, in its CRS and height reference.
+#[derive(Debug, Args)]
+#[command(after_help = "Examples:
+  dsmtiles dtm dsm.tif -o dtm.tif
+  dsmtiles dtm dsm.tif --ndsm heights.tif -o dtm.tif
+  dsmtiles dtm dsm.tif --window-m 40 -o dtm.tif        # large buildings (up to 80 m across)
+  dsmtiles dtm mountains.tif --slope 0.7 -o dtm.tif    # steep terrain (up to 35°)")]
+pub struct DtmArgs {
+    /// The DSM: a north-up raster GDAL reads (e.g. `dsmtiles dsm`'s GeoTIFF), heights in
+    /// metres, nodata or NaN where it has none.
+    pub dsm: PathBuf,
+
+    /// Largest window radius (m): more than half the width of the widest object to remove.
+    #[arg(long, allow_hyphen_values = true, default_value_t = GroundFilter::default().window_m)]
+    pub window_m: f64,
+
+    /// Terrain slope the filter tolerates (rise over run: 0.15 ≈ 8.5°, 0.7 ≈ 35°).
+    #[arg(long, allow_hyphen_values = true, default_value_t = GroundFilter::default().slope)]
+    pub slope: f64,
+
+    /// Cells within this height of the provisional terrain are ground (m).
+    #[arg(long, allow_hyphen_values = true, default_value_t = GroundFilter::default().threshold_m)]
+    pub threshold_m: f64,
+
+    /// Widens that tolerance on sloping terrain: metres per unit of terrain slope.
+    #[arg(long, allow_hyphen_values = true, default_value_t = GroundFilter::default().scalar)]
+    pub scalar: f64,
+
+    /// Also write the heights above the ground (nDSM = DSM − DTM) here.
+    #[arg(long, value_name = "FILE")]
+    pub ndsm: Option<PathBuf>,
+
+    /// Output DTM (Cloud Optimized GeoTIFF).
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+/// A DSM larger than this is refused: the filter holds about ten copies of it in memory.
+const MAX_CELLS: usize = 64 * 1024 * 1024;
+
+/// A DSM as read: heights (NaN nodata), geotransform, CRS WKT, and its band's description.
+struct DsmRaster {
+    heights: Image<f32>,
+    geotransform: [f64; 6],
+    crs_wkt: String,
+    vertical_reference: Option<String>,
+}
+
+pub fn run(args: DtmArgs) -> Result<()> {
+    let started = Instant::now();
+    let filter = GroundFilter {
+        window_m: args.window_m,
+        slope: args.slope,
+        threshold_m: args.threshold_m,
+        scalar: args.scalar,
+    };
+    filter.check().map_err(|e| match e {
+        DtmError::BadParameter { name, value, why } => {
+            anyhow::anyhow!("--{} {value}: {why}", name.replace('_', "-"))
+        }
+        other => other.into(),
+    })?;
+    let out_dir = destination_folder(&args.output, "output", "dtm.tif")?;
+    if let Some(ndsm) = &args.ndsm {
+        destination_folder(ndsm, "nDSM", "ndsm.tif")?;
+    }
+    let dsm = read_dsm(&args.dsm)?;
+    let cell_m = ground_cell_size_m(&dsm)?;
+    let bar = indicatif::ProgressBar::new(0).with_prefix("windows");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix:>12} [{bar:32}] {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let terrain = filter
+        .terrain_with_progress(&dsm.heights, cell_m, &|done, of| {
+            bar.set_length(of as u64);
+            bar.set_position(done as u64);
+        })
+        .with_context(|| format!("ground filtering {}", args.dsm.display()))?;
+    bar.finish_and_clear();
+
+    let tmp = tempfile::Builder::new()
+        .prefix(".dsmtiles-dtm-")
+        .tempdir_in(&out_dir)
+        .with_context(|| format!("creating a temporary folder in {}", out_dir.display()))?;
+    let _on_interrupt = engine::partial::remove_on_interrupt(tmp.path());
+    let dtm_cog = tmp.path().join("dtm.tif");
+    write_raster(
+        &tmp.path().join("dtm_work.tif"),
+        &dtm_cog,
+        &dsm,
+        &terrain.dtm_m,
+        "ground height (DTM)",
+    )?;
+    let ndsm_cog = tmp.path().join("ndsm.tif");
+    if args.ndsm.is_some() {
+        write_raster(
+            &tmp.path().join("ndsm_work.tif"),
+            &ndsm_cog,
+            &dsm,
+            &terrain.normalised(&dsm.heights),
+            "height above the ground (nDSM = DSM - DTM)",
+        )?;
+    }
+    if let Some(ndsm) = &args.ndsm {
+        std::fs::rename(&ndsm_cog, ndsm)
+            .with_context(|| format!("moving the nDSM to {}", ndsm.display()))?;
+    }
+    std::fs::rename(&dtm_cog, &args.output)
+        .with_context(|| format!("moving the DTM to {}", args.output.display()))?;
+
+    let with_height = dsm.heights.data.iter().filter(|v| v.is_finite()).count();
+    let ground = terrain.ground.data.iter().filter(|&&g| g).count();
+    tracing::info!(
+        ground = format!(
+            "{:.1}% of the {with_height} cells with a height",
+            100.0 * ground as f64 / with_height.max(1) as f64
+        ),
+        cell_m = format!("{cell_m:.3}"),
+        seconds = format!("{:.2}", started.elapsed().as_secs_f64()),
+        "wrote {}",
+        args.output.display()
+    );
+    Ok(())
+}
+
+fn read_dsm(path: &Path) -> Result<DsmRaster> {
+    let ds =
+        open_raster(path).map_err(|e| anyhow::anyhow!("cannot read '{}': {e}", path.display()))?;
+    let named = |what: &str| format!("'{}': {what}", path.display());
+    let geotransform = ds
+        .geo_transform()
+        .map_err(|_| anyhow::anyhow!(named("no georeferencing (geotransform)")))?;
+    if geotransform[2] != 0.0 || geotransform[4] != 0.0 {
+        bail!(named("a rotated grid; warp it north-up first (gdalwarp)"));
+    }
+    let crs_wkt = ds
+        .spatial_ref()
+        .and_then(|s| s.to_wkt())
+        .map_err(|_| anyhow::anyhow!(named("no CRS")))?;
+    let (w, h) = ds.raster_size();
+    if w * h > MAX_CELLS {
+        bail!(named(&format!(
+            "{w}×{h} cells, more than the {MAX_CELLS} this command filters at once; \
+             cut it with gdal_translate -srcwin"
+        )));
+    }
+    let band = ds
+        .rasterband(1)
+        .map_err(|_| anyhow::anyhow!(named("no raster band")))?;
+    let nodata = band.no_data_value();
+    let buffer = band
+        .read_as::<f32>((0, 0), (w, h), (w, h), None)
+        .with_context(|| named("reading the heights"))?;
+    let mut data = buffer.into_shape_and_vec().1;
+    if let Some(nodata) = nodata {
+        for v in &mut data {
+            if *v as f64 == nodata {
+                *v = f32::NAN;
+            }
+        }
+    }
+    Ok(DsmRaster {
+        heights: Image::from_vec(w, h, data).context("raster size")?,
+        geotransform,
+        crs_wkt,
+        vertical_reference: ds.metadata_item("VERTICAL_REFERENCE", ""),
+    })
+}
+
+/// The cell's size on the ground (m) at the grid's centre, whatever the CRS's units
+/// (metres, feet, degrees, or Web Mercator's stretched metres).
+fn ground_cell_size_m(dsm: &DsmRaster) -> Result<f64> {
+    let gt = &dsm.geotransform;
+    let (w, h) = (dsm.heights.width as f64, dsm.heights.height as f64);
+    let at = |col: f64, row: f64| (gt[0] + col * gt[1], gt[3] + row * gt[5]);
+    let to_lonlat = CrsTransform::new(&dsm.crs_wkt, "EPSG:4326")
+        .context("the DSM's CRS cannot be turned into longitudes and latitudes")?;
+    let lonlat = |(x, y): (f64, f64)| to_lonlat.apply(x, y).context("locating the DSM's centre");
+    let centre = lonlat(at(w / 2.0, h / 2.0))?;
+    let east = lonlat(at(w / 2.0 + 1.0, h / 2.0))?;
+    let south = lonlat(at(w / 2.0, h / 2.0 + 1.0))?;
+    let (m_per_deg_lon, m_per_deg_lat) = engine::geodesy::metres_per_degree(centre.1);
+    let metres =
+        |p: (f64, f64)| ((p.0 - centre.0) * m_per_deg_lon).hypot((p.1 - centre.1) * m_per_deg_lat);
+    let (dx_m, dy_m) = (metres(east), metres(south));
+    if !(dx_m > 0.0 && dy_m > 0.0 && (dx_m / dy_m - 1.0).abs() < 0.05) {
+        bail!(
+            "the DSM's cells are {dx_m:.3} × {dy_m:.3} m on the ground: the filter needs square \
+             cells (gdalwarp -tr to resample)"
+        );
+    }
+    Ok(0.5 * (dx_m + dy_m))
+}
+
+fn write_raster(
+    work: &Path,
+    cog: &Path,
+    dsm: &DsmRaster,
+    values: &Image<f32>,
+    description: &str,
+) -> Result<()> {
+    let driver = gdal::DriverManager::get_driver_by_name("GTiff").context("GDAL GTiff driver")?;
+    let options = gdal::cpl::CslStringList::from_iter(["TILED=YES", "BIGTIFF=IF_SAFER"]);
+    {
+        let mut ds = driver
+            .create_with_band_type_with_options::<f32, _>(
+                work,
+                values.width,
+                values.height,
+                1,
+                &options,
+            )
+            .with_context(|| format!("creating {}", work.display()))?;
+        ds.set_geo_transform(&dsm.geotransform)?;
+        let srs = gdal::spatial_ref::SpatialRef::from_wkt(&dsm.crs_wkt)?;
+        ds.set_spatial_ref(&srs)?;
+        let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
+        ds.set_metadata_item("TIFFTAG_SOFTWARE", &software, "")?;
+        if let Some(reference) = &dsm.vertical_reference {
+            ds.set_metadata_item("VERTICAL_REFERENCE", reference, "")?;
+        }
+        set_band_unit(&ds, "m").map_err(anyhow::Error::msg)?;
+        let mut band = ds.rasterband(1)?;
+        band.set_no_data_value(Some(f64::NAN))?;
+        band.set_description(description)?;
+        let mut buffer =
+            gdal::raster::Buffer::new((values.width, values.height), values.data.clone());
+        band.write((0, 0), (values.width, values.height), &mut buffer)
+            .context("writing the raster")?;
+    }
+    write_cog(work, cog)
+}
