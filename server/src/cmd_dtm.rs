@@ -209,13 +209,15 @@ fn ground_cell_size_m(dsm: &DsmRaster) -> Result<f64> {
     let metres =
         |p: (f64, f64)| ((p.0 - centre.0) * m_per_deg_lon).hypot((p.1 - centre.1) * m_per_deg_lat);
     let (dx_m, dy_m) = (metres(east), metres(south));
-    if !(dx_m > 0.0 && dy_m > 0.0 && (dx_m / dy_m - 1.0).abs() < 0.05) {
+    // Cells square in degrees are narrower than tall away from the equator; the windows
+    // then are too, which the filter tolerates up to a factor of two.
+    if !(dx_m > 0.0 && dy_m > 0.0 && (0.5..=2.0).contains(&(dx_m / dy_m))) {
         bail!(
-            "the DSM's cells are {dx_m:.3} × {dy_m:.3} m on the ground: the filter needs square \
-             cells (gdalwarp -tr to resample)"
+            "the DSM's cells are {dx_m:.3} × {dy_m:.3} m on the ground: the filter needs cells \
+             about as wide as tall (gdalwarp -t_srs to a projected CRS with square cells)"
         );
     }
-    Ok(0.5 * (dx_m + dy_m))
+    Ok((dx_m * dy_m).sqrt())
 }
 
 fn write_raster(

@@ -140,6 +140,59 @@ fn terrain_and_heights_of_a_synthetic_city() {
         "building heights: median {median} m, {within} within 1 m"
     );
 
+    // In degrees (cells square in degrees, 6 % narrower than tall here) the same terrain.
+    let geographic = dir.path().join("dsm_4326.tif");
+    let warp = Command::new("gdalwarp")
+        .args([
+            "-q",
+            "-t_srs",
+            "EPSG:4326",
+            "-r",
+            "near",
+            "-dstnodata",
+            "nan",
+        ])
+        .arg(scene.join("truth_dsm.tif"))
+        .arg(&geographic)
+        .output()
+        .unwrap();
+    assert!(
+        warp.status.success(),
+        "{}",
+        String::from_utf8_lossy(&warp.stderr)
+    );
+    let geo_dtm = dir.path().join("dtm_4326.tif");
+    succeed(&[
+        "dtm",
+        geographic.to_str().unwrap(),
+        "--window-m",
+        "40",
+        "--slope",
+        "0.05",
+        "-o",
+        geo_dtm.to_str().unwrap(),
+    ]);
+    let (geo_in, geo_out) = (read(&geographic), read(&geo_dtm));
+    assert_eq!(geo_out.srs_wkt, geo_in.srs_wkt);
+    let lowered = geo_in
+        .values
+        .iter()
+        .zip(&geo_out.values)
+        .filter(|(z, g)| z.is_finite() && **z - **g > 3.0)
+        .count();
+    let lowered_utm = dsm
+        .values
+        .iter()
+        .zip(&ours.values)
+        .filter(|(z, g)| z.is_finite() && **z - **g > 3.0)
+        .count();
+    let ratio = lowered as f64 / lowered_utm as f64;
+    // The geographic grid has about as many cells (its cells are about as large).
+    assert!(
+        (0.8..1.25).contains(&ratio),
+        "{lowered} cells lifted off in degrees, {lowered_utm} in UTM"
+    );
+
     // PDAL's default window (18 m) leaves the widest buildings standing: the setting
     // matters, and the test can tell.
     succeed(&["dtm", &dsm_arg, "-o", &dtm_arg]);
