@@ -2711,6 +2711,39 @@ components:
       enum:
       - '204'
       - tile
+    GroundFilterSettings:
+      type: object
+      description: |-
+        Ground filtering (SMRF, as PDAL's `filters.smrf`) for the `dtm` and `ndsm` products;
+        every field optional, PDAL's defaults otherwise. In cities seen from satellites use
+        `window_m` 40 and `slope` 0.05 (blocks merge into wide objects); keep the defaults in
+        relief.
+      properties:
+        scalar:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Widening of that tolerance per unit of terrain slope (m, default 1.25).
+        slope:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Terrain slope tolerated (rise over run, default 0.15).
+        threshold_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: Height from the provisional terrain still ground (m, default 0.5).
+        window_m:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: 'Largest window radius (m, default 18): over half the width of the widest object.'
+      additionalProperties: false
     Health:
       type: object
       required:
@@ -2757,6 +2790,7 @@ components:
       - crs
       - resolution_m
       - heights
+      - product
       - width
       - height
       - tiles_done
@@ -2790,6 +2824,8 @@ components:
           type: string
         layer:
           type: string
+        product:
+          $ref: '#/components/schemas/JobProduct'
         resolution_m:
           type: number
           format: double
@@ -2807,9 +2843,18 @@ components:
           type: integer
           format: int64
           minimum: 0
+    JobProduct:
+      type: string
+      description: |-
+        What a job writes: the surface (DSM), the bare ground under its buildings and trees
+        (DTM), or their heights above that ground (nDSM = DSM − DTM).
+      enum:
+      - dsm
+      - dtm
+      - ndsm
     JobRequest:
       type: object
-      description: A request for the DSM of an area.
+      description: A request for the DSM (or DTM, nDSM) of an area.
       required:
       - layer
       properties:
@@ -2837,12 +2882,20 @@ components:
           - type: 'null'
           - $ref: '#/components/schemas/AoiGeometry'
             description: A GeoJSON Polygon or MultiPolygon; pixels outside it are nodata.
+        ground_filter:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/GroundFilterSettings'
+            description: Ground filtering settings of the `dtm` and `ndsm` products.
         heights:
           $ref: '#/components/schemas/Heights'
           description: Heights above the ellipsoid (default) or the EGM96 geoid.
         layer:
           type: string
           description: Layer to take heights from.
+        product:
+          $ref: '#/components/schemas/JobProduct'
+          description: '`dsm` (default), `dtm` or `ndsm`.'
         resolution_m:
           type:
           - number

@@ -21,6 +21,9 @@ use thiserror::Error;
 
 use crate::image::Image;
 
+/// The most window radii one filtering goes through: its time grows with them.
+pub const MAX_WINDOWS: usize = 400;
+
 /// SMRF's parameters, with PDAL's defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GroundFilter {
@@ -51,6 +54,15 @@ pub enum DtmError {
     NoHeights,
     #[error("cell size {0} m: must be a positive number of metres")]
     BadCellSize(f64),
+    #[error(
+        "a {window_m} m window is {windows} cells at {cell_m} m cells: at most {MAX_WINDOWS} \
+         (a smaller window or larger cells)"
+    )]
+    TooManyWindows {
+        window_m: f64,
+        cell_m: f64,
+        windows: f64,
+    },
     #[error("{name} {value}: {why}")]
     BadParameter {
         name: &'static str,
@@ -87,28 +99,56 @@ impl Terrain {
 
 impl GroundFilter {
     pub fn check(&self) -> Result<(), DtmError> {
-        let positive = |name, value: f64| {
-            if value.is_finite() && value > 0.0 {
+        let within = |name, value: f64, max: f64, why| {
+            if value.is_finite() && value > 0.0 && value <= max {
                 Ok(())
             } else {
-                Err(DtmError::BadParameter {
-                    name,
-                    value,
-                    why: "must be a positive number",
-                })
+                Err(DtmError::BadParameter { name, value, why })
             }
         };
-        positive("window_m", self.window_m)?;
-        positive("slope", self.slope)?;
-        positive("threshold_m", self.threshold_m)?;
-        if !(self.scalar.is_finite() && self.scalar >= 0.0) {
+        within(
+            "window_m",
+            self.window_m,
+            1000.0,
+            "must be a positive number of metres up to 1000",
+        )?;
+        within(
+            "slope",
+            self.slope,
+            10.0,
+            "must be a positive rise over run up to 10",
+        )?;
+        within(
+            "threshold_m",
+            self.threshold_m,
+            100.0,
+            "must be a positive number of metres up to 100",
+        )?;
+        if !(self.scalar.is_finite() && (0.0..=100.0).contains(&self.scalar)) {
             return Err(DtmError::BadParameter {
                 name: "scalar",
                 value: self.scalar,
-                why: "must be zero or a positive number",
+                why: "must be a number of metres from 0 to 100",
             });
         }
         Ok(())
+    }
+
+    /// How many window radii the opening goes through on `cell_m` cells.
+    pub fn windows(&self, cell_m: f64) -> Result<usize, DtmError> {
+        self.check()?;
+        if !(cell_m.is_finite() && cell_m > 0.0) {
+            return Err(DtmError::BadCellSize(cell_m));
+        }
+        let windows = (self.window_m / cell_m).round().max(1.0);
+        if windows > MAX_WINDOWS as f64 {
+            return Err(DtmError::TooManyWindows {
+                window_m: self.window_m,
+                cell_m,
+                windows,
+            });
+        }
+        Ok(windows as usize)
     }
 
     /// The terrain under `dsm_m`, a north-up grid of `cell_m` square cells (NaN: no data).
@@ -123,14 +163,10 @@ impl GroundFilter {
         cell_m: f64,
         on_window: &(dyn Fn(usize, usize) + Sync),
     ) -> Result<Terrain, DtmError> {
-        self.check()?;
-        if !(cell_m.is_finite() && cell_m > 0.0) {
-            return Err(DtmError::BadCellSize(cell_m));
-        }
+        let radius_cells = self.windows(cell_m)?;
         if !dsm_m.data.iter().any(|v| v.is_finite()) {
             return Err(DtmError::NoHeights);
         }
-        let radius_cells = ((self.window_m / cell_m).round() as usize).max(1);
         // Voids beside buildings are mostly ground hidden from one view: filled from their
         // lowest neighbours, they keep the buildings' edges steep for the opening.
         let surface = fill_voids_from_below(dsm_m);

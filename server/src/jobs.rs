@@ -15,7 +15,10 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderValue, Response, StatusCode};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use engine::gis::{crs_units_per_metre, polygons_in_crs, Geoid, HeightReference, LonLatPolygon};
+use engine::dtm::{DtmError, GroundFilter};
+use engine::gis::{
+    crs_units_per_metre, polygons_in_crs, DsmBand, Geoid, HeightReference, LonLatPolygon,
+};
 use engine::image::Image;
 use engine::rasterize::{cells_inside, GridSpec};
 use engine::tiles::grid::{lonlat_to_mercator, tile_range, zoom_for_gsd, LonLatBounds};
@@ -79,7 +82,47 @@ pub enum JobFormat {
     Cog,
 }
 
-/// A request for the DSM of an area.
+/// What a job writes: the surface (DSM), the bare ground under its buildings and trees
+/// (DTM), or their heights above that ground (nDSM = DSM − DTM).
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum JobProduct {
+    #[default]
+    Dsm,
+    Dtm,
+    Ndsm,
+}
+
+/// Ground filtering (SMRF, as PDAL's `filters.smrf`) for the `dtm` and `ndsm` products;
+/// every field optional, PDAL's defaults otherwise. In cities seen from satellites use
+/// `window_m` 40 and `slope` 0.05 (blocks merge into wide objects); keep the defaults in
+/// relief.
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GroundFilterSettings {
+    /// Largest window radius (m, default 18): over half the width of the widest object.
+    pub window_m: Option<f64>,
+    /// Terrain slope tolerated (rise over run, default 0.15).
+    pub slope: Option<f64>,
+    /// Height from the provisional terrain still ground (m, default 0.5).
+    pub threshold_m: Option<f64>,
+    /// Widening of that tolerance per unit of terrain slope (m, default 1.25).
+    pub scalar: Option<f64>,
+}
+
+impl GroundFilterSettings {
+    fn filter(&self) -> GroundFilter {
+        let d = GroundFilter::default();
+        GroundFilter {
+            window_m: self.window_m.unwrap_or(d.window_m),
+            slope: self.slope.unwrap_or(d.slope),
+            threshold_m: self.threshold_m.unwrap_or(d.threshold_m),
+            scalar: self.scalar.unwrap_or(d.scalar),
+        }
+    }
+}
+
+/// A request for the DSM (or DTM, nDSM) of an area.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct JobRequest {
@@ -101,6 +144,11 @@ pub struct JobRequest {
     /// Heights above the ellipsoid (default) or the EGM96 geoid.
     #[serde(default)]
     pub heights: Heights,
+    /// `dsm` (default), `dtm` or `ndsm`.
+    #[serde(default)]
+    pub product: JobProduct,
+    /// Ground filtering settings of the `dtm` and `ndsm` products.
+    pub ground_filter: Option<GroundFilterSettings>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
@@ -122,6 +170,7 @@ pub struct JobInfo {
     pub crs: String,
     pub resolution_m: f64,
     pub heights: Heights,
+    pub product: JobProduct,
     pub width: u64,
     pub height: u64,
     pub tiles_done: u64,
@@ -143,6 +192,8 @@ struct Job {
     zoom: u8,
     resolution_m: f64,
     heights: Heights,
+    product: JobProduct,
+    ground_filter: GroundFilter,
     /// The output raster: a north-up grid in the requested CRS.
     grid: GridSpec,
     output: PathBuf,
@@ -172,6 +223,7 @@ impl Job {
             crs: self.grid.crs.clone(),
             resolution_m: self.resolution_m,
             heights: self.heights,
+            product: self.product,
             width: self.grid.width as u64,
             height: self.grid.height as u64,
             tiles_done: done,
@@ -378,6 +430,13 @@ pub async fn create_job(
             "resolution_m {resolution_m} must be between 0.05 and 10000 m"
         )));
     }
+    let ground_filter = request.ground_filter.unwrap_or_default().filter();
+    ground_filter.windows(resolution_m).map_err(|e| match e {
+        DtmError::BadParameter { name, value, why } => {
+            ApiError::unprocessable(format!("ground_filter.{name} {value}: {why}"))
+        }
+        other => ApiError::unprocessable(other.to_string()),
+    })?;
     let (lon_c, lat_c) = (
         (aoi.west_deg + aoi.east_deg) / 2.0,
         (aoi.south_deg + aoi.north_deg) / 2.0,
@@ -426,6 +485,8 @@ pub async fn create_job(
         zoom,
         resolution_m,
         heights: request.heights,
+        product: request.product,
+        ground_filter,
         output: state.jobs.dir.join(format!("{id}.tif")),
         grid,
         state: Mutex::new((JobState::Queued, None)),
@@ -519,22 +580,42 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     let geometry = job.geometry.clone();
     let output = job.output.clone();
     let reference = HeightReference::from(job.heights);
+    let (product, ground_filter, resolution_m) = (job.product, job.ground_filter, job.resolution_m);
     tokio::task::spawn_blocking(move || -> Result<(), String> {
         let mut heights = raster
             .resample(&grid.crs, &grid.geotransform(), grid.width, grid.height)
             .map_err(|e| e.to_string())?;
+        // Filtered over the whole box before any polygon clips it: the ground beside the
+        // polygon's edge still tells what stands inside it.
+        if product != JobProduct::Dsm {
+            let terrain = ground_filter
+                .terrain(&heights, resolution_m)
+                .map_err(|e| format!("ground filtering: {e}"))?;
+            heights = match product {
+                JobProduct::Ndsm => terrain.normalised(&heights),
+                _ => terrain.dtm_m,
+            };
+        }
         if let Some(geometry) = &geometry {
             clip_to_geometry(&mut heights, &grid, geometry)?;
         }
-        if let Some(geoid) = Geoid::for_reference(reference).map_err(|e| e.to_string())? {
+        // A height above the ground is the same above the ellipsoid as above the geoid.
+        let band = match product {
+            JobProduct::Ndsm => DsmBand::HeightAboveGround,
+            _ => DsmBand::Elevation(reference),
+        };
+        if let (Some(geoid), DsmBand::Elevation(_)) = (
+            Geoid::for_reference(reference).map_err(|e| e.to_string())?,
+            band,
+        ) {
             geoid
                 .to_geoid_heights(&mut heights, &grid)
                 .map_err(|e| e.to_string())?;
         }
-        engine::tiles::resample::write_cog(
+        engine::tiles::resample::write_cog_of(
             &heights,
             &grid.crs,
-            reference,
+            band,
             &grid.geotransform(),
             &output,
         )

@@ -226,7 +226,7 @@ fn bad_input_is_named_and_leaves_nothing() {
         ),
         (
             vec![dsm.as_str(), "--slope", "-1", "-o", &out],
-            "--slope -1: must be a positive number",
+            "--slope -1: must be a positive rise over run",
         ),
         (vec![dsm.as_str(), "-o", &elsewhere], "output folder"),
     ] {

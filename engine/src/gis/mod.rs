@@ -179,6 +179,8 @@ pub enum DsmBand {
     Elevation(HeightReference),
     /// The fused height's confidence, 0 to 1.
     Confidence,
+    /// Heights above the ground (nDSM: DSM minus DTM), metres; no vertical reference.
+    HeightAboveGround,
 }
 
 /// Writes into `dataset` what its first band holds, so that GIS software shows it: the
@@ -191,6 +193,11 @@ pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(
         DsmBand::Confidence => (
             "confidence of the fused height (0 none … 1 full)",
             "",
+            HeightReference::Ellipsoid,
+        ),
+        DsmBand::HeightAboveGround => (
+            "height above the ground (nDSM = DSM - DTM)",
+            "m",
             HeightReference::Ellipsoid,
         ),
     };

@@ -275,6 +275,22 @@ pub fn write_cog(
     geo_transform: &[f64; 6],
     path: &Path,
 ) -> Result<(), RasterError> {
+    let band = crate::gis::DsmBand::Elevation(reference);
+    write_cog_of(heights, crs, band, geo_transform, path)
+}
+
+/// [`write_cog`] of any band a DSM product has (heights, confidence, heights above ground).
+pub fn write_cog_of(
+    heights: &Image<f32>,
+    crs: &str,
+    band: crate::gis::DsmBand,
+    geo_transform: &[f64; 6],
+    path: &Path,
+) -> Result<(), RasterError> {
+    let reference = match band {
+        crate::gis::DsmBand::Elevation(reference) => reference,
+        _ => crate::gis::HeightReference::Ellipsoid,
+    };
     let shown = path.display().to_string();
     let fail = |message: String| RasterError::Write {
         path: shown.clone(),
@@ -288,7 +304,7 @@ pub fn write_cog(
         .map_err(|e| fail(e.to_string()))?;
     let srs = crate::gis::dsm_spatial_ref(crs, reference).map_err(|e| fail(e.to_string()))?;
     ds.set_spatial_ref(&srs).map_err(|e| fail(e.to_string()))?;
-    crate::gis::label_dsm_band(&mut ds, crate::gis::DsmBand::Elevation(reference)).map_err(fail)?;
+    crate::gis::label_dsm_band(&mut ds, band).map_err(fail)?;
     {
         let mut band = ds.rasterband(1).map_err(|e| fail(e.to_string()))?;
         band.set_no_data_value(Some(f64::NAN))
