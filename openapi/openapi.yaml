@@ -2725,24 +2725,32 @@ components:
           - 'null'
           format: double
           description: Widening of that tolerance per unit of terrain slope (m, default 1.25).
+          maximum: 100
+          minimum: 0
         slope:
           type:
           - number
           - 'null'
           format: double
           description: Terrain slope tolerated (rise over run, default 0.15).
+          maximum: 10
+          exclusiveMinimum: 0
         threshold_m:
           type:
           - number
           - 'null'
           format: double
           description: Height from the provisional terrain still ground (m, default 0.5).
+          maximum: 100
+          exclusiveMinimum: 0
         window_m:
           type:
           - number
           - 'null'
           format: double
           description: 'Largest window radius (m, default 18): over half the width of the widest object.'
+          maximum: 1000
+          exclusiveMinimum: 0
       additionalProperties: false
     Health:
       type: object

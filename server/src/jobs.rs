@@ -101,12 +101,16 @@ pub enum JobProduct {
 #[serde(deny_unknown_fields)]
 pub struct GroundFilterSettings {
     /// Largest window radius (m, default 18): over half the width of the widest object.
+    #[schema(exclusive_minimum = 0, maximum = 1000)]
     pub window_m: Option<f64>,
     /// Terrain slope tolerated (rise over run, default 0.15).
+    #[schema(exclusive_minimum = 0, maximum = 10)]
     pub slope: Option<f64>,
     /// Height from the provisional terrain still ground (m, default 0.5).
+    #[schema(exclusive_minimum = 0, maximum = 100)]
     pub threshold_m: Option<f64>,
     /// Widening of that tolerance per unit of terrain slope (m, default 1.25).
+    #[schema(minimum = 0, maximum = 100)]
     pub scalar: Option<f64>,
 }
 
@@ -526,6 +530,8 @@ pub async fn create_job(
     Ok(response)
 }
 
+static GROUND_FILTERING: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(1);
+
 async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     let (xs, ys) = tile_range(&job.aoi, job.zoom).map_err(|e| e.to_string())?;
     let (nx, ny) = (
@@ -581,6 +587,20 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     let output = job.output.clone();
     let reference = HeightReference::from(job.heights);
     let (product, ground_filter, resolution_m) = (job.product, job.ground_filter, job.resolution_m);
+    // Ground filtering costs seconds a job: one at a time, so that a burst of DTM jobs
+    // queues instead of taking every core from the tiles being served.
+    let _filtering = match product {
+        JobProduct::Dsm => None,
+        _ => Some(
+            GROUND_FILTERING
+                .acquire()
+                .await
+                .map_err(|e| e.to_string())?,
+        ),
+    };
+    if job.cancel.load(Ordering::Relaxed) {
+        return Ok(());
+    }
     tokio::task::spawn_blocking(move || -> Result<(), String> {
         let mut heights = raster
             .resample(&grid.crs, &grid.geotransform(), grid.width, grid.height)
