@@ -61,12 +61,7 @@ fn serve_truth() -> Served {
     );
     let layer = format!("truth={}", scene.join("truth_dsm.tif").display());
     let server = ServerProcess::start(&["--layer", &layer, "--log", "warn"]);
-    let b: Vec<f64> = http_get(&server.url("/layers")).json()[0]["bounds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let b = server.layer_bounds("truth");
     let (dx, dy) = ((b[2] - b[0]) * 0.1, (b[3] - b[1]) * 0.1);
     Served {
         _dir: dir,
