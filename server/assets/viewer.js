@@ -66,6 +66,7 @@ const ui = {
   export: document.getElementById("export"),
   exportStatus: document.getElementById("export-status"),
   exportLink: document.getElementById("export-link"),
+  exportProduct: document.getElementById("export-product"),
   area: document.getElementById("area"),
   areaSummary: document.getElementById("area-summary"),
   profileCompute: document.getElementById("profile-compute"),
@@ -868,12 +869,33 @@ function showExport(state, text) {
   ui.exportStatus.textContent = text;
 }
 
-/** A DSM of the drawn area as a GeoTIFF: a job on the server (its native resolution, the
- * area's UTM zone, nodata outside the polygon), followed until it is done. */
+/** The job fields of the chosen export product: a DSM, or a DTM / nDSM with the ground
+ * filter settings for cities (blocks of buildings) or open terrain (the server's, PDAL's). */
+const EXPORT_PRODUCTS = {
+  dsm: { product: "dsm" },
+  "dtm-city": { product: "dtm", ground_filter: { window_m: 40, slope: 0.05 } },
+  "dtm-terrain": { product: "dtm" },
+  "ndsm-city": { product: "ndsm", ground_filter: { window_m: 40, slope: 0.05 } },
+  "ndsm-terrain": { product: "ndsm" },
+};
+
+function exportedHeights(job) {
+  if (job.product === "ndsm") return "heights above the ground";
+  const reference = job.heights === "egm96" ? "EGM96 geoid" : "ellipsoid";
+  return `${job.product === "dtm" ? "ground heights" : "heights"} above the ${reference}`;
+}
+
+/** A DSM (or DTM, nDSM) of the drawn area as a GeoTIFF: a job on the server (its native
+ * resolution, the area's UTM zone, nodata outside the polygon), followed until it is done. */
 async function exportArea() {
   ui.exportLink.hidden = true;
   showExport("starting", "export: starting…");
-  const request = { layer: layerName, geometry: areaPolygon(), heights: ui.heights.value };
+  const request = {
+    layer: layerName,
+    geometry: areaPolygon(),
+    heights: ui.heights.value,
+    ...EXPORT_PRODUCTS[ui.exportProduct.value],
+  };
   const response = await fetch(serviceUrl("jobs"), {
     method: "POST",
     headers: { "content-type": "application/json" },
@@ -901,13 +923,14 @@ async function exportArea() {
     return;
   }
   ui.exportLink.href = serviceUrl(`jobs/${encodeURIComponent(job.id)}/dsm.tif`);
-  ui.exportLink.download = `${layerName}-dsm.tif`;
-  ui.exportLink.textContent = `download ${layerName}-dsm.tif`;
+  const file = `${layerName}-${job.product}.tif`;
+  ui.exportLink.download = file;
+  ui.exportLink.textContent = `download ${file}`;
   ui.exportLink.hidden = false;
   showExport(
     "succeeded",
     `export: ${job.width} × ${job.height} cells of ${job.resolution_m} m in ${job.crs}, ` +
-      `heights above the ${job.heights === "egm96" ? "EGM96 geoid" : "ellipsoid"} ·`,
+      `${exportedHeights(job)} ·`,
   );
 }
 

@@ -724,6 +724,57 @@ fn an_area_exported_from_the_map_downloads_as_a_geotiff_of_that_polygon() {
         "a triangle fills about half its box: {valid} of {} cells",
         w * h
     );
+
+    // The same area's heights above the ground (nDSM, city ground filter).
+    browser.click("#export-product option[value='ndsm-city']");
+    browser.click("#area-export");
+    browser.wait_for(
+        &format!(
+            "const e = document.getElementById('export'); \
+             return e.dataset.state === 'succeeded' && e.dataset.job !== '{job_id}' \
+                 || e.dataset.state === 'failed' ? e.dataset.state : null"
+        ),
+        Duration::from_secs(120),
+    );
+    let text = browser.execute(
+        "return document.getElementById('export').textContent",
+        json!([]),
+    );
+    assert!(
+        text.as_str().unwrap().contains("heights above the ground"),
+        "{text}"
+    );
+    browser.click("#export-link");
+    let ndsm = dir.path().join("demo-ndsm.tif");
+    std::fs::write(
+        &ndsm,
+        browser.downloaded("demo-ndsm.tif", Duration::from_secs(30)),
+    )
+    .unwrap();
+    let info: Value = serde_json::from_str(&run(Command::new("gdalinfo")
+        .args(["-json", "-stats"])
+        .arg(&ndsm)))
+    .unwrap();
+    let band = &info["bands"][0];
+    assert!(
+        band["description"]
+            .as_str()
+            .unwrap()
+            .contains("above the ground"),
+        "{band}"
+    );
+    let heights: Vec<f64> = dsmtiles_tests::gdal::gdal_xyz(&ndsm)
+        .into_iter()
+        .map(|p| p.2)
+        .filter(|v| v.is_finite())
+        .collect();
+    let near_ground = heights.iter().filter(|v| v.abs() < 0.5).count();
+    let top = heights.iter().copied().fold(f64::MIN, f64::max);
+    assert!(
+        near_ground * 4 > heights.len() && top <= max - min + 1.0,
+        "{near_ground} of {} cells at the ground, highest {top} m (DSM {min}..{max} m)",
+        heights.len()
+    );
 }
 
 /// The scale bar: its length on screen (CSS px), what it says (m) and the view (zoom, lat).
