@@ -1192,6 +1192,8 @@ pub fn process_tile(
     let mut tri_cfg = options.triangulate;
     tri_cfg.start_height_m = 0.5 * (height_range_m.0 + height_range_m.1);
     let mut cloud = Vec::new();
+    let overlap = tile.overlap_cells as i64;
+    let core = grid.window(overlap, overlap, tile.width, tile.height);
     for (pair_index, (i, j)) in plan.chosen_pairs().into_iter().enumerate() {
         let (reference, target) = (&images[i], &images[j]);
         let pair = format!("{} / {}", reference.name, target.name);
@@ -1271,7 +1273,6 @@ pub fn process_tile(
             })
             .collect();
         if let Some(pixels) = &reference_pixels {
-            let core = core_extent(tile);
             let pair_id = u16::try_from(pair_index + 1).unwrap_or(u16::MAX);
             cloud.extend(
                 points
@@ -1332,35 +1333,6 @@ pub fn process_tile(
         pairs: reports,
         timings,
     })
-}
-
-/// A box in a grid's CRS, the north-up grid's coordinates.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CoreExtent {
-    pub x0: f64,
-    pub x1: f64,
-    pub y0: f64,
-    pub y1: f64,
-}
-
-impl CoreExtent {
-    /// Half-open, so that a point on the line between two tiles belongs to one of them.
-    pub fn contains(&self, x: f64, y: f64) -> bool {
-        x >= self.x0 && x < self.x1 && y > self.y0 && y <= self.y1
-    }
-}
-
-/// The area of a tile's core cells (its work grid less the overlap).
-pub fn core_extent(tile: &TileSpec) -> CoreExtent {
-    let g = &tile.work_grid;
-    let x0 = g.origin_x + tile.overlap_cells as f64 * g.pixel_size_m;
-    let y1 = g.origin_y - tile.overlap_cells as f64 * g.pixel_size_m;
-    CoreExtent {
-        x0,
-        x1: x0 + tile.width as f64 * g.pixel_size_m,
-        y0: y1 - tile.height as f64 * g.pixel_size_m,
-        y1,
-    }
 }
 
 /// The JSON that [`write_rectified_pair`] writes beside its four rasters.

@@ -71,6 +71,19 @@ pub enum DtmError {
     },
 }
 
+impl DtmError {
+    /// The message, a bad parameter spelled as the caller's users know it (`spell("slope")`:
+    /// a command-line flag, a JSON field).
+    pub fn with_parameter_named(&self, spell: impl Fn(&str) -> String) -> String {
+        match self {
+            DtmError::BadParameter { name, value, why } => {
+                format!("{} {value}: {why}", spell(name))
+            }
+            other => other.to_string(),
+        }
+    }
+}
+
 /// The terrain of a DSM and which cells are ground.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Terrain {
@@ -171,13 +184,7 @@ impl GroundFilter {
         // lowest neighbours, they keep the buildings' edges steep for the opening.
         let surface = fill_voids_from_below(dsm_m);
         let objects = progressive_opening(&surface, radius_cells, self.slope * cell_m, on_window);
-        let mut first_ground = dsm_m.clone();
-        for (z, &object) in first_ground.data.iter_mut().zip(&objects.data) {
-            if object {
-                *z = f32::NAN;
-            }
-        }
-        let provisional = fill_voids(&first_ground);
+        let provisional = fill_voids(&only_where(dsm_m, |i| !objects.data[i]));
         let gradient = slope_magnitude(&provisional, cell_m);
         let ground_data: Vec<bool> = dsm_m
             .data
@@ -193,20 +200,25 @@ impl GroundFilter {
             height: dsm_m.height,
             data: ground_data,
         };
-        let mut ground_heights = dsm_m.clone();
-        for (z, &g) in ground_heights.data.iter_mut().zip(&ground.data) {
-            if !g {
-                *z = f32::NAN;
-            }
-        }
-        let mut dtm_m = fill_voids(&ground_heights);
+        let dtm_everywhere = fill_voids(&only_where(dsm_m, |i| ground.data[i]));
         let near_data = dilate_mask(dsm_m, radius_cells);
-        for (z, &near) in dtm_m.data.iter_mut().zip(&near_data.data) {
-            if !near {
-                *z = f32::NAN;
-            }
-        }
+        let dtm_m = only_where(&dtm_everywhere, |i| near_data.data[i]);
         Ok(Terrain { dtm_m, ground })
+    }
+}
+
+/// `img` where `keep(index)`, NaN elsewhere.
+fn only_where(img: &Image<f32>, keep: impl Fn(usize) -> bool) -> Image<f32> {
+    let data = img
+        .data
+        .iter()
+        .enumerate()
+        .map(|(i, &z)| if keep(i) { z } else { f32::NAN })
+        .collect();
+    Image {
+        width: img.width,
+        height: img.height,
+        data,
     }
 }
 

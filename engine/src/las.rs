@@ -57,10 +57,10 @@ const LAS_DATA_TYPE_FLOAT: u8 = 9;
 pub struct LasWriter<W: Write + Seek> {
     out: W,
     spec: LasSpec,
+    vlr_bytes: usize,
     count: u64,
     min: [f64; 3],
     max: [f64; 3],
-    record: Vec<u8>,
 }
 
 impl<W: Write + Seek> LasWriter<W> {
@@ -72,25 +72,25 @@ impl<W: Write + Seek> LasWriter<W> {
         Ok(Self {
             out,
             spec,
+            vlr_bytes: vlrs.len(),
             count: 0,
             min: [f64::INFINITY; 3],
             max: [f64::NEG_INFINITY; 3],
-            record: Vec::with_capacity(RECORD_SIZE as usize),
         })
     }
 
     /// Appends points; a coordinate that the scale and offset cannot store is an error.
     pub fn write(&mut self, points: &[CloudPoint]) -> io::Result<()> {
-        let mut buffer = Vec::with_capacity(points.len() * RECORD_SIZE as usize);
+        let mut records = Vec::with_capacity(points.len() * RECORD_SIZE as usize);
         for p in points {
-            self.encode(p)?;
-            buffer.extend_from_slice(&self.record);
+            self.encode(p, &mut records)?;
             for (axis, v) in [p.x, p.y, p.z_m].into_iter().enumerate() {
                 self.min[axis] = self.min[axis].min(v);
                 self.max[axis] = self.max[axis].max(v);
             }
         }
-        self.out.write_all(&buffer)?;
+        // All or none of the points: a coordinate out of range leaves the file as it was.
+        self.out.write_all(&records)?;
         self.count += points.len() as u64;
         Ok(())
     }
@@ -106,18 +106,16 @@ impl<W: Write + Seek> LasWriter<W> {
         } else {
             (self.min, self.max)
         };
-        let vlr_bytes = vlrs(&self.spec)?.len();
         self.out.seek(SeekFrom::Start(0))?;
         self.out
-            .write_all(&header(&self.spec, vlr_bytes, self.count, min, max))?;
+            .write_all(&header(&self.spec, self.vlr_bytes, self.count, min, max))?;
         self.out.seek(SeekFrom::End(0))?;
         self.out.flush()?;
         Ok(self.out)
     }
 
-    fn encode(&mut self, p: &CloudPoint) -> io::Result<()> {
-        let r = &mut self.record;
-        r.clear();
+    /// Appends `p`'s record to `r`.
+    fn encode(&self, p: &CloudPoint, r: &mut Vec<u8>) -> io::Result<()> {
         for (axis, v) in [p.x, p.y, p.z_m].into_iter().enumerate() {
             r.extend_from_slice(
                 &stored(v, self.spec.scale[axis], self.spec.offset[axis])?.to_le_bytes(),

@@ -42,6 +42,13 @@ impl GridSpec {
         )
     }
 
+    /// Whether a CRS point falls in one of the grid's cells (each cell holding its west and
+    /// north edges, so that a point on the line between two grids belongs to one of them).
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        let (col, row) = self.to_cell(x, y);
+        (0.0..self.width as f64).contains(&col) && (0.0..self.height as f64).contains(&row)
+    }
+
     /// GDAL geotransform of the grid.
     pub fn geotransform(&self) -> [f64; 6] {
         [

@@ -740,7 +740,7 @@ fn write_tile(ds: &mut gdal::Dataset, tile: &TileResult, elevation: bool) -> Res
     Ok(())
 }
 
-pub(crate) fn write_cog(src: &Path, dst: &Path) -> Result<()> {
+fn write_cog(src: &Path, dst: &Path) -> Result<()> {
     let ds = gdal::Dataset::open(src).with_context(|| format!("reopening {}", src.display()))?;
     let driver = gdal::DriverManager::get_driver_by_name("COG").context("GDAL COG driver")?;
     let options = gdal::cpl::CslStringList::from_iter([

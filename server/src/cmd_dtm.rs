@@ -8,11 +8,12 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use gdal::Metadata;
 
-use engine::dtm::{DtmError, GroundFilter};
-use engine::gis::{open_raster, set_band_unit, CrsTransform};
+use engine::dtm::GroundFilter;
+use engine::gis::{label_dsm_band, open_raster, set_band_unit, CrsTransform, DsmBand};
 use engine::image::Image;
+use engine::tiles::resample::{copy_as_cog, GeoRaster};
 
-use crate::cmd_dsm::{destination_folder, write_cog};
+use crate::cmd_dsm::destination_folder;
 
 /// The bare ground (Digital Terrain Model) under a DSM, by SMRF ground filtering, as PDAL's
 /// `filters.smrf` does it for point clouds: successive morphological openings of growing
@@ -62,12 +63,17 @@ pub struct DtmArgs {
 /// A DSM larger than this is refused: the filter holds about ten copies of it in memory.
 const MAX_CELLS: usize = 64 * 1024 * 1024;
 
-/// A DSM as read: heights (NaN nodata), geotransform, CRS WKT, and its band's description.
+/// A DSM as read, and the `VERTICAL_REFERENCE` its file names (its DTM keeps it).
 struct DsmRaster {
-    heights: Image<f32>,
-    geotransform: [f64; 6],
-    crs_wkt: String,
+    raster: GeoRaster,
     vertical_reference: Option<String>,
+}
+
+/// Which of the two rasters is written, for its band's label.
+#[derive(Clone, Copy)]
+enum Output {
+    Dtm,
+    Ndsm,
 }
 
 pub fn run(args: DtmArgs) -> Result<()> {
@@ -78,11 +84,8 @@ pub fn run(args: DtmArgs) -> Result<()> {
         threshold_m: args.threshold_m,
         scalar: args.scalar,
     };
-    filter.check().map_err(|e| match e {
-        DtmError::BadParameter { name, value, why } => {
-            anyhow::anyhow!("--{} {value}: {why}", name.replace('_', "-"))
-        }
-        other => other.into(),
+    filter.check().map_err(|e| {
+        anyhow::anyhow!(e.with_parameter_named(|name| format!("--{}", name.replace('_', "-"))))
     })?;
     let out_dir = destination_folder(&args.output, "output", "dtm.tif")?;
     if let Some(ndsm) = &args.ndsm {
@@ -96,8 +99,9 @@ pub fn run(args: DtmArgs) -> Result<()> {
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
+    let heights = &dsm.raster.heights;
     let terrain = filter
-        .terrain_with_progress(&dsm.heights, cell_m, &|done, of| {
+        .terrain_with_progress(heights, cell_m, &|done, of| {
             bar.set_length(of as u64);
             bar.set_position(done as u64);
         })
@@ -110,31 +114,17 @@ pub fn run(args: DtmArgs) -> Result<()> {
         .with_context(|| format!("creating a temporary folder in {}", out_dir.display()))?;
     let _on_interrupt = engine::partial::remove_on_interrupt(tmp.path());
     let dtm_cog = tmp.path().join("dtm.tif");
-    write_raster(
-        &tmp.path().join("dtm_work.tif"),
-        &dtm_cog,
-        &dsm,
-        &terrain.dtm_m,
-        "ground height (DTM)",
-    )?;
-    let ndsm_cog = tmp.path().join("ndsm.tif");
-    if args.ndsm.is_some() {
-        write_raster(
-            &tmp.path().join("ndsm_work.tif"),
-            &ndsm_cog,
-            &dsm,
-            &terrain.normalised(&dsm.heights),
-            "height above the ground (nDSM = DSM - DTM)",
-        )?;
-    }
+    write_raster(&dtm_cog, &dsm, &terrain.dtm_m, Output::Dtm)?;
     if let Some(ndsm) = &args.ndsm {
+        let ndsm_cog = tmp.path().join("ndsm.tif");
+        write_raster(&ndsm_cog, &dsm, &terrain.normalised(heights), Output::Ndsm)?;
         std::fs::rename(&ndsm_cog, ndsm)
             .with_context(|| format!("moving the nDSM to {}", ndsm.display()))?;
     }
     std::fs::rename(&dtm_cog, &args.output)
         .with_context(|| format!("moving the DTM to {}", args.output.display()))?;
 
-    let with_height = dsm.heights.data.iter().filter(|v| v.is_finite()).count();
+    let with_height = heights.data.iter().filter(|v| v.is_finite()).count();
     let ground = terrain.ground.data.iter().filter(|&&g| g).count();
     tracing::info!(
         ground = format!(
@@ -150,56 +140,33 @@ pub fn run(args: DtmArgs) -> Result<()> {
 }
 
 fn read_dsm(path: &Path) -> Result<DsmRaster> {
-    let ds =
+    // The header first: a DSM too large is refused before it is read.
+    let header =
         open_raster(path).map_err(|e| anyhow::anyhow!("cannot read '{}': {e}", path.display()))?;
-    let named = |what: &str| format!("'{}': {what}", path.display());
-    let geotransform = ds
-        .geo_transform()
-        .map_err(|_| anyhow::anyhow!(named("no georeferencing (geotransform)")))?;
-    if geotransform[2] != 0.0 || geotransform[4] != 0.0 {
-        bail!(named("a rotated grid; warp it north-up first (gdalwarp)"));
-    }
-    let crs_wkt = ds
-        .spatial_ref()
-        .and_then(|s| s.to_wkt())
-        .map_err(|_| anyhow::anyhow!(named("no CRS")))?;
-    let (w, h) = ds.raster_size();
+    let (w, h) = header.raster_size();
     if w * h > MAX_CELLS {
-        bail!(named(&format!(
-            "{w}×{h} cells, more than the {MAX_CELLS} this command filters at once; \
-             cut it with gdal_translate -srcwin"
-        )));
-    }
-    let band = ds
-        .rasterband(1)
-        .map_err(|_| anyhow::anyhow!(named("no raster band")))?;
-    let nodata = band.no_data_value();
-    let buffer = band
-        .read_as::<f32>((0, 0), (w, h), (w, h), None)
-        .with_context(|| named("reading the heights"))?;
-    let mut data = buffer.into_shape_and_vec().1;
-    if let Some(nodata) = nodata {
-        for v in &mut data {
-            if *v as f64 == nodata {
-                *v = f32::NAN;
-            }
-        }
+        bail!(
+            "'{}': {w}×{h} cells, more than the {MAX_CELLS} this command filters at once; \
+             cut it with gdal_translate -srcwin",
+            path.display()
+        );
     }
     Ok(DsmRaster {
-        heights: Image::from_vec(w, h, data).context("raster size")?,
-        geotransform,
-        crs_wkt,
-        vertical_reference: ds.metadata_item("VERTICAL_REFERENCE", ""),
+        raster: GeoRaster::open(path)?,
+        vertical_reference: header.metadata_item("VERTICAL_REFERENCE", ""),
     })
 }
 
 /// The cell's size on the ground (m) at the grid's centre, whatever the CRS's units
 /// (metres, feet, degrees, or Web Mercator's stretched metres).
 fn ground_cell_size_m(dsm: &DsmRaster) -> Result<f64> {
-    let gt = &dsm.geotransform;
-    let (w, h) = (dsm.heights.width as f64, dsm.heights.height as f64);
+    let gt = &dsm.raster.geo_transform;
+    let (w, h) = (
+        dsm.raster.heights.width as f64,
+        dsm.raster.heights.height as f64,
+    );
     let at = |col: f64, row: f64| (gt[0] + col * gt[1], gt[3] + row * gt[5]);
-    let to_lonlat = CrsTransform::new(&dsm.crs_wkt, "EPSG:4326")
+    let to_lonlat = CrsTransform::new(&dsm.raster.crs, "EPSG:4326")
         .context("the DSM's CRS cannot be turned into longitudes and latitudes")?;
     let lonlat = |(x, y): (f64, f64)| to_lonlat.apply(x, y).context("locating the DSM's centre");
     let centre = lonlat(at(w / 2.0, h / 2.0))?;
@@ -220,41 +187,39 @@ fn ground_cell_size_m(dsm: &DsmRaster) -> Result<f64> {
     Ok((dx_m * dy_m).sqrt())
 }
 
-fn write_raster(
-    work: &Path,
-    cog: &Path,
-    dsm: &DsmRaster,
-    values: &Image<f32>,
-    description: &str,
-) -> Result<()> {
-    let driver = gdal::DriverManager::get_driver_by_name("GTiff").context("GDAL GTiff driver")?;
-    let options = gdal::cpl::CslStringList::from_iter(["TILED=YES", "BIGTIFF=IF_SAFER"]);
-    {
-        let mut ds = driver
-            .create_with_band_type_with_options::<f32, _>(
-                work,
-                values.width,
-                values.height,
-                1,
-                &options,
-            )
-            .with_context(|| format!("creating {}", work.display()))?;
-        ds.set_geo_transform(&dsm.geotransform)?;
-        let srs = gdal::spatial_ref::SpatialRef::from_wkt(&dsm.crs_wkt)?;
-        ds.set_spatial_ref(&srs)?;
-        let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
-        ds.set_metadata_item("TIFFTAG_SOFTWARE", &software, "")?;
-        if let Some(reference) = &dsm.vertical_reference {
-            ds.set_metadata_item("VERTICAL_REFERENCE", reference, "")?;
-        }
-        set_band_unit(&ds, "m").map_err(anyhow::Error::msg)?;
-        let mut band = ds.rasterband(1)?;
-        band.set_no_data_value(Some(f64::NAN))?;
-        band.set_description(description)?;
-        let mut buffer =
-            gdal::raster::Buffer::new((values.width, values.height), values.data.clone());
-        band.write((0, 0), (values.width, values.height), &mut buffer)
-            .context("writing the raster")?;
+/// `values` on the DSM's grid and CRS as a COG at `path`, its band labelled as `what`.
+fn write_raster(path: &Path, dsm: &DsmRaster, values: &Image<f32>, what: Output) -> Result<()> {
+    let mem = gdal::DriverManager::get_driver_by_name("MEM").context("GDAL MEM driver")?;
+    let mut ds = mem.create_with_band_type::<f32, _>("", values.width, values.height, 1)?;
+    ds.set_geo_transform(&dsm.raster.geo_transform)?;
+    ds.set_spatial_ref(&gdal::spatial_ref::SpatialRef::from_definition(
+        &dsm.raster.crs,
+    )?)?;
+    match what {
+        Output::Ndsm => label_dsm_band(&mut ds, DsmBand::HeightAboveGround),
+        Output::Dtm => label_dtm_band(&mut ds, dsm.vertical_reference.as_deref()),
     }
-    write_cog(work, cog)
+    .map_err(anyhow::Error::msg)?;
+    let mut band = ds.rasterband(1)?;
+    band.set_no_data_value(Some(f64::NAN))?;
+    let mut buffer = gdal::raster::Buffer::new((values.width, values.height), values.data.clone());
+    band.write((0, 0), (values.width, values.height), &mut buffer)
+        .context("writing the raster")?;
+    copy_as_cog(&ds, path)?;
+    Ok(())
+}
+
+/// The DTM's heights are in the DSM's reference, which its file may name.
+fn label_dtm_band(ds: &mut gdal::Dataset, vertical_reference: Option<&str>) -> Result<(), String> {
+    let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
+    ds.set_metadata_item("TIFFTAG_SOFTWARE", &software, "")
+        .map_err(|e| e.to_string())?;
+    if let Some(reference) = vertical_reference {
+        ds.set_metadata_item("VERTICAL_REFERENCE", reference, "")
+            .map_err(|e| e.to_string())?;
+    }
+    ds.rasterband(1)
+        .and_then(|mut band| band.set_description("ground height (DTM)"))
+        .map_err(|e| e.to_string())?;
+    set_band_unit(ds, "m")
 }

@@ -15,7 +15,7 @@ use axum::extract::{Path, State};
 use axum::http::{header, HeaderValue, Response, StatusCode};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use engine::dtm::{DtmError, GroundFilter};
+use engine::dtm::GroundFilter;
 use engine::gis::{
     crs_units_per_metre, polygons_in_crs, DsmBand, Geoid, HeightReference, LonLatPolygon,
 };
@@ -435,11 +435,8 @@ pub async fn create_job(
         )));
     }
     let ground_filter = request.ground_filter.unwrap_or_default().filter();
-    ground_filter.windows(resolution_m).map_err(|e| match e {
-        DtmError::BadParameter { name, value, why } => {
-            ApiError::unprocessable(format!("ground_filter.{name} {value}: {why}"))
-        }
-        other => ApiError::unprocessable(other.to_string()),
+    ground_filter.windows(resolution_m).map_err(|e| {
+        ApiError::unprocessable(e.with_parameter_named(|name| format!("ground_filter.{name}")))
     })?;
     let (lon_c, lat_c) = (
         (aoi.west_deg + aoi.east_deg) / 2.0,
@@ -624,10 +621,13 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
             JobProduct::Ndsm => DsmBand::HeightAboveGround,
             _ => DsmBand::Elevation(reference),
         };
-        if let (Some(geoid), DsmBand::Elevation(_)) = (
-            Geoid::for_reference(reference).map_err(|e| e.to_string())?,
-            band,
-        ) {
+        let geoid = match band {
+            DsmBand::Elevation(reference) => {
+                Geoid::for_reference(reference).map_err(|e| e.to_string())?
+            }
+            _ => None,
+        };
+        if let Some(geoid) = geoid {
             geoid
                 .to_geoid_heights(&mut heights, &grid)
                 .map_err(|e| e.to_string())?;

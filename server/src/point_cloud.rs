@@ -77,9 +77,8 @@ pub fn points_of_tile(
     geoid: Option<&Geoid>,
 ) -> Result<Vec<CloudPoint>> {
     let cell = |p: &CloudPoint| {
-        let col = ((p.x - window.origin_x) / window.pixel_size_m).floor();
-        let row = ((window.origin_y - p.y) / window.pixel_size_m).floor();
-        let clamp = |v: f64, n: usize| (v.max(0.0) as usize).min(n.saturating_sub(1));
+        let (col, row) = window.to_cell(p.x, p.y);
+        let clamp = |v: f64, n: usize| (v.floor().max(0.0) as usize).min(n.saturating_sub(1));
         clamp(row, window.height) * window.width + clamp(col, window.width)
     };
     if let Some(inside) = inside {

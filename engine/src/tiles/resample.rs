@@ -313,6 +313,17 @@ pub fn write_cog_of(
         band.write((0, 0), (heights.width, heights.height), &mut buffer)
             .map_err(|e| fail(e.to_string()))?;
     }
+    copy_as_cog(&ds, path)
+}
+
+/// Copies `ds` (an in-memory dataset, typically) to `path` as a Cloud-Optimised GeoTIFF
+/// (deflate, predictor), through a temporary file beside it renamed at the end.
+pub fn copy_as_cog(ds: &gdal::Dataset, path: &Path) -> Result<(), RasterError> {
+    let shown = path.display().to_string();
+    let fail = |message: String| RasterError::Write {
+        path: shown.clone(),
+        message,
+    };
     let cog = DriverManager::get_driver_by_name("COG")
         .map_err(|e| fail(format!("GDAL has no COG driver: {e}")))?;
     let tmp: PathBuf = path.with_extension("tif.partial");
