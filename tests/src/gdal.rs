@@ -156,6 +156,27 @@ pub fn assert_labelled_as_geoid_heights(info: &serde_json::Value) {
     );
 }
 
+/// Asserts that `gdalinfo -json` output describes band 1 as heights above the ground (an
+/// nDSM): description, unit m, and neither a vertical reference nor a vertical CRS, which
+/// such heights do not have.
+pub fn assert_labelled_as_heights_above_ground(info: &serde_json::Value) {
+    let band = &info["bands"][0];
+    assert_eq!(band["unit"], "m", "{band}");
+    assert_eq!(
+        band["description"], "height above the ground (nDSM = DSM - DTM)",
+        "{band}"
+    );
+    assert!(
+        info["metadata"][""]["VERTICAL_REFERENCE"].is_null(),
+        "{info}"
+    );
+    let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap_or_default();
+    assert!(
+        !wkt.contains("VERTCRS"),
+        "an nDSM has no vertical CRS: {wkt}"
+    );
+}
+
 fn assert_height_labels(info: &serde_json::Value, description: &str, reference: &str) {
     let band = &info["bands"][0];
     assert_eq!(band["unit"], "m", "{band}");

@@ -5,7 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, geotransform, run};
+use dsmtiles_tests::gdal::{
+    assert_labelled_as_heights_above_ground, gdal_xyz, gdalinfo_json, geotransform, run,
+};
 use dsmtiles_tests::{http, http_get, simulate_scene, ServerProcess};
 
 /// `raster`'s values, and those of `other` resampled (nearest) onto its grid.
@@ -138,18 +140,7 @@ fn terrain_and_object_heights_of_an_area() {
         s.job(extra, &format!("ndsm_{h}"))
     };
     let (ndsm, ndsm_egm96) = (heights("ellipsoid"), heights("egm96"));
-    let info = gdalinfo_json(&ndsm_egm96);
-    let band = &info["bands"][0];
-    assert!(
-        band["description"]
-            .as_str()
-            .unwrap()
-            .contains("above the ground"),
-        "{band}"
-    );
-    assert_eq!(band["unit"], "m");
-    let wkt = info["coordinateSystem"]["wkt"].as_str().unwrap();
-    assert!(!wkt.contains("EGM96"), "an nDSM has no vertical CRS: {wkt}");
+    assert_labelled_as_heights_above_ground(&gdalinfo_json(&ndsm_egm96));
     let (a, b_egm) = values_on_grid_of(&ndsm, &ndsm_egm96, "ndsm_again");
     assert!(a
         .iter()

@@ -751,17 +751,8 @@ fn an_area_exported_from_the_map_downloads_as_a_geotiff_of_that_polygon() {
         browser.downloaded("demo-ndsm.tif", Duration::from_secs(30)),
     )
     .unwrap();
-    let info: Value = serde_json::from_str(&run(Command::new("gdalinfo")
-        .args(["-json", "-stats"])
-        .arg(&ndsm)))
-    .unwrap();
-    let band = &info["bands"][0];
-    assert!(
-        band["description"]
-            .as_str()
-            .unwrap()
-            .contains("above the ground"),
-        "{band}"
+    dsmtiles_tests::gdal::assert_labelled_as_heights_above_ground(
+        &dsmtiles_tests::gdal::gdalinfo_json(&ndsm),
     );
     let heights: Vec<f64> = dsmtiles_tests::gdal::gdal_xyz(&ndsm)
         .into_iter()
