@@ -198,37 +198,37 @@ pub fn open_images(paths: &[PathBuf]) -> Result<Vec<InputImage>, DsmError> {
     if paths.len() < 2 {
         return Err(DsmError::TooFewImages(paths.len()));
     }
-    paths
-        .iter()
-        .map(|path| {
-            let dataset = crate::gis::open_raster(path).map_err(|message| DsmError::Read {
-                path: path.display().to_string(),
-                message,
-            })?;
-            let (width, height) = dataset.raster_size();
-            if dataset.raster_count() == 0 || width == 0 || height == 0 {
-                return Err(DsmError::Read {
-                    path: path.display().to_string(),
-                    message: "no raster band".into(),
-                });
-            }
-            let file = camera::read_camera(path)?;
-            let value_bits = value_bits(&dataset);
-            Ok(InputImage {
-                name: path
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_else(|| path.display().to_string()),
-                path: path.clone(),
-                rpc: file.rpc,
-                width,
-                height,
-                acquisition: file.acquisition,
-                pyramid_scale: 1,
-                value_bits,
-            })
-        })
-        .collect()
+    paths.iter().map(|path| open_image(path)).collect()
+}
+
+/// Opens one image: its RPC, size and acquisition; errors name the file.
+pub fn open_image(path: &Path) -> Result<InputImage, DsmError> {
+    let dataset = crate::gis::open_raster(path).map_err(|message| DsmError::Read {
+        path: path.display().to_string(),
+        message,
+    })?;
+    let (width, height) = dataset.raster_size();
+    if dataset.raster_count() == 0 || width == 0 || height == 0 {
+        return Err(DsmError::Read {
+            path: path.display().to_string(),
+            message: "no raster band".into(),
+        });
+    }
+    let file = camera::read_camera(path)?;
+    let value_bits = value_bits(&dataset);
+    Ok(InputImage {
+        name: path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| path.display().to_string()),
+        path: path.to_path_buf(),
+        rpc: file.rpc,
+        width,
+        height,
+        acquisition: file.acquisition,
+        pyramid_scale: 1,
+        value_bits,
+    })
 }
 
 /// Bits of band 1's values: `NBITS` where the file says (12-bit imagery in 16-bit pixels),

@@ -26,6 +26,8 @@ pub mod ground_camera;
 pub mod gt;
 pub mod height_reference;
 pub mod las;
+#[cfg(feature = "gis")]
+pub mod ortho;
 pub mod pairs;
 pub mod partial;
 pub mod rasterize;

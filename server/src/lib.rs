@@ -10,6 +10,7 @@ pub mod cmd_dsm;
 pub mod cmd_dtm;
 pub mod cmd_eval;
 pub mod cmd_gt;
+pub mod cmd_ortho;
 pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod cmd_train;

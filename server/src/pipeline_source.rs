@@ -385,6 +385,20 @@ pub fn has_rpc(path: &Path) -> bool {
 /// with RPCs, a file-name glob, or a STAC document (whose acquisition metadata overrides
 /// the files'), in the order given (a directory's or glob's files sorted by name).
 pub fn open_image_arguments(arguments: &[PathBuf]) -> anyhow::Result<Vec<dsm::InputImage>> {
+    open_image_arguments_with(arguments, dsm::open_images)
+}
+
+/// [`open_image_arguments`] that accepts a single image.
+pub fn open_any_image_arguments(arguments: &[PathBuf]) -> anyhow::Result<Vec<dsm::InputImage>> {
+    open_image_arguments_with(arguments, |paths| {
+        paths.iter().map(|path| dsm::open_image(path)).collect()
+    })
+}
+
+fn open_image_arguments_with(
+    arguments: &[PathBuf],
+    open: impl Fn(&[PathBuf]) -> Result<Vec<dsm::InputImage>, dsm::DsmError>,
+) -> anyhow::Result<Vec<dsm::InputImage>> {
     let mut paths = Vec::new();
     let mut acquisitions = Vec::new();
     for argument in arguments {
@@ -407,7 +421,7 @@ pub fn open_image_arguments(arguments: &[PathBuf]) -> anyhow::Result<Vec<dsm::In
             acquisitions.push(None);
         }
     }
-    let mut images = dsm::open_images(&paths)?;
+    let mut images = open(&paths)?;
     for (image, given) in images.iter_mut().zip(&acquisitions) {
         if let Some(given) = given {
             crate::stac::override_acquisition(&mut image.acquisition, given);

@@ -9,7 +9,7 @@ use thiserror::Error;
 
 pub mod geoid;
 mod vector;
-pub use geoid::{Geoid, HeightReference};
+pub use geoid::{Geoid, HeightReference, EGM96_HEIGHT_EPSG};
 pub use vector::{read_aoi_polygons, LonLatPolygon};
 
 #[derive(Debug, Error)]
@@ -294,6 +294,80 @@ pub fn proj_runtime_version() -> Result<String, GisError> {
         .to_string())
 }
 
+/// Where a raster's heights are measured from, as its file says: the `VERTICAL_REFERENCE`
+/// item dsmtiles writes, or the vertical part of a compound CRS. `Ok(None)` when it says
+/// nothing; an error naming a vertical reference other than the two dsmtiles knows.
+pub fn raster_height_reference(dataset: &gdal::Dataset) -> Result<Option<HeightReference>, String> {
+    use gdal::Metadata;
+    if let Some(named) = dataset.metadata_item("VERTICAL_REFERENCE", "") {
+        return [HeightReference::Ellipsoid, HeightReference::Egm96]
+            .into_iter()
+            .find(|r| r.vertical_reference().eq_ignore_ascii_case(named.trim()))
+            .map(Some)
+            .ok_or_else(|| {
+                format!("heights above '{named}', neither the WGS 84 ellipsoid nor the EGM96 geoid")
+            });
+    }
+    let Ok(srs) = dataset.spatial_ref() else {
+        return Ok(None);
+    };
+    if !srs.is_compound() {
+        return Ok(None);
+    }
+    match authority_of(&srs, "VERT_CS") {
+        Some((name, code)) if name == "EPSG" && code == EGM96_HEIGHT_EPSG.to_string() => {
+            Ok(Some(HeightReference::Egm96))
+        }
+        _ => Err(format!(
+            "heights in the vertical CRS '{}', neither the WGS 84 ellipsoid nor EGM96",
+            srs.get_attr_value("COMPD_CS|VERT_CS", 0)
+                .ok()
+                .flatten()
+                .unwrap_or_else(|| "unknown".into())
+        )),
+    }
+}
+
+/// The horizontal CRS of a raster, as `EPSG:N` where it has a code, otherwise its WKT;
+/// for a compound CRS (a DSM with geoid heights) its horizontal part.
+pub fn horizontal_crs(srs: &gdal::spatial_ref::SpatialRef) -> Result<String, String> {
+    let whole = || match (srs.auth_name(), srs.auth_code()) {
+        (Some(name), Ok(code)) => Ok(format!("{name}:{code}")),
+        _ => srs.to_wkt().map_err(|e| gdal_message(&e)),
+    };
+    if !srs.is_compound() {
+        return whole();
+    }
+    for key in ["PROJCS", "GEOGCS"] {
+        if let Some((name, code)) = authority_of(srs, key) {
+            return Ok(format!("{name}:{code}"));
+        }
+    }
+    Err("a compound CRS whose horizontal part has no EPSG code".into())
+}
+
+/// The authority name and code of a CRS's node `key` (e.g. "PROJCS" inside a compound).
+fn authority_of(srs: &gdal::spatial_ref::SpatialRef, key: &str) -> Option<(String, String)> {
+    let key = std::ffi::CString::new(key).ok()?;
+    // SAFETY: the handle is valid while `srs` lives; the returned strings belong to it
+    // and are copied at once.
+    unsafe {
+        let name = gdal_sys::OSRGetAuthorityName(srs.to_c_hsrs(), key.as_ptr());
+        let code = gdal_sys::OSRGetAuthorityCode(srs.to_c_hsrs(), key.as_ptr());
+        if name.is_null() || code.is_null() {
+            return None;
+        }
+        Some((
+            std::ffi::CStr::from_ptr(name)
+                .to_string_lossy()
+                .into_owned(),
+            std::ffi::CStr::from_ptr(code)
+                .to_string_lossy()
+                .into_owned(),
+        ))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,5 +396,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("geocentric) is not a map CRS"), "{e}");
+    }
+    #[test]
+    fn a_compound_crs_names_geoid_heights_and_its_horizontal_part() {
+        let mem = gdal::DriverManager::get_driver_by_name("MEM").unwrap();
+        let mut ds = mem.create_with_band_type::<f32, _>("", 2, 2, 1).unwrap();
+        assert_eq!(raster_height_reference(&ds).unwrap(), None);
+        let compound = dsm_spatial_ref("EPSG:32740", HeightReference::Egm96).unwrap();
+        ds.set_spatial_ref(&compound).unwrap();
+        assert_eq!(
+            raster_height_reference(&ds).unwrap(),
+            Some(HeightReference::Egm96)
+        );
+        assert_eq!(horizontal_crs(&compound).unwrap(), "EPSG:32740");
+        let plain = gdal::spatial_ref::SpatialRef::from_epsg(4326).unwrap();
+        assert_eq!(horizontal_crs(&plain).unwrap(), "EPSG:4326");
+        use gdal::Metadata;
+        ds.set_metadata_item("VERTICAL_REFERENCE", "WGS 84 ellipsoid", "")
+            .unwrap();
+        assert_eq!(
+            raster_height_reference(&ds).unwrap(),
+            Some(HeightReference::Ellipsoid)
+        );
+        ds.set_metadata_item("VERTICAL_REFERENCE", "NAVD88", "")
+            .unwrap();
+        assert!(raster_height_reference(&ds).unwrap_err().contains("NAVD88"));
     }
 }

@@ -186,10 +186,16 @@ fn write_scene_into(
         geotransform: scene.truth_geotransform(),
         epsg: scene.frame.epsg,
     };
-    let height_note = vec![(
-        "UNITS".to_string(),
-        "metre above the WGS84 ellipsoid".to_string(),
-    )];
+    let height_note = vec![
+        (
+            "UNITS".to_string(),
+            "metre above the WGS84 ellipsoid".to_string(),
+        ),
+        (
+            "VERTICAL_REFERENCE".to_string(),
+            crate::rasterize::VERTICAL_REFERENCE.to_string(),
+        ),
+    ];
     write::write_geotiff(
         &staging.dir.join(TRUTH_FILES[0]),
         &truth.dsm_m,
