@@ -349,23 +349,71 @@ pub fn hidden_cells(rpc: &Rpc, surface: &Surface) -> Vec<bool> {
     };
     let directions = ray_directions(rpc, surface);
     let blocks_per_row = w.div_ceil(DIRECTION_BLOCK);
+    let maxima = BlockMaxima::of(heights);
     hidden.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
         for (col, hidden) in out.iter_mut().enumerate() {
             let block = (row / DIRECTION_BLOCK) * blocks_per_row + col / DIRECTION_BLOCK;
             if let Some(direction) = directions[block] {
-                *hidden = ray_is_blocked(heights, col, row, direction, top_m);
+                *hidden = ray_is_blocked(heights, &maxima, (col, row), direction, top_m);
             }
         }
     });
     hidden
 }
 
+/// The highest height that bilinear interpolation can give anywhere in each block of
+/// `SIDE`² cells (the block's cells and the ring around it): a ray above it crosses the
+/// whole block unblocked, so it skips to the block's edge instead of sampling across it.
+struct BlockMaxima {
+    maxima: Vec<f32>,
+    per_row: usize,
+}
+
+impl BlockMaxima {
+    const SIDE: usize = 8;
+
+    fn of(heights: &Image<f32>) -> Self {
+        let (w, h) = (heights.width, heights.height);
+        let (per_row, rows) = (w.div_ceil(Self::SIDE), h.div_ceil(Self::SIDE));
+        let maxima = (0..per_row * rows)
+            .into_par_iter()
+            .map(|b| {
+                let (bx, by) = (b % per_row, b / per_row);
+                let cols = (bx * Self::SIDE).saturating_sub(1)..((bx + 1) * Self::SIDE + 1).min(w);
+                let rows = (by * Self::SIDE).saturating_sub(1)..((by + 1) * Self::SIDE + 1).min(h);
+                rows.flat_map(|r| heights.row(r)[cols.clone()].iter().copied())
+                    .filter(|v| v.is_finite())
+                    .fold(f32::NEG_INFINITY, f32::max)
+            })
+            .collect();
+        Self { maxima, per_row }
+    }
+
+    /// The block holding continuous position `(x, y)`, its maximum, and the distance (in
+    /// units of `direction`) from the position to where a ray along it leaves the block.
+    fn exit(&self, x: f64, y: f64, direction: (f64, f64)) -> (f32, f64) {
+        let side = Self::SIDE as f64;
+        let (bx, by) = ((x / side) as usize, (y / side) as usize);
+        let to_edge = |p: f64, d: f64, b: usize| {
+            if d > 0.0 {
+                ((b + 1) as f64 * side - p) / d
+            } else if d < 0.0 {
+                (p - b as f64 * side) / -d
+            } else {
+                f64::INFINITY
+            }
+        };
+        let t = to_edge(x, direction.0, bx).min(to_edge(y, direction.1, by));
+        (self.maxima[by * self.per_row + bx], t)
+    }
+}
+
 /// Whether the surface rises above the ray from cell `(col, row)`'s top, stepping half a
 /// cell at a time towards the satellite until the ray is higher than the highest cell.
 fn ray_is_blocked(
     heights: &Image<f32>,
-    col: usize,
-    row: usize,
+    maxima: &BlockMaxima,
+    (col, row): (usize, usize),
     cells_per_m: (f64, f64),
     top_m: f32,
 ) -> bool {
@@ -375,7 +423,8 @@ fn ray_is_blocked(
         return false;
     }
     let step_m = 0.5 / per_m;
-    let highest_rise_m = (top_m - start_m - HIDDEN_TOLERANCE_M) as f64;
+    let tolerance_m = HIDDEN_TOLERANCE_M as f64;
+    let highest_rise_m = top_m as f64 - start_m as f64 - tolerance_m;
     // The first step is a whole cell out: the cell's own slope does not hide it.
     let mut rise_m = 1.0 / per_m;
     let (x0, y0) = (col as f64 + 0.5, row as f64 + 0.5);
@@ -385,8 +434,14 @@ fn ray_is_blocked(
         if !(0.0..w).contains(&x) || !(0.0..h).contains(&y) {
             return false;
         }
+        let (block_max_m, to_exit_m) = maxima.exit(x, y, cells_per_m);
+        if (block_max_m as f64 - start_m as f64) <= rise_m + tolerance_m {
+            // A small step past the edge, so that the next position is in the next block.
+            rise_m += to_exit_m + 1e-3 / per_m;
+            continue;
+        }
         if let Some(surface_m) = bilinear(heights, x, y) {
-            if (surface_m - start_m) as f64 > rise_m + HIDDEN_TOLERANCE_M as f64 {
+            if (surface_m - start_m) as f64 > rise_m + tolerance_m {
                 return true;
             }
         }

@@ -29,9 +29,7 @@ pub enum Command {
         output: Option<PathBuf>,
     },
     Dsm(Box<crate::cmd_dsm::DsmArgs>),
-    /// The bare ground (DTM) under a DSM's buildings and trees, and their heights (nDSM).
     Dtm(crate::cmd_dtm::DtmArgs),
-    /// Orthorectify images onto a DSM: a true orthophoto on the DSM's map grid.
     Ortho(crate::cmd_ortho::OrthoArgs),
     /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
     Sim(crate::cmd_sim::SimArgs),

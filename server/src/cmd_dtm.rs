@@ -15,10 +15,12 @@ use engine::tiles::resample::{copy_as_cog, GeoRaster};
 
 use crate::cmd_dsm::destination_folder;
 
-/// The bare ground (Digital Terrain Model) under a DSM, by SMRF ground filtering, as PDAL's
-/// `filters.smrf` does it for point clouds: successive morphological openings of growing
-/// windows lift off whatever is narrower than the window (buildings, trees, cars), and the
-/// ground cells left are interpolated under them.
+/// The bare ground (DTM) under a DSM's buildings and trees, and their heights (nDSM).
+///
+/// The Digital Terrain Model is found by SMRF ground filtering, as PDAL's `filters.smrf`
+/// does it for point clouds: successive morphological openings of growing windows lift off
+/// whatever is narrower than the window (buildings, trees, cars), and the ground cells left
+/// are interpolated under them.
 ///
 /// The window must exceed half the width of the widest building (default 18 m: buildings
 /// up to 36 m across); in steep terrain raise `--slope` so that ridges stay ground. With

@@ -19,9 +19,11 @@ use engine::tiles::resample::{copy_as_cog, with_transform, GeoRaster};
 
 use crate::cmd_dsm::destination_folder;
 
-/// Orthorectify satellite images onto a DSM: every cell of the DSM's grid takes the image
-/// value seen at its centre and height through the image's RPC, so that the images line up
-/// with maps, the DSM and each other (roofs over their footprints, not leaning).
+/// Orthorectify images onto a DSM: a true orthophoto on the DSM's map grid.
+///
+/// Every cell of the DSM's grid takes the image value seen at its centre and height through
+/// the image's RPC, so that the images line up with maps, the DSM and each other (roofs
+/// over their footprints, not leaning).
 ///
 /// By default the result is a true orthophoto: a cell the satellite could not see (behind
 /// a building, a tree or a ridge) would show what hides it, a ghost of the building on the
