@@ -62,7 +62,7 @@ paths:
     post:
       tags:
       - jobs
-      summary: 'Start computing the DSM of an area: bbox or GeoJSON polygon, resolution, CRS.'
+      summary: 'Start computing the DSM (or DTM, nDSM, orthophoto) of an area: bbox or GeoJSON polygon, resolution, CRS.'
       operationId: create_job
       requestBody:
         content:
@@ -106,7 +106,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '422':
-          description: Invalid AOI, resolution, CRS or fields
+          description: Invalid AOI, resolution, CRS or fields, or an orthophoto asked of a layer without images
           content:
             application/problem+json:
               schema:
@@ -2855,14 +2855,16 @@ components:
       type: string
       description: |-
         What a job writes: the surface (DSM), the bare ground under its buildings and trees
-        (DTM), or their heights above that ground (nDSM = DSM − DTM).
+        (DTM), their heights above that ground (nDSM = DSM − DTM), or the layer's images laid on
+        its DSM (`ortho`: a true orthophoto, for layers computed from images).
       enum:
       - dsm
       - dtm
       - ndsm
+      - ortho
     JobRequest:
       type: object
-      description: A request for the DSM (or DTM, nDSM) of an area.
+      description: A request for the DSM (or DTM, nDSM, orthophoto) of an area.
       required:
       - layer
       properties:
@@ -2903,7 +2905,10 @@ components:
           description: Layer to take heights from.
         product:
           $ref: '#/components/schemas/JobProduct'
-          description: '`dsm` (default), `dtm` or `ndsm`.'
+          description: |-
+            `dsm` (default), `dtm`, `ndsm`, or `ortho` (the images of a layer computed from
+            images, orthorectified onto its DSM: each cell from the most nadir image that sees
+            it, NaN where none does; the image values as they are, whatever `heights` says).
         resolution_m:
           type:
           - number
@@ -2935,6 +2940,7 @@ components:
       - tilejson
       - gdal_wms
       - viewer
+      - images
       properties:
         bounds:
           type: array
@@ -2957,6 +2963,13 @@ components:
           - number
           - 'null'
           format: float
+        images:
+          type: array
+          items:
+            type: string
+          description: |-
+            File names of the images the layer's heights are computed from (a job can lay them
+            on its DSM: `"product": "ortho"`); empty for a layer read from a DSM raster.
         maxzoom:
           type: integer
           format: int32

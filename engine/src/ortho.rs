@@ -15,7 +15,9 @@ use crate::camera::rpc::VALIDITY_LIMIT;
 use crate::camera::view::view_angles;
 use crate::camera::Rpc;
 use crate::dsm::{read_window_scaled, DsmError, InputImage};
+use crate::gis::GisError;
 use crate::image::Image;
+use crate::tiles::resample::{copy_as_cog, with_transform};
 
 /// A cell is hidden when the surface rises above its ray by more than this (m): the DSM's
 /// noise on flat roofs and streets stays below it.
@@ -34,8 +36,14 @@ pub enum OrthoError {
     TooSmall { width: usize, height: usize },
     #[error("the surface's positions ({positions}) do not match its {cells} cells")]
     Mismatch { positions: usize, cells: usize },
+    #[error("no cell of the grid in {0} could be located in longitude and latitude")]
+    Unlocated(String),
     #[error(transparent)]
     Read(#[from] DsmError),
+    #[error(transparent)]
+    Gis(#[from] GisError),
+    #[error("writing '{path}': {message}")]
+    Write { path: String, message: String },
 }
 
 /// The surface an image is laid on: one height per map cell, with its centre's position.
@@ -50,6 +58,47 @@ pub struct Surface {
 }
 
 impl Surface {
+    /// The surface of `heights_m` (above the ellipsoid) on a north-up grid of `crs`, its
+    /// cell centres located in longitude and latitude.
+    pub fn on_grid(
+        heights_m: Image<f32>,
+        crs: &str,
+        geo_transform: &[f64; 6],
+    ) -> Result<Self, OrthoError> {
+        let (w, h) = (heights_m.width, heights_m.height);
+        let gt = *geo_transform;
+        let rows: Vec<Result<Vec<(f64, f64)>, GisError>> = (0..h)
+            .into_par_iter()
+            .map(|row| {
+                with_transform(crs, "EPSG:4326", |t| {
+                    Ok((0..w)
+                        .map(|col| {
+                            let x = gt[0] + (col as f64 + 0.5) * gt[1];
+                            let y = gt[3] + (row as f64 + 0.5) * gt[5];
+                            t.apply(x, y).unwrap_or((f64::NAN, f64::NAN))
+                        })
+                        .collect())
+                })
+            })
+            .collect();
+        let mut lon_deg = Vec::with_capacity(w * h);
+        let mut lat_deg = Vec::with_capacity(w * h);
+        for row in rows {
+            for (lon, lat) in row? {
+                lon_deg.push(lon);
+                lat_deg.push(lat);
+            }
+        }
+        if lon_deg.iter().all(|v| v.is_nan()) {
+            return Err(OrthoError::Unlocated(crs.to_string()));
+        }
+        Ok(Self {
+            heights_m,
+            lon_deg,
+            lat_deg,
+        })
+    }
+
     pub fn check(&self) -> Result<(), OrthoError> {
         let (width, height) = (self.heights_m.width, self.heights_m.height);
         if width < 2 || height < 2 {
@@ -514,6 +563,89 @@ fn ray_cells_per_m(
         return None;
     }
     Some(((d * dlon - b * dlat) / det, (a * dlat - cc * dlon) / det))
+}
+
+/// What one image of a [`true_orthophoto`] gave.
+#[derive(Debug, Clone, Serialize)]
+pub struct ImageReport {
+    pub name: String,
+    /// Off the local vertical at the surface's centre (degrees); the images are used in
+    /// increasing order of it.
+    pub incidence_deg: Option<f64>,
+    pub counts: CellCounts,
+    /// Cells this image gave (those the images before it did not).
+    pub filled: usize,
+}
+
+/// The images laid on the surface and mosaicked, the most nadir first, each cell from the
+/// first image that sees it; `on_image` hears of each image once it is laid. Sources are
+/// labelled by the images' positions in `images` (1 = the first).
+pub fn true_orthophoto(
+    images: &[InputImage],
+    surface: &Surface,
+    options: &OrthoOptions,
+    on_image: &mut dyn FnMut(&ImageReport),
+) -> Result<Mosaic, OrthoError> {
+    surface.check()?;
+    let mut order: Vec<(usize, Option<f64>)> = images
+        .iter()
+        .enumerate()
+        .map(|(k, image)| (k, incidence_deg(&image.rpc, surface)))
+        .collect();
+    order.sort_by(|a, b| a.1.unwrap_or(90.0).total_cmp(&b.1.unwrap_or(90.0)));
+    let mut mosaic = Mosaic::new(surface.heights_m.width, surface.heights_m.height);
+    for (k, incidence_deg) in order {
+        let view = orthorectify(&images[k], surface, options)?;
+        let label = (k + 1).min(u8::MAX as usize) as u8;
+        let filled = mosaic.add(label, &view);
+        on_image(&ImageReport {
+            name: images[k].name.clone(),
+            incidence_deg,
+            counts: view.counts,
+            filled,
+        });
+    }
+    Ok(mosaic)
+}
+
+/// Writes an orthophoto as a Cloud Optimized GeoTIFF: Float32, NaN nodata, the images it
+/// came from named in `DSMTILES_IMAGES`.
+pub fn write_cog(
+    path: &std::path::Path,
+    crs: &str,
+    geo_transform: &[f64; 6],
+    values: &Image<f32>,
+    image_names: &[&str],
+) -> Result<(), OrthoError> {
+    use gdal::Metadata;
+    let fail = |message: String| OrthoError::Write {
+        path: path.display().to_string(),
+        message,
+    };
+    let gdal_fail = |e: gdal::errors::GdalError| fail(crate::gis::gdal_message(&e));
+    let mem = gdal::DriverManager::get_driver_by_name("MEM").map_err(gdal_fail)?;
+    let mut ds = mem
+        .create_with_band_type::<f32, _>("", values.width, values.height, 1)
+        .map_err(gdal_fail)?;
+    ds.set_geo_transform(geo_transform).map_err(gdal_fail)?;
+    let srs = gdal::spatial_ref::SpatialRef::from_definition(crs).map_err(gdal_fail)?;
+    ds.set_spatial_ref(&srs).map_err(gdal_fail)?;
+    let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
+    ds.set_metadata_item("TIFFTAG_SOFTWARE", &software, "")
+        .map_err(gdal_fail)?;
+    ds.set_metadata_item("DSMTILES_IMAGES", &image_names.join(","), "")
+        .map_err(gdal_fail)?;
+    {
+        let mut band = ds.rasterband(1).map_err(gdal_fail)?;
+        band.set_no_data_value(Some(f64::NAN)).map_err(gdal_fail)?;
+        band.set_description("image value, orthorectified onto the DSM")
+            .map_err(gdal_fail)?;
+        let mut buffer =
+            gdal::raster::Buffer::new((values.width, values.height), values.data.clone());
+        band.write((0, 0), (values.width, values.height), &mut buffer)
+            .map_err(gdal_fail)?;
+    }
+    copy_as_cog(&ds, path).map_err(|e| fail(e.to_string()))
 }
 
 /// Several images laid on one surface: each cell from the first image, in the order they

@@ -877,9 +877,11 @@ const EXPORT_PRODUCTS = {
   "dtm-terrain": { product: "dtm" },
   "ndsm-city": { product: "ndsm", ground_filter: { window_m: 40, slope: 0.05 } },
   "ndsm-terrain": { product: "ndsm" },
+  ortho: { product: "ortho" },
 };
 
 function exportedHeights(job) {
+  if (job.product === "ortho") return `the images ${layer.images.join(", ")} on the DSM`;
   if (job.product === "ndsm") return "heights above the ground";
   const reference = job.heights === "egm96" ? "EGM96 geoid" : "ellipsoid";
   return `${job.product === "dtm" ? "ground heights" : "heights"} above the ${reference}`;
@@ -1109,6 +1111,8 @@ async function start() {
   layer = (await response.json()).find((l) => l.name === layerName);
   if (!layer) throw new Error(`the server has no layer '${layerName}'`);
   document.getElementById("layer-description").textContent = layer.description;
+  // Only a layer computed from images has images to lay on its DSM.
+  ui.exportProduct.querySelector('option[value="ortho"]').hidden = layer.images.length === 0;
   resizeCanvas();
   if (!viewFromHash()) fitToBounds();
   scheduleDraw();

@@ -145,6 +145,9 @@ pub struct LayerInfo {
     pub gdal_wms: String,
     /// URL path of the layer's map viewer (an HTML page).
     pub viewer: String,
+    /// File names of the images the layer's heights are computed from (a job can lay them
+    /// on its DSM: `"product": "ortho"`); empty for a layer read from a DSM raster.
+    pub images: Vec<String>,
 }
 
 fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
@@ -162,6 +165,12 @@ fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
         tilejson: format!("/layers/{}/tilejson.json", layer.name),
         gdal_wms: format!("/layers/{}/gdal_wms.xml", layer.name),
         viewer: format!("/layers/{}/viewer", layer.name),
+        images: layer
+            .source
+            .images()
+            .iter()
+            .map(|image| image.name.clone())
+            .collect(),
     }
 }
 

@@ -10,12 +10,12 @@ use gdal::Metadata;
 use rayon::prelude::*;
 
 use engine::gis::{
-    crs_units_per_metre, horizontal_crs, open_raster, raster_height_reference, set_band_unit,
-    Geoid, HeightReference,
+    crs_units_per_metre, horizontal_crs, open_raster, raster_height_reference, Geoid,
+    HeightReference,
 };
 use engine::image::Image;
-use engine::ortho::{self, Mosaic, OrthoOptions, Resampling, Surface};
-use engine::tiles::resample::{copy_as_cog, with_transform, GeoRaster};
+use engine::ortho::{self, OrthoOptions, Resampling, Surface};
+use engine::tiles::resample::{copy_as_cog, GeoRaster};
 
 use crate::cmd_dsm::destination_folder;
 
@@ -138,43 +138,30 @@ pub fn run(args: OrthoArgs) -> Result<()> {
         },
         keep_hidden: args.keep_hidden,
     };
-    let mut order: Vec<(usize, f64)> = images
-        .iter()
-        .enumerate()
-        .map(|(k, image)| {
-            (
-                k,
-                ortho::incidence_deg(&image.rpc, &surface).unwrap_or(90.0),
-            )
-        })
-        .collect();
-    order.sort_by(|a, b| a.1.total_cmp(&b.1));
-
     let bar = indicatif::ProgressBar::new(images.len() as u64).with_prefix("images");
     bar.set_style(
         indicatif::ProgressStyle::with_template("{prefix:>12} [{bar:32}] {pos}/{len} {elapsed}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    let mut mosaic = Mosaic::new(grid.width, grid.height);
-    for &(k, incidence_deg) in &order {
-        let image = &images[k];
-        let view = ortho::orthorectify(image, &surface, &options)
-            .with_context(|| format!("orthorectifying {}", image.path.display()))?;
-        let filled = mosaic.add((k + 1) as u8, &view);
+    let mosaic = ortho::true_orthophoto(&images, &surface, &options, &mut |report| {
         bar.suspend(|| {
             tracing::info!(
-                incidence = format!("{incidence_deg:.1}°"),
-                seen = view.counts.seen,
-                hidden = view.counts.hidden,
-                outside = view.counts.outside,
-                filled,
+                incidence = report
+                    .incidence_deg
+                    .map(|d| format!("{d:.1}°"))
+                    .unwrap_or_else(|| "unknown".into()),
+                seen = report.counts.seen,
+                hidden = report.counts.hidden,
+                outside = report.counts.outside,
+                filled = report.filled,
                 "{}",
-                image.name
+                report.name
             )
         });
         bar.inc(1);
-    }
+    })
+    .context("orthorectifying")?;
     bar.finish_and_clear();
     let with_height = surface
         .heights_m
@@ -334,33 +321,7 @@ fn surface_on(grid: &OrthoGrid, dsm: &GeoRaster, reference: HeightReference) -> 
             .collect();
         Image::from_vec(grid.width, grid.height, data).expect("one height per cell")
     };
-    let positions: Vec<(f64, f64)> = (0..grid.height)
-        .into_par_iter()
-        .flat_map_iter(|row| {
-            let centres: Vec<(f64, f64)> = (0..grid.width)
-                .map(|col| grid.cell_centre(col, row))
-                .collect();
-            with_transform(&grid.crs, "EPSG:4326", |t| {
-                Ok(centres
-                    .iter()
-                    .map(|&(x, y)| t.apply(x, y).unwrap_or((f64::NAN, f64::NAN)))
-                    .collect::<Vec<_>>())
-            })
-            .unwrap_or_else(|_| vec![(f64::NAN, f64::NAN); grid.width])
-        })
-        .collect();
-    if positions.iter().all(|p| p.0.is_nan()) {
-        bail!(
-            "the DSM's CRS {} cannot be turned into longitudes and latitudes",
-            grid.crs
-        );
-    }
-    let (lon_deg, lat_deg): (Vec<f64>, Vec<f64>) = positions.into_iter().unzip();
-    let mut surface = Surface {
-        heights_m: heights,
-        lon_deg,
-        lat_deg,
-    };
+    let mut surface = Surface::on_grid(heights, &grid.crs, &grid.geo_transform)?;
     if reference == HeightReference::Egm96 {
         let n_m = Geoid::with_egm96(|g| g.undulation_m(&surface.lon_deg, &surface.lat_deg))
             .and_then(|r| r)
@@ -392,12 +353,7 @@ fn mem_dataset<T: gdal::raster::GdalType + Copy>(
 }
 
 fn write_ortho(path: &Path, grid: &OrthoGrid, values: &Image<f32>, names: &[&str]) -> Result<()> {
-    let mut ds = mem_dataset(grid, values, f64::NAN)?;
-    ds.set_metadata_item("DSMTILES_IMAGES", &names.join(","), "")?;
-    ds.rasterband(1)?
-        .set_description("image value, orthorectified onto the DSM")?;
-    set_band_unit(&ds, "").map_err(anyhow::Error::msg)?;
-    copy_as_cog(&ds, path)?;
+    ortho::write_cog(path, &grid.crs, &grid.geo_transform, values, names)?;
     Ok(())
 }
 

@@ -1,7 +1,8 @@
 //! Background jobs: a DSM of an area of interest, assembled from the layer's tiles at the
 //! asked resolution (computed at background priority through the same caches as tile
 //! requests), resampled into the asked CRS (default: the AOI's UTM zone) and written as a
-//! Cloud-Optimised GeoTIFF.
+//! Cloud-Optimised GeoTIFF; or what is derived from that DSM: its DTM, its nDSM, or the
+//! layer's images laid on it (a true orthophoto).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -83,7 +84,8 @@ pub enum JobFormat {
 }
 
 /// What a job writes: the surface (DSM), the bare ground under its buildings and trees
-/// (DTM), or their heights above that ground (nDSM = DSM − DTM).
+/// (DTM), their heights above that ground (nDSM = DSM − DTM), or the layer's images laid on
+/// its DSM (`ortho`: a true orthophoto, for layers computed from images).
 #[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, ToSchema, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum JobProduct {
@@ -91,6 +93,7 @@ pub enum JobProduct {
     Dsm,
     Dtm,
     Ndsm,
+    Ortho,
 }
 
 /// Ground filtering (SMRF, as PDAL's `filters.smrf`) for the `dtm` and `ndsm` products;
@@ -126,7 +129,7 @@ impl GroundFilterSettings {
     }
 }
 
-/// A request for the DSM (or DTM, nDSM) of an area.
+/// A request for the DSM (or DTM, nDSM, orthophoto) of an area.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct JobRequest {
@@ -148,7 +151,9 @@ pub struct JobRequest {
     /// Heights above the ellipsoid (default) or the EGM96 geoid.
     #[serde(default)]
     pub heights: Heights,
-    /// `dsm` (default), `dtm` or `ndsm`.
+    /// `dsm` (default), `dtm`, `ndsm`, or `ortho` (the images of a layer computed from
+    /// images, orthorectified onto its DSM: each cell from the most nadir image that sees
+    /// it, NaN where none does; the image values as they are, whatever `heights` says).
     #[serde(default)]
     pub product: JobProduct,
     /// Ground filtering settings of the `dtm` and `ndsm` products.
@@ -386,7 +391,7 @@ fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<GridS
     Ok(GridSpec::aligned(crs, min_x, min_y, max_x, max_y, cell))
 }
 
-/// Start computing the DSM of an area: bbox or GeoJSON polygon, resolution, CRS.
+/// Start computing the DSM (or DTM, nDSM, orthophoto) of an area: bbox or GeoJSON polygon, resolution, CRS.
 #[utoipa::path(
     post,
     path = "/jobs",
@@ -397,7 +402,7 @@ fn output_grid(aoi: &LonLatBounds, crs: &str, resolution_m: f64) -> Result<GridS
         (status = 404, description = "Unknown layer", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "AOI area or output pixels over the server's limits", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid AOI, resolution, CRS or fields", body = Problem, content_type = "application/problem+json")
+        (status = 422, description = "Invalid AOI, resolution, CRS or fields, or an orthophoto asked of a layer without images", body = Problem, content_type = "application/problem+json")
     )
 )]
 pub async fn create_job(
@@ -418,6 +423,12 @@ pub async fn create_job(
             aoi.as_array(),
             layer.name,
             meta.bounds.as_array()
+        )));
+    }
+    if request.product == JobProduct::Ortho && layer.source.images().is_empty() {
+        return Err(ApiError::unprocessable(format!(
+            "product 'ortho' needs a layer computed from images: '{}' is read from a DSM raster",
+            layer.name
         )));
     }
     let limits = state.jobs.limits;
@@ -527,7 +538,7 @@ pub async fn create_job(
     Ok(response)
 }
 
-static GROUND_FILTERING: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(1);
+static POST_PROCESSING: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(1);
 
 async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     let (xs, ys) = tile_range(&job.aoi, job.zoom).map_err(|e| e.to_string())?;
@@ -584,24 +595,23 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     let output = job.output.clone();
     let reference = HeightReference::from(job.heights);
     let (product, ground_filter, resolution_m) = (job.product, job.ground_filter, job.resolution_m);
-    // Ground filtering costs seconds a job: one at a time, so that a burst of DTM jobs
-    // queues instead of taking every core from the tiles being served.
-    let _filtering = match product {
+    // Ground filtering and orthorectification cost seconds a job: one at a time, so that a
+    // burst of such jobs queues instead of taking every core from the tiles being served.
+    let _post_processing = match product {
         JobProduct::Dsm => None,
-        _ => Some(
-            GROUND_FILTERING
-                .acquire()
-                .await
-                .map_err(|e| e.to_string())?,
-        ),
+        _ => Some(POST_PROCESSING.acquire().await.map_err(|e| e.to_string())?),
     };
     if job.cancel.load(Ordering::Relaxed) {
         return Ok(());
     }
+    let images = tiles.layers[job.layer_index].source.images().to_vec();
     tokio::task::spawn_blocking(move || -> Result<(), String> {
         let mut heights = raster
             .resample(&grid.crs, &grid.geotransform(), grid.width, grid.height)
             .map_err(|e| e.to_string())?;
+        if product == JobProduct::Ortho {
+            return write_orthophoto(heights, &images, &grid, geometry.as_ref(), &output);
+        }
         // Filtered over the whole box before any polygon clips it: the ground beside the
         // polygon's edge still tells what stands inside it.
         if product != JobProduct::Dsm {
@@ -643,6 +653,28 @@ async fn run_job(tiles: &TileService, job: &Job) -> Result<(), String> {
     })
     .await
     .map_err(|e| e.to_string())?
+}
+
+/// The images laid on `heights_m` (above the ellipsoid, on `grid`) as a true orthophoto,
+/// clipped to the job's polygon and written as a COG at `output`.
+fn write_orthophoto(
+    heights_m: Image<f32>,
+    images: &[engine::dsm::InputImage],
+    grid: &GridSpec,
+    geometry: Option<&AoiGeometry>,
+    output: &std::path::Path,
+) -> Result<(), String> {
+    use engine::ortho::{self, OrthoOptions, Surface};
+    let gt = grid.geotransform();
+    let surface = Surface::on_grid(heights_m, &grid.crs, &gt).map_err(|e| e.to_string())?;
+    let mut mosaic =
+        ortho::true_orthophoto(images, &surface, &OrthoOptions::default(), &mut |_| {})
+            .map_err(|e| format!("orthorectifying: {e}"))?;
+    if let Some(geometry) = geometry {
+        clip_to_geometry(&mut mosaic.values, grid, geometry)?;
+    }
+    let names: Vec<&str> = images.iter().map(|i| i.name.as_str()).collect();
+    ortho::write_cog(output, &grid.crs, &gt, &mosaic.values, &names).map_err(|e| e.to_string())
 }
 
 /// Sets pixels whose centres fall outside every polygon (or in a hole) to NaN: the polygons

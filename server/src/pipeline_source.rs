@@ -275,6 +275,10 @@ impl PipelineSource {
 }
 
 impl TileSource for PipelineSource {
+    fn images(&self) -> &[InputImage] {
+        self.levels.first().map(Vec::as_slice).unwrap_or(&[])
+    }
+
     fn metadata(&self) -> &SourceMetadata {
         &self.metadata
     }

@@ -84,6 +84,12 @@ pub trait TileSource: Send + Sync {
     /// (served as 204 No Content).
     fn compute_tile(&self, tile: TileId, size: TileSize) -> Result<Option<TileData>, SourceError>;
 
+    /// The images the layer's heights are computed from, at full resolution; none for a
+    /// layer read from a DSM raster.
+    fn images(&self) -> &[engine::dsm::InputImage] {
+        &[]
+    }
+
     /// CUDA devices this source computes on (the compute pool gives each one worker).
     fn cuda_ordinals(&self) -> Vec<usize> {
         Vec::new()

@@ -663,6 +663,12 @@ fn an_area_exported_from_the_map_downloads_as_a_geotiff_of_that_polygon() {
         )
     };
     assert_eq!(state, "succeeded", "{text}");
+    // A DSM raster layer has no images to lay on itself.
+    let ortho_hidden = browser.execute(
+        "return document.querySelector('#export-product option[value=\"ortho\"]').hidden",
+        json!([]),
+    );
+    assert_eq!(ortho_hidden, json!(true));
     let job = http_get(&server.url(&format!("/jobs/{job_id}"))).json();
     assert!(
         text.contains(job["crs"].as_str().unwrap()),
@@ -765,6 +771,71 @@ fn an_area_exported_from_the_map_downloads_as_a_geotiff_of_that_polygon() {
         near_ground * 4 > heights.len() && top <= max - min + 1.0,
         "{near_ground} of {} cells at the ground, highest {top} m (DSM {min}..{max} m)",
         heights.len()
+    );
+}
+
+/// On a layer computed from images, the export offers the orthophoto: the layer's images
+/// laid on its DSM over the drawn area, downloaded as a GeoTIFF that names them.
+#[test]
+fn an_orthophoto_of_an_area_is_exported_from_a_layer_of_images() {
+    let server = dsmtiles_tests::serve_same_pass_city();
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url("/layers/city/viewer"));
+    wait_until_drawn(&browser);
+    let [_, _, w, h] = canvas_rect(&browser);
+    browser.click("#area-draw");
+    for (fx, fy) in [(0.45, 0.45), (0.55, 0.45), (0.55, 0.55), (0.45, 0.55)] {
+        browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
+    }
+    browser.click("#export-product option[value='ortho']");
+    browser.click("#area-export");
+    browser.wait_for(
+        "const s = document.getElementById('export').dataset.state; \
+         return s === 'succeeded' || s === 'failed' ? s : null",
+        Duration::from_secs(240),
+    );
+    let v = browser.execute(
+        "const e = document.getElementById('export'); \
+         return [e.dataset.state, e.textContent, \
+                 document.querySelector('#export-product option[value=\"ortho\"]').hidden];",
+        json!([]),
+    );
+    let text = v[1].as_str().unwrap().to_string();
+    assert_eq!(v[0], "succeeded", "{text}");
+    assert_eq!(v[2], json!(false), "offered for a layer of images");
+    let images: Vec<String> = http_get(&server.url("/layers")).json()[0]["images"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i.as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(images.len(), 3, "{images:?}");
+    assert!(text.contains(&images.join(", ")), "{text}");
+    browser.click("#export-link");
+    let dir = tempfile::tempdir().unwrap();
+    let tif = dir.path().join("city-ortho.tif");
+    std::fs::write(
+        &tif,
+        browser.downloaded("city-ortho.tif", Duration::from_secs(30)),
+    )
+    .unwrap();
+    let info = dsmtiles_tests::gdal::gdalinfo_json(&tif);
+    assert_eq!(
+        info["metadata"][""]["DSMTILES_IMAGES"],
+        images.join(","),
+        "{info}"
+    );
+    let values: Vec<f64> = dsmtiles_tests::gdal::gdal_xyz(&tif)
+        .into_iter()
+        .map(|p| p.2)
+        .filter(|v| v.is_finite())
+        .collect();
+    assert!(values.len() > 1000, "{} cells with a value", values.len());
+    let mean = values.iter().sum::<f64>() / values.len() as f64;
+    let spread = values.iter().map(|v| (v - mean).abs()).sum::<f64>() / values.len() as f64;
+    assert!(
+        spread > 1.0,
+        "an image, not a constant: mean {mean}, spread {spread}"
     );
 }
 

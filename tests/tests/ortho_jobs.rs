@@ -1,0 +1,134 @@
+//! Orthophoto jobs (`"product": "ortho"`) from a running server: on a layer computed from
+//! images, the job's true orthophoto of an area is what `dsmtiles ortho` makes of the
+//! layer's views on the server's own DSM of that area; a layer read from a DSM raster
+//! refuses them.
+
+use std::path::{Path, PathBuf};
+
+use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, geotransform};
+use dsmtiles_tests::{dsmtiles, http, http_get, simulate_scene, stderr, ServerProcess};
+
+struct Served {
+    dir: tempfile::TempDir,
+    scene: PathBuf,
+    server: ServerProcess,
+    centre: (f64, f64),
+}
+
+fn serve() -> Served {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate_scene(
+        dir.path(),
+        &[
+            "--size",
+            "384",
+            "--views",
+            "3",
+            "--seed",
+            "2",
+            "--same-pass",
+        ],
+    );
+    let images = format!("city={}", scene.join("view_*.tif").display());
+    let truth = format!("truth={}", scene.join("truth_dsm.tif").display());
+    let server = ServerProcess::start(&["--layer", &images, "--layer", &truth, "--log", "warn"]);
+    let b = server.layer_bounds("city");
+    Served {
+        dir,
+        scene,
+        server,
+        centre: (0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])),
+    }
+}
+
+impl Served {
+    fn post(&self, layer: &str, product: &str) -> dsmtiles_tests::HttpResponse {
+        let (lon, lat) = self.centre;
+        let half_deg = 0.0004;
+        let body = serde_json::json!({
+            "layer": layer,
+            "bbox": [lon - half_deg, lat - half_deg, lon + half_deg, lat + half_deg],
+            "resolution_m": 0.5,
+            "product": product,
+        });
+        http(
+            "POST",
+            &self.server.url("/jobs"),
+            &[("Content-Type", "application/json")],
+            Some(body.to_string().as_bytes()),
+        )
+    }
+
+    /// Runs a job on the images layer to its end; the raster, saved as `product`.tif.
+    fn job(&self, product: &str) -> PathBuf {
+        let r = self.post("city", product);
+        assert_eq!(r.status, 202, "{}", r.text());
+        let id = r.json()["id"].as_str().unwrap().to_string();
+        let info = self.server.wait_for_job(&id, 300);
+        assert_eq!(info["state"], "succeeded", "{info}");
+        assert_eq!(info["product"], product);
+        let raster = http_get(&self.server.url(info["dsm_url"].as_str().unwrap()));
+        assert_eq!(raster.status, 200);
+        let path = self.dir.path().join(format!("{product}.tif"));
+        std::fs::write(&path, &raster.body).unwrap();
+        path
+    }
+}
+
+fn values(raster: &Path) -> Vec<f64> {
+    gdal_xyz(raster).into_iter().map(|(_, _, v)| v).collect()
+}
+
+#[test]
+fn an_orthophoto_job_is_dsmtiles_ortho_of_the_views_on_the_jobs_dsm() {
+    let s = serve();
+    let dsm = s.job("dsm");
+    let ortho = s.job("ortho");
+    let cli = s.dir.path().join("cli.tif");
+    let views: Vec<String> = (0..3)
+        .map(|k| s.scene.join(format!("view_0{k}.tif")).display().to_string())
+        .collect();
+    let mut args = vec!["--log", "warn", "ortho"];
+    args.extend(views.iter().map(String::as_str));
+    args.extend(["--dsm", dsm.to_str().unwrap(), "-o", cli.to_str().unwrap()]);
+    let run = dsmtiles(&args);
+    assert!(run.status.success(), "dsmtiles ortho: {}", stderr(&run));
+
+    let (job_info, cli_info) = (gdalinfo_json(&ortho), gdalinfo_json(&cli));
+    assert_eq!(job_info["size"], gdalinfo_json(&dsm)["size"]);
+    assert_eq!(geotransform(&job_info), geotransform(&cli_info));
+    assert_eq!(job_info["metadata"]["IMAGE_STRUCTURE"]["LAYOUT"], "COG");
+    assert_eq!(
+        job_info["metadata"][""]["DSMTILES_IMAGES"],
+        "view_00.tif,view_01.tif,view_02.tif"
+    );
+    let (job, cli) = (values(&ortho), values(&cli));
+    let heights = values(&dsm);
+    let valid = job.iter().filter(|v| v.is_finite()).count();
+    assert!(valid * 2 > job.len(), "{valid} of {} cells", job.len());
+    for i in 0..job.len() {
+        assert_eq!(job[i].is_finite(), cli[i].is_finite(), "cell {i}");
+        assert!(
+            heights[i].is_finite() || job[i].is_nan(),
+            "cell {i} without a height"
+        );
+        if job[i].is_finite() {
+            assert!(
+                (job[i] - cli[i]).abs() < 1e-3,
+                "cell {i}: {} vs {}",
+                job[i],
+                cli[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn a_layer_without_images_refuses_orthophoto_jobs() {
+    let s = serve();
+    let r = s.post("truth", "ortho");
+    assert_eq!(r.status, 422, "{}", r.text());
+    assert!(r.text().contains("images"), "{}", r.text());
+    let r = s.post("city", "orthophoto");
+    assert_eq!(r.status, 422, "{}", r.text());
+}
