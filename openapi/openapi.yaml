@@ -1093,6 +1093,106 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}.ortho.png:
+    get:
+      tags: []
+      summary: 'Orthophoto PNG tile, 256 px, for display (layers computed from images; 404 for a layer read from a DSM raster): grey and alpha, the layer''s images laid on the tile''s heights as a true orthophoto, each pixel from the most nadir image that sees it (rays traced over the tile and its neighbours), the values of the layer''s `image_display_range` black and white; transparent where no image sees the ground or there is no height. `heights` does not change it.'
+      operationId: tile_ortho
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: 'Orthophoto PNG tile, 256 px, for display (layers computed from images; 404 for a layer read from a DSM raster): grey and alpha, the layer''s images laid on the tile''s heights as a true orthophoto, each pixel from the most nadir image that sees it (rays traced over the tile and its neighbours), the values of the layer''s `image_display_range` black and white; transparent where no image sees the ground or there is no height. `heights` does not change it.'
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/tiles/{z}/{x}/{y}.png:
     get:
       tags: []
@@ -1871,6 +1971,106 @@ paths:
       responses:
         '200':
           description: Hillshade PNG tile, 512 px.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+            ETag:
+              schema:
+                type: string
+          content:
+            image/png:
+              schema:
+                type: array
+                items:
+                  type: integer
+                  format: int32
+                  minimum: 0
+        '204':
+          description: The tile is wholly outside the layer's coverage
+        '304':
+          description: Not modified (If-None-Match matched the ETag)
+        '400':
+          description: z, x or y is not an integer, a bad `empty` or `heights` value, or lighting given for a tile that is not a hillshade
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer, or z/x/y outside the tile matrix
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: A hillshade's azimuth_deg, altitude_deg or z_factor out of range
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full; retry after Retry-After seconds
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /layers/{layer}/tiles/{z}/{x}/{y}@2x.ortho.png:
+    get:
+      tags: []
+      summary: Orthophoto PNG tile, 512 px.
+      operationId: tile_ortho_2x
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      - name: z
+        in: path
+        description: Zoom level, 0–30
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: x
+        in: path
+        description: Column, 0 to 2^z − 1, west to east
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: y
+        in: path
+        description: Row, 0 to 2^z − 1, north to south
+        required: true
+        schema:
+          type: integer
+          format: int32
+          minimum: 0
+      - name: empty
+        in: query
+        description: 'Where the tile holds no data: `204` (default) answers 204 No Content, `tile` a tile of nodata'
+        required: false
+        schema:
+          $ref: '#/components/schemas/EmptyTile'
+      - name: heights
+        in: query
+        description: Heights above the ellipsoid (default) or the EGM96 geoid
+        required: false
+        schema:
+          $ref: '#/components/schemas/Heights'
+      responses:
+        '200':
+          description: Orthophoto PNG tile, 512 px.
           headers:
             Cache-Control:
               schema:
@@ -2963,6 +3163,16 @@ components:
           - number
           - 'null'
           format: float
+        image_display_range:
+          type:
+          - array
+          - 'null'
+          items:
+            type: number
+            format: float
+          description: |-
+            The image values that orthophoto tiles (`{z}/{x}/{y}.ortho.png`) show black and
+            white (the 1st and 99th percentiles of the images'); absent without images.
         images:
           type: array
           items:
@@ -3341,6 +3551,7 @@ components:
       - slope
       - confidence
       - contours
+      - ortho
     VectorLayer:
       type: object
       description: A layer of vector tiles, as TileJSON 3.0.0 describes it.

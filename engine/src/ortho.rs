@@ -36,6 +36,8 @@ pub enum OrthoError {
     TooSmall { width: usize, height: usize },
     #[error("the surface's positions ({positions}) do not match its {cells} cells")]
     Mismatch { positions: usize, cells: usize },
+    #[error("the window {0:?} is not inside the surface, or smaller than 2×2 cells")]
+    Window(CellWindow),
     #[error("no cell of the grid in {0} could be located in longitude and latitude")]
     Unlocated(String),
     #[error(transparent)]
@@ -113,6 +115,23 @@ impl Surface {
         Ok(())
     }
 
+    /// The cells of `window`, as a surface of their own.
+    fn cut(&self, window: CellWindow) -> Surface {
+        let w = self.heights_m.width;
+        let indices = || {
+            (window.row0..window.row0 + window.height).flat_map(move |r| {
+                (window.col0..window.col0 + window.width).map(move |c| r * w + c)
+            })
+        };
+        let heights = indices().map(|i| self.heights_m.data[i]).collect();
+        Surface {
+            heights_m: Image::from_vec(window.width, window.height, heights)
+                .expect("one height per cell"),
+            lon_deg: indices().map(|i| self.lon_deg[i]).collect(),
+            lat_deg: indices().map(|i| self.lat_deg[i]).collect(),
+        }
+    }
+
     fn highest_m(&self) -> Option<f32> {
         self.heights_m
             .data
@@ -140,6 +159,35 @@ impl Surface {
                     self.heights_m.data[i] as f64,
                 )
             })
+    }
+}
+
+/// A rectangle of a surface's cells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CellWindow {
+    pub col0: usize,
+    pub row0: usize,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl CellWindow {
+    pub fn all(surface: &Surface) -> Self {
+        Self {
+            col0: 0,
+            row0: 0,
+            width: surface.heights_m.width,
+            height: surface.heights_m.height,
+        }
+    }
+
+    fn check(&self, surface: &Surface) -> Result<(), OrthoError> {
+        let fits = self.col0 + self.width <= surface.heights_m.width
+            && self.row0 + self.height <= surface.heights_m.height;
+        if !fits || self.width < 2 || self.height < 2 {
+            return Err(OrthoError::Window(*self));
+        }
+        Ok(())
     }
 }
 
@@ -194,13 +242,27 @@ pub fn orthorectify(
     surface: &Surface,
     options: &OrthoOptions,
 ) -> Result<ViewOrtho, OrthoError> {
+    orthorectify_in(image, surface, CellWindow::all(surface), options)
+}
+
+/// [`orthorectify`] of the cells of `window` only, their rays traced over the whole
+/// surface (a map tile with its neighbours around it, for instance).
+pub fn orthorectify_in(
+    image: &InputImage,
+    surface: &Surface,
+    window: CellWindow,
+    options: &OrthoOptions,
+) -> Result<ViewOrtho, OrthoError> {
     surface.check()?;
-    let heights = &surface.heights_m;
-    let (cols, rows) = image_positions(&image.rpc, surface);
+    window.check(surface)?;
+    let part = surface.cut(window);
+    let heights = &part.heights_m;
+    let (cols, rows) = image_positions(&image.rpc, &part);
+    let traced = || hidden_cells_in(&image.rpc, surface, window);
     let hidden = if options.keep_hidden {
         None
     } else {
-        Some(hidden_cells(&image.rpc, surface))
+        Some(traced())
     };
     let is_inside = |i: usize| {
         (0.0..image.width as f64).contains(&cols[i])
@@ -220,7 +282,7 @@ pub fn orthorectify(
         }
     }
     if options.keep_hidden {
-        counts.hidden = hidden_cells(&image.rpc, surface)
+        counts.hidden = traced()
             .iter()
             .zip(&wanted)
             .filter(|(h, w)| **h && **w)
@@ -390,23 +452,34 @@ fn nearest(image: &Image<f32>, x: f64, y: f64) -> Option<f32> {
 /// under the surface somewhere (by more than [`HIDDEN_TOLERANCE_M`]). Row-major like the
 /// surface; cells without a height are not hidden.
 pub fn hidden_cells(rpc: &Rpc, surface: &Surface) -> Vec<bool> {
+    hidden_cells_in(rpc, surface, CellWindow::all(surface))
+}
+
+/// [`hidden_cells`] of the cells of `window` (row-major within it), their rays traced over
+/// the whole surface.
+pub fn hidden_cells_in(rpc: &Rpc, surface: &Surface, window: CellWindow) -> Vec<bool> {
     let heights = &surface.heights_m;
-    let (w, h) = (heights.width, heights.height);
-    let mut hidden = vec![false; w * h];
+    let w = heights.width;
+    let mut hidden = vec![false; window.width * window.height];
     let Some(top_m) = surface.highest_m() else {
         return hidden;
     };
     let directions = ray_directions(rpc, surface);
     let blocks_per_row = w.div_ceil(DIRECTION_BLOCK);
     let maxima = BlockMaxima::of(heights);
-    hidden.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
-        for (col, hidden) in out.iter_mut().enumerate() {
-            let block = (row / DIRECTION_BLOCK) * blocks_per_row + col / DIRECTION_BLOCK;
-            if let Some(direction) = directions[block] {
-                *hidden = ray_is_blocked(heights, &maxima, (col, row), direction, top_m);
+    hidden
+        .par_chunks_mut(window.width)
+        .enumerate()
+        .for_each(|(r, out)| {
+            let row = window.row0 + r;
+            for (c, hidden) in out.iter_mut().enumerate() {
+                let col = window.col0 + c;
+                let block = (row / DIRECTION_BLOCK) * blocks_per_row + col / DIRECTION_BLOCK;
+                if let Some(direction) = directions[block] {
+                    *hidden = ray_is_blocked(heights, &maxima, (col, row), direction, top_m);
+                }
             }
-        }
-    });
+        });
     hidden
 }
 
@@ -586,16 +659,28 @@ pub fn true_orthophoto(
     options: &OrthoOptions,
     on_image: &mut dyn FnMut(&ImageReport),
 ) -> Result<Mosaic, OrthoError> {
+    true_orthophoto_in(images, surface, CellWindow::all(surface), options, on_image)
+}
+
+/// [`true_orthophoto`] of the cells of `window`, their rays traced over the whole surface.
+pub fn true_orthophoto_in(
+    images: &[InputImage],
+    surface: &Surface,
+    window: CellWindow,
+    options: &OrthoOptions,
+    on_image: &mut dyn FnMut(&ImageReport),
+) -> Result<Mosaic, OrthoError> {
     surface.check()?;
+    window.check(surface)?;
     let mut order: Vec<(usize, Option<f64>)> = images
         .iter()
         .enumerate()
         .map(|(k, image)| (k, incidence_deg(&image.rpc, surface)))
         .collect();
     order.sort_by(|a, b| a.1.unwrap_or(90.0).total_cmp(&b.1.unwrap_or(90.0)));
-    let mut mosaic = Mosaic::new(surface.heights_m.width, surface.heights_m.height);
+    let mut mosaic = Mosaic::new(window.width, window.height);
     for (k, incidence_deg) in order {
-        let view = orthorectify(&images[k], surface, options)?;
+        let view = orthorectify_in(&images[k], surface, window, options)?;
         let label = (k + 1).min(u8::MAX as usize) as u8;
         let filled = mosaic.add(label, &view);
         on_image(&ImageReport {
@@ -646,6 +731,58 @@ pub fn write_cog(
             .map_err(gdal_fail)?;
     }
     copy_as_cog(&ds, path).map_err(|e| fail(e.to_string()))
+}
+
+/// The image values an orthophoto shows black and white: the 1st and 99th percentiles of
+/// the images' values, read at a pyramid level of at most 512 px a side.
+pub fn display_range(images: &[InputImage]) -> Result<(f32, f32), OrthoError> {
+    let mut values = Vec::new();
+    for image in images {
+        let scale = image.width.max(image.height).div_ceil(512).max(1);
+        let (w, h) = ((image.width / scale).max(1), (image.height / scale).max(1));
+        let pixels = read_window_scaled(&image.path, (0, 0, w, h), scale * image.pyramid_scale)?;
+        values.extend(pixels.data.into_iter().filter(|v| v.is_finite()));
+    }
+    if values.is_empty() {
+        return Ok((0.0, 1.0));
+    }
+    let mut at = |q: f64| {
+        let k = ((values.len() - 1) as f64 * q).round() as usize;
+        *values.select_nth_unstable_by(k, f32::total_cmp).1
+    };
+    let (low, high) = (at(0.01), at(0.99));
+    Ok(if high > low {
+        (low, high)
+    } else {
+        (low, low + 1.0)
+    })
+}
+
+/// A grey + alpha PNG of orthophoto values: `range` stretched over levels 1–255, cells
+/// without a value transparent.
+pub fn encode_png(
+    values: &Image<f32>,
+    range: (f32, f32),
+) -> Result<Vec<u8>, crate::tiles::terrain_rgb::PngError> {
+    let span = (range.1 - range.0).max(f32::EPSILON);
+    let pixels: Vec<u8> = values
+        .data
+        .iter()
+        .flat_map(|&v| {
+            if v.is_finite() {
+                let level = 1.0 + 254.0 * ((v - range.0) / span).clamp(0.0, 1.0);
+                [level.round() as u8, 255]
+            } else {
+                [0, 0]
+            }
+        })
+        .collect();
+    crate::tiles::terrain_rgb::write_png(
+        values.width,
+        values.height,
+        png::ColorType::GrayscaleAlpha,
+        &pixels,
+    )
 }
 
 /// Several images laid on one surface: each cell from the first image, in the order they
@@ -755,6 +892,36 @@ mod tests {
                 assert_eq!(hidden[r * 128 + c], hidden[32 * 128 + c], "row {r} col {c}");
             }
         }
+    }
+
+    #[test]
+    fn a_window_traces_its_rays_over_the_whole_surface() {
+        let rpc = camera_from_east(30.0);
+        let s = surface(
+            128,
+            64,
+            |c, _| if (60..80).contains(&c) { 10.0 } else { 0.0 },
+        );
+        let all = hidden_cells(&rpc, &s);
+        // A window ending west of the block still sees the block's shadow in it.
+        let window = CellWindow {
+            col0: 20,
+            row0: 10,
+            width: 40,
+            height: 20,
+        };
+        let part = hidden_cells_in(&rpc, &s, window);
+        assert!(part.contains(&true));
+        for r in 0..20 {
+            for c in 0..40 {
+                assert_eq!(part[r * 40 + c], all[(r + 10) * 128 + c + 20], "{c},{r}");
+            }
+        }
+        let outside = CellWindow {
+            col0: 120,
+            ..window
+        };
+        assert!(matches!(outside.check(&s), Err(OrthoError::Window(_))));
     }
 
     #[test]

@@ -218,10 +218,26 @@ function heightsQuery(separator = "?") {
   return ui.heights.value === "egm96" ? `${separator}heights=egm96` : "";
 }
 
-/** A tile's URL: its heights (`.tif`, in the chosen reference) or their confidence. */
+/** A tile's URL: its heights (`.tif`, in the chosen reference), their confidence, or the
+ * layer's orthophoto. */
 function tileUrl(z, x, y, values) {
   const tile = `${layerPath}/tiles/${z}/${x}/${y}`;
-  return serviceUrl(values === "confidence" ? `${tile}.confidence.tif` : `${tile}.tif${heightsQuery()}`);
+  if (values === "confidence") return serviceUrl(`${tile}.confidence.tif`);
+  if (values === "ortho") return serviceUrl(`${tile}.ortho.png`);
+  return serviceUrl(`${tile}.tif${heightsQuery()}`);
+}
+
+/** A grey + alpha PNG tile's grey levels, NaN where transparent. */
+async function decodeGreyPng(blob) {
+  const bitmap = await createImageBitmap(blob, { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+  const scratch = document.createElement("canvas");
+  [scratch.width, scratch.height] = [bitmap.width, bitmap.height];
+  const context = scratch.getContext("2d");
+  context.drawImage(bitmap, 0, 0);
+  const rgba = context.getImageData(0, 0, bitmap.width, bitmap.height).data;
+  const values = new Float32Array(bitmap.width * bitmap.height);
+  for (let i = 0; i < values.length; i++) values[i] = rgba[4 * i + 3] === 0 ? NaN : rgba[4 * i];
+  return { width: bitmap.width, height: bitmap.height, values };
 }
 
 async function problemDetail(response) {
@@ -271,7 +287,11 @@ function loadTile(z, x, y, values) {
         entry.state = "failed";
         reportError(`tile ${z}/${x}/${y}: ${await problemDetail(response)}`);
       } else {
-        entry.data = (await decodeFloatTiff(await response.arrayBuffer())).values;
+        const decoded =
+          values === "ortho"
+            ? await decodeGreyPng(await response.blob())
+            : await decodeFloatTiff(await response.arrayBuffer());
+        entry.data = decoded.values;
         entry.state = "ready";
       }
     })
@@ -396,7 +416,8 @@ function cssGradient(stops) {
   return `linear-gradient(to right, ${parts.join(", ")})`;
 }
 
-/** The view's pixels in the style: `heights` shaded, or `confidence` in its colours. */
+/** The view's pixels in the style: `heights` shaded, `confidence` in its colours, or the
+ * orthophoto's grey levels (`confidence` then holds them). */
 function shade(heights, range, confidence) {
   const { width, height } = canvas;
   const image = ctx.createImageData(width, height);
@@ -422,7 +443,11 @@ function shade(heights, range, confidence) {
       const lit = Math.max(0, (-dzdx * sun[0] - dzdy * sun[1] + sun[2]) / Math.hypot(dzdx, dzdy, 1));
       let rgb;
       if (mode === "hillshade") rgb = [255 * lit, 255 * lit, 255 * lit];
-      else if (mode === "confidence") {
+      else if (mode === "ortho") {
+        const g = confidence[i];
+        if (!Number.isFinite(g)) continue;
+        rgb = [g, g, g];
+      } else if (mode === "confidence") {
         const c = confidence[i];
         if (!Number.isFinite(c)) continue;
         rgb = stopsColour(CONFIDENCE_RAMP, c);
@@ -563,7 +588,7 @@ function drawScaleBar() {
  * confidence's stops. */
 function drawLegend(range) {
   const mode = ui.shading.value;
-  ui.legend.hidden = mode === "hillshade";
+  ui.legend.hidden = mode === "hillshade" || mode === "ortho";
   ui.legend.dataset.style = mode;
   if (mode === "confidence") {
     ui.legendLow.textContent = "0";
@@ -584,7 +609,8 @@ let lastGrid = null;
 
 function draw() {
   const grid = visibleTiles(tileZoom());
-  const confidenceGrid = ui.shading.value === "confidence" ? visibleTiles(grid.z, "confidence") : null;
+  const overlay = { confidence: "confidence", ortho: "ortho" }[ui.shading.value];
+  const confidenceGrid = overlay ? visibleTiles(grid.z, overlay) : null;
   evictTiles();
   lastGrid = grid;
   const heights = viewValues(grid);
@@ -1113,6 +1139,7 @@ async function start() {
   document.getElementById("layer-description").textContent = layer.description;
   // Only a layer computed from images has images to lay on its DSM.
   ui.exportProduct.querySelector('option[value="ortho"]').hidden = layer.images.length === 0;
+  ui.shading.querySelector('option[value="ortho"]').hidden = layer.images.length === 0;
   resizeCanvas();
   if (!viewFromHash()) fitToBounds();
   scheduleDraw();

@@ -58,6 +58,8 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         tile_aspect_tif_2x,
         tile_confidence,
         tile_confidence_2x,
+        tile_ortho,
+        tile_ortho_2x,
         tile_contours,
         jobs::create_job,
         jobs::get_job,
@@ -148,6 +150,9 @@ pub struct LayerInfo {
     /// File names of the images the layer's heights are computed from (a job can lay them
     /// on its DSM: `"product": "ortho"`); empty for a layer read from a DSM raster.
     pub images: Vec<String>,
+    /// The image values that orthophoto tiles (`{z}/{x}/{y}.ortho.png`) show black and
+    /// white (the 1st and 99th percentiles of the images'); absent without images.
+    pub image_display_range: Option<[f32; 2]>,
 }
 
 fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
@@ -171,6 +176,7 @@ fn layer_info(layer: &crate::layer::Layer) -> LayerInfo {
             .iter()
             .map(|image| image.name.clone())
             .collect(),
+        image_display_range: layer.source.image_display_range().map(|(lo, hi)| [lo, hi]),
     }
 }
 
@@ -276,6 +282,8 @@ pub enum TileJsonFormat {
     Confidence,
     /// Contour lines as Mapbox Vector Tiles (layer `contours`).
     Contours,
+    /// Grey true orthophoto PNG of the layer's images, for display (layers of images).
+    Ortho,
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -364,6 +372,13 @@ pub async fn tilejson(
         TileJsonFormat::Slope => ("slope.png", None),
         TileJsonFormat::Confidence => ("confidence.tif", None),
         TileJsonFormat::Contours => ("contours.mvt", None),
+        TileJsonFormat::Ortho if layer.source.images().is_empty() => {
+            return Err(ApiError::not_found(format!(
+                "layer '{}' is read from a DSM raster: orthophoto tiles need a layer computed from images",
+                layer.name
+            )))
+        }
+        TileJsonFormat::Ortho => ("ortho.png", None),
     };
     let maxzoom = layer_maxzoom(layer);
     let minzoom = layer.source.min_served_zoom();
@@ -677,7 +692,7 @@ impl LightingQuery {
     }
 }
 
-/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif|aspect.tif|confidence.tif}`.
+/// The one route behind all tile URLs: `/layers/{layer}/tiles/{z}/{x}/{y}[@2x].{tif|png|terrarium.png|hillshade.png|slope.png|slope.tif|aspect.tif|confidence.tif|ortho.png}`.
 async fn tile(
     State(state): State<SharedState>,
     Path((layer, z, x, file)): Path<(String, String, String, String)>,
@@ -692,7 +707,7 @@ async fn tile(
     }
     let (y, size, format) = TileFormat::parse_segment(&file).ok_or_else(|| {
         ApiError::not_found(format!(
-            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png, {{y}}.slope.png, {{y}}.slope.tif, {{y}}.aspect.tif, {{y}}.confidence.tif (optionally with @2x before the extension) or {{y}}.contours.mvt"
+            "'{file}' is not a tile name: expected {{y}}.tif, {{y}}.png, {{y}}.terrarium.png, {{y}}.hillshade.png, {{y}}.slope.png, {{y}}.slope.tif, {{y}}.aspect.tif, {{y}}.confidence.tif, {{y}}.ortho.png (optionally with @2x before the extension) or {{y}}.contours.mvt"
         ))
     })?;
     let (z, x, y) = (
@@ -700,6 +715,11 @@ async fn tile(
         parse_coordinate("x", &x)?,
         parse_coordinate("y", y)?,
     );
+    if format == TileFormat::Ortho && state.tiles.layers[index].source.images().is_empty() {
+        return Err(ApiError::not_found(format!(
+            "layer '{layer}' is read from a DSM raster: orthophoto tiles need a layer computed from images"
+        )));
+    }
     let tile = served_tile(&state, index, z, x, y)?;
     let heights = query.heights.unwrap_or_default();
     if lighting.given() && format != TileFormat::Hillshade {
@@ -983,6 +1003,18 @@ tile_doc!(
     "/layers/{layer}/tiles/{z}/{x}/{y}@2x.confidence.tif",
     "image/tiff; application=geotiff",
     "Confidence GeoTIFF tile, 512 px."
+);
+tile_doc!(
+    tile_ortho,
+    "/layers/{layer}/tiles/{z}/{x}/{y}.ortho.png",
+    "image/png",
+    "Orthophoto PNG tile, 256 px, for display (layers computed from images; 404 for a layer read from a DSM raster): grey and alpha, the layer's images laid on the tile's heights as a true orthophoto, each pixel from the most nadir image that sees it (rays traced over the tile and its neighbours), the values of the layer's `image_display_range` black and white; transparent where no image sees the ground or there is no height. `heights` does not change it."
+);
+tile_doc!(
+    tile_ortho_2x,
+    "/layers/{layer}/tiles/{z}/{x}/{y}@2x.ortho.png",
+    "image/png",
+    "Orthophoto PNG tile, 512 px."
 );
 tile_doc!(
     tile_terrarium_2x,

@@ -80,6 +80,8 @@ impl Default for PipelineSettings {
 pub struct PipelineSource {
     /// `levels[k]`: the images at 1/2^k resolution.
     levels: Vec<Vec<InputImage>>,
+    /// Image values orthophoto tiles show black and white.
+    display_range: (f32, f32),
     height_range_m: (f64, f64),
     image_gsd_m: f64,
     native_zoom: u8,
@@ -209,8 +211,11 @@ impl PipelineSource {
                 height_range_m.1,
             ),
         };
+        let display_range = engine::ortho::display_range(&images)
+            .map_err(|e| input(format!("reading the images' values: {e}")))?;
         Ok(Self {
             levels,
+            display_range,
             height_range_m,
             image_gsd_m,
             native_zoom,
@@ -277,6 +282,10 @@ impl PipelineSource {
 impl TileSource for PipelineSource {
     fn images(&self) -> &[InputImage] {
         self.levels.first().map(Vec::as_slice).unwrap_or(&[])
+    }
+
+    fn image_display_range(&self) -> Option<(f32, f32)> {
+        Some(self.display_range)
     }
 
     fn metadata(&self) -> &SourceMetadata {

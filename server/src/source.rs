@@ -90,6 +90,11 @@ pub trait TileSource: Send + Sync {
         &[]
     }
 
+    /// The image values orthophoto tiles show black and white; `None` without images.
+    fn image_display_range(&self) -> Option<(f32, f32)> {
+        None
+    }
+
     /// CUDA devices this source computes on (the compute pool gives each one worker).
     fn cuda_ordinals(&self) -> Vec<usize> {
         Vec::new()

@@ -41,6 +41,8 @@ pub enum TileFormat {
     AspectTiff,
     /// The heights' confidence (0–1), Float32 GeoTIFF.
     ConfidenceTiff,
+    /// The layer's images laid on the tile's heights: a grey true orthophoto, for display.
+    Ortho,
 }
 
 impl TileFormat {
@@ -55,6 +57,7 @@ impl TileFormat {
             Self::SlopeTiff => "slope.tif",
             Self::AspectTiff => "aspect.tif",
             Self::ConfidenceTiff => "confidence.tif",
+            Self::Ortho => "ortho.png",
         }
     }
 
@@ -63,7 +66,9 @@ impl TileFormat {
             Self::GeoTiff | Self::SlopeTiff | Self::AspectTiff | Self::ConfidenceTiff => {
                 "image/tiff; application=geotiff"
             }
-            Self::TerrainRgb | Self::Terrarium | Self::Hillshade | Self::Slope => "image/png",
+            Self::TerrainRgb | Self::Terrarium | Self::Hillshade | Self::Slope | Self::Ortho => {
+                "image/png"
+            }
         }
     }
 
@@ -80,7 +85,7 @@ impl TileFormat {
     /// is the same from either (the geoid is flat over a tile), so it is computed and cached
     /// once.
     fn encoded_reference(self, heights: HeightReference) -> HeightReference {
-        if self.is_relief() || self == Self::ConfidenceTiff {
+        if self.is_relief() || matches!(self, Self::ConfidenceTiff | Self::Ortho) {
             HeightReference::Ellipsoid
         } else {
             heights
@@ -101,6 +106,8 @@ impl TileFormat {
             (s, Self::AspectTiff)
         } else if let Some(s) = segment.strip_suffix(".confidence.tif") {
             (s, Self::ConfidenceTiff)
+        } else if let Some(s) = segment.strip_suffix(".ortho.png") {
+            (s, Self::Ortho)
         } else if let Some(s) = segment.strip_suffix(".png") {
             (s, Self::TerrainRgb)
         } else if let Some(s) = segment.strip_suffix(".tif") {
@@ -411,6 +418,12 @@ impl TileService {
         let data = self.tile_data(key.data, priority).await?;
         let bytes = match data.as_ref() {
             None => None,
+            Some(centre) if key.format == TileFormat::Ortho => {
+                let started = Instant::now();
+                let bytes = self.encode_ortho(key.data, centre, priority).await?;
+                self.metrics.encoded(started.elapsed().as_micros() as u64);
+                Some(Bytes::from(bytes))
+            }
             Some(centre) if key.format.is_relief() => {
                 let started = Instant::now();
                 let bytes = self
@@ -480,6 +493,79 @@ impl TileService {
         })
         .await
         .map_err(|e| TileServiceError::Failed(format!("shading tile {tile}: {e}")))?
+    }
+
+    /// The layer's images laid on the tile's heights (a true orthophoto) as a grey PNG:
+    /// the rays towards the satellites are traced over the tile and its eight neighbours,
+    /// so that a building in the next tile still hides the ground it hides.
+    async fn encode_ortho(
+        &self,
+        key: DataKey,
+        centre: &TileData,
+        priority: Priority,
+    ) -> Result<Vec<u8>, TileServiceError> {
+        let source = self.layers[key.layer].source.clone();
+        let at = |dx: i64, dy: i64| self.neighbour_data(key, dx, dy, priority);
+        let (nw, n, ne, w, e, sw, s, se) = tokio::join!(
+            at(-1, -1),
+            at(0, -1),
+            at(1, -1),
+            at(-1, 0),
+            at(1, 0),
+            at(-1, 1),
+            at(0, 1),
+            at(1, 1)
+        );
+        let around = [[nw?, n?, ne?], [w?, Arc::new(None), e?], [sw?, s?, se?]];
+        let centre = centre.heights.clone();
+        let (tile, size) = (key.tile, key.size);
+        tokio::task::spawn_blocking(move || {
+            let failed =
+                |e: String| TileServiceError::Failed(format!("orthophoto of tile {tile}: {e}"));
+            let side = centre.width;
+            let mut heights = engine::image::Image::filled(3 * side, 3 * side, f32::NAN);
+            for (j, row) in around.iter().enumerate() {
+                for (i, data) in row.iter().enumerate() {
+                    let part = if (i, j) == (1, 1) {
+                        Some(&centre)
+                    } else {
+                        data.as_ref().as_ref().map(|d| &d.heights)
+                    };
+                    let Some(part) = part.filter(|p| p.width == side && p.height == side) else {
+                        continue;
+                    };
+                    for r in 0..side {
+                        let dst = heights.index(i * side, j * side + r);
+                        heights.data[dst..dst + side].copy_from_slice(part.row(r));
+                    }
+                }
+            }
+            let mut gt = tile.pixel_grid(size).geo_transform();
+            gt[0] -= side as f64 * gt[1];
+            gt[3] -= side as f64 * gt[5];
+            let surface = engine::ortho::Surface::on_grid(heights, "EPSG:3857", &gt)
+                .map_err(|e| failed(e.to_string()))?;
+            let window = engine::ortho::CellWindow {
+                col0: side,
+                row0: side,
+                width: side,
+                height: side,
+            };
+            let mosaic = engine::ortho::true_orthophoto_in(
+                source.images(),
+                &surface,
+                window,
+                &Default::default(),
+                &mut |_| {},
+            )
+            .map_err(|e| failed(e.to_string()))?;
+            let range = source
+                .image_display_range()
+                .ok_or_else(|| failed("the layer has no images".into()))?;
+            engine::ortho::encode_png(&mosaic.values, range).map_err(|e| failed(e.to_string()))
+        })
+        .await
+        .map_err(|e| TileServiceError::Failed(format!("orthophoto of tile {tile}: {e}")))?
     }
 
     /// The heights of a 256 px tile with a one-pixel ring of its eight neighbours' (NaN
@@ -804,6 +890,12 @@ fn encode(
         }
         TileFormat::Terrarium => encode_png(&data.heights, RgbEncoding::Terrarium, nodata_height_m)
             .map_err(|e| failed(e.to_string())),
+        // Without images laid on it: transparent (used for empty tiles).
+        TileFormat::Ortho => {
+            let (w, h) = (data.heights.width, data.heights.height);
+            let nothing = engine::image::Image::filled(w, h, f32::NAN);
+            engine::ortho::encode_png(&nothing, (0.0, 1.0)).map_err(|e| failed(e.to_string()))
+        }
         // Without neighbours: the edge pixels stay nodata (used for empty tiles).
         TileFormat::Hillshade
         | TileFormat::Slope

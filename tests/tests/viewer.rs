@@ -995,6 +995,95 @@ fn the_slope_style_draws_the_slope_tiles_colours_with_their_legend() {
     );
 }
 
+/// On a layer of images, the orthophoto style draws the orthophoto tiles' grey levels
+/// (pixel for pixel where the view's pixels are the tiles'); on a DSM raster layer it is not
+/// offered.
+#[test]
+fn the_orthophoto_style_draws_the_orthophoto_tiles() {
+    let raster = start_server();
+    let browser = open_viewer(&raster, "");
+    let offered = browser.execute(
+        "return !document.querySelector('#shading option[value=\"ortho\"]').hidden",
+        json!([]),
+    );
+    assert_eq!(offered, json!(false), "a DSM raster layer has no images");
+    drop(browser);
+
+    let server = dsmtiles_tests::serve_same_pass_city();
+    let z = server.layer_maxzoom("city");
+    let (lon, lat) = server.layer_centre("city");
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url(&format!("/layers/city/viewer#{z}/{lat}/{lon}")));
+    wait_until_drawn(&browser);
+    let size = browser.execute(
+        "const c = document.getElementById('map'); return [c.width, c.height];",
+        json!([]),
+    );
+    // Centred so that every canvas pixel centre is a tile pixel centre (as for confidence).
+    let odd = |k: usize| (size[k].as_u64().unwrap() % 2) as f64 / 2.0;
+    let (gx, gy) = global_pixel(lon, lat, z);
+    let world_px = 256.0 * 2f64.powi(z as i32);
+    let centre_lon = (gx as f64 + odd(0)) / world_px * 360.0 - 180.0;
+    let centre_lat = (PI * (1.0 - 2.0 * (gy as f64 + odd(1)) / world_px))
+        .sinh()
+        .atan()
+        .to_degrees();
+    browser.goto("about:blank");
+    browser.goto(&server.url(&format!(
+        "/layers/city/viewer#{z}/{centre_lat:.10}/{centre_lon:.10}"
+    )));
+    wait_until_drawn(&browser);
+    choose_style(&browser, "ortho");
+    let legend_hidden =
+        browser.execute("return document.getElementById('legend').hidden", json!([]));
+    assert_eq!(legend_hidden, json!(true));
+
+    let (width_px, height_px) = (size[0].as_u64().unwrap(), size[1].as_u64().unwrap());
+    let mut tiles = std::collections::HashMap::new();
+    let (mut compared, mut distinct) = (0, std::collections::BTreeSet::new());
+    for j in 0..8 {
+        for i in 0..8 {
+            let (px, py) = (width_px * (6 + i) / 20, height_px * (6 + j) / 20);
+            let (tx_px, ty_px) = (gx + px - width_px / 2, gy + py - height_px / 2);
+            let tile = format!("{z}/{}/{}", tx_px / 256, ty_px / 256);
+            let pixels = tiles.entry(tile.clone()).or_insert_with(|| {
+                let r = http_get(&server.url(&format!("/layers/city/tiles/{tile}.ortho.png")));
+                assert_eq!(r.status, 200, "{tile}: {}", r.text());
+                dsmtiles_tests::png_rgba(&r.body)
+            });
+            let [grey, _, _, alpha] = pixels[(ty_px % 256) as usize * 256 + (tx_px % 256) as usize];
+            let shown = browser.execute(
+                "return Array.from(document.getElementById('map').getContext('2d')\
+                 .getImageData(arguments[0], arguments[1], 1, 1).data)",
+                json!([px, py]),
+            );
+            let shown: Vec<u64> = shown
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|c| c.as_u64().unwrap())
+                .collect();
+            if alpha == 0 {
+                assert_eq!(shown[3], 0, "pixel {px},{py}: transparent in the tile");
+                continue;
+            }
+            for (k, channel) in shown.iter().take(3).enumerate() {
+                assert!(
+                    channel.abs_diff(grey as u64) <= 1,
+                    "pixel {px},{py} channel {k}: drawn {shown:?}, tile grey {grey}"
+                );
+            }
+            compared += 1;
+            distinct.insert(grey);
+        }
+    }
+    assert!(compared > 40, "{compared} pixels compared");
+    assert!(
+        distinct.len() > 10,
+        "an image, not a flat tone: {distinct:?}"
+    );
+}
+
 #[test]
 fn the_confidence_style_draws_each_pixels_confidence_in_its_colours() {
     let dir = tempfile::tempdir().unwrap();

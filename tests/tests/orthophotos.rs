@@ -1,12 +1,14 @@
-//! Orthophoto jobs (`"product": "ortho"`) from a running server: on a layer computed from
-//! images, the job's true orthophoto of an area is what `dsmtiles ortho` makes of the
-//! layer's views on the server's own DSM of that area; a layer read from a DSM raster
-//! refuses them.
+//! Orthophotos from a running server, on a layer computed from images: a job's
+//! (`"product": "ortho"`) is what `dsmtiles ortho` makes of the layer's views on the job's
+//! own DSM, and a `.ortho.png` tile is what it makes of them on the DSM tiles around it; a
+//! layer read from a DSM raster refuses both.
 
 use std::path::{Path, PathBuf};
 
-use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, geotransform};
-use dsmtiles_tests::{dsmtiles, http, http_get, simulate_scene, stderr, ServerProcess};
+use std::process::Command;
+
+use dsmtiles_tests::gdal::{gdal_xyz, gdalinfo_json, geotransform, run, tile_of};
+use dsmtiles_tests::{dsmtiles, http, http_get, png_rgba, simulate_scene, stderr, ServerProcess};
 
 struct Served {
     dir: tempfile::TempDir,
@@ -131,4 +133,89 @@ fn a_layer_without_images_refuses_orthophoto_jobs() {
     assert!(r.text().contains("images"), "{}", r.text());
     let r = s.post("city", "orthophoto");
     assert_eq!(r.status, 422, "{}", r.text());
+}
+
+/// The tile's orthophoto is `dsmtiles ortho` of the views on the 3 × 3 DSM tiles around it
+/// (its centre tile), stretched over the layer's `image_display_range`.
+#[test]
+fn an_orthophoto_tile_is_dsmtiles_ortho_on_the_dsm_tiles_around_it() {
+    let s = serve();
+    let z = s.server.layer_maxzoom("city") - 1;
+    let (x, y) = tile_of(s.centre.0, s.centre.1, z);
+    let mut around = Vec::new();
+    for dy in -1i64..=1 {
+        for dx in -1i64..=1 {
+            let (tx, ty) = (x as i64 + dx, y as i64 + dy);
+            let r = http_get(
+                &s.server
+                    .url(&format!("/layers/city/tiles/{z}/{tx}/{ty}.tif?empty=tile")),
+            );
+            assert_eq!(r.status, 200, "{z}/{tx}/{ty}: {}", r.text());
+            let path = s.dir.path().join(format!("{tx}_{ty}.tif"));
+            std::fs::write(&path, &r.body).unwrap();
+            around.push(path);
+        }
+    }
+    let vrt = s.dir.path().join("around.vrt");
+    run(Command::new("gdalbuildvrt")
+        .arg("-q")
+        .arg(&vrt)
+        .args(&around));
+    let cli = s.dir.path().join("around_ortho.tif");
+    let views: Vec<String> = (0..3)
+        .map(|k| s.scene.join(format!("view_0{k}.tif")).display().to_string())
+        .collect();
+    let mut args = vec!["--log", "warn", "ortho"];
+    args.extend(views.iter().map(String::as_str));
+    args.extend(["--dsm", vrt.to_str().unwrap(), "-o", cli.to_str().unwrap()]);
+    let out = dsmtiles(&args);
+    assert!(out.status.success(), "dsmtiles ortho: {}", stderr(&out));
+    let cli = values(&cli);
+    assert_eq!(cli.len(), 768 * 768);
+
+    let r = http_get(
+        &s.server
+            .url(&format!("/layers/city/tiles/{z}/{x}/{y}.ortho.png")),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.header("content-type"), Some("image/png"));
+    let tile = png_rgba(&r.body);
+    assert_eq!(tile.len(), 256 * 256);
+    let layer = http_get(&s.server.url("/layers")).json()[0].clone();
+    let range = &layer["image_display_range"];
+    let (low, high) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
+    assert!(high > low, "{range}");
+    let (mut compared, mut off) = (0, 0);
+    for row in 0..256 {
+        for col in 0..256 {
+            let [grey, _, _, alpha] = tile[row * 256 + col];
+            let value = cli[(row + 256) * 768 + col + 256];
+            assert_eq!(
+                alpha == 255,
+                value.is_finite(),
+                "pixel {col},{row}: {value}"
+            );
+            if value.is_finite() {
+                let level = 1.0 + 254.0 * ((value - low) / (high - low)).clamp(0.0, 1.0);
+                compared += 1;
+                if (level - grey as f64).abs() > 1.0 {
+                    off += 1;
+                }
+            }
+        }
+    }
+    assert!(compared > 30_000, "{compared} pixels with a value");
+    assert_eq!(off, 0, "{off} of {compared} pixels more than a level off");
+
+    let tilejson = http_get(&s.server.url("/layers/city/tilejson.json?format=ortho")).json();
+    assert!(tilejson["tiles"][0]
+        .as_str()
+        .unwrap()
+        .ends_with("{z}/{x}/{y}.ortho.png"));
+    let refused = http_get(
+        &s.server
+            .url(&format!("/layers/truth/tiles/{z}/{x}/{y}.ortho.png")),
+    );
+    assert_eq!(refused.status, 404);
+    assert!(refused.text().contains("images"), "{}", refused.text());
 }
