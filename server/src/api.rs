@@ -546,6 +546,7 @@ pub async fn wmts_capabilities(
             bounds: &meta.bounds,
             min_zoom: l.source.min_served_zoom(),
             max_zoom: layer_maxzoom(l),
+            ortho: !l.source.images().is_empty(),
         })
         .collect();
     let xml = crate::wmts::capabilities(&base_url(&state, &headers), &layers)

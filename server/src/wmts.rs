@@ -1,4 +1,5 @@
-//! OGC WMTS 1.0.0 capabilities (RESTful) of the layers' hillshade and slope tiles, so that WMTS
+//! OGC WMTS 1.0.0 capabilities (RESTful) of the layers' hillshade and slope tiles (and the
+//! orthophoto tiles of layers computed from images), so that WMTS
 //! clients — ArcGIS, QGIS, OpenLayers, GDAL's WMTS driver — find every layer with its
 //! extent, zooms and tile URL. WebMercatorQuad, the XYZ tiles' own grid.
 
@@ -19,6 +20,8 @@ pub struct WmtsLayer<'a> {
     pub bounds: &'a LonLatBounds,
     pub min_zoom: u8,
     pub max_zoom: u8,
+    /// Whether the layer has orthophoto tiles (style `ortho`): layers computed from images.
+    pub ortho: bool,
 }
 
 fn tile_matrix(z: u8) -> String {
@@ -51,14 +54,22 @@ fn layer_contents(service_url: &str, layer: &WmtsLayer) -> Result<String, TileEr
     }
     let b = layer.bounds;
     let name = xml_escape(layer.name);
+    let (title, ortho_style) = if layer.ortho {
+        (
+            "hillshade, slope, orthophoto",
+            "<Style><ows:Identifier>ortho</ows:Identifier></Style>",
+        )
+    } else {
+        ("hillshade, slope", "")
+    };
     Ok(format!(
-        "<Layer><ows:Title>{name} (hillshade, slope)</ows:Title>\
+        "<Layer><ows:Title>{name} ({title})</ows:Title>\
          <ows:Abstract>{}</ows:Abstract>\
          <ows:WGS84BoundingBox><ows:LowerCorner>{} {}</ows:LowerCorner>\
          <ows:UpperCorner>{} {}</ows:UpperCorner></ows:WGS84BoundingBox>\
          <ows:Identifier>{name}</ows:Identifier>\
          <Style isDefault=\"true\"><ows:Identifier>hillshade</ows:Identifier></Style>\
-         <Style><ows:Identifier>slope</ows:Identifier></Style>\
+         <Style><ows:Identifier>slope</ows:Identifier></Style>{ortho_style}\
          <Format>image/png</Format>\
          <TileMatrixSetLink><TileMatrixSet>{TILE_MATRIX_SET}</TileMatrixSet>\
          <TileMatrixSetLimits>{limits}</TileMatrixSetLimits></TileMatrixSetLink>\
@@ -89,7 +100,8 @@ pub fn capabilities(service_url: &str, layers: &[WmtsLayer]) -> Result<String, T
          xmlns:xlink=\"http://www.w3.org/1999/xlink\" version=\"1.0.0\">\
          <ows:ServiceIdentification><ows:Title>dsmtiles</ows:Title>\
          <ows:Abstract>Hillshades and slopes of Digital Surface Models from satellite stereo \
-         (styles hillshade and slope); the heights \
+         (styles hillshade and slope; ortho, the true orthophoto, for layers computed from \
+         images); the heights \
          themselves are Float32 GeoTIFF tiles of the same grid (see /openapi.json).</ows:Abstract>\
          <ows:ServiceType>OGC WMTS</ows:ServiceType>\
          <ows:ServiceTypeVersion>1.0.0</ows:ServiceTypeVersion></ows:ServiceIdentification>\
@@ -115,6 +127,7 @@ mod tests {
             bounds: &bounds,
             min_zoom: 13,
             max_zoom: 19,
+            ortho: false,
         }];
         let xml = capabilities("http://h:1", &layers).unwrap();
         let doc = roxmltree::Document::parse(&xml).unwrap();
@@ -138,5 +151,20 @@ mod tests {
             "http://h:1/layers/demo/tiles/{TileMatrix}/{TileCol}/{TileRow}.{Style}.png"
         );
         assert!(xml.contains("a &lt;test&gt; &amp; more"));
+        let styles = |xml: &str| -> Vec<String> {
+            let doc = roxmltree::Document::parse(xml).unwrap();
+            doc.descendants()
+                .filter(|n| n.has_tag_name("Style"))
+                .filter_map(|n| n.children().find(|c| c.has_tag_name("Identifier")))
+                .filter_map(|n| n.text().map(str::to_string))
+                .collect()
+        };
+        assert_eq!(styles(&xml), ["hillshade", "slope"]);
+        let images = [WmtsLayer {
+            ortho: true,
+            ..layers[0].clone()
+        }];
+        let xml = capabilities("http://h:1", &images).unwrap();
+        assert_eq!(styles(&xml), ["hillshade", "slope", "ortho"]);
     }
 }

@@ -219,3 +219,55 @@ fn an_orthophoto_tile_is_dsmtiles_ortho_on_the_dsm_tiles_around_it() {
     assert_eq!(refused.status, 404);
     assert!(refused.text().contains("images"), "{}", refused.text());
 }
+
+/// WMTS clients find the orthophoto as the style `ortho` of a layer of images: GDAL's WMTS
+/// driver reads the tile's pixels as served.
+#[test]
+fn gdals_wmts_driver_reads_the_orthophoto_style() {
+    let s = serve();
+    let capabilities = s.server.url("/wmts/1.0.0/WMTSCapabilities.xml");
+    let z = s.server.layer_maxzoom("city");
+    let (x, y) = tile_of(s.centre.0, s.centre.1, z);
+    let source = format!("WMTS:{capabilities},layer=city,style=ortho");
+    let info = gdalinfo_json(&source);
+    let gt = geotransform(&info);
+    let (col, row) = dsmtiles_tests::gdal::tile_origin_px(&gt, z, x, y);
+    let served = http_get(
+        &s.server
+            .url(&format!("/layers/city/tiles/{z}/{x}/{y}.ortho.png")),
+    );
+    assert_eq!(served.status, 200, "{}", served.text());
+    let ours = png_rgba(&served.body);
+    let band = |b: usize| -> Vec<f64> {
+        let out = s.dir.path().join(format!("wmts_band{b}.tif"));
+        run(Command::new("gdal_translate")
+            .args(["-q", "-b", &b.to_string(), "-srcwin"])
+            .args([col, row, 256, 256].map(|v| v.to_string()))
+            .arg(&source)
+            .arg(&out)
+            .env("GDAL_DEFAULT_WMS_CACHE_PATH", s.dir.path().join("wmscache")));
+        values(&out)
+    };
+    let (grey, alpha) = (band(1), band(4));
+    let mut compared = 0;
+    for (i, px) in ours.iter().enumerate() {
+        // Pixels outside the dataset's extent come back transparent from GDAL.
+        if alpha[i] == 0.0 && px[3] == 255 {
+            continue;
+        }
+        assert_eq!(alpha[i], f64::from(px[3]), "alpha of pixel {i}");
+        if px[3] == 255 {
+            assert_eq!(grey[i], f64::from(px[0]), "pixel {i}");
+            compared += 1;
+        }
+    }
+    assert!(compared > 10_000, "{compared} pixels compared");
+    let xml = http_get(&capabilities).text();
+    let ortho_styles = xml
+        .matches("<ows:Identifier>ortho</ows:Identifier>")
+        .count();
+    assert_eq!(
+        ortho_styles, 1,
+        "the images layer only, not the DSM raster layer"
+    );
+}
