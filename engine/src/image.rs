@@ -68,3 +68,33 @@ pub type GrayImage = Image<f32>;
 
 /// A validity mask: `true` where the pixel holds data.
 pub type Mask = Image<bool>;
+
+impl Image<f32> {
+    /// Bilinear value at fractional pixel-centre coordinates (the centre of pixel (0, 0) is
+    /// (0, 0)), clamped to the outermost centres; non-finite neighbours are left out and the
+    /// others' weights renormalised, so that voids do not grow.
+    pub fn bilinear(&self, col: f64, row: f64) -> Option<f32> {
+        if self.is_empty() || !(col.is_finite() && row.is_finite()) {
+            return None;
+        }
+        let fc = col.clamp(0.0, (self.width - 1) as f64);
+        let fr = row.clamp(0.0, (self.height - 1) as f64);
+        let (c0, r0) = (fc.floor() as usize, fr.floor() as usize);
+        let (c1, r1) = ((c0 + 1).min(self.width - 1), (r0 + 1).min(self.height - 1));
+        let (tx, ty) = (fc - c0 as f64, fr - r0 as f64);
+        let (mut sum, mut weight) = (0.0f64, 0.0f64);
+        for (c, r, w) in [
+            (c0, r0, (1.0 - tx) * (1.0 - ty)),
+            (c1, r0, tx * (1.0 - ty)),
+            (c0, r1, (1.0 - tx) * ty),
+            (c1, r1, tx * ty),
+        ] {
+            let v = *self.get(c, r);
+            if w > 0.0 && v.is_finite() {
+                sum += v as f64 * w;
+                weight += w;
+            }
+        }
+        (weight > 1e-9).then(|| (sum / weight) as f32)
+    }
+}

@@ -407,35 +407,10 @@ fn sample_strip(
     Ok(())
 }
 
-/// Bilinear value at continuous position `(x, y)` (pixel centres at +0.5), clamped to the
-/// outermost centres; non-finite neighbours are left out and the others' weights
-/// renormalised.
+/// Bilinear value at continuous position `(x, y)` (pixel centres at +0.5), as
+/// [`Image::bilinear`] interpolates.
 fn bilinear(image: &Image<f32>, x: f64, y: f64) -> Option<f32> {
-    if image.is_empty() || !(x.is_finite() && y.is_finite()) {
-        return None;
-    }
-    let fc = (x - 0.5).clamp(0.0, (image.width - 1) as f64);
-    let fr = (y - 0.5).clamp(0.0, (image.height - 1) as f64);
-    let (c0, r0) = (fc.floor() as usize, fr.floor() as usize);
-    let (c1, r1) = (
-        (c0 + 1).min(image.width - 1),
-        (r0 + 1).min(image.height - 1),
-    );
-    let (tx, ty) = (fc - c0 as f64, fr - r0 as f64);
-    let (mut sum, mut weight) = (0.0f64, 0.0f64);
-    for (c, r, w) in [
-        (c0, r0, (1.0 - tx) * (1.0 - ty)),
-        (c1, r0, tx * (1.0 - ty)),
-        (c0, r1, (1.0 - tx) * ty),
-        (c1, r1, tx * ty),
-    ] {
-        let v = *image.get(c, r);
-        if w > 0.0 && v.is_finite() {
-            sum += v as f64 * w;
-            weight += w;
-        }
-    }
-    (weight > 1e-9).then(|| (sum / weight) as f32)
+    image.bilinear(x - 0.5, y - 0.5)
 }
 
 fn nearest(image: &Image<f32>, x: f64, y: f64) -> Option<f32> {

@@ -160,30 +160,5 @@ pub fn sample_tile(
 
 /// Bilinear value at fractional pixel-centre coordinates, skipping NaN neighbours.
 pub fn bilinear(image: &Image<f32>, col: f64, row: f64) -> Option<f32> {
-    if image.is_empty() {
-        return None;
-    }
-    let fc = col.clamp(0.0, (image.width - 1) as f64);
-    let fr = row.clamp(0.0, (image.height - 1) as f64);
-    let (c0, r0) = (fc.floor() as usize, fr.floor() as usize);
-    let (c1, r1) = (
-        (c0 + 1).min(image.width - 1),
-        (r0 + 1).min(image.height - 1),
-    );
-    let (tx, ty) = (fc - c0 as f64, fr - r0 as f64);
-    let mut sum = 0.0;
-    let mut weight = 0.0;
-    for (c, r, w) in [
-        (c0, r0, (1.0 - tx) * (1.0 - ty)),
-        (c1, r0, tx * (1.0 - ty)),
-        (c0, r1, (1.0 - tx) * ty),
-        (c1, r1, tx * ty),
-    ] {
-        let v = *image.get(c, r);
-        if w > 0.0 && v.is_finite() {
-            sum += v as f64 * w;
-            weight += w;
-        }
-    }
-    (weight > 1e-9).then(|| (sum / weight) as f32)
+    image.bilinear(col, row)
 }

@@ -505,18 +505,7 @@ impl TileService {
         priority: Priority,
     ) -> Result<Vec<u8>, TileServiceError> {
         let source = self.layers[key.layer].source.clone();
-        let at = |dx: i64, dy: i64| self.neighbour_data(key, dx, dy, priority);
-        let (nw, n, ne, w, e, sw, s, se) = tokio::join!(
-            at(-1, -1),
-            at(0, -1),
-            at(1, -1),
-            at(-1, 0),
-            at(1, 0),
-            at(-1, 1),
-            at(0, 1),
-            at(1, 1)
-        );
-        let around = [[nw?, n?, ne?], [w?, Arc::new(None), e?], [sw?, s?, se?]];
+        let around = self.neighbours(key, priority).await?;
         let centre = centre.heights.clone();
         let (tile, size) = (key.tile, key.size);
         tokio::task::spawn_blocking(move || {
@@ -595,6 +584,20 @@ impl TileService {
         centre: &TileData,
         priority: Priority,
     ) -> Result<engine::image::Image<f32>, TileServiceError> {
+        let ring = self.neighbours(key, priority).await?;
+        let ring = ring
+            .each_ref()
+            .map(|r| r.each_ref().map(|d| d.as_ref().as_ref()));
+        Ok(pad_with_neighbours(&centre.heights, ring))
+    }
+
+    /// The eight tiles around `key`'s, row by row from the north-west (the centre entry is
+    /// no data), computed at once.
+    async fn neighbours(
+        &self,
+        key: DataKey,
+        priority: Priority,
+    ) -> Result<[[Arc<Option<TileData>>; 3]; 3], TileServiceError> {
         let at = |dx: i64, dy: i64| self.neighbour_data(key, dx, dy, priority);
         let (nw, n, ne, w, e, sw, s, se) = tokio::join!(
             at(-1, -1),
@@ -606,11 +609,7 @@ impl TileService {
             at(0, 1),
             at(1, 1)
         );
-        let ring = [[nw?, n?, ne?], [w?, Arc::new(None), e?], [sw?, s?, se?]];
-        let ring = ring
-            .each_ref()
-            .map(|r| r.each_ref().map(|d| d.as_ref().as_ref()));
-        Ok(pad_with_neighbours(&centre.heights, ring))
+        Ok([[nw?, n?, ne?], [w?, Arc::new(None), e?], [sw?, s?, se?]])
     }
 
     /// The tile `dx`, `dy` steps from `key`'s (no data beyond the world's edge or the layer).

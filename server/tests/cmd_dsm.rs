@@ -3,22 +3,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod common;
+
 /// The real Pléiades pair (img_01, img_02), or `None` with a SKIP message when
 /// `../shared/data/pleiades-s2p` (or `$DSMTILES_SHARED_DATA`) is absent.
 fn pleiades_pair() -> Option<(PathBuf, PathBuf)> {
-    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let found = std::env::var_os("DSMTILES_SHARED_DATA")
-        .map(PathBuf::from)
-        .into_iter()
-        .chain([
-            here.join("../../shared/data/pleiades-s2p"),
-            here.join("../../../shared/data/pleiades-s2p"),
-        ])
-        .find(|d| d.join("pair/img_01.tif").exists());
-    let Some(data) = found else {
-        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
-        return None;
-    };
+    let data = common::pleiades_data()?;
     Some((data.join("pair/img_01.tif"), data.join("pair/img_02.tif")))
 }
 

@@ -6,22 +6,8 @@ use std::process::Command;
 
 use gdal::Metadata;
 
-fn dsmtiles(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dsmtiles"))
-        .args(["--log", "warn"])
-        .args(args)
-        .output()
-        .expect("running dsmtiles")
-}
-
-fn succeed(args: &[&str]) {
-    let out = dsmtiles(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
+mod common;
+use common::{dsmtiles, succeed};
 
 fn simulate(dir: &Path) -> PathBuf {
     let scene = dir.join("scene");

@@ -7,22 +7,8 @@ use std::process::Command;
 
 use gdal::Metadata;
 
-fn dsmtiles(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dsmtiles"))
-        .args(["--log", "warn"])
-        .args(args)
-        .output()
-        .expect("running dsmtiles")
-}
-
-fn succeed(args: &[&str]) {
-    let out = dsmtiles(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
+mod common;
+use common::{dsmtiles, pleiades_data, succeed};
 
 fn fail(args: &[&str]) -> String {
     let out = dsmtiles(args);
@@ -492,17 +478,7 @@ fn bad_inputs_are_named_and_leave_nothing() {
 /// the facades' far side.
 #[test]
 fn pleiades_orthophoto_is_gdalwarps_and_hides_what_the_view_cannot_see() {
-    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let found = std::env::var_os("DSMTILES_SHARED_DATA")
-        .map(PathBuf::from)
-        .into_iter()
-        .chain([
-            here.join("../../shared/data/pleiades-s2p"),
-            here.join("../../../shared/data/pleiades-s2p"),
-        ])
-        .find(|d| d.join("pair/s2p_dsm.tif").exists());
-    let Some(data) = found.map(|d| d.join("pair")) else {
-        eprintln!("SKIP: ../shared/data/pleiades-s2p absent");
+    let Some(data) = pleiades_data().map(|d| d.join("pair")) else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();

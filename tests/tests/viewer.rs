@@ -995,6 +995,36 @@ fn the_slope_style_draws_the_slope_tiles_colours_with_their_legend() {
     );
 }
 
+/// `layer`'s viewer at its maximum zoom, centred so that every canvas pixel centre is a
+/// tile pixel centre (on a pixel corner where the canvas has an even number of pixels, on a
+/// centre where odd): the page's bilinear sampling then returns the pixels' own values. The
+/// browser, the zoom, the global pixel at the view's centre and the canvas size.
+fn view_on_tile_pixels(server: &ServerProcess, layer: &str) -> (Browser, u32, (u64, u64), Value) {
+    let z = server.layer_maxzoom(layer);
+    let (lon, lat) = server.layer_centre(layer);
+    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
+    browser.goto(&server.url(&format!("/layers/{layer}/viewer#{z}/{lat}/{lon}")));
+    wait_until_drawn(&browser);
+    let size = browser.execute(
+        "const c = document.getElementById('map'); return [c.width, c.height];",
+        json!([]),
+    );
+    let odd = |k: usize| (size[k].as_u64().unwrap() % 2) as f64 / 2.0;
+    let (gx, gy) = global_pixel(lon, lat, z);
+    let world_px = 256.0 * 2f64.powi(z as i32);
+    let centre_lon = (gx as f64 + odd(0)) / world_px * 360.0 - 180.0;
+    let centre_lat = (PI * (1.0 - 2.0 * (gy as f64 + odd(1)) / world_px))
+        .sinh()
+        .atan()
+        .to_degrees();
+    browser.goto("about:blank");
+    browser.goto(&server.url(&format!(
+        "/layers/{layer}/viewer#{z}/{centre_lat:.10}/{centre_lon:.10}"
+    )));
+    wait_until_drawn(&browser);
+    (browser, z, (gx, gy), size)
+}
+
 /// On a layer of images, the orthophoto style draws the orthophoto tiles' grey levels
 /// (pixel for pixel where the view's pixels are the tiles'); on a DSM raster layer it is not
 /// offered.
@@ -1010,29 +1040,7 @@ fn the_orthophoto_style_draws_the_orthophoto_tiles() {
     drop(browser);
 
     let server = dsmtiles_tests::serve_same_pass_city();
-    let z = server.layer_maxzoom("city");
-    let (lon, lat) = server.layer_centre("city");
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url(&format!("/layers/city/viewer#{z}/{lat}/{lon}")));
-    wait_until_drawn(&browser);
-    let size = browser.execute(
-        "const c = document.getElementById('map'); return [c.width, c.height];",
-        json!([]),
-    );
-    // Centred so that every canvas pixel centre is a tile pixel centre (as for confidence).
-    let odd = |k: usize| (size[k].as_u64().unwrap() % 2) as f64 / 2.0;
-    let (gx, gy) = global_pixel(lon, lat, z);
-    let world_px = 256.0 * 2f64.powi(z as i32);
-    let centre_lon = (gx as f64 + odd(0)) / world_px * 360.0 - 180.0;
-    let centre_lat = (PI * (1.0 - 2.0 * (gy as f64 + odd(1)) / world_px))
-        .sinh()
-        .atan()
-        .to_degrees();
-    browser.goto("about:blank");
-    browser.goto(&server.url(&format!(
-        "/layers/city/viewer#{z}/{centre_lat:.10}/{centre_lon:.10}"
-    )));
-    wait_until_drawn(&browser);
+    let (browser, z, (gx, gy), size) = view_on_tile_pixels(&server, "city");
     choose_style(&browser, "ortho");
     let legend_hidden =
         browser.execute("return document.getElementById('legend').hidden", json!([]));
@@ -1089,31 +1097,7 @@ fn the_confidence_style_draws_each_pixels_confidence_in_its_colours() {
     let dir = tempfile::tempdir().unwrap();
     // A stereo layer, whose confidence varies.
     let server = dsmtiles_tests::serve_same_pass_city();
-    let z = server.layer_maxzoom("city");
-    let (lon, lat) = server.layer_centre("city");
-    // The view centred so that at the tiles' zoom every canvas pixel centre is a tile pixel
-    // centre (on a pixel corner where the canvas has an even number of pixels, on a centre
-    // where odd): the page's bilinear sampling then returns the pixels' own values.
-    let browser = Browser::start(WIDTH_PX, HEIGHT_PX);
-    browser.goto(&server.url(&format!("/layers/city/viewer#{z}/{lat}/{lon}")));
-    wait_until_drawn(&browser);
-    let size = browser.execute(
-        "const c = document.getElementById('map'); return [c.width, c.height];",
-        json!([]),
-    );
-    let odd = |k: usize| (size[k].as_u64().unwrap() % 2) as f64 / 2.0;
-    let (gx, gy) = global_pixel(lon, lat, z);
-    let world_px = 256.0 * 2f64.powi(z as i32);
-    let centre_lon = (gx as f64 + odd(0)) / world_px * 360.0 - 180.0;
-    let centre_lat = (PI * (1.0 - 2.0 * (gy as f64 + odd(1)) / world_px))
-        .sinh()
-        .atan()
-        .to_degrees();
-    browser.goto("about:blank");
-    browser.goto(&server.url(&format!(
-        "/layers/city/viewer#{z}/{centre_lat:.10}/{centre_lon:.10}"
-    )));
-    wait_until_drawn(&browser);
+    let (browser, z, (gx, gy), size) = view_on_tile_pixels(&server, "city");
     choose_style(&browser, "confidence");
     let legend = browser.execute(
         "return [document.getElementById('legend-low').textContent, \
