@@ -1025,6 +1025,51 @@ fn view_on_tile_pixels(server: &ServerProcess, layer: &str) -> (Browser, u32, (u
     (browser, z, (gx, gy), size)
 }
 
+/// A canvas pixel and the tile pixel under it.
+#[derive(Debug)]
+struct PixelUnder {
+    canvas: (u64, u64),
+    /// `z/x/y` of the tile.
+    tile: String,
+    col: usize,
+    row: usize,
+}
+
+/// An 8 × 8 lattice of canvas pixels around the view's centre (whose global pixel at zoom
+/// `z` is `centre`), each with the tile pixel under it, for a view of
+/// [`view_on_tile_pixels`].
+fn pixels_under_the_view(size: &Value, centre: (u64, u64), z: u32) -> Vec<PixelUnder> {
+    let (width_px, height_px) = (size[0].as_u64().unwrap(), size[1].as_u64().unwrap());
+    let mut out = Vec::new();
+    for j in 0..8 {
+        for i in 0..8 {
+            let (px, py) = (width_px * (6 + i) / 20, height_px * (6 + j) / 20);
+            let (tx_px, ty_px) = (centre.0 + px - width_px / 2, centre.1 + py - height_px / 2);
+            out.push(PixelUnder {
+                canvas: (px, py),
+                tile: format!("{z}/{}/{}", tx_px / 256, ty_px / 256),
+                col: (tx_px % 256) as usize,
+                row: (ty_px % 256) as usize,
+            });
+        }
+    }
+    out
+}
+
+/// The RGBA the page drew at canvas pixel `(px, py)`.
+fn canvas_pixel(browser: &Browser, (px, py): (u64, u64)) -> Vec<f64> {
+    let v = browser.execute(
+        "return Array.from(document.getElementById('map').getContext('2d')\
+         .getImageData(arguments[0], arguments[1], 1, 1).data)",
+        json!([px, py]),
+    );
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_f64().unwrap())
+        .collect()
+}
+
 /// On a layer of images, the orthophoto style draws the orthophoto tiles' grey levels
 /// (pixel for pixel where the view's pixels are the tiles'); on a DSM raster layer it is not
 /// offered.
@@ -1046,44 +1091,28 @@ fn the_orthophoto_style_draws_the_orthophoto_tiles() {
         browser.execute("return document.getElementById('legend').hidden", json!([]));
     assert_eq!(legend_hidden, json!(true));
 
-    let (width_px, height_px) = (size[0].as_u64().unwrap(), size[1].as_u64().unwrap());
     let mut tiles = std::collections::HashMap::new();
     let (mut compared, mut distinct) = (0, std::collections::BTreeSet::new());
-    for j in 0..8 {
-        for i in 0..8 {
-            let (px, py) = (width_px * (6 + i) / 20, height_px * (6 + j) / 20);
-            let (tx_px, ty_px) = (gx + px - width_px / 2, gy + py - height_px / 2);
-            let tile = format!("{z}/{}/{}", tx_px / 256, ty_px / 256);
-            let pixels = tiles.entry(tile.clone()).or_insert_with(|| {
-                let r = http_get(&server.url(&format!("/layers/city/tiles/{tile}.ortho.png")));
-                assert_eq!(r.status, 200, "{tile}: {}", r.text());
-                dsmtiles_tests::png_rgba(&r.body)
-            });
-            let [grey, _, _, alpha] = pixels[(ty_px % 256) as usize * 256 + (tx_px % 256) as usize];
-            let shown = browser.execute(
-                "return Array.from(document.getElementById('map').getContext('2d')\
-                 .getImageData(arguments[0], arguments[1], 1, 1).data)",
-                json!([px, py]),
-            );
-            let shown: Vec<u64> = shown
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|c| c.as_u64().unwrap())
-                .collect();
-            if alpha == 0 {
-                assert_eq!(shown[3], 0, "pixel {px},{py}: transparent in the tile");
-                continue;
-            }
-            for (k, channel) in shown.iter().take(3).enumerate() {
-                assert!(
-                    channel.abs_diff(grey as u64) <= 1,
-                    "pixel {px},{py} channel {k}: drawn {shown:?}, tile grey {grey}"
-                );
-            }
-            compared += 1;
-            distinct.insert(grey);
+    for p in pixels_under_the_view(&size, (gx, gy), z) {
+        let pixels = tiles.entry(p.tile.clone()).or_insert_with(|| {
+            let r = http_get(&server.url(&format!("/layers/city/tiles/{}.ortho.png", p.tile)));
+            assert_eq!(r.status, 200, "{}: {}", p.tile, r.text());
+            dsmtiles_tests::png_rgba(&r.body)
+        });
+        let [grey, _, _, alpha] = pixels[p.row * 256 + p.col];
+        let shown = canvas_pixel(&browser, p.canvas);
+        if alpha == 0 {
+            assert_eq!(shown[3], 0.0, "{p:?}: transparent in the tile");
+            continue;
         }
+        for (k, channel) in shown.iter().take(3).enumerate() {
+            assert!(
+                (channel - f64::from(grey)).abs() <= 1.0,
+                "{p:?} channel {k}: drawn {shown:?}, tile grey {grey}"
+            );
+        }
+        compared += 1;
+        distinct.insert(grey);
     }
     assert!(compared > 40, "{compared} pixels compared");
     assert!(
@@ -1107,58 +1136,40 @@ fn the_confidence_style_draws_each_pixels_confidence_in_its_colours() {
     assert_eq!(legend, json!(["0", "1 confidence"]));
 
     // What the page drew, read back from its canvas, against the tile pixel under each.
-    let (width_px, height_px) = (size[0].as_u64().unwrap(), size[1].as_u64().unwrap());
-    let drawn = |px: u64, py: u64| -> Vec<f64> {
-        let v = browser.execute(
-            "return Array.from(document.getElementById('map').getContext('2d')\
-             .getImageData(arguments[0], arguments[1], 1, 1).data)",
-            json!([px, py]),
-        );
-        v.as_array()
-            .unwrap()
-            .iter()
-            .map(|c| c.as_f64().unwrap())
-            .collect()
-    };
     let mut tiles = std::collections::HashMap::new();
     let (mut compared, mut distinct) = (0, std::collections::BTreeSet::new());
-    for j in 0..8 {
-        for i in 0..8 {
-            let (px, py) = (width_px * (6 + i) / 20, height_px * (6 + j) / 20);
-            let (tx_px, ty_px) = (gx + px - width_px / 2, gy + py - height_px / 2);
-            let tile = format!("{z}/{}/{}", tx_px / 256, ty_px / 256);
-            let (col, row) = ((tx_px % 256) as usize, (ty_px % 256) as usize);
-            let values = tiles.entry(tile.clone()).or_insert_with(|| {
-                let response =
-                    http_get(&server.url(&format!("/layers/city/tiles/{tile}.confidence.tif")));
-                assert_eq!(response.status, 200, "{tile}: {}", response.text());
-                let path = dir.path().join(format!("{}.tif", tile.replace('/', "_")));
-                std::fs::write(&path, &response.body).unwrap();
-                dsmtiles_tests::gdal::gdal_xyz(&path)
-                    .into_iter()
-                    .map(|p| p.2)
-                    .collect::<Vec<f64>>()
-            });
-            let confidence = values[row * 256 + col];
-            let shown = drawn(px, py);
-            if confidence.is_nan() || shown[3] == 0.0 {
-                continue;
-            }
-            let expected = browser.execute(
-                "return stopsColour(CONFIDENCE_RAMP, arguments[0]).map(Math.round)",
-                json!([confidence]),
-            );
-            for k in 0..3 {
-                let want = expected[k].as_f64().unwrap();
-                assert!(
-                    (shown[k] - want).abs() <= 1.0,
-                    "canvas ({px}, {py}), tile {tile} pixel ({col}, {row}): confidence \
-                     {confidence} is {expected}, the page shows {shown:?}"
-                );
-            }
-            compared += 1;
-            distinct.insert((confidence * 100.0).round() as i64);
+    for p in pixels_under_the_view(&size, (gx, gy), z) {
+        let (tile, col, row, (px, py)) = (&p.tile, p.col, p.row, p.canvas);
+        let values = tiles.entry(tile.clone()).or_insert_with(|| {
+            let response =
+                http_get(&server.url(&format!("/layers/city/tiles/{tile}.confidence.tif")));
+            assert_eq!(response.status, 200, "{tile}: {}", response.text());
+            let path = dir.path().join(format!("{}.tif", tile.replace('/', "_")));
+            std::fs::write(&path, &response.body).unwrap();
+            dsmtiles_tests::gdal::gdal_xyz(&path)
+                .into_iter()
+                .map(|p| p.2)
+                .collect::<Vec<f64>>()
+        });
+        let confidence = values[row * 256 + col];
+        let shown = canvas_pixel(&browser, (px, py));
+        if confidence.is_nan() || shown[3] == 0.0 {
+            continue;
         }
+        let expected = browser.execute(
+            "return stopsColour(CONFIDENCE_RAMP, arguments[0]).map(Math.round)",
+            json!([confidence]),
+        );
+        for k in 0..3 {
+            let want = expected[k].as_f64().unwrap();
+            assert!(
+                (shown[k] - want).abs() <= 1.0,
+                "canvas ({px}, {py}), tile {tile} pixel ({col}, {row}): confidence \
+                     {confidence} is {expected}, the page shows {shown:?}"
+            );
+        }
+        compared += 1;
+        distinct.insert((confidence * 100.0).round() as i64);
     }
     assert!(compared >= 30, "{compared} pixels compared");
     assert!(distinct.len() >= 3, "confidences compared: {distinct:?}");
