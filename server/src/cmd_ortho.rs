@@ -128,6 +128,12 @@ pub fn run(args: OrthoArgs) -> Result<()> {
     }
     let images = crate::pipeline_source::open_any_image_arguments(&args.images)?;
     let (dsm, reference) = read_dsm(&args.dsm, args.dsm_heights)?;
+    if !dsm.heights.data.iter().any(|h| h.is_finite()) {
+        bail!(
+            "DSM '{}' has no heights: every cell is nodata",
+            args.dsm.display()
+        );
+    }
     let grid = ortho_grid(&dsm, args.resolution)?;
     let surface = surface_on(&grid, &dsm, reference)?;
 

@@ -440,6 +440,28 @@ fn bad_inputs_are_named_and_leave_nothing() {
     assert!(status.success());
     let e = fail(&["ortho", &view, "--dsm", &far, "-o", &out]);
     assert!(e.contains("no image sees"), "{e}");
+    // A DSM of nodata only.
+    let empty = path(&dir.path().join("empty.tif"));
+    let status = Command::new("gdal_create")
+        .args([
+            "-q", "-of", "GTiff", "-ot", "Float32", "-outsize", "64", "64",
+        ])
+        .args([
+            "-burn",
+            "-9999",
+            "-a_nodata",
+            "-9999",
+            "-a_srs",
+            "EPSG:32740",
+            "-a_ullr",
+        ])
+        .args([g[0], g[3], g[0] + 32.0, g[3] - 32.0].map(|v| v.to_string()))
+        .arg(&empty)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let e = fail(&["ortho", &view, "--dsm", &empty, "-o", &out]);
+    assert!(e.contains("no heights"), "{e}");
     let e = fail(&[
         "ortho",
         &view,
