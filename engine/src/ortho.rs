@@ -17,7 +17,7 @@ use crate::camera::Rpc;
 use crate::dsm::{read_window_scaled, DsmError, InputImage};
 use crate::gis::GisError;
 use crate::image::Image;
-use crate::tiles::resample::{copy_as_cog, with_transform};
+use crate::tiles::resample::{copy_as_cog, mem_raster, with_transform};
 
 /// A cell is hidden when the surface rises above its ray by more than this (m): the DSM's
 /// noise on flat roofs and streets stays below it.
@@ -203,8 +203,8 @@ pub enum Resampling {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct OrthoOptions {
     pub resampling: Resampling,
-    /// Leave the cells the image cannot see empty (a true orthophoto) instead of giving them
-    /// the pixel of what hid them, as a plain orthorectification does.
+    /// Give the cells the image cannot see the pixel of what hides them, as a plain
+    /// orthorectification does, instead of leaving them empty (a true orthophoto).
     pub keep_hidden: bool,
 }
 
@@ -258,12 +258,8 @@ pub fn orthorectify_in(
     let part = surface.cut(window);
     let heights = &part.heights_m;
     let (cols, rows) = image_positions(&image.rpc, &part);
-    let traced = || hidden_cells_in(&image.rpc, surface, window);
-    let hidden = if options.keep_hidden {
-        None
-    } else {
-        Some(traced())
-    };
+    // Traced with `keep_hidden` too, to count the cells that show a ghost.
+    let hidden = hidden_cells_in(&image.rpc, surface, window);
     let is_inside = |i: usize| {
         (0.0..image.width as f64).contains(&cols[i])
             && (0.0..image.height as f64).contains(&rows[i])
@@ -275,18 +271,12 @@ pub fn orthorectify_in(
             counts.no_height += 1;
         } else if !is_inside(i) {
             counts.outside += 1;
-        } else if hidden.as_ref().is_some_and(|h| h[i]) {
-            counts.hidden += 1;
         } else {
-            *want = true;
+            if hidden[i] {
+                counts.hidden += 1;
+            }
+            *want = !hidden[i] || options.keep_hidden;
         }
-    }
-    if options.keep_hidden {
-        counts.hidden = traced()
-            .iter()
-            .zip(&wanted)
-            .filter(|(h, w)| **h && **w)
-            .count();
     }
     let scale = level_scale(&cols, &rows, &wanted, heights.width);
     let mut values = Image::filled(heights.width, heights.height, f32::NAN);
@@ -683,28 +673,13 @@ pub fn write_cog(
         message,
     };
     let gdal_fail = |e: gdal::errors::GdalError| fail(crate::gis::gdal_message(&e));
-    let mem = gdal::DriverManager::get_driver_by_name("MEM").map_err(gdal_fail)?;
-    let mut ds = mem
-        .create_with_band_type::<f32, _>("", values.width, values.height, 1)
-        .map_err(gdal_fail)?;
-    ds.set_geo_transform(geo_transform).map_err(gdal_fail)?;
     let srs = gdal::spatial_ref::SpatialRef::from_definition(crs).map_err(gdal_fail)?;
-    ds.set_spatial_ref(&srs).map_err(gdal_fail)?;
-    let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
-    ds.set_metadata_item("TIFFTAG_SOFTWARE", &software, "")
-        .map_err(gdal_fail)?;
+    let mut ds = mem_raster(values, &srs, geo_transform, f64::NAN).map_err(gdal_fail)?;
     ds.set_metadata_item("DSMTILES_IMAGES", &image_names.join(","), "")
         .map_err(gdal_fail)?;
-    {
-        let mut band = ds.rasterband(1).map_err(gdal_fail)?;
-        band.set_no_data_value(Some(f64::NAN)).map_err(gdal_fail)?;
-        band.set_description("image value, orthorectified onto the DSM")
-            .map_err(gdal_fail)?;
-        let mut buffer =
-            gdal::raster::Buffer::new((values.width, values.height), values.data.clone());
-        band.write((0, 0), (values.width, values.height), &mut buffer)
-            .map_err(gdal_fail)?;
-    }
+    ds.rasterband(1)
+        .and_then(|mut band| band.set_description("image value, orthorectified onto the DSM"))
+        .map_err(gdal_fail)?;
     copy_as_cog(&ds, path).map_err(|e| fail(e.to_string()))
 }
 

@@ -11,7 +11,7 @@ use gdal::Metadata;
 use engine::dtm::GroundFilter;
 use engine::gis::{label_dsm_band, open_raster, set_band_unit, CrsTransform, DsmBand};
 use engine::image::Image;
-use engine::tiles::resample::{copy_as_cog, GeoRaster};
+use engine::tiles::resample::{copy_as_cog, mem_raster, GeoRaster};
 
 use crate::cmd_dsm::destination_folder;
 
@@ -191,22 +191,14 @@ fn ground_cell_size_m(dsm: &DsmRaster) -> Result<f64> {
 
 /// `values` on the DSM's grid and CRS as a COG at `path`, its band labelled as `what`.
 fn write_raster(path: &Path, dsm: &DsmRaster, values: &Image<f32>, what: Output) -> Result<()> {
-    let mem = gdal::DriverManager::get_driver_by_name("MEM").context("GDAL MEM driver")?;
-    let mut ds = mem.create_with_band_type::<f32, _>("", values.width, values.height, 1)?;
-    ds.set_geo_transform(&dsm.raster.geo_transform)?;
-    ds.set_spatial_ref(&gdal::spatial_ref::SpatialRef::from_definition(
-        &dsm.raster.crs,
-    )?)?;
+    let srs = gdal::spatial_ref::SpatialRef::from_definition(&dsm.raster.crs)?;
+    let mut ds = mem_raster(values, &srs, &dsm.raster.geo_transform, f64::NAN)
+        .context("writing the raster")?;
     match what {
         Output::Ndsm => label_dsm_band(&mut ds, DsmBand::HeightAboveGround),
         Output::Dtm => label_dtm_band(&mut ds, dsm.vertical_reference.as_deref()),
     }
     .map_err(anyhow::Error::msg)?;
-    let mut band = ds.rasterband(1)?;
-    band.set_no_data_value(Some(f64::NAN))?;
-    let mut buffer = gdal::raster::Buffer::new((values.width, values.height), values.data.clone());
-    band.write((0, 0), (values.width, values.height), &mut buffer)
-        .context("writing the raster")?;
     copy_as_cog(&ds, path)?;
     Ok(())
 }

@@ -15,7 +15,7 @@ use engine::gis::{
 };
 use engine::image::Image;
 use engine::ortho::{self, OrthoOptions, Resampling, Surface};
-use engine::tiles::resample::{copy_as_cog, GeoRaster};
+use engine::tiles::resample::{copy_as_cog, mem_raster, GeoRaster};
 
 use crate::cmd_dsm::destination_folder;
 
@@ -190,7 +190,13 @@ pub fn run(args: OrthoArgs) -> Result<()> {
     let _on_interrupt = engine::partial::remove_on_interrupt(tmp.path());
     let names: Vec<&str> = images.iter().map(|i| i.name.as_str()).collect();
     let work_ortho = tmp.path().join("ortho.tif");
-    write_ortho(&work_ortho, &grid, &mosaic.values, &names)?;
+    ortho::write_cog(
+        &work_ortho,
+        &grid.crs,
+        &grid.geo_transform,
+        &mosaic.values,
+        &names,
+    )?;
     if let Some(sources) = &args.sources {
         let work_sources = tmp.path().join("sources.tif");
         write_sources(&work_sources, &grid, &mosaic.source, &names)?;
@@ -339,32 +345,9 @@ fn surface_on(grid: &OrthoGrid, dsm: &GeoRaster, reference: HeightReference) -> 
     Ok(surface)
 }
 
-fn mem_dataset<T: gdal::raster::GdalType + Copy>(
-    grid: &OrthoGrid,
-    values: &Image<T>,
-    nodata: f64,
-) -> Result<gdal::Dataset> {
-    let mem = gdal::DriverManager::get_driver_by_name("MEM").context("GDAL MEM driver")?;
-    let mut ds = mem.create_with_band_type::<T, _>("", grid.width, grid.height, 1)?;
-    ds.set_geo_transform(&grid.geo_transform)?;
-    ds.set_spatial_ref(&gdal::spatial_ref::SpatialRef::from_definition(&grid.crs)?)?;
-    let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
-    ds.set_metadata_item("TIFFTAG_SOFTWARE", &software, "")?;
-    let mut band = ds.rasterband(1)?;
-    band.set_no_data_value(Some(nodata))?;
-    let mut buffer = gdal::raster::Buffer::new((grid.width, grid.height), values.data.clone());
-    band.write((0, 0), (grid.width, grid.height), &mut buffer)
-        .context("writing the raster")?;
-    Ok(ds)
-}
-
-fn write_ortho(path: &Path, grid: &OrthoGrid, values: &Image<f32>, names: &[&str]) -> Result<()> {
-    ortho::write_cog(path, &grid.crs, &grid.geo_transform, values, names)?;
-    Ok(())
-}
-
 fn write_sources(path: &Path, grid: &OrthoGrid, source: &Image<u8>, names: &[&str]) -> Result<()> {
-    let mut ds = mem_dataset(grid, source, 0.0)?;
+    let srs = gdal::spatial_ref::SpatialRef::from_definition(&grid.crs)?;
+    let mut ds = mem_raster(source, &srs, &grid.geo_transform, 0.0)?;
     for (k, name) in names.iter().enumerate() {
         ds.set_metadata_item(&format!("IMAGE_{}", k + 1), name, "")?;
     }

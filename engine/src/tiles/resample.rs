@@ -296,24 +296,35 @@ pub fn write_cog_of(
         path: shown.clone(),
         message,
     };
-    let mem = DriverManager::get_driver_by_name("MEM").map_err(|e| fail(e.to_string()))?;
-    let mut ds = mem
-        .create_with_band_type::<f32, _>("", heights.width, heights.height, 1)
-        .map_err(|e| fail(e.to_string()))?;
-    ds.set_geo_transform(geo_transform)
-        .map_err(|e| fail(e.to_string()))?;
     let srs = crate::gis::dsm_spatial_ref(crs, reference).map_err(|e| fail(e.to_string()))?;
-    ds.set_spatial_ref(&srs).map_err(|e| fail(e.to_string()))?;
+    let mut ds = mem_raster(heights, &srs, geo_transform, f64::NAN)
+        .map_err(|e| fail(crate::gis::gdal_message(&e)))?;
     crate::gis::label_dsm_band(&mut ds, band).map_err(fail)?;
-    {
-        let mut band = ds.rasterband(1).map_err(|e| fail(e.to_string()))?;
-        band.set_no_data_value(Some(f64::NAN))
-            .map_err(|e| fail(e.to_string()))?;
-        let mut buffer = Buffer::new((heights.width, heights.height), heights.data.clone());
-        band.write((0, 0), (heights.width, heights.height), &mut buffer)
-            .map_err(|e| fail(e.to_string()))?;
-    }
     copy_as_cog(&ds, path)
+}
+
+/// `values` as a one-band in-memory raster on `geo_transform` in `srs`, with `nodata`,
+/// named as dsmtiles' (`TIFFTAG_SOFTWARE`): what every raster dsmtiles writes starts as.
+pub fn mem_raster<T: gdal::raster::GdalType + Copy>(
+    values: &Image<T>,
+    srs: &gdal::spatial_ref::SpatialRef,
+    geo_transform: &[f64; 6],
+    nodata: f64,
+) -> Result<gdal::Dataset, gdal::errors::GdalError> {
+    use gdal::Metadata;
+    let mem = DriverManager::get_driver_by_name("MEM")?;
+    let mut ds = mem.create_with_band_type::<T, _>("", values.width, values.height, 1)?;
+    ds.set_geo_transform(geo_transform)?;
+    ds.set_spatial_ref(srs)?;
+    let software = format!("dsmtiles {}", env!("CARGO_PKG_VERSION"));
+    ds.set_metadata_item("TIFFTAG_SOFTWARE", &software, "")?;
+    {
+        let mut band = ds.rasterband(1)?;
+        band.set_no_data_value(Some(nodata))?;
+        let mut buffer = Buffer::new((values.width, values.height), values.data.clone());
+        band.write((0, 0), (values.width, values.height), &mut buffer)?;
+    }
+    Ok(ds)
 }
 
 /// Copies `ds` (an in-memory dataset, typically) to `path` as a Cloud-Optimised GeoTIFF
