@@ -5,6 +5,7 @@
 //! can be tested alone.
 
 pub mod camera;
+pub mod compare;
 pub mod geodesy;
 pub mod image;
 pub mod matching;

@@ -31,6 +31,7 @@ pub enum Command {
     Dsm(Box<crate::cmd_dsm::DsmArgs>),
     Dtm(crate::cmd_dtm::DtmArgs),
     Ortho(crate::cmd_ortho::OrthoArgs),
+    Compare(crate::cmd_compare::CompareArgs),
     /// Write a synthetic satellite scene (views with RPCs, exact truth DSM/DTM/classes).
     Sim(crate::cmd_sim::SimArgs),
     /// Train the stereo network (config file: stages of dataset sources, crops, output folder).

@@ -710,7 +710,9 @@ fn create_work_raster(path: &Path, plan: &DsmPlan, meaning: DsmBand) -> Result<g
         .context("setting the geotransform")?;
     let heights = match meaning {
         DsmBand::Elevation(heights) => heights,
-        DsmBand::Confidence | DsmBand::HeightAboveGround => HeightReference::Ellipsoid,
+        DsmBand::Confidence | DsmBand::HeightAboveGround | DsmBand::HeightDifference => {
+            HeightReference::Ellipsoid
+        }
     };
     let srs = dsm_spatial_ref(&g.crs, heights).with_context(|| format!("CRS '{}'", g.crs))?;
     ds.set_spatial_ref(&srs).context("setting the CRS")?;

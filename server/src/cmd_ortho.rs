@@ -218,7 +218,7 @@ pub fn run(args: OrthoArgs) -> Result<()> {
     Ok(())
 }
 
-fn same_file(a: &Path, b: &Path) -> bool {
+pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
     let canonical = |p: &Path| {
         let folder = p
             .parent()

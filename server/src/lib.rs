@@ -5,6 +5,7 @@ pub mod area;
 pub mod child_tiles;
 pub mod cli;
 pub mod cmd_camera;
+pub mod cmd_compare;
 pub mod cmd_demo;
 pub mod cmd_dsm;
 pub mod cmd_dtm;

@@ -58,6 +58,7 @@ fn run(command: Command) -> Result<()> {
         Command::Dsm(args) => server::cmd_dsm::run(*args)?,
         Command::Dtm(args) => server::cmd_dtm::run(args)?,
         Command::Ortho(args) => server::cmd_ortho::run(args)?,
+        Command::Compare(args) => server::cmd_compare::run(args)?,
         Command::Sim(args) => server::cmd_sim::run(args)?,
         Command::Train(args) => server::cmd_train::run(args)?,
         Command::Eval(args) => server::cmd_eval::run(args)?,

@@ -181,6 +181,8 @@ pub enum DsmBand {
     Confidence,
     /// Heights above the ground (nDSM: DSM minus DTM), metres; no vertical reference.
     HeightAboveGround,
+    /// A DSM's heights minus a reference's (`dsmtiles compare`), metres.
+    HeightDifference,
 }
 
 /// Writes into `dataset` what its first band holds, so that GIS software shows it: the
@@ -197,6 +199,11 @@ pub fn label_dsm_band(dataset: &mut gdal::Dataset, meaning: DsmBand) -> Result<(
         ),
         DsmBand::HeightAboveGround => (
             "height above the ground (nDSM = DSM - DTM)",
+            "m",
+            HeightReference::Ellipsoid,
+        ),
+        DsmBand::HeightDifference => (
+            "height difference (DSM - reference)",
             "m",
             HeightReference::Ellipsoid,
         ),
@@ -294,38 +301,37 @@ pub fn proj_runtime_version() -> Result<String, GisError> {
         .to_string())
 }
 
-/// Where a raster's heights are measured from, as its file says: the `VERTICAL_REFERENCE`
-/// item dsmtiles writes, or the vertical part of a compound CRS. `Ok(None)` when it says
-/// nothing; an error naming a vertical reference other than the two dsmtiles knows.
+/// Where a raster's heights are measured from, as its file says: the vertical part of a
+/// compound CRS, or else the `VERTICAL_REFERENCE` item dsmtiles writes. `Ok(None)` when it
+/// says nothing; an error naming a vertical reference other than the two dsmtiles knows.
+/// The CRS wins over the item: GDAL's tools keep a CRS true when they convert heights
+/// (`gdalwarp -t_srs EPSG:32740+5773`) but copy metadata items as they were.
 pub fn raster_height_reference(dataset: &gdal::Dataset) -> Result<Option<HeightReference>, String> {
     use gdal::Metadata;
-    if let Some(named) = dataset.metadata_item("VERTICAL_REFERENCE", "") {
-        return [HeightReference::Ellipsoid, HeightReference::Egm96]
-            .into_iter()
-            .find(|r| r.vertical_reference().eq_ignore_ascii_case(named.trim()))
-            .map(Some)
-            .ok_or_else(|| {
-                format!("heights above '{named}', neither the WGS 84 ellipsoid nor the EGM96 geoid")
-            });
+    if let Some(srs) = dataset.spatial_ref().ok().filter(|srs| srs.is_compound()) {
+        return match authority_of(&srs, "VERT_CS") {
+            Some((name, code)) if name == "EPSG" && code == EGM96_HEIGHT_EPSG.to_string() => {
+                Ok(Some(HeightReference::Egm96))
+            }
+            _ => Err(format!(
+                "heights in the vertical CRS '{}', neither the WGS 84 ellipsoid nor EGM96",
+                srs.get_attr_value("COMPD_CS|VERT_CS", 0)
+                    .ok()
+                    .flatten()
+                    .unwrap_or_else(|| "unknown".into())
+            )),
+        };
     }
-    let Ok(srs) = dataset.spatial_ref() else {
+    let Some(named) = dataset.metadata_item("VERTICAL_REFERENCE", "") else {
         return Ok(None);
     };
-    if !srs.is_compound() {
-        return Ok(None);
-    }
-    match authority_of(&srs, "VERT_CS") {
-        Some((name, code)) if name == "EPSG" && code == EGM96_HEIGHT_EPSG.to_string() => {
-            Ok(Some(HeightReference::Egm96))
-        }
-        _ => Err(format!(
-            "heights in the vertical CRS '{}', neither the WGS 84 ellipsoid nor EGM96",
-            srs.get_attr_value("COMPD_CS|VERT_CS", 0)
-                .ok()
-                .flatten()
-                .unwrap_or_else(|| "unknown".into())
-        )),
-    }
+    [HeightReference::Ellipsoid, HeightReference::Egm96]
+        .into_iter()
+        .find(|r| r.vertical_reference().eq_ignore_ascii_case(named.trim()))
+        .map(Some)
+        .ok_or_else(|| {
+            format!("heights above '{named}', neither the WGS 84 ellipsoid nor the EGM96 geoid")
+        })
 }
 
 /// The horizontal CRS of a raster, as `EPSG:N` where it has a code, otherwise its WKT;
@@ -411,9 +417,16 @@ mod tests {
         assert_eq!(horizontal_crs(&compound).unwrap(), "EPSG:32740");
         let plain = gdal::spatial_ref::SpatialRef::from_epsg(4326).unwrap();
         assert_eq!(horizontal_crs(&plain).unwrap(), "EPSG:4326");
+        // An item copied from the ellipsoidal original does not outweigh the CRS.
         use gdal::Metadata;
         ds.set_metadata_item("VERTICAL_REFERENCE", "WGS 84 ellipsoid", "")
             .unwrap();
+        assert_eq!(
+            raster_height_reference(&ds).unwrap(),
+            Some(HeightReference::Egm96)
+        );
+        // Without a vertical CRS the item says it.
+        ds.set_spatial_ref(&plain).unwrap();
         assert_eq!(
             raster_height_reference(&ds).unwrap(),
             Some(HeightReference::Ellipsoid)

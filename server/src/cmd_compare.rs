@@ -1,0 +1,661 @@
+//! `dsmtiles compare`: a DSM against a reference elevation model (LiDAR, a survey, another
+//! pipeline's DSM) on the reference's grid: the statistics of their differences, per class
+//! where classes are given, optionally after removing the shift between them.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use serde::Serialize;
+
+use engine::compare::{compare, las_class_name, Comparison, Coregistration, NuthKaab};
+use engine::gis::{
+    crs_units_per_metre, horizontal_crs, open_raster, raster_height_reference, DsmBand, Geoid,
+    HeightReference,
+};
+use engine::image::Image;
+use engine::rasterize::GridSpec;
+use engine::tiles::resample::{apply_many, with_transform, write_cog_of, GeoRaster};
+
+use crate::cmd_dsm::destination_folder;
+use crate::cmd_ortho::{same_file, DsmHeightsArg, ResamplingArg};
+
+/// Compare a DSM with a reference: how far its heights are from the reference's.
+///
+/// The DSM is sampled at the centre of every cell of the reference's grid (bilinear by
+/// default; any CRS, reprojected on the fly) and the differences DSM − reference are
+/// summarised as DEM validation reports them: the bias (mean, median), the spread (standard
+/// deviation, NMAD, RMSE), percentiles of |Δh| (LE90 is the 90th), and the shares of cells
+/// within tolerances, of the cells both have (accuracy) and of the reference's cells
+/// (completeness: a cell the DSM leaves empty counts as a miss). Only the reference's cells
+/// inside the DSM's extent count.
+///
+/// With `--classes` (a raster of class codes, e.g. ASPRS LAS classes of a LiDAR survey, or
+/// `dsmtiles sim`'s truth_class.tif) the figures are also given per class. With
+/// `--coregister` the DSM's horizontal and vertical shift against the reference is found
+/// first by Nuth & Kääb's method (fitted on the reference's slopes) and removed, so the
+/// figures measure the shape, the shift being reported beside them. Heights above the
+/// ellipsoid and above the EGM96 geoid are told apart (from the files or
+/// `--dsm-heights`/`--reference-heights`) and converted.
+#[derive(Debug, Args)]
+#[command(after_help = "Examples:
+  dsmtiles compare dsm.tif lidar_dsm.tif
+  dsmtiles compare dsm.tif lidar_dsm.tif --coregister --diff diff.tif --report report.json
+  dsmtiles compare dsm.tif scene/truth_dsm.tif --classes scene/truth_class.tif --within 0.5,1,2
+  dsmtiles compare dsm.tif reference.tif --report -          # the figures as JSON on stdout")]
+pub struct CompareArgs {
+    /// The DSM to assess: a north-up raster GDAL reads, in any CRS.
+    pub dsm: PathBuf,
+
+    /// The reference heights; the comparison is made on its grid.
+    pub reference: PathBuf,
+
+    /// Tolerances (m, comma-separated) for the shares of cells within them.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_values_t = [0.5, 1.0, 2.0])]
+    pub within: Vec<f64>,
+
+    /// Find the DSM's shift against the reference (Nuth & Kääb) and remove it before the
+    /// figures. Needs the reference on a projected grid of square cells.
+    #[arg(long)]
+    pub coregister: bool,
+
+    /// Class codes (0–255) on any grid, e.g. a LiDAR classification: figures per class too
+    /// (named after the ASPRS LAS classes).
+    #[arg(long, value_name = "FILE")]
+    pub classes: Option<PathBuf>,
+
+    /// How the DSM is sampled at the reference's cell centres.
+    #[arg(long, value_enum, default_value_t = ResamplingArg::Bilinear)]
+    pub resampling: ResamplingArg,
+
+    /// What the DSM's heights are measured from. `auto`: as the file says, else as the
+    /// reference's.
+    #[arg(long, value_enum, default_value_t = DsmHeightsArg::Auto)]
+    pub dsm_heights: DsmHeightsArg,
+
+    /// What the reference's heights are measured from. `auto`: as the file says, else as
+    /// the DSM's.
+    #[arg(long, value_enum, default_value_t = DsmHeightsArg::Auto)]
+    pub reference_heights: DsmHeightsArg,
+
+    /// Write the differences DSM − reference (after co-registration) on the reference's
+    /// grid here (Cloud Optimized GeoTIFF, Float32, NaN where either has no height).
+    #[arg(long, value_name = "FILE")]
+    pub diff: Option<PathBuf>,
+
+    /// Write the figures as JSON here; `-` prints them on stdout instead of the table.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<PathBuf>,
+}
+
+/// Larger references are refused: the comparison holds a few copies of the grid.
+const MAX_CELLS: usize = 64 * 1024 * 1024;
+
+/// A raster as read, with its horizontal CRS and the height reference its file states.
+struct Input {
+    raster: GeoRaster,
+    stated_heights: Option<HeightReference>,
+}
+
+#[derive(Serialize)]
+struct Report {
+    dsm: String,
+    reference: String,
+    grid: Grid,
+    resampling: &'static str,
+    heights: Heights,
+    coregistration: Option<Coregistration>,
+    all: Comparison,
+    classes: Vec<ClassComparison>,
+}
+
+#[derive(Serialize)]
+struct Grid {
+    crs: String,
+    geo_transform: [f64; 6],
+    width: usize,
+    height: usize,
+}
+
+#[derive(Serialize)]
+struct Heights {
+    /// `None` where neither file says (compared as they are).
+    dsm: Option<&'static str>,
+    reference: Option<&'static str>,
+    /// True when the DSM's heights were converted to the reference's.
+    converted: bool,
+}
+
+#[derive(Serialize)]
+struct ClassComparison {
+    code: u8,
+    name: Option<&'static str>,
+    #[serde(flatten)]
+    comparison: Comparison,
+}
+
+pub fn run(args: CompareArgs) -> Result<()> {
+    check_tolerances(&args.within)?;
+    if let Some(diff) = &args.diff {
+        destination_folder(diff, "difference raster", "diff.tif")?;
+        for input in [&args.dsm, &args.reference] {
+            if same_file(diff, input) {
+                bail!("--diff names an input, '{}'", input.display());
+            }
+        }
+    }
+    let report_path = args.report.as_deref().filter(|p| *p != Path::new("-"));
+    if let Some(report) = report_path {
+        destination_folder(report, "report", "report.json")?;
+        if args
+            .diff
+            .as_deref()
+            .is_some_and(|diff| same_file(diff, report))
+        {
+            bail!("--report and --diff name the same file");
+        }
+    }
+    let reference = read_input(&args.reference, "reference")?;
+    let dsm = read_input(&args.dsm, "DSM")?;
+    let heights = height_references(
+        (&args.dsm, dsm.stated_heights, args.dsm_heights),
+        (
+            &args.reference,
+            reference.stated_heights,
+            args.reference_heights,
+        ),
+    );
+    let reference = reference.raster;
+    let dsm = dsm.raster;
+    let correction = match heights {
+        Some((dsm_heights, reference_heights)) => {
+            height_correction(&reference, dsm_heights, reference_heights)?
+        }
+        None => None,
+    };
+    let inside = footprint(&dsm, &reference)?;
+    if !inside.iter().any(|&i| i) {
+        bail!(
+            "the DSM '{}' and the reference '{}' do not overlap",
+            args.dsm.display(),
+            args.reference.display()
+        );
+    }
+    let sample = |east_m: f64, north_m: f64, units_per_metre: f64| {
+        let shift = (east_m * units_per_metre, north_m * units_per_metre);
+        let mut heights = sample_onto(&dsm, &reference, shift, args.resampling)?;
+        if let Some(correction) = &correction {
+            for (h, c) in heights.data.iter_mut().zip(&correction.data) {
+                *h += c;
+            }
+        }
+        Ok::<_, anyhow::Error>(heights)
+    };
+
+    let (coregistration, dsm_on_grid) = if args.coregister {
+        let (cell_m, units_per_metre) = metric_cell(&reference)?;
+        let found = NuthKaab::default()
+            .coregister(
+                &reference.heights,
+                cell_m,
+                |i| inside[i],
+                |e, n| sample(e, n, units_per_metre).map_err(|e| format!("{e:#}")),
+            )
+            .context("co-registering the DSM on the reference")?;
+        let s = found.shift;
+        let mut aligned = sample(s.east_m, s.north_m, units_per_metre)?;
+        for h in &mut aligned.data {
+            *h -= s.up_m as f32;
+        }
+        (Some(found), aligned)
+    } else {
+        (None, sample(0.0, 0.0, 1.0)?)
+    };
+
+    let all = compare(
+        &dsm_on_grid.data,
+        &reference.heights.data,
+        |i| inside[i],
+        &args.within,
+    );
+    let classes = match &args.classes {
+        Some(path) => per_class(path, &reference, &dsm_on_grid, &inside, &args.within)?,
+        None => Vec::new(),
+    };
+    if let Some(path) = &args.diff {
+        write_differences(path, &dsm_on_grid, &reference)?;
+    }
+    let report = Report {
+        dsm: args.dsm.display().to_string(),
+        reference: args.reference.display().to_string(),
+        grid: Grid {
+            crs: reference.crs.clone(),
+            geo_transform: reference.geo_transform,
+            width: reference.heights.width,
+            height: reference.heights.height,
+        },
+        resampling: match args.resampling {
+            ResamplingArg::Nearest => "nearest",
+            ResamplingArg::Bilinear => "bilinear",
+        },
+        heights: Heights {
+            dsm: heights.map(|h| h.0.vertical_reference()),
+            reference: heights.map(|h| h.1.vertical_reference()),
+            converted: correction.is_some(),
+        },
+        coregistration,
+        all,
+        classes,
+    };
+    let json = serde_json::to_string_pretty(&report).context("serialising the report")?;
+    match &args.report {
+        Some(p) if p == Path::new("-") => println!("{json}"),
+        other => {
+            if let Some(path) = other {
+                crate::write_atomically(path, json.as_bytes())
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            print_table(&report).context("writing the table")?;
+        }
+    }
+    Ok(())
+}
+
+fn check_tolerances(within: &[f64]) -> Result<()> {
+    if within.is_empty() {
+        bail!("--within: give at least one tolerance (m)");
+    }
+    if let Some(bad) = within.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
+        bail!("--within: {bad} is not a tolerance; give positive metres, e.g. 0.5,1,2");
+    }
+    Ok(())
+}
+
+fn read_input(path: &Path, what: &str) -> Result<Input> {
+    let ds = open_raster(path)
+        .map_err(|e| anyhow::anyhow!("cannot read {what} '{}': {e}", path.display()))?;
+    let (w, h) = ds.raster_size();
+    if w * h > MAX_CELLS {
+        bail!(
+            "{what} '{}': {w}×{h} cells, more than the {MAX_CELLS} this command compares at \
+             once; cut it with gdal_translate -projwin",
+            path.display()
+        );
+    }
+    let stated_heights = raster_height_reference(&ds)
+        .map_err(|e| anyhow::anyhow!("{what} '{}': {e}", path.display()))?;
+    let mut raster = GeoRaster::open(path).with_context(|| format!("reading the {what}"))?;
+    let srs = ds
+        .spatial_ref()
+        .map_err(|e| anyhow::anyhow!("{what} '{}' has no CRS ({e})", path.display()))?;
+    raster.crs =
+        horizontal_crs(&srs).map_err(|e| anyhow::anyhow!("{what} '{}': {e}", path.display()))?;
+    Ok(Input {
+        raster,
+        stated_heights,
+    })
+}
+
+/// Each side's height reference: as asked, else as its file states, else as the other
+/// side's; `None` when neither is known (two rasters without a word are compared as they
+/// are).
+fn height_references(
+    dsm: (&Path, Option<HeightReference>, DsmHeightsArg),
+    reference: (&Path, Option<HeightReference>, DsmHeightsArg),
+) -> Option<(HeightReference, HeightReference)> {
+    let own = |(_, stated, asked): (&Path, Option<HeightReference>, DsmHeightsArg)| match asked {
+        DsmHeightsArg::Ellipsoid => Some(HeightReference::Ellipsoid),
+        DsmHeightsArg::Egm96 => Some(HeightReference::Egm96),
+        DsmHeightsArg::Auto => stated,
+    };
+    let (d, r) = (own(dsm), own(reference));
+    if d.is_none() && r.is_none() {
+        tracing::warn!(
+            "neither '{}' nor '{}' says what its heights are measured from: compared as they \
+             are (--dsm-heights, --reference-heights)",
+            dsm.0.display(),
+            reference.0.display()
+        );
+        return None;
+    }
+    let resolved = |mine: Option<HeightReference>, other: Option<HeightReference>, path: &Path| {
+        mine.unwrap_or_else(|| match other {
+            Some(taken) => {
+                tracing::warn!(
+                    "'{}' does not say what its heights are measured from: taken as {}, as \
+                     the other's",
+                    path.display(),
+                    taken.description()
+                );
+                taken
+            }
+            None => HeightReference::Ellipsoid,
+        })
+    };
+    Some((resolved(d, r, dsm.0), resolved(r, d, reference.0)))
+}
+
+/// What to add to the DSM's heights on the reference's grid to bring them to the
+/// reference's height reference; `None` when both share one.
+fn height_correction(
+    reference: &GeoRaster,
+    dsm_heights: HeightReference,
+    reference_heights: HeightReference,
+) -> Result<Option<Image<f32>>> {
+    if dsm_heights == reference_heights {
+        return Ok(None);
+    }
+    // −N per cell: the geoid height of a point on the ellipsoid.
+    let minus_n = geoid_height_of_zero(reference)?;
+    let sign = match dsm_heights {
+        HeightReference::Ellipsoid => 1.0,
+        HeightReference::Egm96 => -1.0,
+    };
+    let mut correction = minus_n;
+    for c in &mut correction.data {
+        *c *= sign;
+    }
+    Ok(Some(correction))
+}
+
+fn geoid_height_of_zero(reference: &GeoRaster) -> Result<Image<f32>> {
+    let (w, h) = (reference.heights.width, reference.heights.height);
+    let gt = reference.geo_transform;
+    let mut zeros = Image::filled(w, h, 0.0f32);
+    if (gt[1] + gt[5]).abs() <= 1e-9 * gt[1].abs() {
+        let window = GridSpec {
+            crs: reference.crs.clone(),
+            origin_x: gt[0],
+            origin_y: gt[3],
+            pixel_size_m: gt[1],
+            width: w,
+            height: h,
+        };
+        Geoid::with_egm96(|g| g.to_geoid_heights(&mut zeros, &window))
+            .and_then(|r| r)
+            .context("converting between ellipsoidal and EGM96 heights")?;
+        return Ok(zeros);
+    }
+    // Cells not square: the undulation at every cell centre.
+    let mut points = cell_centres(reference, (0.0, 0.0));
+    with_transform(&reference.crs, "EPSG:4326", |t| {
+        apply_many(t, &mut points);
+        Ok(())
+    })?;
+    let (lon, lat): (Vec<f64>, Vec<f64>) = points.into_iter().unzip();
+    let n = Geoid::with_egm96(|g| g.undulation_m(&lon, &lat))
+        .and_then(|r| r)
+        .context("converting between ellipsoidal and EGM96 heights")?;
+    zeros.data = n.into_iter().map(|n| -n as f32).collect();
+    Ok(zeros)
+}
+
+/// The reference's cell centres, moved by `shift` (CRS units, east and north).
+fn cell_centres(reference: &GeoRaster, shift: (f64, f64)) -> Vec<(f64, f64)> {
+    let gt = &reference.geo_transform;
+    let (w, h) = (reference.heights.width, reference.heights.height);
+    let mut points = Vec::with_capacity(w * h);
+    for row in 0..h {
+        let y = gt[3] + (row as f64 + 0.5) * gt[5] + shift.1;
+        for col in 0..w {
+            points.push((gt[0] + (col as f64 + 0.5) * gt[1] + shift.0, y));
+        }
+    }
+    points
+}
+
+/// Where the reference's cell centres fall in `source`'s CRS.
+fn centres_in(
+    source: &GeoRaster,
+    reference: &GeoRaster,
+    shift: (f64, f64),
+) -> Result<Vec<(f64, f64)>> {
+    let mut points = cell_centres(reference, shift);
+    with_transform(&reference.crs, &source.crs, |t| {
+        apply_many(t, &mut points);
+        Ok(())
+    })
+    .context("reprojecting the reference's grid")?;
+    Ok(points)
+}
+
+/// `source` sampled at the reference's cell centres moved by `shift` (NaN without data).
+fn sample_onto(
+    source: &GeoRaster,
+    reference: &GeoRaster,
+    shift: (f64, f64),
+    resampling: ResamplingArg,
+) -> Result<Image<f32>> {
+    let points = centres_in(source, reference, shift)?;
+    let data = points
+        .iter()
+        .map(|&(x, y)| {
+            let value = match resampling {
+                ResamplingArg::Bilinear => source.sample(x, y),
+                ResamplingArg::Nearest => sample_nearest(source, x, y),
+            };
+            value.unwrap_or(f32::NAN)
+        })
+        .collect();
+    Image::from_vec(reference.heights.width, reference.heights.height, data)
+        .context("sampling onto the reference's grid")
+}
+
+fn sample_nearest(raster: &GeoRaster, x: f64, y: f64) -> Option<f32> {
+    let (col, row) = cell_of(raster, x, y)?;
+    Some(*raster.heights.get(col, row)).filter(|v| v.is_finite())
+}
+
+/// The cell of `raster` holding a point of its CRS.
+fn cell_of(raster: &GeoRaster, x: f64, y: f64) -> Option<(usize, usize)> {
+    let gt = &raster.geo_transform;
+    let col = (x - gt[0]) / gt[1];
+    let row = (y - gt[3]) / gt[5];
+    let inside = (0.0..raster.heights.width as f64).contains(&col)
+        && (0.0..raster.heights.height as f64).contains(&row);
+    inside.then_some((col as usize, row as usize))
+}
+
+/// Which of the reference's cells have their centre inside the DSM's extent.
+fn footprint(dsm: &GeoRaster, reference: &GeoRaster) -> Result<Vec<bool>> {
+    let points = centres_in(dsm, reference, (0.0, 0.0))?;
+    Ok(points
+        .iter()
+        .map(|&(x, y)| x.is_finite() && y.is_finite() && cell_of(dsm, x, y).is_some())
+        .collect())
+}
+
+/// The reference's cell size in ground metres and its CRS units per metre, for the
+/// co-registration's slopes and shifts.
+fn metric_cell(reference: &GeoRaster) -> Result<(f64, f64)> {
+    let gt = &reference.geo_transform;
+    if reference.crs_is_geographic {
+        bail!(
+            "--coregister needs the reference on a projected grid (metres), not in degrees: \
+             gdalwarp -t_srs EPSG:326NN (its UTM zone) first"
+        );
+    }
+    if (gt[1] + gt[5]).abs() > 1e-6 * gt[1] {
+        bail!(
+            "--coregister needs square cells; the reference's are {} × {}: gdalwarp -tr",
+            gt[1],
+            -gt[5]
+        );
+    }
+    let lat = reference
+        .lonlat_bounds()
+        .map(|b| 0.5 * (b.south_deg + b.north_deg))
+        .context("locating the reference")?;
+    let units_per_metre = crs_units_per_metre(&reference.crs, lat)?;
+    Ok((gt[1] / units_per_metre, units_per_metre))
+}
+
+fn per_class(
+    path: &Path,
+    reference: &GeoRaster,
+    dsm_on_grid: &Image<f32>,
+    inside: &[bool],
+    within: &[f64],
+) -> Result<Vec<ClassComparison>> {
+    let classes = read_input(path, "classes raster")?.raster;
+    let codes = sample_onto(&classes, reference, (0.0, 0.0), ResamplingArg::Nearest)?;
+    if let Some(bad) = codes
+        .data
+        .iter()
+        .find(|c| c.is_finite() && !(c.fract() == 0.0 && (0.0..=255.0).contains(*c)))
+    {
+        bail!(
+            "classes raster '{}' holds {bad}, not a class code (integers 0–255)",
+            path.display()
+        );
+    }
+    let mut present = [false; 256];
+    for (c, &i) in codes.data.iter().zip(inside) {
+        if c.is_finite() && i {
+            present[*c as usize] = true;
+        }
+    }
+    if !present.iter().any(|&p| p) {
+        bail!(
+            "classes raster '{}' has no class over the compared cells",
+            path.display()
+        );
+    }
+    Ok((0u8..=255)
+        .filter(|&code| present[code as usize])
+        .map(|code| ClassComparison {
+            code,
+            name: las_class_name(code),
+            comparison: compare(
+                &dsm_on_grid.data,
+                &reference.heights.data,
+                |i| inside[i] && codes.data[i] == code as f32,
+                within,
+            ),
+        })
+        .collect())
+}
+
+fn write_differences(path: &Path, dsm_on_grid: &Image<f32>, reference: &GeoRaster) -> Result<()> {
+    let mut diff = dsm_on_grid.clone();
+    for (d, r) in diff.data.iter_mut().zip(&reference.heights.data) {
+        *d -= r;
+    }
+    write_cog_of(
+        &diff,
+        &reference.crs,
+        DsmBand::HeightDifference,
+        &reference.geo_transform,
+        path,
+    )?;
+    Ok(())
+}
+
+fn print_table(report: &Report) -> std::io::Result<()> {
+    let mut out = std::io::stdout().lock();
+    let g = &report.grid;
+    writeln!(out, "DSM        {}", report.dsm)?;
+    writeln!(
+        out,
+        "reference  {} ({} × {} cells, {})",
+        report.reference, g.width, g.height, g.crs
+    )?;
+    let h = &report.heights;
+    let converted = if h.converted { ", converted" } else { "" };
+    match (h.dsm, h.reference) {
+        (Some(dsm), Some(reference)) => writeln!(
+            out,
+            "heights    DSM {dsm}, reference {reference}{converted}"
+        )?,
+        _ => writeln!(
+            out,
+            "heights    neither file says what they are measured from: compared as they are"
+        )?,
+    }
+    if let Some(c) = &report.coregistration {
+        let s = c.shift;
+        if c.horizontal_found {
+            writeln!(
+                out,
+                "shift      east {:+.3} m, north {:+.3} m, up {:+.3} m (Nuth & Kääb, {} \
+                 iterations on {} sloping cells; NMAD {:.3} → {:.3} m); removed below",
+                s.east_m,
+                s.north_m,
+                s.up_m,
+                c.iterations,
+                c.cells_used,
+                c.nmad_before_m,
+                c.nmad_after_m
+            )?;
+        } else {
+            writeln!(
+                out,
+                "shift      up {:+.3} m, removed below; no horizontal shift lowers the spread \
+                 (Nuth & Kääb on {} sloping cells, NMAD {:.3} m), so none is applied",
+                s.up_m, c.cells_used, c.nmad_before_m
+            )?;
+        }
+    }
+    let tolerances: Vec<String> = report
+        .all
+        .tolerances
+        .iter()
+        .map(|t| format!("<{} m", t.within_m))
+        .collect();
+    writeln!(
+        out,
+        "\n{:<20} {:>10} {:>10} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8}  {}",
+        "class",
+        "reference",
+        "common",
+        "ratio",
+        "median",
+        "NMAD",
+        "|Δh| med",
+        "p90",
+        "p95",
+        tolerances.join(" ")
+    )?;
+    writeln!(
+        out,
+        "{:<20} {:>10} {:>10} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8}  (% of common / % of reference)",
+        "", "cells", "cells", "", "m", "m", "m", "m", "m"
+    )?;
+    let mut row = |name: &str, c: &Comparison| {
+        let stats = c.difference.as_ref().map_or_else(
+            || format!("{:>8} {:>8} {:>8} {:>8} {:>8}", "-", "-", "-", "-", "-"),
+            |d| {
+                format!(
+                    "{:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
+                    d.median_m, d.nmad_m, d.abs_median_m, d.abs_p90_m, d.abs_p95_m
+                )
+            },
+        );
+        let shares: Vec<String> = c
+            .tolerances
+            .iter()
+            .map(|t| {
+                format!(
+                    "{:.1}/{:.1}",
+                    100.0 * t.share_of_common,
+                    100.0 * t.share_of_reference
+                )
+            })
+            .collect();
+        writeln!(
+            out,
+            "{name:<20} {:>10} {:>10} {:>6.3} {stats}  {}",
+            c.reference_cells,
+            c.common_cells,
+            c.valid_ratio,
+            shares.join(" ")
+        )
+    };
+    row("all", &report.all)?;
+    for class in &report.classes {
+        let name = format!("{} {}", class.code, class.name.unwrap_or("(class)"));
+        row(&name, &class.comparison)?;
+    }
+    Ok(())
+}
