@@ -321,7 +321,10 @@ impl NuthKaab {
     ) -> Result<Coregistration, CoregistrationError> {
         let terrain = Terrain::of(reference, cell_m, self);
         let mut dsm = dsm_at(0.0, 0.0).map_err(CoregistrationError::Resample)?;
-        let nmad_before_m = self.nmad(&dsm, reference, &select);
+        // On flat cells a horizontal shift changes nothing: the spread that tells whether
+        // a step helps is the sloping cells'.
+        let sloping = |i: usize| select(i) && terrain.tan_slope[i].is_finite();
+        let nmad_before_m = self.nmad(&dsm, reference, sloping);
         let unshifted = dsm.clone();
         let (mut east_m, mut north_m) = (0.0, 0.0);
         let mut iterations = 0;
@@ -332,7 +335,7 @@ impl NuthKaab {
             let fit = self.fit_step(&dsm, reference, &terrain, &select)?;
             let moved = dsm_at(east_m + fit.east_m, north_m + fit.north_m)
                 .map_err(CoregistrationError::Resample)?;
-            let moved_nmad_m = self.nmad(&moved, reference, &select);
+            let moved_nmad_m = self.nmad(&moved, reference, sloping);
             cells_used = fit.cells;
             // A step that spreads the differences is no improvement (a divergence): the
             // previous shift stands. Resampling at a fraction of a cell smooths the surface

@@ -193,6 +193,10 @@ pub fn run(args: CompareArgs) -> Result<()> {
         Ok::<_, anyhow::Error>(heights)
     };
 
+    let classes = match &args.classes {
+        Some(path) => Some(class_codes(path, &reference, &inside)?),
+        None => None,
+    };
     let (coregistration, dsm_on_grid) = if args.coregister {
         let (cell_m, units_per_metre) = metric_cell(&reference)?;
         let found = NuthKaab::default()
@@ -219,8 +223,8 @@ pub fn run(args: CompareArgs) -> Result<()> {
         |i| inside[i],
         &args.within,
     );
-    let classes = match &args.classes {
-        Some(path) => per_class(path, &reference, &dsm_on_grid, &inside, &args.within)?,
+    let classes = match &classes {
+        Some(c) => per_class(c, &reference, &dsm_on_grid, &inside, &args.within),
         None => Vec::new(),
     };
     if let Some(path) = &args.diff {
@@ -491,13 +495,14 @@ fn metric_cell(reference: &GeoRaster) -> Result<(f64, f64)> {
     Ok((gt[1] / units_per_metre, units_per_metre))
 }
 
-fn per_class(
-    path: &Path,
-    reference: &GeoRaster,
-    dsm_on_grid: &Image<f32>,
-    inside: &[bool],
-    within: &[f64],
-) -> Result<Vec<ClassComparison>> {
+/// Class codes on the reference's grid (nearest), NaN where the classes raster has none;
+/// and which codes occur over the compared cells.
+struct ClassCodes {
+    codes: Image<f32>,
+    present: Vec<u8>,
+}
+
+fn class_codes(path: &Path, reference: &GeoRaster, inside: &[bool]) -> Result<ClassCodes> {
     let classes = read_input(path, "classes raster")?.raster;
     let codes = sample_onto(&classes, reference, (0.0, 0.0), ResamplingArg::Nearest)?;
     if let Some(bad) = codes
@@ -510,31 +515,49 @@ fn per_class(
             path.display()
         );
     }
-    let mut present = [false; 256];
+    let mut seen = [false; 256];
     for (c, &i) in codes.data.iter().zip(inside) {
         if c.is_finite() && i {
-            present[*c as usize] = true;
+            seen[*c as usize] = true;
         }
     }
-    if !present.iter().any(|&p| p) {
+    let present: Vec<u8> = (0u8..=255).filter(|&c| seen[c as usize]).collect();
+    if present.is_empty() {
         bail!(
             "classes raster '{}' has no class over the compared cells",
             path.display()
         );
     }
-    Ok((0u8..=255)
-        .filter(|&code| present[code as usize])
-        .map(|code| ClassComparison {
+    Ok(ClassCodes { codes, present })
+}
+
+impl ClassCodes {
+    fn is(&self, i: usize, code: u8) -> bool {
+        self.codes.data[i] == code as f32
+    }
+}
+
+fn per_class(
+    classes: &ClassCodes,
+    reference: &GeoRaster,
+    dsm_on_grid: &Image<f32>,
+    inside: &[bool],
+    within: &[f64],
+) -> Vec<ClassComparison> {
+    classes
+        .present
+        .iter()
+        .map(|&code| ClassComparison {
             code,
             name: las_class_name(code),
             comparison: compare(
                 &dsm_on_grid.data,
                 &reference.heights.data,
-                |i| inside[i] && codes.data[i] == code as f32,
+                |i| inside[i] && classes.is(i, code),
                 within,
             ),
         })
-        .collect())
+        .collect()
 }
 
 fn write_differences(path: &Path, dsm_on_grid: &Image<f32>, reference: &GeoRaster) -> Result<()> {
