@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use engine::compare::{compare, las_class_name, Comparison, Coregistration, NuthKaab};
@@ -382,12 +383,8 @@ fn geoid_height_of_zero(reference: &GeoRaster) -> Result<Image<f32>> {
         return Ok(zeros);
     }
     // Cells not square: the undulation at every cell centre.
-    let mut points = cell_centres(reference, (0.0, 0.0));
-    with_transform(&reference.crs, "EPSG:4326", |t| {
-        apply_many(t, &mut points);
-        Ok(())
-    })?;
-    let (lon, lat): (Vec<f64>, Vec<f64>) = points.into_iter().unzip();
+    let lonlat = map_centres(reference, "EPSG:4326", (0.0, 0.0), |p| p)?;
+    let (lon, lat): (Vec<f64>, Vec<f64>) = lonlat.into_iter().unzip();
     let n = Geoid::with_egm96(|g| g.undulation_m(&lon, &lat))
         .and_then(|r| r)
         .context("converting between ellipsoidal and EGM96 heights")?;
@@ -395,33 +392,39 @@ fn geoid_height_of_zero(reference: &GeoRaster) -> Result<Image<f32>> {
     Ok(zeros)
 }
 
-/// The reference's cell centres, moved by `shift` (CRS units, east and north).
-fn cell_centres(reference: &GeoRaster, shift: (f64, f64)) -> Vec<(f64, f64)> {
+/// Rows of the reference's grid reprojected at once: a block's points in memory, not the
+/// whole grid's.
+const ROWS_PER_BLOCK: usize = 64;
+
+/// `f` of each of the reference's cell centres, moved by `shift` (CRS units, east and
+/// north) and reprojected into `to_crs` (NaN where PROJ cannot), row by row.
+fn map_centres<T: Send>(
+    reference: &GeoRaster,
+    to_crs: &str,
+    shift: (f64, f64),
+    f: impl Fn((f64, f64)) -> T + Sync,
+) -> Result<Vec<T>> {
     let gt = &reference.geo_transform;
     let (w, h) = (reference.heights.width, reference.heights.height);
-    let mut points = Vec::with_capacity(w * h);
-    for row in 0..h {
-        let y = gt[3] + (row as f64 + 0.5) * gt[5] + shift.1;
-        for col in 0..w {
-            points.push((gt[0] + (col as f64 + 0.5) * gt[1] + shift.0, y));
-        }
-    }
-    points
-}
-
-/// Where the reference's cell centres fall in `source`'s CRS.
-fn centres_in(
-    source: &GeoRaster,
-    reference: &GeoRaster,
-    shift: (f64, f64),
-) -> Result<Vec<(f64, f64)>> {
-    let mut points = cell_centres(reference, shift);
-    with_transform(&reference.crs, &source.crs, |t| {
-        apply_many(t, &mut points);
-        Ok(())
-    })
-    .context("reprojecting the reference's grid")?;
-    Ok(points)
+    let blocks: Vec<usize> = (0..h).step_by(ROWS_PER_BLOCK).collect();
+    let mapped = blocks
+        .into_par_iter()
+        .map(|first_row| {
+            let rows = first_row..(first_row + ROWS_PER_BLOCK).min(h);
+            let mut points = Vec::with_capacity(rows.len() * w);
+            for row in rows {
+                let y = gt[3] + (row as f64 + 0.5) * gt[5] + shift.1;
+                points.extend((0..w).map(|col| (gt[0] + (col as f64 + 0.5) * gt[1] + shift.0, y)));
+            }
+            with_transform(&reference.crs, to_crs, |t| {
+                apply_many(t, &mut points);
+                Ok(())
+            })?;
+            Ok(points.into_iter().map(&f).collect::<Vec<T>>())
+        })
+        .collect::<Result<Vec<Vec<T>>, engine::gis::GisError>>()
+        .context("reprojecting the reference's grid")?;
+    Ok(mapped.into_iter().flatten().collect())
 }
 
 /// `source` sampled at the reference's cell centres moved by `shift` (NaN without data).
@@ -431,17 +434,13 @@ fn sample_onto(
     shift: (f64, f64),
     resampling: ResamplingArg,
 ) -> Result<Image<f32>> {
-    let points = centres_in(source, reference, shift)?;
-    let data = points
-        .iter()
-        .map(|&(x, y)| {
-            let value = match resampling {
-                ResamplingArg::Bilinear => source.sample(x, y),
-                ResamplingArg::Nearest => sample_nearest(source, x, y),
-            };
-            value.unwrap_or(f32::NAN)
-        })
-        .collect();
+    let data = map_centres(reference, &source.crs, shift, |(x, y)| {
+        let value = match resampling {
+            ResamplingArg::Bilinear => source.sample(x, y),
+            ResamplingArg::Nearest => sample_nearest(source, x, y),
+        };
+        value.unwrap_or(f32::NAN)
+    })?;
     Image::from_vec(reference.heights.width, reference.heights.height, data)
         .context("sampling onto the reference's grid")
 }
@@ -463,11 +462,9 @@ fn cell_of(raster: &GeoRaster, x: f64, y: f64) -> Option<(usize, usize)> {
 
 /// Which of the reference's cells have their centre inside the DSM's extent.
 fn footprint(dsm: &GeoRaster, reference: &GeoRaster) -> Result<Vec<bool>> {
-    let points = centres_in(dsm, reference, (0.0, 0.0))?;
-    Ok(points
-        .iter()
-        .map(|&(x, y)| x.is_finite() && y.is_finite() && cell_of(dsm, x, y).is_some())
-        .collect())
+    map_centres(reference, &dsm.crs, (0.0, 0.0), |(x, y)| {
+        x.is_finite() && y.is_finite() && cell_of(dsm, x, y).is_some()
+    })
 }
 
 /// The reference's cell size in ground metres and its CRS units per metre, for the
