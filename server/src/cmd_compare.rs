@@ -30,7 +30,8 @@ use crate::cmd_ortho::{same_file, DsmHeightsArg, ResamplingArg};
 /// deviation, NMAD, RMSE), percentiles of |Δh| (LE90 is the 90th), and the shares of cells
 /// within tolerances, of the cells both have (accuracy) and of the reference's cells
 /// (completeness: a cell the DSM leaves empty counts as a miss). Only the reference's cells
-/// inside the DSM's extent count.
+/// inside the DSM's extent count, and only the overlap of the two rasters is read, so a
+/// large reference (a LiDAR mosaic, a VRT) may lie around a small DSM or the other way.
 ///
 /// With `--classes` (a raster of class codes, e.g. ASPRS LAS classes of a LiDAR survey, or
 /// `dsmtiles sim`'s truth_class.tif) the figures are also given per class. With
@@ -80,8 +81,9 @@ pub struct CompareArgs {
     #[arg(long, value_enum, default_value_t = DsmHeightsArg::Auto)]
     pub reference_heights: DsmHeightsArg,
 
-    /// Write the differences DSM − reference (after co-registration) on the reference's
-    /// grid here (Cloud Optimized GeoTIFF, Float32, NaN where either has no height).
+    /// Write the differences DSM − reference (after co-registration) here, on the
+    /// reference's grid over the overlap (Cloud Optimized GeoTIFF, Float32, NaN where
+    /// either has no height).
     #[arg(long, value_name = "FILE")]
     pub diff: Option<PathBuf>,
 
@@ -93,11 +95,20 @@ pub struct CompareArgs {
 /// Larger references are refused: the comparison holds a few copies of the grid.
 const MAX_CELLS: usize = 64 * 1024 * 1024;
 
-/// A raster as read, with its horizontal CRS and the height reference its file states.
-struct Input {
-    raster: GeoRaster,
+/// A raster's georeferencing and stated height reference, before any cell is read.
+struct Header {
+    path: PathBuf,
+    what: &'static str,
+    geo_transform: [f64; 6],
+    size: (usize, usize),
+    /// Horizontal CRS (a compound CRS's horizontal part).
+    crs: String,
     stated_heights: Option<HeightReference>,
 }
+
+/// Cells of the DSM read beyond the reference's extent: room for the co-registration's
+/// shifts and the bilinear neighbours.
+const DSM_MARGIN_CELLS: usize = 32;
 
 #[derive(Serialize)]
 struct Report {
@@ -157,8 +168,8 @@ pub fn run(args: CompareArgs) -> Result<()> {
             bail!("--report and --diff name the same file");
         }
     }
-    let reference = read_input(&args.reference, "reference")?;
-    let dsm = read_input(&args.dsm, "DSM")?;
+    let reference = Header::open(&args.reference, "reference")?;
+    let dsm = Header::open(&args.dsm, "DSM")?;
     let heights = height_references(
         (&args.dsm, dsm.stated_heights, args.dsm_heights),
         (
@@ -167,8 +178,28 @@ pub fn run(args: CompareArgs) -> Result<()> {
             args.reference_heights,
         ),
     );
-    let reference = reference.raster;
-    let dsm = dsm.raster;
+    // Only what overlaps is read: a large LiDAR reference around a small DSM, or a large
+    // DSM around a small survey.
+    let no_overlap = || {
+        anyhow::anyhow!(
+            "the DSM '{}' and the reference '{}' do not overlap",
+            args.dsm.display(),
+            args.reference.display()
+        )
+    };
+    let reference_window = reference
+        .window_over(&dsm, dsm.whole(), 0)?
+        .ok_or_else(no_overlap)?;
+    let dsm_window = dsm
+        .window_over(&reference, reference_window, DSM_MARGIN_CELLS)?
+        .ok_or_else(no_overlap)?;
+    let classes_header = match &args.classes {
+        Some(path) => Some(Header::open(path, "classes raster")?),
+        None => None,
+    };
+    let reference_header = reference;
+    let reference = reference_header.read(reference_window)?;
+    let dsm = dsm.read(dsm_window)?;
     let correction = match heights {
         Some((dsm_heights, reference_heights)) => {
             height_correction(&reference, dsm_heights, reference_heights)?
@@ -194,8 +225,11 @@ pub fn run(args: CompareArgs) -> Result<()> {
         Ok::<_, anyhow::Error>(heights)
     };
 
-    let classes = match &args.classes {
-        Some(path) => Some(class_codes(path, &reference, &inside)?),
+    let classes = match &classes_header {
+        Some(header) => {
+            let window = header.window_over(&reference_header, reference_window, 1)?;
+            Some(class_codes(header, window, &reference, &inside)?)
+        }
         None => None,
     };
     let (coregistration, dsm_on_grid) = if args.coregister {
@@ -277,29 +311,107 @@ fn check_tolerances(within: &[f64]) -> Result<()> {
     Ok(())
 }
 
-fn read_input(path: &Path, what: &str) -> Result<Input> {
-    let ds = open_raster(path)
-        .map_err(|e| anyhow::anyhow!("cannot read {what} '{}': {e}", path.display()))?;
-    let (w, h) = ds.raster_size();
-    if w * h > MAX_CELLS {
-        bail!(
-            "{what} '{}': {w}×{h} cells, more than the {MAX_CELLS} this command compares at \
-             once; cut it with gdal_translate -projwin",
-            path.display()
-        );
+impl Header {
+    fn open(path: &Path, what: &'static str) -> Result<Self> {
+        let shown = path.display();
+        let ds =
+            open_raster(path).map_err(|e| anyhow::anyhow!("cannot read {what} '{shown}': {e}"))?;
+        let geo_transform = ds
+            .geo_transform()
+            .map_err(|e| anyhow::anyhow!("{what} '{shown}' has no georeferencing ({e})"))?;
+        let gt = geo_transform;
+        if gt[2] != 0.0 || gt[4] != 0.0 || gt[1] <= 0.0 || gt[5] >= 0.0 {
+            bail!("{what} '{shown}' is rotated or not north-up: gdalwarp it to a north-up grid");
+        }
+        let stated_heights =
+            raster_height_reference(&ds).map_err(|e| anyhow::anyhow!("{what} '{shown}': {e}"))?;
+        let srs = ds
+            .spatial_ref()
+            .map_err(|e| anyhow::anyhow!("{what} '{shown}' has no CRS ({e})"))?;
+        let crs = horizontal_crs(&srs).map_err(|e| anyhow::anyhow!("{what} '{shown}': {e}"))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            what,
+            geo_transform,
+            size: ds.raster_size(),
+            crs,
+            stated_heights,
+        })
     }
-    let stated_heights = raster_height_reference(&ds)
-        .map_err(|e| anyhow::anyhow!("{what} '{}': {e}", path.display()))?;
-    let mut raster = GeoRaster::open(path).with_context(|| format!("reading the {what}"))?;
-    let srs = ds
-        .spatial_ref()
-        .map_err(|e| anyhow::anyhow!("{what} '{}' has no CRS ({e})", path.display()))?;
-    raster.crs =
-        horizontal_crs(&srs).map_err(|e| anyhow::anyhow!("{what} '{}': {e}", path.display()))?;
-    Ok(Input {
-        raster,
-        stated_heights,
-    })
+
+    fn whole(&self) -> [usize; 4] {
+        [0, 0, self.size.0, self.size.1]
+    }
+
+    /// This raster's cells `[col, row, width, height]` under `other`'s cells `window`,
+    /// widened by `margin` cells; `None` where they do not overlap.
+    fn window_over(
+        &self,
+        other: &Header,
+        window: [usize; 4],
+        margin: usize,
+    ) -> Result<Option<[usize; 4]>> {
+        const STEPS: usize = 16;
+        let [col, row, w, h] = window.map(|v| v as f64);
+        let g = &other.geo_transform;
+        let mut edge = Vec::with_capacity(4 * (STEPS + 1));
+        for i in 0..=STEPS {
+            let f = i as f64 / STEPS as f64;
+            for (c, r) in [(f * w, 0.0), (f * w, h), (0.0, f * h), (w, f * h)] {
+                edge.push((g[0] + (col + c) * g[1], g[3] + (row + r) * g[5]));
+            }
+        }
+        with_transform(&other.crs, &self.crs, |t| {
+            apply_many(t, &mut edge);
+            Ok(())
+        })
+        .with_context(|| format!("locating the {} in the {}'s CRS", other.what, self.what))?;
+        let gt = &self.geo_transform;
+        let cells: Vec<(f64, f64)> = edge
+            .iter()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .map(|&(x, y)| ((x - gt[0]) / gt[1], (y - gt[3]) / gt[5]))
+            .collect();
+        if cells.is_empty() {
+            return Ok(None);
+        }
+        let fold = |pick: fn(&(f64, f64)) -> f64, f: fn(f64, f64) -> f64, init: f64| {
+            cells.iter().map(pick).fold(init, f)
+        };
+        let margin = margin as f64;
+        let (w_max, h_max) = (self.size.0 as f64, self.size.1 as f64);
+        let c0 = (fold(|p| p.0, f64::min, f64::MAX).floor() - margin).clamp(0.0, w_max);
+        let c1 = (fold(|p| p.0, f64::max, f64::MIN).ceil() + margin).clamp(0.0, w_max);
+        let r0 = (fold(|p| p.1, f64::min, f64::MAX).floor() - margin).clamp(0.0, h_max);
+        let r1 = (fold(|p| p.1, f64::max, f64::MIN).ceil() + margin).clamp(0.0, h_max);
+        if c1 <= c0 || r1 <= r0 {
+            return Ok(None);
+        }
+        Ok(Some([
+            c0 as usize,
+            r0 as usize,
+            (c1 - c0) as usize,
+            (r1 - r0) as usize,
+        ]))
+    }
+
+    /// The cells of `window`, NaN where the file has nodata.
+    fn read(&self, window: [usize; 4]) -> Result<GeoRaster> {
+        let [_, _, w, h] = window;
+        if w * h > MAX_CELLS {
+            bail!(
+                "{} '{}': the {w}×{h} cells over the other raster are more than the \
+                 {MAX_CELLS} this command compares at once; cut both with gdal_translate \
+                 -projwin",
+                self.what,
+                self.path.display()
+            );
+        }
+        let mut raster = GeoRaster::open_window(&self.path, Some(window))
+            .with_context(|| format!("reading the {}", self.what))?;
+        raster.crs = self.crs.clone();
+        Ok(raster)
+    }
 }
 
 /// Each side's height reference: as asked, else as its file states, else as the other
@@ -499,8 +611,20 @@ struct ClassCodes {
     present: Vec<u8>,
 }
 
-fn class_codes(path: &Path, reference: &GeoRaster, inside: &[bool]) -> Result<ClassCodes> {
-    let classes = read_input(path, "classes raster")?.raster;
+fn class_codes(
+    header: &Header,
+    window: Option<[usize; 4]>,
+    reference: &GeoRaster,
+    inside: &[bool],
+) -> Result<ClassCodes> {
+    let path = &header.path;
+    let no_class = || {
+        anyhow::anyhow!(
+            "classes raster '{}' has no class over the compared cells",
+            path.display()
+        )
+    };
+    let classes = header.read(window.ok_or_else(no_class)?)?;
     let codes = sample_onto(&classes, reference, (0.0, 0.0), ResamplingArg::Nearest)?;
     if let Some(bad) = codes
         .data
@@ -520,10 +644,7 @@ fn class_codes(path: &Path, reference: &GeoRaster, inside: &[bool]) -> Result<Cl
     }
     let present: Vec<u8> = (0u8..=255).filter(|&c| seen[c as usize]).collect();
     if present.is_empty() {
-        bail!(
-            "classes raster '{}' has no class over the compared cells",
-            path.display()
-        );
+        return Err(no_class());
     }
     Ok(ClassCodes { codes, present })
 }

@@ -393,3 +393,38 @@ fn pleiades_relief_gives_the_shift_exactly() {
         assert!((found - expected).abs() < 0.01, "{key}: {found} in {c:#}");
     }
 }
+
+/// A DSM over part of the reference, and a reference over part of the DSM: the overlap is
+/// compared (only it is read), cell for cell.
+#[test]
+fn the_overlap_of_a_larger_raster_is_compared() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path());
+    let truth_path = scene.join("truth_dsm.tif");
+    let truth = read(&truth_path);
+    let part = dir.path().join("part.tif");
+    let status = Command::new("gdal_translate")
+        .args(["-q", "-srcwin", "50", "60", "100", "80"])
+        .arg(&truth_path)
+        .arg(&part)
+        .status()
+        .expect("running gdal_translate");
+    assert!(status.success());
+    let width = truth.size.0;
+    let in_part = (0..truth.values.len())
+        .filter(|&i| (50..150).contains(&(i % width)) && (60..140).contains(&(i / width)))
+        .filter(|&i| truth.values[i].is_finite())
+        .count();
+    assert!(in_part > 7000, "{in_part}");
+    let (part_arg, truth_arg) = (str_arg(&part), str_arg(&truth_path));
+    for (dsm, reference) in [(&part_arg, &truth_arg), (&truth_arg, &part_arg)] {
+        let r = report(&[dsm, reference]);
+        assert_eq!(
+            number(&r, "/all/reference_cells") as usize,
+            in_part,
+            "{r:#}"
+        );
+        assert_eq!(number(&r, "/all/common_cells") as usize, in_part);
+        assert_eq!(number(&r, "/all/difference/abs_p99_m"), 0.0);
+    }
+}

@@ -45,6 +45,12 @@ pub const MAX_IN_MEMORY_PIXELS: usize = 400_000_000;
 impl GeoRaster {
     /// Reads band 1 of a raster; its nodata value (and non-finite values) become NaN.
     pub fn open(path: &Path) -> Result<Self, RasterError> {
+        Self::open_window(path, None)
+    }
+
+    /// [`GeoRaster::open`] of the cells `[col, row, width, height]` only (clipped to the
+    /// raster), the geotransform moved to the window's corner; the whole raster for `None`.
+    pub fn open_window(path: &Path, window: Option<[usize; 4]>) -> Result<Self, RasterError> {
         let shown = path.display().to_string();
         let invalid = |message: String| RasterError::Invalid {
             path: shown.clone(),
@@ -71,7 +77,18 @@ impl GeoRaster {
                 .to_wkt()
                 .map_err(|e| invalid(format!("CRS has no WKT ({e})")))?,
         };
-        let (width, height) = ds.raster_size();
+        let (full_width, full_height) = ds.raster_size();
+        let [col, row, width, height] = window.unwrap_or([0, 0, full_width, full_height]);
+        let (col, row) = (col.min(full_width), row.min(full_height));
+        let (width, height) = (width.min(full_width - col), height.min(full_height - row));
+        let gt = [
+            gt[0] + col as f64 * gt[1],
+            gt[1],
+            0.0,
+            gt[3] + row as f64 * gt[5],
+            0.0,
+            gt[5],
+        ];
         if width * height > MAX_IN_MEMORY_PIXELS {
             return Err(invalid(format!(
                 "{width}×{height} pixels exceed the in-memory limit of {MAX_IN_MEMORY_PIXELS}"
@@ -82,7 +99,12 @@ impl GeoRaster {
             .map_err(|e| invalid(format!("no band 1 ({e})")))?;
         let nodata = band.no_data_value();
         let buffer = band
-            .read_band_as::<f32>()
+            .read_as::<f32>(
+                (col as isize, row as isize),
+                (width, height),
+                (width, height),
+                None,
+            )
             .map_err(|e| invalid(format!("reading band 1: {e}")))?;
         let (_, mut data) = buffer.into_shape_and_vec();
         for v in &mut data {
