@@ -699,7 +699,7 @@ fn print_table(report: &Report) -> std::io::Result<()> {
     writeln!(out, "DSM        {}", report.dsm)?;
     writeln!(
         out,
-        "reference  {} ({} × {} cells, {})",
+        "reference  {} ({} × {} cells over the overlap, {})",
         report.reference, g.width, g.height, g.crs
     )?;
     let h = &report.heights;
