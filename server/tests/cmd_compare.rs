@@ -2,60 +2,11 @@
 //! and on rasters GDAL made from it, its figures checked against an independent
 //! computation from the rasters as GDAL reads them.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-use gdal::Metadata;
-
 mod common;
-use common::{dsmtiles, pleiades_data, succeed};
-
-fn simulate(dir: &Path) -> PathBuf {
-    let scene = dir.join("scene");
-    let scene_arg = scene.display().to_string();
-    succeed(&[
-        "sim", "--out", &scene_arg, "--seed", "5", "--views", "3", "--size", "256", "--gsd", "1",
-    ]);
-    scene
-}
-
-struct Raster {
-    values: Vec<f32>,
-    size: (usize, usize),
-    geotransform: [f64; 6],
-    srs_wkt: String,
-    description: String,
-    unit: String,
-}
-
-fn read(path: &Path) -> Raster {
-    let ds = gdal::Dataset::open(path).unwrap();
-    let size = ds.raster_size();
-    let band = ds.rasterband(1).unwrap();
-    let nodata = band.no_data_value();
-    let values = band
-        .read_as::<f32>((0, 0), size, size, None)
-        .unwrap()
-        .into_shape_and_vec()
-        .1
-        .into_iter()
-        .map(|v| {
-            if Some(v as f64) == nodata {
-                f32::NAN
-            } else {
-                v
-            }
-        })
-        .collect();
-    Raster {
-        values,
-        size,
-        geotransform: ds.geo_transform().unwrap(),
-        srs_wkt: ds.spatial_ref().unwrap().to_wkt().unwrap(),
-        description: band.description().unwrap_or_default(),
-        unit: band.unit(),
-    }
-}
+use common::{dsmtiles, pleiades_data, read, small_city, Raster};
 
 /// A GeoTIFF of `values` on `like`'s grid moved by (`east`, `north`) in its CRS units.
 fn write_like(like: &Raster, values: &[f32], east: f64, north: f64, path: &Path) {
@@ -113,7 +64,7 @@ fn str_arg(p: &Path) -> String {
 #[test]
 fn figures_equal_an_independent_computation() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate(dir.path());
+    let scene = small_city(dir.path());
     let truth_path = scene.join("truth_dsm.tif");
     let truth = read(&truth_path);
     let classes = read(&scene.join("truth_class.tif")).values;
@@ -244,7 +195,7 @@ fn figures_equal_an_independent_computation() {
 #[test]
 fn coregistration_finds_a_known_shift() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate(dir.path());
+    let scene = small_city(dir.path());
     let truth_path = scene.join("truth_dsm.tif");
     let truth = read(&truth_path);
     let raised: Vec<f32> = truth.values.iter().map(|v| v + 0.5).collect();
@@ -287,7 +238,7 @@ fn coregistration_finds_a_known_shift() {
 #[test]
 fn geoid_heights_and_other_crs_are_brought_to_the_reference() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate(dir.path());
+    let scene = small_city(dir.path());
     let truth_path = scene.join("truth_dsm.tif");
     let truth_arg = str_arg(&truth_path);
     let gdalwarp = |args: &[&str], out: &Path| {
@@ -339,7 +290,7 @@ fn geoid_heights_and_other_crs_are_brought_to_the_reference() {
 #[test]
 fn bad_input_is_named_and_nothing_is_written() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate(dir.path());
+    let scene = small_city(dir.path());
     let truth_path = scene.join("truth_dsm.tif");
     let truth = read(&truth_path);
     let t = str_arg(&truth_path);
@@ -399,7 +350,7 @@ fn pleiades_relief_gives_the_shift_exactly() {
 #[test]
 fn the_overlap_of_a_larger_raster_is_compared() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate(dir.path());
+    let scene = small_city(dir.path());
     let truth_path = scene.join("truth_dsm.tif");
     let truth = read(&truth_path);
     let part = dir.path().join("part.tif");

@@ -1,54 +1,10 @@
 //! `dsmtiles dtm` as a user runs it: the real binary on a synthetic scene's exact DSM,
 //! checked against the scene's exact terrain with GDAL.
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use gdal::Metadata;
-
 mod common;
-use common::{dsmtiles, succeed};
-
-fn simulate(dir: &Path) -> PathBuf {
-    let scene = dir.join("scene");
-    let scene_arg = scene.display().to_string();
-    succeed(
-        &["sim", "--out", &scene_arg, "--seed", "5", "--views", "3"]
-            .iter()
-            .chain(&["--size", "256", "--gsd", "1"])
-            .copied()
-            .collect::<Vec<_>>(),
-    );
-    scene
-}
-
-struct Raster {
-    values: Vec<f32>,
-    size: (usize, usize),
-    geotransform: [f64; 6],
-    srs_wkt: String,
-    description: String,
-    unit: String,
-}
-
-fn read(path: &Path) -> Raster {
-    let ds = gdal::Dataset::open(path).unwrap();
-    let size = ds.raster_size();
-    let band = ds.rasterband(1).unwrap();
-    let values = band
-        .read_as::<f32>((0, 0), size, size, None)
-        .unwrap()
-        .into_shape_and_vec()
-        .1;
-    Raster {
-        values,
-        size,
-        geotransform: ds.geo_transform().unwrap(),
-        srs_wkt: ds.spatial_ref().unwrap().to_wkt().unwrap(),
-        description: band.description().unwrap_or_default(),
-        unit: band.unit(),
-    }
-}
+use common::{dsmtiles, read, small_city, succeed};
 
 /// Median |error| and share within 1 m of `ours` against `truth` on the cells `select`s.
 fn errors(ours: &[f32], truth: &[f32], select: impl Fn(usize) -> bool) -> (f32, f64) {
@@ -68,7 +24,7 @@ fn errors(ours: &[f32], truth: &[f32], select: impl Fn(usize) -> bool) -> (f32, 
 #[test]
 fn terrain_and_heights_of_a_synthetic_city() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate(dir.path());
+    let scene = small_city(dir.path());
     let (dtm, ndsm) = (dir.path().join("dtm.tif"), dir.path().join("ndsm.tif"));
     let dsm_arg = scene.join("truth_dsm.tif").display().to_string();
     let (dtm_arg, ndsm_arg) = (dtm.display().to_string(), ndsm.display().to_string());
@@ -192,7 +148,7 @@ fn terrain_and_heights_of_a_synthetic_city() {
 #[test]
 fn bad_input_is_named_and_leaves_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = simulate(dir.path());
+    let scene = small_city(dir.path());
     let out_dir = dir.path().join("out");
     std::fs::create_dir(&out_dir).unwrap();
     let out = out_dir.join("dtm.tif").display().to_string();

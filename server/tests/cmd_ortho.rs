@@ -8,7 +8,7 @@ use std::process::Command;
 use gdal::Metadata;
 
 mod common;
-use common::{dsmtiles, pleiades_data, succeed};
+use common::{dsmtiles, pleiades_data, read, succeed, Raster};
 
 fn fail(args: &[&str]) -> String {
     let out = dsmtiles(args);
@@ -39,39 +39,6 @@ fn simulate(dir: &Path) -> PathBuf {
         "--same-pass",
     ]);
     scene
-}
-
-struct Raster {
-    values: Vec<f32>,
-    size: (usize, usize),
-    geotransform: [f64; 6],
-    srs_wkt: String,
-    dataset: gdal::Dataset,
-}
-
-fn read(path: &Path) -> Raster {
-    let dataset = gdal::Dataset::open(path).unwrap();
-    let size = dataset.raster_size();
-    let band = dataset.rasterband(1).unwrap();
-    let mut values = band
-        .read_as::<f32>((0, 0), size, size, None)
-        .unwrap()
-        .into_shape_and_vec()
-        .1;
-    if let Some(nodata) = band.no_data_value().filter(|v| !v.is_nan()) {
-        for v in &mut values {
-            if *v as f64 == nodata {
-                *v = f32::NAN;
-            }
-        }
-    }
-    Raster {
-        values,
-        size,
-        geotransform: dataset.geo_transform().unwrap(),
-        srs_wkt: dataset.spatial_ref().unwrap().to_wkt().unwrap(),
-        dataset,
-    }
 }
 
 /// GDAL's orthorectification of `image` on `dsm`'s grid: exact transformer, bilinear.
