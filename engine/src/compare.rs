@@ -441,7 +441,7 @@ impl NuthKaab {
         }
         let needed = MIN_CELLS_PER_SECTOR * MIN_SECTORS;
         let solution = (used_sectors >= MIN_SECTORS)
-            .then(|| solve_3x3(normal, rhs))
+            .then(|| crate::rectify::solve3(normal, rhs))
             .flatten();
         match solution {
             Some([east_m, north_m, _]) if cells >= needed => Ok(StepFit {
@@ -478,28 +478,6 @@ fn differences(
         .filter(|&(i, (d, r))| select(i) && d.is_finite() && r.is_finite())
         .map(|(_, (&d, &r))| d as f64 - r as f64)
         .collect()
-}
-
-/// Cramer's rule; `None` for a singular system.
-fn solve_3x3(m: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
-    let det = |m: &[[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
-    let d = det(&m);
-    if d.abs() < 1e-12 {
-        return None;
-    }
-    let mut x = [0.0; 3];
-    for (k, value) in x.iter_mut().enumerate() {
-        let mut replaced = m;
-        for row in 0..3 {
-            replaced[row][k] = b[row];
-        }
-        *value = det(&replaced) / d;
-    }
-    Some(x)
 }
 
 #[cfg(test)]
