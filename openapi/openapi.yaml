@@ -212,6 +212,70 @@ paths:
                 type: array
                 items:
                   $ref: '#/components/schemas/LayerInfo'
+  /layers/{layer}/compare:
+    post:
+      tags:
+      - crate::comparison
+      summary: |-
+        Compares a layer's heights with a reference layer's inside a GeoJSON Polygon or
+        MultiPolygon.
+      operationId: compare_layers
+      parameters:
+      - name: layer
+        in: path
+        description: Layer name
+        required: true
+        schema:
+          type: string
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CompareRequest'
+        required: true
+      responses:
+        '200':
+          description: The differences' figures
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/LayerComparison'
+        '400':
+          description: Malformed JSON
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown layer or reference
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The area needs too many tiles
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: Body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid geometry, zoom or tolerances
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Compute queue full
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /layers/{layer}/contours:
     get:
       tags:
@@ -2840,6 +2904,74 @@ components:
           format: int32
           description: Zoom of the tiles used.
           minimum: 0
+    CompareRequest:
+      type: object
+      description: A request to compare a layer with a reference layer inside an area.
+      required:
+      - reference
+      - geometry
+      properties:
+        geometry:
+          $ref: '#/components/schemas/AreaGeometry'
+        reference:
+          type: string
+          description: The layer whose heights are the reference (e.g. a LiDAR DSM's).
+        within_m:
+          type:
+          - array
+          - 'null'
+          items:
+            type: number
+            format: double
+          description: Tolerances (m) for the shares of cells within them; default 0.5, 1 and 2 m.
+          maxItems: 16
+          minItems: 1
+        zoom:
+          type:
+          - integer
+          - 'null'
+          format: int32
+          description: |-
+            Zoom of the tiles whose pixels are the cells; default the finest both layers serve
+            with at most 64 tiles over the area.
+          maximum: 30
+          minimum: 0
+      additionalProperties: false
+    Comparison:
+      type: object
+      description: How a DSM compares with the reference over a set of cells of the reference's grid.
+      required:
+      - reference_cells
+      - dsm_cells
+      - common_cells
+      - valid_ratio
+      - tolerances
+      properties:
+        common_cells:
+          type: integer
+          description: 'Cells where both have one: what the differences are computed on.'
+          minimum: 0
+        difference:
+          oneOf:
+          - type: 'null'
+          - $ref: '#/components/schemas/DifferenceStats'
+            description: '`None` without common cells.'
+        dsm_cells:
+          type: integer
+          description: Cells where the DSM has a height.
+          minimum: 0
+        reference_cells:
+          type: integer
+          description: Cells where the reference has a height.
+          minimum: 0
+        tolerances:
+          type: array
+          items:
+            $ref: '#/components/schemas/Tolerance'
+        valid_ratio:
+          type: number
+          format: double
+          description: '`dsm_cells / reference_cells`.'
     ContourCollection:
       type: object
       description: A GeoJSON FeatureCollection of contour lines, with what they were drawn from.
@@ -2905,6 +3037,56 @@ components:
           type: number
           format: double
           description: The line's height (m).
+    DifferenceStats:
+      type: object
+      description: Statistics of the signed differences DSM − reference (m) over a set of cells.
+      required:
+      - mean_m
+      - median_m
+      - std_m
+      - rmse_m
+      - nmad_m
+      - min_m
+      - max_m
+      - abs_median_m
+      - abs_p90_m
+      - abs_p95_m
+      - abs_p99_m
+      properties:
+        abs_median_m:
+          type: number
+          format: double
+        abs_p90_m:
+          type: number
+          format: double
+        abs_p95_m:
+          type: number
+          format: double
+        abs_p99_m:
+          type: number
+          format: double
+        max_m:
+          type: number
+          format: double
+        mean_m:
+          type: number
+          format: double
+        median_m:
+          type: number
+          format: double
+        min_m:
+          type: number
+          format: double
+        nmad_m:
+          type: number
+          format: double
+          description: 'Normalised median absolute deviation: a spread that outliers do not inflate.'
+        rmse_m:
+          type: number
+          format: double
+        std_m:
+          type: number
+          format: double
     EmptyTile:
       type: string
       description: What to answer for a tile with no data.
@@ -3126,6 +3308,37 @@ components:
       - succeeded
       - failed
       - cancelled
+    LayerComparison:
+      type: object
+      description: The layer's heights against the reference's over the cells inside the area.
+      required:
+      - layer
+      - reference
+      - zoom
+      - cell_size_m
+      - cells
+      - comparison
+      properties:
+        cell_size_m:
+          type: number
+          format: double
+          description: Ground size of a cell at the area's centre (m).
+        cells:
+          type: integer
+          description: Cells whose centre is inside the area and inside both layers.
+          minimum: 0
+        comparison:
+          $ref: '#/components/schemas/Comparison'
+          description: Differences layer − reference over those cells.
+        layer:
+          type: string
+        reference:
+          type: string
+        zoom:
+          type: integer
+          format: int32
+          description: Zoom of the tiles used.
+          minimum: 0
     LayerInfo:
       type: object
       description: One served layer.
@@ -3552,6 +3765,27 @@ components:
       - confidence
       - contours
       - ortho
+    Tolerance:
+      type: object
+      description: The share of cells whose |difference| is below `within_m`.
+      required:
+      - within_m
+      - share_of_common
+      - share_of_reference
+      properties:
+        share_of_common:
+          type: number
+          format: double
+          description: Of the cells where both have a height.
+        share_of_reference:
+          type: number
+          format: double
+          description: |-
+            Of the reference's cells (the DSM's completeness at this tolerance: a cell the DSM
+            leaves empty counts as a miss).
+        within_m:
+          type: number
+          format: double
     VectorLayer:
       type: object
       description: A layer of vector tiles, as TileJSON 3.0.0 describes it.

@@ -15,6 +15,7 @@ const NMAD_SCALE: f64 = 1.4826;
 
 /// Statistics of the signed differences DSM − reference (m) over a set of cells.
 #[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
 pub struct DifferenceStats {
     pub mean_m: f64,
     pub median_m: f64,
@@ -32,6 +33,7 @@ pub struct DifferenceStats {
 
 /// The share of cells whose |difference| is below `within_m`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
 pub struct Tolerance {
     pub within_m: f64,
     /// Of the cells where both have a height.
@@ -43,6 +45,7 @@ pub struct Tolerance {
 
 /// How a DSM compares with the reference over a set of cells of the reference's grid.
 #[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "schema", derive(utoipa::ToSchema))]
 pub struct Comparison {
     /// Cells where the reference has a height.
     pub reference_cells: usize,

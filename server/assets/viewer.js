@@ -69,6 +69,10 @@ const ui = {
   exportProduct: document.getElementById("export-product"),
   area: document.getElementById("area"),
   areaSummary: document.getElementById("area-summary"),
+  compareReference: document.getElementById("compare-reference"),
+  areaCompare: document.getElementById("area-compare"),
+  comparison: document.getElementById("comparison"),
+  comparisonSummary: document.getElementById("comparison-summary"),
   profileCompute: document.getElementById("profile-compute"),
   profileClear: document.getElementById("profile-clear"),
   profile: document.getElementById("profile"),
@@ -758,6 +762,7 @@ canvas.addEventListener("pointerup", (event) => {
   } else if (drag && !drag.moved && areaMode) {
     areaVertices.push(mercatorToLonLat(...canvasToMercator(px, py)));
     ui.areaCompute.disabled = areaVertices.length < 3;
+    ui.areaCompare.disabled = areaVertices.length < 3;
     ui.areaExport.disabled = areaVertices.length < 3;
     scheduleDraw();
   } else if (drag && !drag.moved) {
@@ -865,9 +870,12 @@ ui.profileClear.addEventListener("click", () => {
   profileVertices = [];
   areaVertices = [];
   ui.areaCompute.disabled = true;
+  ui.areaCompare.disabled = true;
   ui.areaExport.disabled = true;
   ui.area.hidden = true;
   delete ui.area.dataset.state;
+  ui.comparison.hidden = true;
+  delete ui.comparison.dataset.state;
   ui.export.hidden = true;
   delete ui.export.dataset.state;
   ui.profileCompute.disabled = true;
@@ -879,6 +887,12 @@ ui.profileClear.addEventListener("click", () => {
 
 ui.profileCompute.addEventListener("click", computeProfile);
 ui.areaCompute.addEventListener("click", computeArea);
+ui.areaCompare.addEventListener("click", () =>
+  compareArea().catch((e) => {
+    ui.comparison.dataset.state = "failed";
+    ui.comparisonSummary.textContent = `compare failed: ${e.message}`;
+  }),
+);
 ui.areaExport.addEventListener("click", () => exportArea().catch((e) => showExport("failed", e.message)));
 
 /** The statistics API on the drawn area: the heights' summary inside it. */
@@ -991,6 +1005,56 @@ async function computeArea() {
         `cells ${stats.cell_size_m.toFixed(2)} m); heights ${m(stats.min_m)} to ${m(stats.max_m)}, ` +
         `mean ${m(stats.mean_m)} ± ${m(stats.std_m)}, median ${m(stats.median_m)}`;
   a.dataset.state = "ready";
+}
+
+/** The compare API on the drawn area: this layer's heights against the chosen reference
+ * layer's (bias, spread, |Δh| percentiles, shares within 0.5 / 1 / 2 m). */
+async function compareArea() {
+  const request = { reference: ui.compareReference.value, geometry: areaPolygon() };
+  const c = ui.comparison;
+  c.hidden = false;
+  c.dataset.state = "loading";
+  ui.comparisonSummary.textContent = "comparing…";
+  const response = await fetch(serviceUrl(`${layerPath}/compare`), {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify(request),
+  });
+  if (!response.ok) {
+    c.dataset.state = "failed";
+    ui.comparisonSummary.textContent = `compare failed: ${await problemDetail(response)}`;
+    return;
+  }
+  const result = await response.json();
+  const figures = result.comparison;
+  c.dataset.request = JSON.stringify(request);
+  c.dataset.result = JSON.stringify(result);
+  const d = figures.difference;
+  const m = (v) => `${v >= 0 ? "+" : ""}${v.toFixed(2)} m`;
+  const shares = figures.tolerances
+    .map((t) => `${(100 * t.share_of_reference).toFixed(1)} % within ${t.within_m} m`)
+    .join(", ");
+  ui.comparisonSummary.textContent =
+    d === null
+      ? `against ${result.reference}: no cell where both have a height (${result.cells} cells)`
+      : `against ${result.reference} (${figures.common_cells} of its ${figures.reference_cells} cells ` +
+        `also here, cells ${result.cell_size_m.toFixed(2)} m): median ${m(d.median_m)}, ` +
+        `NMAD ${d.nmad_m.toFixed(2)} m, RMSE ${d.rmse_m.toFixed(2)} m, ` +
+        `|Δh| median ${d.abs_median_m.toFixed(2)} m, 90 % ${d.abs_p90_m.toFixed(2)} m; ${shares}`;
+  c.dataset.state = "ready";
+}
+
+/** The other layers as references to compare with; the controls only where there are any. */
+function offerReferences(layers) {
+  const others = layers.filter((l) => l.name !== layerName);
+  for (const other of others) {
+    const option = document.createElement("option");
+    option.value = other.name;
+    option.textContent = `vs ${other.name}`;
+    ui.compareReference.append(option);
+  }
+  ui.compareReference.hidden = others.length === 0;
+  ui.areaCompare.hidden = others.length === 0;
 }
 
 /** Sample spacing: the layer's resolution, coarser where the line would pass the API's limit. */
@@ -1134,8 +1198,10 @@ async function loadSlopeLegend() {
 async function start() {
   const [response] = await Promise.all([fetch(serviceUrl("layers")), loadSlopeLegend()]);
   if (!response.ok) throw new Error(`layers: ${await problemDetail(response)}`);
-  layer = (await response.json()).find((l) => l.name === layerName);
+  const layers = await response.json();
+  layer = layers.find((l) => l.name === layerName);
   if (!layer) throw new Error(`the server has no layer '${layerName}'`);
+  offerReferences(layers);
   document.getElementById("layer-description").textContent = layer.description;
   // Only a layer computed from images has images to lay on its DSM.
   ui.exportProduct.querySelector('option[value="ortho"]').hidden = layer.images.length === 0;

@@ -41,6 +41,7 @@ Tiles follow WebMercatorQuad (EPSG:3857) with XYZ addressing; errors are RFC 945
         point,
         crate::profile::profile,
         crate::statistics::statistics,
+        crate::comparison::compare_layers,
         crate::contours::contours,
         tile_tif,
         tile_tif_2x,
@@ -1062,6 +1063,10 @@ pub fn router(state: SharedState) -> Router {
         .route(
             "/layers/{layer}/statistics",
             post(crate::statistics::statistics),
+        )
+        .route(
+            "/layers/{layer}/compare",
+            post(crate::comparison::compare_layers),
         )
         .route("/layers/{layer}/tiles/{z}/{x}/{file}", get(tile))
         .merge(jobs::routes())

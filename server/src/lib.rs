@@ -15,6 +15,7 @@ pub mod cmd_ortho;
 pub mod cmd_serve;
 pub mod cmd_sim;
 pub mod cmd_train;
+pub mod comparison;
 pub mod compute;
 pub mod contours;
 pub mod cors;

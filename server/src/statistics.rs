@@ -10,6 +10,7 @@ use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
 use axum::Json;
 use engine::tiles::grid::lonlat_to_mercator;
+use engine::tiles::grid::PixelGrid;
 use engine::tiles::{LonLatBounds, TileId, TileSize};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -21,7 +22,7 @@ use crate::problem::{ApiError, Problem};
 use crate::profile::{positions, Position};
 
 /// A polygon as rings of Web Mercator vertices (m), the first outer, the others holes.
-type MercatorPolygon = Vec<Vec<(f64, f64)>>;
+pub(crate) type MercatorPolygon = Vec<Vec<(f64, f64)>>;
 
 /// The most vertices of all rings together (each row of cells crosses every edge).
 pub const MAX_VERTICES: usize = 10_000;
@@ -86,7 +87,7 @@ pub struct AreaStatistics {
 }
 
 /// Polygons as rings of Web Mercator vertices, each ring checked and closed.
-fn mercator_polygons(geometry: &AreaGeometry) -> Result<Vec<MercatorPolygon>, ApiError> {
+pub(crate) fn mercator_polygons(geometry: &AreaGeometry) -> Result<Vec<MercatorPolygon>, ApiError> {
     let polygons: Vec<&Vec<Vec<Position>>> = match geometry {
         AreaGeometry::Polygon { coordinates } => vec![coordinates],
         AreaGeometry::MultiPolygon { coordinates } => coordinates.iter().collect(),
@@ -131,7 +132,7 @@ fn mercator_polygons(geometry: &AreaGeometry) -> Result<Vec<MercatorPolygon>, Ap
         .collect()
 }
 
-fn lonlat_bounds(polygons: &[MercatorPolygon]) -> Result<LonLatBounds, ApiError> {
+pub(crate) fn lonlat_bounds(polygons: &[MercatorPolygon]) -> Result<LonLatBounds, ApiError> {
     let points = polygons.iter().flatten().flatten();
     let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     for &(x, y) in points {
@@ -158,6 +159,27 @@ fn row_spans(polygons: &[MercatorPolygon], y: f64) -> Vec<(f64, f64)> {
     spans
 }
 
+/// The columns of a tile's `grid` whose centre x lies in the span [x0, x1).
+fn columns_inside((x0, x1): (f64, f64), grid: &PixelGrid) -> std::ops::Range<usize> {
+    let px = grid.pixel_size_m;
+    let first = ((x0 - grid.origin_x_m) / px - 0.5).ceil().max(0.0) as usize;
+    let end = (((x1 - grid.origin_x_m) / px - 0.5).ceil().max(0.0) as usize).min(grid.width);
+    first..end.max(first)
+}
+
+/// The pixels (row-major indices) of `tile` whose centre is inside the polygons.
+pub(crate) fn pixels_inside(polygons: &[MercatorPolygon], tile: TileId) -> Vec<usize> {
+    let grid = tile.pixel_grid(TileSize::Standard);
+    let mut inside = Vec::new();
+    for row in 0..grid.height {
+        let y = grid.origin_y_m - (row as f64 + 0.5) * grid.pixel_size_m;
+        for span in row_spans(polygons, y) {
+            inside.extend(columns_inside(span, &grid).map(|col| row * grid.width + col));
+        }
+    }
+    inside
+}
+
 /// Running sums over the cells inside.
 #[derive(Default)]
 struct Tally {
@@ -182,12 +204,8 @@ impl Tally {
             let y = grid.origin_y_m - (row as f64 + 0.5) * px;
             let lat = engine::tiles::grid::mercator_to_lonlat(0.0, y).1;
             let cell_area_m2 = (px * lat.to_radians().cos()).powi(2);
-            for (x0, x1) in row_spans(polygons, y) {
-                // Columns whose centre x lies in [x0, x1).
-                let first = ((x0 - grid.origin_x_m) / px - 0.5).ceil().max(0.0) as usize;
-                let end =
-                    (((x1 - grid.origin_x_m) / px - 0.5).ceil().max(0.0) as usize).min(grid.width);
-                for col in first..end {
+            for span in row_spans(polygons, y) {
+                for col in columns_inside(span, &grid) {
                     self.cells += 1;
                     let Some(h) = heights.map(|h| *h.get(col, row)).filter(|h| h.is_finite())
                     else {

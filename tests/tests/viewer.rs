@@ -539,6 +539,77 @@ fn an_area_drawn_on_the_map_gets_the_apis_statistics_of_that_polygon() {
     );
 }
 
+/// With a second layer served (the city's heights 0.1 % higher), the viewer offers it as a
+/// reference: *Compare* on a drawn area shows the compare API's figures for that polygon.
+#[test]
+fn an_area_drawn_on_the_map_is_compared_with_another_layer() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = dsmtiles_tests::small_city().join("truth_dsm.tif");
+    let higher = dir.path().join("higher.tif");
+    run(Command::new("gdal_translate")
+        .args(["-q", "-ot", "Float32", "-scale", "0", "1000", "0", "1001"])
+        .arg(&truth)
+        .arg(&higher));
+    let layer = format!("higher={}", higher.display());
+    let server = serve_small_city(&["--layer", &layer]);
+    let browser = open_viewer(&server, "");
+    let offered = browser.execute(
+        "const s = document.getElementById('compare-reference'); \
+         return {hidden: s.hidden, options: [...s.options].map((o) => o.value)};",
+        json!([]),
+    );
+    assert_eq!(offered["hidden"], false, "{offered}");
+    assert_eq!(offered["options"], json!(["higher"]), "{offered}");
+    let [_, _, w, h] = canvas_rect(&browser);
+    browser.click("#area-draw");
+    for (fx, fy) in [(0.42, 0.4), (0.6, 0.45), (0.5, 0.62)] {
+        browser.mouse_at("#map", (w * fx) as i64, (h * fy) as i64, true);
+    }
+    browser.click("#area-compare");
+    browser.wait_for(
+        "return document.getElementById('comparison').dataset.state === 'ready'",
+        Duration::from_secs(60),
+    );
+    let shown = browser.execute(
+        "const d = document.getElementById('comparison').dataset; \
+         return {request: JSON.parse(d.request), result: JSON.parse(d.result), \
+                 text: document.getElementById('comparison-summary').textContent};",
+        json!([]),
+    );
+    assert_eq!(shown["request"]["reference"], "higher", "{shown}");
+    let api = post_api(&server, "compare", &shown["request"]).json();
+    assert!(
+        same_json(&shown["result"], &api),
+        "the page shows what the API answers: {shown} vs {api}"
+    );
+    let median = api["comparison"]["difference"]["median_m"]
+        .as_f64()
+        .unwrap();
+    // demo − higher = −0.001 × height (≈ 60–120 m here).
+    assert!((-0.15..-0.05).contains(&median), "{api}");
+    let text = shown["text"].as_str().unwrap();
+    assert!(
+        text.contains("against higher") && text.contains(&format!("{median:+.2} m")),
+        "{text}"
+    );
+}
+
+/// Equal JSON, numbers by value (JavaScript writes 1.0 as 1).
+fn same_json(a: &Value, b: &Value) -> bool {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => x.as_f64() == y.as_f64(),
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(p, q)| same_json(p, q))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| same_json(v, w)))
+        }
+        _ => a == b,
+    }
+}
+
 /// How many canvas pixels differ from the copy the page kept in `window.kept`, and the
 /// mean brightness (0–765) of those pixels before and after.
 fn pixels_changed_since_kept(browser: &Browser) -> (u64, f64, f64) {
