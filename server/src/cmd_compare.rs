@@ -16,7 +16,6 @@ use engine::gis::{
     HeightReference,
 };
 use engine::image::Image;
-use engine::rasterize::GridSpec;
 use engine::tiles::resample::{apply_many, with_transform, write_cog_of, GeoRaster};
 
 use crate::cmd_dsm::destination_folder;
@@ -463,45 +462,24 @@ fn height_correction(
     if dsm_heights == reference_heights {
         return Ok(None);
     }
-    // −N per cell: the geoid height of a point on the ellipsoid.
-    let minus_n = geoid_height_of_zero(reference)?;
-    let sign = match dsm_heights {
-        HeightReference::Ellipsoid => 1.0,
-        HeightReference::Egm96 => -1.0,
+    // Ellipsoidal to geoid heights: H = h − N; back: h = H + N.
+    let factor = match dsm_heights {
+        HeightReference::Ellipsoid => -1.0,
+        HeightReference::Egm96 => 1.0,
     };
-    let mut correction = minus_n;
-    for c in &mut correction.data {
-        *c *= sign;
-    }
-    Ok(Some(correction))
-}
-
-fn geoid_height_of_zero(reference: &GeoRaster) -> Result<Image<f32>> {
     let (w, h) = (reference.heights.width, reference.heights.height);
-    let gt = reference.geo_transform;
-    let mut zeros = Image::filled(w, h, 0.0f32);
-    if (gt[1] + gt[5]).abs() <= 1e-9 * gt[1].abs() {
-        let window = GridSpec {
-            crs: reference.crs.clone(),
-            origin_x: gt[0],
-            origin_y: gt[3],
-            pixel_size_m: gt[1],
-            width: w,
-            height: h,
-        };
-        Geoid::with_egm96(|g| g.to_geoid_heights(&mut zeros, &window))
-            .and_then(|r| r)
-            .context("converting between ellipsoidal and EGM96 heights")?;
-        return Ok(zeros);
-    }
-    // Cells not square: the undulation at every cell centre.
-    let lonlat = map_centres(reference, "EPSG:4326", (0.0, 0.0), |p| p)?;
-    let (lon, lat): (Vec<f64>, Vec<f64>) = lonlat.into_iter().unzip();
-    let n = Geoid::with_egm96(|g| g.undulation_m(&lon, &lat))
-        .and_then(|r| r)
-        .context("converting between ellipsoidal and EGM96 heights")?;
-    zeros.data = n.into_iter().map(|n| -n as f32).collect();
-    Ok(zeros)
+    let mut correction = Image::filled(w, h, 0.0f32);
+    Geoid::with_egm96(|g| {
+        g.add_undulation(
+            &mut correction,
+            &reference.crs,
+            &reference.geo_transform,
+            factor,
+        )
+    })
+    .and_then(|r| r)
+    .context("converting between ellipsoidal and EGM96 heights")?;
+    Ok(Some(correction))
 }
 
 /// Rows of the reference's grid reprojected at once: a block's points in memory, not the

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use engine::gis::{horizontal_crs, open_raster, raster_height_reference, Geoid, HeightReference};
 use engine::image::Image;
 use engine::tiles::resample::GeoRaster;
 use engine::tiles::{TileId, TileSize};
@@ -15,10 +16,12 @@ pub struct RasterSource {
 }
 
 impl RasterSource {
-    /// Reads the whole raster into memory.
+    /// Reads the whole raster into memory. Heights above the EGM96 geoid (a compound CRS
+    /// or `VERTICAL_REFERENCE` says so) are turned into ellipsoidal ones, which every tile,
+    /// point and comparison of the service holds.
     pub fn open(path: &Path) -> Result<Self, SourceError> {
         let input = |e: String| SourceError::Input(e);
-        let raster = GeoRaster::open(path).map_err(|e| input(e.to_string()))?;
+        let (raster, reference) = read_ellipsoidal(path).map_err(input)?;
         let bounds = raster
             .lonlat_bounds()
             .map_err(|e| input(format!("{}: {e}", path.display())))?;
@@ -45,13 +48,42 @@ impl RasterSource {
             height_range_m: raster.height_range_m(),
             version,
             description: format!(
-                "DSM raster {name} ({}, {:.2} m)",
+                "DSM raster {name} ({}, {:.2} m{})",
                 short_crs(&raster.crs),
-                raster.gsd_m()
+                raster.gsd_m(),
+                match reference {
+                    HeightReference::Egm96 => ", EGM96 heights served above the ellipsoid",
+                    HeightReference::Ellipsoid => "",
+                }
             ),
         };
         Ok(Self { raster, metadata })
     }
+}
+
+/// The raster with heights above the ellipsoid, its CRS the horizontal one, and the height
+/// reference its file named (the ellipsoid when it names none).
+fn read_ellipsoidal(path: &Path) -> Result<(GeoRaster, HeightReference), String> {
+    let shown = path.display();
+    let ds = open_raster(path).map_err(|e| format!("cannot read '{shown}': {e}"))?;
+    let reference = raster_height_reference(&ds)
+        .map_err(|e| format!("'{shown}': {e}; convert it with gdalwarp -t_srs"))?
+        .unwrap_or(HeightReference::Ellipsoid);
+    let srs = ds
+        .spatial_ref()
+        .map_err(|e| format!("'{shown}' has no CRS ({e})"))?;
+    let crs = horizontal_crs(&srs).map_err(|e| format!("'{shown}': {e}"))?;
+    drop(ds);
+    let mut raster = GeoRaster::open(path).map_err(|e| e.to_string())?;
+    raster.crs = crs;
+    if reference == HeightReference::Egm96 {
+        Geoid::with_egm96(|g| {
+            g.add_undulation(&mut raster.heights, &raster.crs, &raster.geo_transform, 1.0)
+        })
+        .and_then(|r| r)
+        .map_err(|e| format!("'{shown}': turning EGM96 heights into ellipsoidal ones: {e}"))?;
+    }
+    Ok((raster, reference))
 }
 
 fn short_crs(crs: &str) -> &str {

@@ -189,3 +189,59 @@ fn bad_requests_get_problems_that_name_them() {
     assert_eq!(outside["cells"], 0, "{outside}");
     assert_eq!(outside["comparison"]["difference"], Value::Null);
 }
+
+/// A DSM raster in EGM96 heights (GDAL converted it) served beside its ellipsoidal original:
+/// the service holds ellipsoidal heights, so the two layers agree at a point and in the
+/// compare API, and the layer says what it converted.
+#[test]
+fn a_layer_of_geoid_heights_is_served_above_the_ellipsoid() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = small_city().join("truth_dsm.tif");
+    let geoid = dir.path().join("egm96.tif");
+    run(Command::new("gdalwarp")
+        .args(["-q", "-s_srs", "EPSG:32740", "-t_srs", "EPSG:32740+5773"])
+        .arg(&truth)
+        .arg(&geoid));
+    let layer = format!("geoid={}", geoid.display());
+    let server = serve_small_city(&["--layer", &layer]);
+    let (lon, lat) = server.layer_centre("demo");
+    let point = |layer: &str| {
+        let url = server.url(&format!("/layers/{layer}/point?lon={lon}&lat={lat}"));
+        dsmtiles_tests::http_get(&url).json()["height_m"]
+            .as_f64()
+            .unwrap()
+    };
+    let (ellipsoidal, converted) = (point("demo"), point("geoid"));
+    assert!(
+        (ellipsoidal - converted).abs() < 0.002,
+        "{ellipsoidal} vs {converted}"
+    );
+    let area = json!({"type": "Polygon", "coordinates": [ring(lon, lat, 0.0003)]});
+    let r = post_compare(
+        &server,
+        "geoid",
+        &json!({"reference": "demo", "geometry": area}),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    let figures = &r.json()["comparison"];
+    assert!(
+        figures["common_cells"].as_u64().unwrap() > 10_000,
+        "{figures}"
+    );
+    assert!(
+        figures["difference"]["abs_p99_m"].as_f64().unwrap() < 0.01,
+        "{figures}"
+    );
+    let layers = dsmtiles_tests::http_get(&server.url("/layers")).json();
+    let described = layers
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|l| l["name"] == "geoid")
+        .map(|l| l["description"].as_str().unwrap().to_string())
+        .unwrap();
+    assert!(
+        described.contains("EGM96 heights served above the ellipsoid"),
+        "{described}"
+    );
+}

@@ -89,24 +89,39 @@ impl Geoid {
     }
 
     /// Turns the ellipsoidal heights of a grid window into heights above the geoid, in
-    /// place (NaN stays NaN). `N` changes by centimetres over kilometres, so it is computed
-    /// on a lattice of [`LATTICE_CELLS`] and interpolated bilinearly between its nodes.
+    /// place (NaN stays NaN).
     pub fn to_geoid_heights(
         &self,
         heights: &mut Image<f32>,
         window: &GridSpec,
     ) -> Result<(), GisError> {
+        self.add_undulation(heights, &window.crs, &window.geotransform(), -1.0)
+    }
+
+    /// Adds `factor` × N to the heights of a north-up grid (`geo_transform` in `crs`), in
+    /// place, NaN staying NaN: −1 turns ellipsoidal heights into heights above the geoid,
+    /// +1 turns those back. `N` changes by centimetres over kilometres, so it is computed
+    /// on a lattice of [`LATTICE_CELLS`] and interpolated bilinearly between its nodes.
+    pub fn add_undulation(
+        &self,
+        heights: &mut Image<f32>,
+        crs: &str,
+        geo_transform: &[f64; 6],
+        factor: f64,
+    ) -> Result<(), GisError> {
         let (w, h) = (heights.width, heights.height);
         if w == 0 || h == 0 {
             return Ok(());
         }
+        let gt = geo_transform;
         let cols = lattice_nodes(w);
         let rows = lattice_nodes(h);
-        let to_lonlat = CrsTransform::new(&window.crs, "EPSG:4326")?;
+        let to_lonlat = CrsTransform::new(crs, "EPSG:4326")?;
         let (mut lon, mut lat) = (Vec::new(), Vec::new());
         for &row in &rows {
             for &col in &cols {
-                let (x, y) = window.cell_center(col, row);
+                let x = gt[0] + (col as f64 + 0.5) * gt[1];
+                let y = gt[3] + (row as f64 + 0.5) * gt[5];
                 let (lo, la) = to_lonlat.apply(x, y)?;
                 lon.push(lo);
                 lat.push(la);
@@ -123,7 +138,7 @@ impl Geoid {
                 let (i, fx) = bracket(&cols, col);
                 let top = node(i, j) * (1.0 - fx) + node(i + 1, j) * fx;
                 let bottom = node(i, j + 1) * (1.0 - fx) + node(i + 1, j + 1) * fx;
-                *value -= (top * (1.0 - fy) + bottom * fy) as f32;
+                *value += (factor * (top * (1.0 - fy) + bottom * fy)) as f32;
             }
         }
         Ok(())
