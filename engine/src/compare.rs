@@ -200,7 +200,8 @@ pub struct Coregistration {
     /// data do not determine one and only the vertical bias is removed.
     pub horizontal_found: bool,
     pub iterations: usize,
-    /// NMAD of the differences before and after the shift is removed (m).
+    /// NMAD of the differences before and after the shift is removed (m), over all the
+    /// cells compared.
     pub nmad_before_m: f64,
     pub nmad_after_m: f64,
     /// Sloping cells the horizontal shift was fitted on (in the last iteration).
@@ -327,12 +328,13 @@ impl NuthKaab {
         // On flat cells a horizontal shift changes nothing: the spread that tells whether
         // a step helps is the sloping cells'.
         let sloping = |i: usize| select(i) && terrain.tan_slope[i].is_finite();
-        let nmad_before_m = self.nmad(&dsm, reference, sloping);
+        let sloping_nmad_before_m = self.nmad(&dsm, reference, sloping);
+        let nmad_before_m = self.nmad(&dsm, reference, &select);
         let unshifted = dsm.clone();
         let (mut east_m, mut north_m) = (0.0, 0.0);
         let mut iterations = 0;
         let mut cells_used = 0;
-        let mut nmad_m = nmad_before_m;
+        let mut nmad_m = sloping_nmad_before_m;
         while iterations < self.max_iterations {
             iterations += 1;
             let fit = self.fit_step(&dsm, reference, &terrain, &select)?;
@@ -355,7 +357,7 @@ impl NuthKaab {
         }
         // Where no shift lowers the spread the data do not determine one (flat ground, or
         // differences that are not a shift): none is applied.
-        let horizontal_found = nmad_m < nmad_before_m;
+        let horizontal_found = nmad_m < sloping_nmad_before_m;
         if !horizontal_found {
             (east_m, north_m, dsm) = (0.0, 0.0, unshifted);
         }
