@@ -146,7 +146,66 @@ struct ClassComparison {
     comparison: Comparison,
 }
 
+/// What the comparison reads: the overlap of the two rasters, and how to bring the DSM's
+/// heights to the reference's.
+struct Overlap {
+    reference: GeoRaster,
+    dsm: GeoRaster,
+    /// Which of the reference's cells lie inside the DSM's extent.
+    inside: Vec<bool>,
+    heights: Option<(HeightReference, HeightReference)>,
+    /// What to add to the DSM's sampled heights (geoid undulations), if anything.
+    correction: Option<Image<f32>>,
+    classes: Option<ClassCodes>,
+}
+
 pub fn run(args: CompareArgs) -> Result<()> {
+    check_outputs(&args)?;
+    let overlap = read_overlap(&args)?;
+    let (coregistration, dsm_on_grid) = dsm_on_reference_grid(&args, &overlap)?;
+    let Overlap {
+        reference, inside, ..
+    } = &overlap;
+    let all = compare(
+        &dsm_on_grid.data,
+        &reference.heights.data,
+        |i| inside[i],
+        &args.within,
+    );
+    let classes = match &overlap.classes {
+        Some(c) => per_class(c, reference, &dsm_on_grid, inside, &args.within),
+        None => Vec::new(),
+    };
+    if let Some(path) = &args.diff {
+        write_differences(path, &dsm_on_grid, reference)?;
+    }
+    let report = Report {
+        dsm: args.dsm.display().to_string(),
+        reference: args.reference.display().to_string(),
+        grid: Grid {
+            crs: reference.crs.clone(),
+            geo_transform: reference.geo_transform,
+            width: reference.heights.width,
+            height: reference.heights.height,
+        },
+        resampling: match args.resampling {
+            ResamplingArg::Nearest => "nearest",
+            ResamplingArg::Bilinear => "bilinear",
+        },
+        heights: Heights {
+            dsm: overlap.heights.map(|h| h.0.vertical_reference()),
+            reference: overlap.heights.map(|h| h.1.vertical_reference()),
+            converted: overlap.correction.is_some(),
+        },
+        coregistration,
+        all,
+        classes,
+    };
+    write_report(&args, &report)
+}
+
+/// The tolerances and output paths, checked before anything is read.
+fn check_outputs(args: &CompareArgs) -> Result<()> {
     check_tolerances(&args.within)?;
     if let Some(diff) = &args.diff {
         destination_folder(diff, "difference raster", "diff.tif")?;
@@ -156,8 +215,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
             }
         }
     }
-    let report_path = args.report.as_deref().filter(|p| *p != Path::new("-"));
-    if let Some(report) = report_path {
+    if let Some(report) = args.report.as_deref().filter(|p| *p != Path::new("-")) {
         destination_folder(report, "report", "report.json")?;
         if args
             .diff
@@ -167,6 +225,12 @@ pub fn run(args: CompareArgs) -> Result<()> {
             bail!("--report and --diff name the same file");
         }
     }
+    Ok(())
+}
+
+/// Reads only what overlaps: a large LiDAR reference around a small DSM, or a large DSM
+/// around a small survey.
+fn read_overlap(args: &CompareArgs) -> Result<Overlap> {
     let reference = Header::open(&args.reference, "reference")?;
     let dsm = Header::open(&args.dsm, "DSM")?;
     let heights = height_references(
@@ -177,8 +241,6 @@ pub fn run(args: CompareArgs) -> Result<()> {
             args.reference_heights,
         ),
     );
-    // Only what overlaps is read: a large LiDAR reference around a small DSM, or a large
-    // DSM around a small survey.
     let no_overlap = || {
         anyhow::anyhow!(
             "the DSM '{}' and the reference '{}' do not overlap",
@@ -196,97 +258,81 @@ pub fn run(args: CompareArgs) -> Result<()> {
         Some(path) => Some(Header::open(path, "classes raster")?),
         None => None,
     };
-    let reference_header = reference;
-    let reference = reference_header.read(reference_window)?;
-    let dsm = dsm.read(dsm_window)?;
+    let reference_raster = reference.read(reference_window)?;
+    let dsm_raster = dsm.read(dsm_window)?;
     let correction = match heights {
         Some((dsm_heights, reference_heights)) => {
-            height_correction(&reference, dsm_heights, reference_heights)?
+            height_correction(&reference_raster, dsm_heights, reference_heights)?
         }
         None => None,
     };
-    let inside = footprint(&dsm, &reference)?;
+    let inside = footprint(&dsm_raster, &reference_raster)?;
     if !inside.iter().any(|&i| i) {
-        bail!(
-            "the DSM '{}' and the reference '{}' do not overlap",
-            args.dsm.display(),
-            args.reference.display()
-        );
+        return Err(no_overlap());
     }
+    let classes = match &classes_header {
+        Some(header) => {
+            let window = header.window_over(&reference, reference_window, 1)?;
+            Some(class_codes(header, window, &reference_raster, &inside)?)
+        }
+        None => None,
+    };
+    Ok(Overlap {
+        reference: reference_raster,
+        dsm: dsm_raster,
+        inside,
+        heights,
+        correction,
+        classes,
+    })
+}
+
+/// The DSM sampled at the reference's cell centres, in the reference's heights; with
+/// `--coregister` moved by the shift found, which comes beside it.
+fn dsm_on_reference_grid(
+    args: &CompareArgs,
+    overlap: &Overlap,
+) -> Result<(Option<Coregistration>, Image<f32>)> {
+    let Overlap {
+        reference,
+        dsm,
+        inside,
+        correction,
+        ..
+    } = overlap;
     let sample = |east_m: f64, north_m: f64, units_per_metre: f64| {
         let shift = (east_m * units_per_metre, north_m * units_per_metre);
-        let mut heights = sample_onto(&dsm, &reference, shift, args.resampling)?;
-        if let Some(correction) = &correction {
+        let mut heights = sample_onto(dsm, reference, shift, args.resampling)?;
+        if let Some(correction) = correction {
             for (h, c) in heights.data.iter_mut().zip(&correction.data) {
                 *h += c;
             }
         }
         Ok::<_, anyhow::Error>(heights)
     };
-
-    let classes = match &classes_header {
-        Some(header) => {
-            let window = header.window_over(&reference_header, reference_window, 1)?;
-            Some(class_codes(header, window, &reference, &inside)?)
-        }
-        None => None,
-    };
-    let (coregistration, dsm_on_grid) = if args.coregister {
-        let (cell_m, units_per_metre) = metric_cell(&reference)?;
-        let found = NuthKaab::default()
-            .coregister(
-                &reference.heights,
-                cell_m,
-                |i| inside[i],
-                |e, n| sample(e, n, units_per_metre).map_err(|e| format!("{e:#}")),
-            )
-            .context("co-registering the DSM on the reference")?;
-        let s = found.shift;
-        let mut aligned = sample(s.east_m, s.north_m, units_per_metre)?;
-        for h in &mut aligned.data {
-            *h -= s.up_m as f32;
-        }
-        (Some(found), aligned)
-    } else {
-        (None, sample(0.0, 0.0, 1.0)?)
-    };
-
-    let all = compare(
-        &dsm_on_grid.data,
-        &reference.heights.data,
-        |i| inside[i],
-        &args.within,
-    );
-    let classes = match &classes {
-        Some(c) => per_class(c, &reference, &dsm_on_grid, &inside, &args.within),
-        None => Vec::new(),
-    };
-    if let Some(path) = &args.diff {
-        write_differences(path, &dsm_on_grid, &reference)?;
+    if !args.coregister {
+        return Ok((None, sample(0.0, 0.0, 1.0)?));
     }
-    let report = Report {
-        dsm: args.dsm.display().to_string(),
-        reference: args.reference.display().to_string(),
-        grid: Grid {
-            crs: reference.crs.clone(),
-            geo_transform: reference.geo_transform,
-            width: reference.heights.width,
-            height: reference.heights.height,
-        },
-        resampling: match args.resampling {
-            ResamplingArg::Nearest => "nearest",
-            ResamplingArg::Bilinear => "bilinear",
-        },
-        heights: Heights {
-            dsm: heights.map(|h| h.0.vertical_reference()),
-            reference: heights.map(|h| h.1.vertical_reference()),
-            converted: correction.is_some(),
-        },
-        coregistration,
-        all,
-        classes,
-    };
-    let json = serde_json::to_string_pretty(&report).context("serialising the report")?;
+    let (cell_m, units_per_metre) = metric_cell(reference)?;
+    let found = NuthKaab::default()
+        .coregister(
+            &reference.heights,
+            cell_m,
+            |i| inside[i],
+            |e, n| sample(e, n, units_per_metre).map_err(|e| format!("{e:#}")),
+        )
+        .context("co-registering the DSM on the reference")?;
+    let s = found.shift;
+    let mut aligned = sample(s.east_m, s.north_m, units_per_metre)?;
+    for h in &mut aligned.data {
+        *h -= s.up_m as f32;
+    }
+    Ok((Some(found), aligned))
+}
+
+/// The JSON report to its file or to stdout, and the table (unless the JSON went there).
+fn write_report(args: &CompareArgs, report: &Report) -> Result<()> {
+    let json = serde_json::to_string_pretty(report).context("serialising the report")?;
     match &args.report {
         Some(p) if p == Path::new("-") => println!("{json}"),
         other => {
@@ -294,7 +340,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
                 crate::write_atomically(path, json.as_bytes())
                     .with_context(|| format!("writing {}", path.display()))?;
             }
-            print_table(&report).context("writing the table")?;
+            print_table(report).context("writing the table")?;
         }
     }
     Ok(())
