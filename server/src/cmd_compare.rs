@@ -12,10 +12,11 @@ use serde::Serialize;
 
 use engine::compare::{compare, las_class_name, Comparison, Coregistration, NuthKaab};
 use engine::gis::{
-    crs_units_per_metre, horizontal_crs, open_raster, raster_height_reference, DsmBand, Geoid,
-    HeightReference,
+    crs_units_per_metre, horizontal_crs, open_raster, polygons_in_crs, raster_height_reference,
+    read_aoi_polygons, DsmBand, Geoid, HeightReference,
 };
 use engine::image::Image;
+use engine::rasterize::{cells_inside, GridSpec};
 use engine::tiles::resample::{apply_many, with_transform, write_cog_of, GeoRaster};
 
 use crate::cmd_dsm::destination_folder;
@@ -44,6 +45,7 @@ use crate::cmd_ortho::{same_file, DsmHeightsArg, ResamplingArg};
   dsmtiles compare dsm.tif lidar_dsm.tif
   dsmtiles compare dsm.tif lidar_dsm.tif --coregister --diff diff.tif --report report.json
   dsmtiles compare dsm.tif scene/truth_dsm.tif --classes scene/truth_class.tif --within 0.5,1,2
+  dsmtiles compare dsm.tif lidar_dsm.tif --aoi stable_ground.gpkg --coregister   # shift fitted on stable terrain
   dsmtiles compare dsm.tif reference.tif --report -          # the figures as JSON on stdout")]
 pub struct CompareArgs {
     /// The DSM to assess: a north-up raster GDAL reads, in any CRS.
@@ -65,6 +67,11 @@ pub struct CompareArgs {
     /// (named after the ASPRS LAS classes).
     #[arg(long, value_name = "FILE")]
     pub classes: Option<PathBuf>,
+
+    /// Compare only inside the polygons of this vector file (any OGR format, any CRS), e.g.
+    /// an area of interest, or stable terrain to co-register on.
+    #[arg(long, value_name = "FILE")]
+    pub aoi: Option<PathBuf>,
 
     /// How the DSM is sampled at the reference's cell centres.
     #[arg(long, value_enum, default_value_t = ResamplingArg::Bilinear)]
@@ -266,9 +273,21 @@ fn read_overlap(args: &CompareArgs) -> Result<Overlap> {
         }
         None => None,
     };
-    let inside = footprint(&dsm_raster, &reference_raster)?;
+    let mut inside = footprint(&dsm_raster, &reference_raster)?;
     if !inside.iter().any(|&i| i) {
         return Err(no_overlap());
+    }
+    if let Some(path) = &args.aoi {
+        let in_aoi = cells_in_aoi(path, &reference_raster)?;
+        for (i, a) in inside.iter_mut().zip(in_aoi) {
+            *i &= a;
+        }
+        if !inside.iter().any(|&i| i) {
+            bail!(
+                "the AOI '{}' covers none of the cells the DSM and the reference share",
+                path.display()
+            );
+        }
     }
     let classes = match &classes_header {
         Some(header) => {
@@ -285,6 +304,30 @@ fn read_overlap(args: &CompareArgs) -> Result<Overlap> {
         correction,
         classes,
     })
+}
+
+/// Which of the reference's cells have their centre inside the AOI's polygons.
+fn cells_in_aoi(path: &Path, reference: &GeoRaster) -> Result<Vec<bool>> {
+    let gt = &reference.geo_transform;
+    if (gt[1] + gt[5]).abs() > 1e-6 * gt[1] {
+        bail!(
+            "--aoi needs the reference in square cells, not {} × {}: gdalwarp -tr",
+            gt[1],
+            -gt[5]
+        );
+    }
+    let polygons = read_aoi_polygons(path).map_err(|e| anyhow::anyhow!("--aoi: {e}"))?;
+    let in_crs = polygons_in_crs(&polygons, &reference.crs)
+        .with_context(|| format!("--aoi: '{}' in the reference's CRS", path.display()))?;
+    let grid = GridSpec {
+        crs: reference.crs.clone(),
+        origin_x: gt[0],
+        origin_y: gt[3],
+        pixel_size_m: gt[1],
+        width: reference.heights.width,
+        height: reference.heights.height,
+    };
+    Ok(cells_inside(&grid, &in_crs))
 }
 
 /// The DSM sampled at the reference's cell centres, in the reference's heights; with

@@ -379,3 +379,46 @@ fn the_overlap_of_a_larger_raster_is_compared() {
         assert_eq!(number(&r, "/all/difference/abs_p99_m"), 0.0);
     }
 }
+
+/// `--aoi`: only the cells whose centre is inside the polygons (here a rectangle in UTM,
+/// written as GeoJSON with its CRS) are compared; an AOI elsewhere is named.
+#[test]
+fn an_aoi_limits_the_comparison_to_its_cells() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_city(dir.path());
+    let truth_path = scene.join("truth_dsm.tif");
+    let truth = read(&truth_path);
+    let gt = truth.geotransform;
+    let rectangle = |c0: f64, r0: f64, c1: f64, r1: f64, path: &Path| {
+        let (x0, x1) = (gt[0] + c0 * gt[1], gt[0] + c1 * gt[1]);
+        let (y0, y1) = (gt[3] + r0 * gt[5], gt[3] + r1 * gt[5]);
+        let geojson = serde_json::json!({
+            "type": "FeatureCollection",
+            "crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::32740"}},
+            "features": [{"type": "Feature", "properties": {}, "geometry": {"type": "Polygon",
+                "coordinates": [[[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]]}}]
+        });
+        std::fs::write(path, geojson.to_string()).unwrap();
+    };
+    let aoi = dir.path().join("aoi.geojson");
+    rectangle(40.0, 30.0, 140.0, 90.0, &aoi);
+    let width = truth.size.0;
+    let expected = (0..truth.values.len())
+        .filter(|&i| (40..140).contains(&(i % width)) && (30..90).contains(&(i / width)))
+        .filter(|&i| truth.values[i].is_finite())
+        .count();
+    let t = str_arg(&truth_path);
+    let r = report(&[&t, &t, "--aoi", &str_arg(&aoi)]);
+    assert_eq!(
+        number(&r, "/all/reference_cells") as usize,
+        expected,
+        "{r:#}"
+    );
+
+    let far = dir.path().join("far.geojson");
+    rectangle(5000.0, 5000.0, 5100.0, 5100.0, &far);
+    let out = dsmtiles(&["compare", &t, &t, "--aoi", &str_arg(&far)]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("covers none of the cells"), "{stderr}");
+}
