@@ -536,3 +536,25 @@ max_disparity = 32.0
         checkpoint_every = (max_steps / 2).max(1)
     )
 }
+
+/// `POST` of a JSON body to `path` of `server`.
+pub fn post_json(server: &ServerProcess, path: &str, body: &serde_json::Value) -> HttpResponse {
+    let text = body.to_string();
+    http(
+        "POST",
+        &server.url(path),
+        &[("content-type", "application/json")],
+        Some(text.as_bytes()),
+    )
+}
+
+/// A closed GeoJSON ring: the square of half-side `r` degrees around (lon, lat).
+pub fn square_ring(lon: f64, lat: f64, r: f64) -> serde_json::Value {
+    serde_json::json!([
+        [lon - r, lat - r],
+        [lon + r, lat - r],
+        [lon + r, lat + r],
+        [lon - r, lat + r],
+        [lon - r, lat - r]
+    ])
+}

@@ -4,28 +4,13 @@
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{gdal_transform, gdalinfo_json, geotransform, run};
-use dsmtiles_tests::{dsmtiles_bin, http, serve_small_city, small_city, tiles_vrt, ServerProcess};
+use dsmtiles_tests::{
+    dsmtiles_bin, post_json, serve_small_city, small_city, square_ring, tiles_vrt, ServerProcess,
+};
 use serde_json::{json, Value};
 
 fn post_compare(server: &ServerProcess, layer: &str, body: &Value) -> dsmtiles_tests::HttpResponse {
-    let text = body.to_string();
-    http(
-        "POST",
-        &server.url(&format!("/layers/{layer}/compare")),
-        &[("content-type", "application/json")],
-        Some(text.as_bytes()),
-    )
-}
-
-/// A closed square ring of half-side `r` degrees around (lon, lat).
-fn ring(lon: f64, lat: f64, r: f64) -> Value {
-    json!([
-        [lon - r, lat - r],
-        [lon + r, lat - r],
-        [lon + r, lat + r],
-        [lon - r, lat + r],
-        [lon - r, lat - r]
-    ])
+    post_json(server, &format!("/layers/{layer}/compare"), body)
 }
 
 /// The city's exact DSM moved one metre east, served beside the original: over whole tiles
@@ -136,7 +121,7 @@ fn the_endpoint_agrees_with_the_command_on_the_same_tiles() {
 fn bad_requests_get_problems_that_name_them() {
     let server = serve_small_city(&[]);
     let (lon, lat) = server.layer_centre("demo");
-    let area = json!({"type": "Polygon", "coordinates": [ring(lon, lat, 0.0002)]});
+    let area = json!({"type": "Polygon", "coordinates": [square_ring(lon, lat, 0.0002)]});
     let cases = [
         (
             json!({"reference": "nowhere", "geometry": area}),
@@ -178,7 +163,7 @@ fn bad_requests_get_problems_that_name_them() {
         1.0
     );
     // Far from both layers: no cells, no figures.
-    let far = json!({"type": "Polygon", "coordinates": [ring(0.0, 0.0, 0.0002)]});
+    let far = json!({"type": "Polygon", "coordinates": [square_ring(0.0, 0.0, 0.0002)]});
     let outside = post_compare(
         &server,
         "demo",
@@ -216,7 +201,7 @@ fn a_layer_of_geoid_heights_is_served_above_the_ellipsoid() {
         (ellipsoidal - converted).abs() < 0.002,
         "{ellipsoidal} vs {converted}"
     );
-    let area = json!({"type": "Polygon", "coordinates": [ring(lon, lat, 0.0003)]});
+    let area = json!({"type": "Polygon", "coordinates": [square_ring(lon, lat, 0.0003)]});
     let r = post_compare(
         &server,
         "geoid",

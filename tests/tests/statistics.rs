@@ -5,28 +5,11 @@ use std::f64::consts::PI;
 use std::process::Command;
 
 use dsmtiles_tests::gdal::{cs2cs_egm96_heights, gdal_xyz, gdalinfo_json, geotransform, run};
-use dsmtiles_tests::{http, serve_small_city, tiles_vrt, ServerProcess};
+use dsmtiles_tests::{http, post_json, serve_small_city, square_ring, tiles_vrt, ServerProcess};
 use serde_json::{json, Value};
 
 fn post_statistics(server: &ServerProcess, body: &Value) -> dsmtiles_tests::HttpResponse {
-    let text = body.to_string();
-    http(
-        "POST",
-        &server.url("/layers/demo/statistics"),
-        &[("content-type", "application/json")],
-        Some(text.as_bytes()),
-    )
-}
-
-/// A closed square ring of half-side `r` degrees around (lon, lat).
-fn ring(lon: f64, lat: f64, r: f64) -> Value {
-    json!([
-        [lon - r, lat - r],
-        [lon + r, lat - r],
-        [lon + r, lat + r],
-        [lon - r, lat + r],
-        [lon - r, lat - r]
-    ])
+    post_json(server, "/layers/demo/statistics", body)
 }
 
 #[test]
@@ -41,7 +24,7 @@ fn statistics_of_a_polygon_with_a_hole_are_those_of_gdalwarps_cutline() {
         [lon - 0.0003, lat + 0.0004],
         [lon - 0.0004, lat - 0.0003]
     ]);
-    let polygon = json!({"type": "Polygon", "coordinates": [outer, ring(lon, lat, 0.0001)]});
+    let polygon = json!({"type": "Polygon", "coordinates": [outer, square_ring(lon, lat, 0.0001)]});
     let base_m = 62.0;
     let response = post_statistics(&server, &json!({"geometry": polygon, "base_m": base_m}));
     assert_eq!(response.status, 200, "{}", response.text());
@@ -160,12 +143,12 @@ fn bad_areas_get_problems_that_name_them() {
     let cases = [
         (json!({"geometry": open}), 422, "must be closed"),
         (
-            json!({"geometry": {"type": "Polygon", "coordinates": [ring(lon, lat, 0.0003)]}, "zoom": 30}),
+            json!({"geometry": {"type": "Polygon", "coordinates": [square_ring(lon, lat, 0.0003)]}, "zoom": 30}),
             422,
             "outside the layer's zooms",
         ),
         (
-            json!({"geometry": {"type": "Polygon", "coordinates": [ring(lon, lat, 0.0003)]}, "base_m": "x"}),
+            json!({"geometry": {"type": "Polygon", "coordinates": [square_ring(lon, lat, 0.0003)]}, "base_m": "x"}),
             422,
             "base_m",
         ),
@@ -186,7 +169,7 @@ fn bad_areas_get_problems_that_name_them() {
     }
     let outside = post_statistics(
         &server,
-        &json!({"geometry": {"type": "Polygon", "coordinates": [ring(0.0, 0.0, 0.0003)]}}),
+        &json!({"geometry": {"type": "Polygon", "coordinates": [square_ring(0.0, 0.0, 0.0003)]}}),
     );
     assert_eq!(outside.status, 200, "{}", outside.text());
     let outside = outside.json();
@@ -195,7 +178,7 @@ fn bad_areas_get_problems_that_name_them() {
     // An area much larger than the layer reads only the layer's tiles, at full resolution.
     let around = post_statistics(
         &server,
-        &json!({"geometry": {"type": "Polygon", "coordinates": [ring(lon, lat, 1.0)]}}),
+        &json!({"geometry": {"type": "Polygon", "coordinates": [square_ring(lon, lat, 1.0)]}}),
     );
     assert_eq!(around.status, 200, "{}", around.text());
     let around = around.json();
