@@ -8,7 +8,8 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::image::Image;
-use crate::tiles::slope::{aspect_deg, slope_deg};
+use crate::rectify::median;
+use crate::tiles::hillshade::map_gradients;
 
 /// NMAD = this × the median absolute deviation: the standard deviation for normal errors.
 const NMAD_SCALE: f64 = 1.4826;
@@ -58,6 +59,19 @@ pub struct Comparison {
     /// `None` without common cells.
     pub difference: Option<DifferenceStats>,
     pub tolerances: Vec<Tolerance>,
+}
+
+/// Tolerances must be positive metres, at least one.
+pub fn check_tolerances(within_m: &[f64]) -> Result<(), String> {
+    if within_m.is_empty() {
+        return Err("give at least one tolerance (m)".into());
+    }
+    match within_m.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
+        Some(bad) => Err(format!(
+            "{bad} is not a tolerance; give positive metres, e.g. 0.5,1,2"
+        )),
+        None => Ok(()),
+    }
 }
 
 /// Compares `dsm` with `reference` (same grid, NaN = no height) on the cells `select` keeps.
@@ -147,9 +161,15 @@ pub fn percentile_of_sorted(sorted: &[f64], p: f64) -> f64 {
     sorted[lower] + (sorted[upper] - sorted[lower]) * (rank - lower as f64)
 }
 
-fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    percentile_of_sorted(values, 50.0)
+/// NMAD of `dsm − reference` over the cells `select` keeps.
+fn nmad_of_differences(
+    dsm: &Image<f32>,
+    reference: &Image<f32>,
+    select: impl Fn(usize) -> bool,
+) -> f64 {
+    let mut d = differences(dsm, reference, select);
+    let centre = median(&mut d);
+    nmad_about(&d, centre)
 }
 
 fn nmad_about(values: &[f64], centre: f64) -> f64 {
@@ -273,28 +293,23 @@ struct Terrain {
 }
 
 impl Terrain {
+    /// From one pass of Horn's gradient (as `gdaldem slope` and `aspect` take it).
     fn of(reference: &Image<f32>, cell_m: f64, settings: &NuthKaab) -> Self {
-        let padded = pad_with_nan(reference);
-        let slope = slope_deg(&padded, cell_m);
-        let aspect = aspect_deg(&padded, cell_m);
+        let gradients = map_gradients(&pad_with_nan(reference), cell_m, [f64::NAN; 2], |g| g);
         let usable =
-            |s: f32| (settings.min_slope_deg..=settings.max_slope_deg).contains(&(s as f64));
-        let tan_slope = slope
+            settings.min_slope_deg.to_radians().tan()..=settings.max_slope_deg.to_radians().tan();
+        let (tan_slope, aspect_rad) = gradients
             .data
             .iter()
-            .map(|&s| {
-                if usable(s) {
-                    (s as f64).to_radians().tan()
-                } else {
-                    f64::NAN
+            .map(|&[east, north]| {
+                let tan = east.hypot(north);
+                if !usable.contains(&tan) {
+                    return (f64::NAN, f64::NAN);
                 }
+                // Downhill is against the gradient; clockwise from north.
+                (tan, (-east).atan2(-north).rem_euclid(std::f64::consts::TAU))
             })
-            .collect();
-        let aspect_rad = aspect
-            .data
-            .iter()
-            .map(|&a| (a as f64).to_radians())
-            .collect();
+            .unzip();
         Self {
             tan_slope,
             aspect_rad,
@@ -328,8 +343,8 @@ impl NuthKaab {
         // On flat cells a horizontal shift changes nothing: the spread that tells whether
         // a step helps is the sloping cells'.
         let sloping = |i: usize| select(i) && terrain.tan_slope[i].is_finite();
-        let sloping_nmad_before_m = self.nmad(&dsm, reference, sloping);
-        let nmad_before_m = self.nmad(&dsm, reference, &select);
+        let sloping_nmad_before_m = nmad_of_differences(&dsm, reference, sloping);
+        let nmad_before_m = nmad_of_differences(&dsm, reference, &select);
         let unshifted = dsm.clone();
         let (mut east_m, mut north_m) = (0.0, 0.0);
         let mut iterations = 0;
@@ -340,7 +355,7 @@ impl NuthKaab {
             let fit = self.fit_step(&dsm, reference, &terrain, &select)?;
             let moved = dsm_at(east_m + fit.east_m, north_m + fit.north_m)
                 .map_err(CoregistrationError::Resample)?;
-            let moved_nmad_m = self.nmad(&moved, reference, sloping);
+            let moved_nmad_m = nmad_of_differences(&moved, reference, sloping);
             cells_used = fit.cells;
             // A step that spreads the differences is no improvement (a divergence): the
             // previous shift stands. Resampling at a fraction of a cell smooths the surface
@@ -375,17 +390,6 @@ impl NuthKaab {
             nmad_after_m: nmad_about(&differences, up_m),
             cells_used,
         })
-    }
-
-    fn nmad(
-        &self,
-        dsm: &Image<f32>,
-        reference: &Image<f32>,
-        select: impl Fn(usize) -> bool,
-    ) -> f64 {
-        let mut d = differences(dsm, reference, select);
-        let centre = median(&mut d);
-        nmad_about(&d, centre)
     }
 
     /// One fit of the residual horizontal shift of `dsm` against the reference.

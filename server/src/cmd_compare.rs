@@ -10,7 +10,9 @@ use clap::Args;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use engine::compare::{compare, las_class_name, Comparison, Coregistration, NuthKaab};
+use engine::compare::{
+    check_tolerances, compare, las_class_name, Comparison, Coregistration, NuthKaab,
+};
 use engine::gis::{
     crs_units_per_metre, horizontal_crs, open_raster, polygons_in_crs, raster_height_reference,
     read_aoi_polygons, DsmBand, Geoid, HeightReference,
@@ -213,7 +215,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
 
 /// The tolerances and output paths, checked before anything is read.
 fn check_outputs(args: &CompareArgs) -> Result<()> {
-    check_tolerances(&args.within)?;
+    check_tolerances(&args.within).map_err(|e| anyhow::anyhow!("--within: {e}"))?;
     if let Some(diff) = &args.diff {
         destination_folder(diff, "difference raster", "diff.tif")?;
         for input in [&args.dsm, &args.reference] {
@@ -385,16 +387,6 @@ fn write_report(args: &CompareArgs, report: &Report) -> Result<()> {
             }
             print_table(report).context("writing the table")?;
         }
-    }
-    Ok(())
-}
-
-fn check_tolerances(within: &[f64]) -> Result<()> {
-    if within.is_empty() {
-        bail!("--within: give at least one tolerance (m)");
-    }
-    if let Some(bad) = within.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
-        bail!("--within: {bad} is not a tolerance; give positive metres, e.g. 0.5,1,2");
     }
     Ok(())
 }

@@ -11,8 +11,8 @@ use std::collections::HashMap;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
 use axum::Json;
-use engine::compare::{compare, Comparison};
-use engine::tiles::grid::mercator_to_lonlat;
+use engine::compare::{check_tolerances, compare, Comparison};
+use engine::tiles::grid::lonlat_to_mercator;
 use engine::tiles::{LonLatBounds, TileId, TileSize};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -21,7 +21,9 @@ use crate::api::{find_layer, layer_maxzoom, SharedState};
 use crate::area::AreaTiles;
 use crate::heights::Heights;
 use crate::problem::{ApiError, Problem};
-use crate::statistics::{lonlat_bounds, mercator_polygons, pixels_inside, AreaGeometry};
+use crate::statistics::{
+    lonlat_bounds, mercator_polygons, pixels_inside, AreaGeometry, MercatorPolygon,
+};
 
 /// At most this many tolerances in one request.
 const MAX_TOLERANCES: usize = 16;
@@ -85,45 +87,45 @@ pub async fn compare_layers(
     let within_m = tolerances(request.within_m.as_deref())?;
     let polygons = mercator_polygons(&request.geometry)?;
     let layers = &state.tiles.layers;
+    let coarser = if layer_maxzoom(&layers[reference]) < layer_maxzoom(&layers[index]) {
+        reference
+    } else {
+        index
+    };
+    let no_cells = |layer: String, reference: String| {
+        let zoom = request
+            .zoom
+            .unwrap_or_else(|| layer_maxzoom(&layers[coarser]));
+        Json(LayerComparison {
+            layer,
+            reference,
+            zoom,
+            cell_size_m: 0.0,
+            cells: 0,
+            comparison: compare(&[], &[], |_| true, &within_m),
+        })
+    };
     // Where both layers are, at a zoom both serve.
     let shared = layers[index]
         .source
         .metadata()
         .bounds
         .intersection(&layers[reference].source.metadata().bounds);
-    let coarser = if layer_maxzoom(&layers[reference]) < layer_maxzoom(&layers[index]) {
-        reference
-    } else {
-        index
+    let Some(shared) = shared else {
+        return Ok(no_cells(layer, request.reference));
     };
-    let both = shared.and_then(|shared| {
-        lonlat_bounds(&polygons)
-            .ok()
-            .and_then(|b| b.intersection(&shared))
-            .map(|b| (b, shared))
-    });
-    let area = match &both {
-        Some((bounds, _)) => AreaTiles::over(&state, coarser, bounds, request.zoom)?,
+    let area = match lonlat_bounds(&polygons)?.intersection(&shared) {
+        Some(bounds) => AreaTiles::over(&state, coarser, &bounds, request.zoom)?,
         None => None,
     };
     let Some(area) = area else {
-        return Ok(Json(LayerComparison {
-            layer,
-            reference: request.reference,
-            zoom: request
-                .zoom
-                .unwrap_or_else(|| layer_maxzoom(&layers[coarser])),
-            cell_size_m: 0.0,
-            cells: 0,
-            comparison: compare(&[], &[], |_| true, &within_m),
-        }));
+        return Ok(no_cells(layer, request.reference));
     };
-    let shared = both.map(|b| b.1).expect("an area implies shared bounds");
-    let ours = cells_inside(&state, &area, index, &polygons, &shared).await?;
-    let theirs = cells_inside(&state, &area, reference, &polygons, &shared).await?;
+    let pixels = pixels_inside_both(&area, &polygons, &shared)?;
+    let ours = heights_at(&state, &area, index, &pixels).await?;
+    let theirs = heights_at(&state, &area, reference, &pixels).await?;
     let (mut dsm, mut truth) = (Vec::new(), Vec::new());
     for tile in &area.tiles {
-        // A tile outside either layer holds no cell of both.
         if let (Some(a), Some(b)) = (ours.get(tile), theirs.get(tile)) {
             dsm.extend_from_slice(a);
             truth.extend_from_slice(b);
@@ -149,36 +151,50 @@ fn tolerances(asked: Option<&[f64]>) -> Result<Vec<f64>, ApiError> {
             asked.len()
         )));
     }
-    if let Some(bad) = asked.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
-        return Err(ApiError::unprocessable(format!(
-            "within_m: {bad} is not a tolerance; give positive metres"
-        )));
-    }
+    check_tolerances(asked).map_err(|e| ApiError::unprocessable(format!("within_m: {e}")))?;
     Ok(asked.to_vec())
 }
 
-/// The heights (NaN: none) of every tile pixel whose centre is inside the polygons and
-/// inside `bounds`, per tile of the area, in the pixels' order.
-async fn cells_inside(
+/// Per tile of the area, the pixels (row-major indices) whose centre is inside the polygons
+/// and inside `bounds` (both layers' shared bounds).
+fn pixels_inside_both(
+    area: &AreaTiles,
+    polygons: &[MercatorPolygon],
+    bounds: &LonLatBounds,
+) -> Result<HashMap<TileId, Vec<usize>>, ApiError> {
+    let corner =
+        |lon, lat| lonlat_to_mercator(lon, lat).map_err(|e| ApiError::unprocessable(e.to_string()));
+    // A lon/lat box is a box in Web Mercator too.
+    let (x0, y0) = corner(bounds.west_deg, bounds.south_deg)?;
+    let (x1, y1) = corner(bounds.east_deg, bounds.north_deg)?;
+    Ok(area
+        .tiles
+        .iter()
+        .map(|&tile| {
+            let grid = tile.pixel_grid(TileSize::Standard);
+            let inside = pixels_inside(polygons, tile)
+                .into_iter()
+                .filter(|&i| {
+                    let x = grid.origin_x_m + ((i % grid.width) as f64 + 0.5) * grid.pixel_size_m;
+                    let y = grid.origin_y_m - ((i / grid.width) as f64 + 0.5) * grid.pixel_size_m;
+                    (x0..=x1).contains(&x) && (y0..=y1).contains(&y)
+                })
+                .collect();
+            (tile, inside)
+        })
+        .collect())
+}
+
+/// `layer`'s heights (NaN: none) at each tile's `pixels`, in their order.
+async fn heights_at(
     state: &SharedState,
     area: &AreaTiles,
     layer: usize,
-    polygons: &[crate::statistics::MercatorPolygon],
-    bounds: &LonLatBounds,
+    pixels: &HashMap<TileId, Vec<usize>>,
 ) -> Result<HashMap<TileId, Vec<f32>>, ApiError> {
     let mut cells = HashMap::new();
     area.for_each_heights(state, layer, Heights::Ellipsoid, |tile, heights| {
-        let grid = tile.pixel_grid(TileSize::Standard);
-        let inside: Vec<usize> = pixels_inside(polygons, tile)
-            .into_iter()
-            .filter(|&i| {
-                let (col, row) = (i % grid.width, i / grid.width);
-                let x = grid.origin_x_m + (col as f64 + 0.5) * grid.pixel_size_m;
-                let y = grid.origin_y_m - (row as f64 + 0.5) * grid.pixel_size_m;
-                let (lon, lat) = mercator_to_lonlat(x, y);
-                bounds.contains(lon, lat)
-            })
-            .collect();
+        let inside = pixels.get(&tile).map_or(&[][..], Vec::as_slice);
         let values = match heights {
             Some(h) => inside.iter().map(|&i| h.data[i]).collect(),
             None => vec![f32::NAN; inside.len()],
