@@ -14,6 +14,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::align::{
+    align_on_anchor, consensus_offset_m, stereo_weight, PairAlignment, MIN_ALIGNMENT_POINTS,
+};
 use crate::camera::{self, Acquisition, CameraError, GroundBox, Rpc};
 use crate::fusion::{fuse, FusionError, FusionOptions};
 use crate::gis::{crs_units_per_metre, CrsTransform, GisError};
@@ -1072,6 +1075,11 @@ pub struct PairTileReport {
     pub pointing: Option<PointingCorrection>,
     pub sparse_matches: usize,
     pub triangulation: TriangulationStats,
+    /// How this pair's points were aligned on the tile's first pairwise DSM before fusion
+    /// ([`align_on_anchor`]); `None` for that pair itself, with alignment off, or with too
+    /// few points in common.
+    #[serde(default)]
+    pub alignment: Option<PairAlignment>,
     pub valid_cells: usize,
 }
 
@@ -1194,7 +1202,12 @@ pub fn process_tile(
     let mut cloud = Vec::new();
     let overlap = tile.overlap_cells as i64;
     let core = grid.window(overlap, overlap, tile.width, tile.height);
-    for (pair_index, (i, j)) in plan.chosen_pairs().into_iter().enumerate() {
+    // Per pairwise DSM: its pair's id in the point cloud and its weight in the consensus.
+    let mut dsm_pairs: Vec<(u16, f64)> = Vec::new();
+    let chosen: Vec<_> = plan.pairs.chosen().collect();
+    for (pair_index, assessment) in chosen.iter().enumerate() {
+        let (i, j) = (assessment.reference, assessment.target);
+        let pair_id = u16::try_from(pair_index + 1).unwrap_or(u16::MAX);
         let (reference, target) = (&images[i], &images[j]);
         let pair = format!("{} / {}", reference.name, target.name);
         let t0 = Instant::now();
@@ -1251,16 +1264,22 @@ pub fn process_tile(
         add(Stage::Match, t0);
 
         let t0 = Instant::now();
-        let (points, stats) = triangulate(&reference.rpc, &target.rpc, &t, &disparity, &tri_cfg)
-            .map_err(|e| DsmError::Triangulate {
-                pair: pair.clone(),
-                message: e.to_string(),
-            })?;
+        let (points, stats) = triangulate(
+            &reference.rpc,
+            &target.rpc,
+            &t.without_pointing(pointing),
+            &disparity,
+            &tri_cfg,
+        )
+        .map_err(|e| DsmError::Triangulate {
+            pair: pair.clone(),
+            message: e.to_string(),
+        })?;
         drop(disparity);
         add(Stage::Triangulate, t0);
 
         let t0 = Instant::now();
-        let map_points: Vec<MapPoint> = points
+        let mut map_points: Vec<MapPoint> = points
             .iter()
             .map(|p| {
                 let (x, y) = local_map.apply(p.lon_deg, p.lat_deg);
@@ -1272,8 +1291,22 @@ pub fn process_tile(
                 }
             })
             .collect();
+        let anchor = dsms
+            .iter()
+            .find(|d| d.valid_cells() >= MIN_ALIGNMENT_POINTS);
+        let alignment = match anchor {
+            Some(anchor) if options.fusion.align_pairs => {
+                reference_ray_per_m(&reference.rpc, &gbox, &local_map)
+                    .and_then(|ray| align_on_anchor(&mut map_points, anchor, ray))
+            }
+            _ => None,
+        }
+        .map(|(height_offset_m, points)| PairAlignment {
+            anchor: false,
+            height_offset_m,
+            points,
+        });
         if let Some(pixels) = &reference_pixels {
-            let pair_id = u16::try_from(pair_index + 1).unwrap_or(u16::MAX);
             cloud.extend(
                 points
                     .iter()
@@ -1309,9 +1342,14 @@ pub fn process_tile(
             pointing,
             sparse_matches: sparse.len(),
             triangulation: stats,
+            alignment,
             valid_cells: dsm.valid_cells(),
         });
         dsms.push(dsm);
+        dsm_pairs.push((pair_id, stereo_weight(assessment.convergence_deg)));
+    }
+    if options.fusion.align_pairs {
+        settle_heights(&mut dsms, &mut reports, &mut cloud, &dsm_pairs);
     }
     let t0 = Instant::now();
     let (elevation_m, confidence) = if dsms.is_empty() {
@@ -1333,6 +1371,77 @@ pub fn process_tile(
         pairs: reports,
         timings,
     })
+}
+
+/// Moves the anchor and the pairs aligned on it to their consensus ([`consensus_offset_m`]),
+/// and reports each one's offset from it. The move is vertical: it is small beside the
+/// offsets removed along the rays.
+fn settle_heights(
+    dsms: &mut [RasterDsm],
+    reports: &mut [PairTileReport],
+    cloud: &mut [CloudPoint],
+    dsm_pairs: &[(u16, f64)],
+) {
+    let Some(anchor) = dsms
+        .iter()
+        .position(|d| d.valid_cells() >= MIN_ALIGNMENT_POINTS)
+    else {
+        return;
+    };
+    let above_anchor_m: Vec<Option<f64>> = (0..dsms.len())
+        .map(|k| match &reports[k].alignment {
+            _ if k == anchor => Some(0.0),
+            Some(a) => Some(a.height_offset_m),
+            None => None,
+        })
+        .collect();
+    let weighted: Vec<(f64, f64)> = above_anchor_m
+        .iter()
+        .zip(dsm_pairs)
+        .filter_map(|(offset, pair)| offset.map(|o| (o, pair.1)))
+        .collect();
+    if weighted.len() < 2 {
+        return;
+    }
+    let consensus_m = consensus_offset_m(&weighted);
+    for (k, offset_m) in above_anchor_m.iter().enumerate() {
+        let Some(offset_m) = offset_m else {
+            continue;
+        };
+        for v in &mut dsms[k].elevation_m.data {
+            *v += consensus_m as f32;
+        }
+        let pair_id = dsm_pairs[k].0;
+        for p in cloud.iter_mut().filter(|p| p.pair == pair_id) {
+            p.z_m += consensus_m;
+        }
+        reports[k].alignment = Some(PairAlignment {
+            anchor: k == anchor,
+            height_offset_m: offset_m - consensus_m,
+            points: reports[k].alignment.map_or(0, |a| a.points),
+        });
+    }
+}
+
+/// Horizontal move (grid CRS units) of the point of a reference pixel's ray as it rises 1 m,
+/// at the centre of `gbox`: nearly constant over a tile.
+fn reference_ray_per_m(
+    camera: &Rpc,
+    gbox: &GroundBox,
+    local_map: &LocalProjection,
+) -> Option<(f64, f64)> {
+    let (lon, lat) = (
+        0.5 * (gbox.lon_min_deg + gbox.lon_max_deg),
+        0.5 * (gbox.lat_min_deg + gbox.lat_max_deg),
+    );
+    let h_m = 0.5 * (gbox.h_min_m + gbox.h_max_m);
+    let (col, row) = camera.project(lon, lat, h_m);
+    let low = camera.localize(col, row, h_m).ok()?;
+    let high = camera.localize(col, row, h_m + 1.0).ok()?;
+    let (x0, y0) = local_map.apply(low.0, low.1);
+    let (x1, y1) = local_map.apply(high.0, high.1);
+    let ray = (x1 - x0, y1 - y0);
+    (ray.0.is_finite() && ray.1.is_finite()).then_some(ray)
 }
 
 /// The JSON that [`write_rectified_pair`] writes beside its four rasters.

@@ -6,6 +6,7 @@
 //! and with two agreeing pairs out of three the third is ignored. The confidence band is the
 //! cluster's size, the number of pairwise values and the cluster's spread (half its range).
 //! Optional hole filling closes only holes of at most `max_hole_cells` cells.
+//! The pairs are aligned in height before (module [`crate::align`]).
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -21,6 +22,13 @@ pub struct FusionOptions {
     pub min_support: usize,
     /// Fill nodata holes of at most this many cells (4-connected) from their rim; 0 = off.
     pub max_hole_cells: usize,
+    /// Align the pairs' heights before fusing them ([`crate::align`]).
+    #[serde(default = "align_pairs_default")]
+    pub align_pairs: bool,
+}
+
+fn align_pairs_default() -> bool {
+    true
 }
 
 impl Default for FusionOptions {
@@ -29,6 +37,7 @@ impl Default for FusionOptions {
             cluster_tolerance_m: 1.0,
             min_support: 1,
             max_hole_cells: 0,
+            align_pairs: true,
         }
     }
 }

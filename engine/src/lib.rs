@@ -4,6 +4,7 @@
 //! Each pipeline stage is one module taking and returning plain data, so every stage
 //! can be tested alone.
 
+pub mod align;
 pub mod camera;
 pub mod compare;
 pub mod geodesy;

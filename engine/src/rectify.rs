@@ -132,6 +132,26 @@ pub struct RectifyingTransforms {
     pub epipolar_residual_px: f64,
 }
 
+impl RectifyingTransforms {
+    /// The maps the two cameras predict, with the pointing correction's shift of the target
+    /// (made by [`rectify_with`] so that the images' rows agree) taken back out.
+    ///
+    /// Triangulating through these attributes the measured vertical parallax to the target's
+    /// RPC, as s2p does: a match's two rays then meet on the reference pixel's ray, and the
+    /// DSM keeps the reference image's geolocation. Through the corrected maps the rays miss
+    /// each other by the parallax, and each point would lie halfway between them, shifted by
+    /// half the target's pointing error (0.35 m on the Pléiades pair).
+    pub fn without_pointing(&self, pointing: Option<PointingCorrection>) -> RectifyingTransforms {
+        let Some(p) = pointing else {
+            return *self;
+        };
+        RectifyingTransforms {
+            target: Affine2::translation(0.0, p.vertical_shift_px).after(&self.target),
+            ..*self
+        }
+    }
+}
+
 #[derive(Debug, Error)]
 pub enum RectifyError {
     #[error("ground box {0:?} is degenerate: need positive extents in lon, lat and height")]
@@ -878,7 +898,9 @@ pub(crate) fn median(v: &mut [f64]) -> f64 {
 #[derive(Debug, Clone)]
 pub struct Rectified {
     pub pair: RectifiedPair,
-    /// Final maps (pointing correction included) from source GDAL pixels to rectified pixels.
+    /// Final maps (pointing correction included) from source GDAL pixels to rectified pixels:
+    /// the images were resampled with these. Triangulate through
+    /// [`RectifyingTransforms::without_pointing`].
     pub transforms: RectifyingTransforms,
     pub pointing: Option<PointingCorrection>,
     pub sparse: Vec<SparseMatch>,
@@ -1109,6 +1131,87 @@ mod tests {
         let mut dy: Vec<f64> = out.sparse.iter().map(|m| m.y_tgt - m.y_ref).collect();
         assert!(median(&mut dy).abs() < 0.1);
         assert!(out.pair.reference_mask.data.iter().filter(|&&v| v).count() > 1000);
+    }
+
+    #[test]
+    fn triangulation_without_the_pointing_shift_keeps_the_reference_geolocation() {
+        use crate::matching::DisparityMap;
+        use crate::triangulate::{triangulate, TriangulateConfig};
+        // As in the test above: camera b's RPC is 2.3 rows off what its image shows.
+        let (a, b) = synthetic_pair();
+        let b_seen = crate::ground_camera::SyntheticCamera {
+            row0_px: b.row0_px + 2.3,
+            ..b.clone()
+        };
+        let h_m = 20.0;
+        let gbox = GroundBox {
+            h_min_m: 10.0,
+            h_max_m: 30.0,
+            ..synthetic_box(60.0)
+        };
+        let src_a = SourceImage::whole(render(&a, 1000, h_m));
+        let src_b = SourceImage::whole(render(&b_seen, 1000, h_m));
+        let out = rectify(&a, &b, &src_a, &src_b, &gbox, &RectifyConfig::default()).unwrap();
+        let t = out.transforms;
+        // A perfect matcher: each reference pixel's ground point, where image b shows it.
+        let inv_ref = t.reference.inverse().unwrap();
+        let mut disparity = Image::filled(t.width, t.height, f32::NAN);
+        let mut truth = Vec::new();
+        for y in (0..t.height).step_by(9) {
+            for x in (0..t.width).step_by(9) {
+                let (c, r) = inv_ref.apply(x as f64, y as f64);
+                let Some((lon, lat)) = a.localize(c, r, h_m) else {
+                    continue;
+                };
+                if !gbox.contains(lon, lat, h_m) {
+                    continue;
+                }
+                let (cb, rb) = b_seen.project(lon, lat, h_m);
+                let (xt, yt) = t.target.apply(cb, rb);
+                assert!(
+                    (yt - y as f64).abs() < 0.2,
+                    "rows differ by {} px",
+                    yt - y as f64
+                );
+                disparity.data[y * t.width + x] = (x as f64 - xt) as f32;
+                truth.push((c, r));
+            }
+        }
+        assert!(truth.len() > 100);
+        let map = DisparityMap {
+            confidence: Image::filled(t.width, t.height, 1.0),
+            disparity_px: disparity,
+        };
+        let cfg = TriangulateConfig {
+            start_height_m: h_m,
+            max_error_m: 10.0,
+            ..Default::default()
+        };
+        let worst = |transforms: &RectifyingTransforms| {
+            let (points, _) = triangulate(&a, &b, transforms, &map, &cfg).unwrap();
+            assert_eq!(points.len(), truth.len());
+            let mut worst = (0.0f64, 0.0f32);
+            for (p, &(c, r)) in points.iter().zip(&truth) {
+                // Where the reference pixel's ray is at the point's height.
+                let (lon, lat) = a.localize(c, r, p.h_m).unwrap();
+                let (mx, my) = crate::ground_camera::metres_per_degree(lat);
+                let off_ray = ((p.lon_deg - lon) * mx).hypot((p.lat_deg - lat) * my);
+                worst.0 = worst.0.max(off_ray);
+                worst.1 = worst.1.max(p.error_m);
+            }
+            worst
+        };
+        // (The bias's component along the epipolar lines cannot be told from a height
+        // difference by two views: it moves the heights, here by 0.75 m, in both cases.)
+        let (off_ray_m, error_m) = worst(&t.without_pointing(out.pointing));
+        assert!(off_ray_m < 0.01, "{off_ray_m} m off the reference's ray");
+        assert!(error_m < 0.01, "intersection error {error_m} m");
+        // Through the resampling maps the rays miss by the parallax: points lie between them.
+        let (off_ray_m, error_m) = worst(&t);
+        assert!(
+            off_ray_m > 0.2 && error_m > 0.2,
+            "{off_ray_m} m, {error_m} m"
+        );
     }
 
     #[test]

@@ -135,6 +135,14 @@ pub struct DsmArgs {
     #[arg(long, default_value_t = 0)]
     pub fill_holes: usize,
 
+    /// Do not align the pairs' heights before fusing them. By default each pair's points are
+    /// moved along its reference rays onto the first pair's DSM (the residual pointing error
+    /// along the epipolar lines looks like a height offset, metres on narrow pairs), then all
+    /// aligned pairs onto their consensus weighted by (base/height)²; the report gives each
+    /// pair's offset.
+    #[arg(long)]
+    pub no_pair_alignment: bool,
+
     /// JSON report: pairs considered and chosen, timings per stage, counts.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -371,6 +379,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
     };
     options.pair_selection.max_pairs = args.pairs;
     options.fusion.max_hole_cells = args.fill_holes;
+    options.fusion.align_pairs = !args.no_pair_alignment;
     options.rasterize.radius_px = args.radius;
     options.rasterize.sigma_px = Some(args.sigma);
     options.disparity_median.radius_px = args.disparity_median;

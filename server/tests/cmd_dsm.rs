@@ -1203,3 +1203,124 @@ fn point_cloud_destinations_are_checked_before_any_work() {
         assert_fails_cleanly(dir.path(), &args, message);
     }
 }
+
+/// A copy of `view` whose RPC is `rows` and `cols` pixels off what the image shows, as a
+/// real RPC's pointing error leaves it.
+fn with_pointing_error(view: &Path, copy: &Path, cols: f64, rows: f64) {
+    use gdal::Metadata;
+    std::fs::copy(view, copy).unwrap();
+    let mut dataset = gdal::Dataset::open_ex(
+        copy,
+        gdal::DatasetOptions {
+            open_flags: gdal::GdalOpenFlags::GDAL_OF_UPDATE | gdal::GdalOpenFlags::GDAL_OF_RASTER,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for (key, delta) in [("SAMP_OFF", cols), ("LINE_OFF", rows)] {
+        let value: f64 = dataset
+            .metadata_item(key, "RPC")
+            .expect("an RPC")
+            .trim()
+            .parse()
+            .unwrap();
+        dataset
+            .set_metadata_item(key, &(value + delta).to_string(), "RPC")
+            .unwrap();
+    }
+}
+
+/// The share of the cells both hold where a DSM is within 1 m of the truth once its median
+/// difference from the truth is removed, and that median (m), from `dsmtiles compare --diff`.
+fn within_1m_after_bias(dsm: &Path, truth: &Path) -> (f64, f64) {
+    let diff = dsm.with_extension("diff.tif");
+    let run = Command::new(env!("CARGO_BIN_EXE_dsmtiles"))
+        .args(["--log", "error", "compare"])
+        .args([dsm, truth])
+        .arg("--diff")
+        .arg(&diff)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let (differences, _, _, _) = read_band(&diff);
+    let mut differences: Vec<f32> = differences.into_iter().filter(|d| d.is_finite()).collect();
+    differences.sort_by(f32::total_cmp);
+    let bias = percentile(&differences, 0.5);
+    let within = differences
+        .iter()
+        .filter(|d| (*d - bias).abs() < 1.0)
+        .count();
+    (within as f64 / differences.len() as f64, bias as f64)
+}
+
+/// One view's RPC a pixel and a half off, as real RPCs are: the pointing correction removes
+/// the parallax across the epipolar lines, and the part along them offsets the heights of
+/// both pairs with that view by metres. The pairs are aligned before fusion: the offsets the
+/// report gives between pairs are those the error makes, and the fused DSM is as consistent
+/// as the one from exact RPCs. (Its level is not: three views of one pass cannot tell an
+/// along-track error growing with the view's position from a height offset, so the absolute
+/// height stays as uncertain as the RPCs make it.) `--no-pair-alignment` shows the cost.
+#[test]
+fn pairs_are_aligned_in_height_before_fusion() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = simulate(dir.path(), &["--size", "256", "--gsd", "1", "--same-pass"]);
+    let biased = dir.path().join("biased");
+    std::fs::create_dir(&biased).unwrap();
+    for k in 0..2 {
+        let name = format!("view_{k:02}.tif");
+        std::fs::copy(scene.join(&name), biased.join(&name)).unwrap();
+    }
+    with_pointing_error(
+        &scene.join("view_02.tif"),
+        &biased.join("view_02.tif"),
+        1.0,
+        1.5,
+    );
+    let truth = scene.join("truth_dsm.tif");
+    let run = |views: &Path, name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        std::fs::create_dir(&out).unwrap();
+        let report = dsm_report(&out, views, "32,32,192,192", "1", extra);
+        (report, within_1m_after_bias(&out.join("dsm.tif"), &truth))
+    };
+    let (_, exact) = run(&scene, "exact", &[]);
+    let (report, aligned) = run(&biased, "aligned", &[]);
+    let (unaligned_report, unaligned) = run(&biased, "unaligned", &["--no-pair-alignment"]);
+    eprintln!("within 1 m once the bias is removed (bias m): exact {exact:?}, aligned {aligned:?}, unaligned {unaligned:?}");
+
+    let offset_of = |reference: &str, target: &str| {
+        report["tiles"][0]["pairs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["reference"] == reference && p["target"] == target)
+            .unwrap()["alignment"]["height_offset_m"]
+            .as_f64()
+            .unwrap()
+    };
+    let exact_pair = offset_of("view_00.tif", "view_01.tif");
+    // The error through each pair's geometry (rows are along the track here): the wide pair
+    // view_00/view_02 sees it at half the height of the narrow view_01/view_02.
+    let narrow = offset_of("view_01.tif", "view_02.tif") - exact_pair;
+    let wide = offset_of("view_00.tif", "view_02.tif") - exact_pair;
+    assert!(
+        narrow > 4.0 && narrow < 5.5,
+        "view_01/view_02 {narrow} m above view_00/view_01"
+    );
+    assert!(
+        (wide - 0.5 * narrow).abs() < 0.4,
+        "view_00/view_02 {wide} m, half of {narrow}"
+    );
+    for pair in unaligned_report["tiles"][0]["pairs"].as_array().unwrap() {
+        assert!(pair["alignment"].is_null(), "{pair}");
+    }
+    assert!(aligned.0 > exact.0 - 0.02, "{aligned:?} against {exact:?}");
+    assert!(
+        unaligned.0 < aligned.0 - 0.05,
+        "{unaligned:?} against {aligned:?}"
+    );
+}
