@@ -548,6 +548,7 @@ pub fn run(args: DsmArgs) -> Result<()> {
         100.0 * totals.valid_cells as f64 / totals.cells.max(1) as f64,
         totals.cells
     );
+    log_pair_alignments(&tile_reports);
     report.tiles = tile_reports;
     report.totals = totals;
     report.timings_s = timings_s;
@@ -568,6 +569,30 @@ pub fn run(args: DsmArgs) -> Result<()> {
         args.output.display()
     );
     Ok(())
+}
+
+/// One line per aligned pair: the height offset removed from it (median over the tiles).
+fn log_pair_alignments(tiles: &[TileReport]) {
+    let mut offsets: Vec<(String, Vec<f64>)> = Vec::new();
+    for pair in tiles.iter().flat_map(|t| &t.pairs) {
+        let Some(alignment) = pair.alignment else {
+            continue;
+        };
+        let name = format!("{} / {}", pair.reference, pair.target);
+        match offsets.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, v)) => v.push(alignment.height_offset_m),
+            None => offsets.push((name, vec![alignment.height_offset_m])),
+        }
+    }
+    for (name, mut v) in offsets {
+        v.sort_by(f64::total_cmp);
+        tracing::info!(
+            "pair {name}: heights {:+.2} m from the pairs' consensus, removed (median of {} tile{})",
+            v[v.len() / 2],
+            v.len(),
+            if v.len() == 1 { "" } else { "s" }
+        );
+    }
 }
 
 /// The plan of a `--dry-run`, on standard output.
