@@ -7,7 +7,7 @@
 //! meet in one cluster of the fusion. With three or more images the offsets are observable:
 //! 1. every pair's points are moved as one block along its reference rays onto the first
 //!    pair's DSM ([`align_on_anchor`]: what an offset of its disparities does), comparing on
-//!    smooth cells only;
+//!    smooth cells where there are enough;
 //! 2. all of them are then moved to the pairs' consensus, the mean of their heights weighted by
 //!    (base / height)² ([`consensus_offset_m`]): the absolute height stays as uncertain as
 //!    the RPCs make it (three views of one pass cannot tell an along-track error growing with
@@ -19,7 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::rasterize::{MapPoint, RasterDsm};
 
-/// Points that must fall on the anchor's smooth cells for an alignment to be trusted.
+/// Points that must fall on the anchor's smooth cells for those alone to be compared, and on
+/// its valid cells for an alignment at all.
 pub const MIN_ALIGNMENT_POINTS: usize = 1000;
 
 /// How one pair's heights were aligned before fusion.
@@ -59,28 +60,42 @@ fn smooth_height(anchor: &RasterDsm, col: usize, row: usize) -> Option<f32> {
     smooth.then_some(centre)
 }
 
-/// Median of `point.z − anchor` over the points on the anchor's smooth cells, and how many.
+/// Median of `point.z − anchor` over the points on the anchor's smooth cells, and how many;
+/// over all its valid cells where fewer than [`MIN_ALIGNMENT_POINTS`] are smooth (a tile of
+/// forest or roofs only): noisier, but a tile left unaligned beside aligned ones would show
+/// its pairs' offsets as a seam.
 fn median_height_above(points: &[MapPoint], anchor: &RasterDsm) -> (f64, usize) {
     let grid = &anchor.grid;
-    let mut differences: Vec<f64> = points
-        .iter()
-        .filter_map(|p| {
-            let (col, row) = grid.to_cell(p.x, p.y);
-            if !(col >= 0.0 && row >= 0.0) {
-                return None;
-            }
-            let (col, row) = (col as usize, row as usize);
-            if col >= grid.width || row >= grid.height {
-                return None;
-            }
-            smooth_height(anchor, col, row).map(|h| p.z - h as f64)
-        })
-        .collect();
-    let n = differences.len();
+    let differences = |smooth_only: bool| -> Vec<f64> {
+        points
+            .iter()
+            .filter_map(|p| {
+                let (col, row) = grid.to_cell(p.x, p.y);
+                if !(col >= 0.0 && row >= 0.0) {
+                    return None;
+                }
+                let (col, row) = (col as usize, row as usize);
+                if col >= grid.width || row >= grid.height {
+                    return None;
+                }
+                let h = if smooth_only {
+                    smooth_height(anchor, col, row)?
+                } else {
+                    anchor.elevation_m.data[row * grid.width + col]
+                };
+                h.is_finite().then_some(p.z - h as f64)
+            })
+            .collect()
+    };
+    let mut d = differences(true);
+    if d.len() < MIN_ALIGNMENT_POINTS {
+        d = differences(false);
+    }
+    let n = d.len();
     if n == 0 {
         return (f64::NAN, 0);
     }
-    let (_, median, _) = differences.select_nth_unstable_by(n / 2, f64::total_cmp);
+    let (_, median, _) = d.select_nth_unstable_by(n / 2, f64::total_cmp);
     (*median, n)
 }
 
@@ -89,7 +104,7 @@ fn median_height_above(points: &[MapPoint], anchor: &RasterDsm) -> (f64, usize) 
 /// `ray_per_m` is the horizontal move (grid CRS units) of a point of the reference ray that
 /// rises 1 m. Two rounds: on slopes the first move changes the cells the points compare
 /// with. `None` (points unmoved) with fewer than [`MIN_ALIGNMENT_POINTS`] points on the
-/// anchor's smooth cells.
+/// anchor's valid cells.
 pub fn align_on_anchor(
     points: &mut [MapPoint],
     anchor: &RasterDsm,
@@ -192,6 +207,32 @@ mod tests {
         for p in &points {
             assert!((p.z - truth(p.x)).abs() < 0.05, "{p:?}");
         }
+        // No smooth cell at all (a checkerboard of 2 m steps): all valid cells are compared.
+        let mut rough = flat_anchor(20.0);
+        for (i, v) in rough.elevation_m.data.iter_mut().enumerate() {
+            *v = if (i % 100 + i / 100) % 2 == 0 {
+                20.0
+            } else {
+                22.0
+            };
+        }
+        let mut on_rough: Vec<MapPoint> = (0..5000)
+            .map(|k| {
+                let (col, row) = (k % 100, k / 100);
+                let h = rough.elevation_m.data[row * 100 + col] as f64;
+                MapPoint {
+                    x: col as f64 + 0.5,
+                    y: 100.0 - (row as f64 + 0.5),
+                    z: h - 1.5,
+                    weight: 1.0,
+                }
+            })
+            .collect();
+        let (offset_m, compared) = align_on_anchor(&mut on_rough, &rough, (0.0, 0.0)).unwrap();
+        assert!(
+            (offset_m + 1.5).abs() < 1e-9 && compared == 5000,
+            "{offset_m} m, {compared}"
+        );
         // Too few points in common: nothing moves.
         let mut few = points[..10].to_vec();
         let before = few.clone();
