@@ -1075,9 +1075,9 @@ pub struct PairTileReport {
     pub pointing: Option<PointingCorrection>,
     pub sparse_matches: usize,
     pub triangulation: TriangulationStats,
-    /// How this pair's points were aligned on the tile's first pairwise DSM before fusion
-    /// ([`align_on_anchor`]); `None` for that pair itself, with alignment off, or with too
-    /// few points in common.
+    /// How this pair's heights were aligned before fusion ([`crate::align`]): its offset from
+    /// the pairs' consensus. `None` with alignment off, with a single pair, or with too few
+    /// points in common with the anchor.
     #[serde(default)]
     pub alignment: Option<PairAlignment>,
     pub valid_cells: usize,
