@@ -1291,10 +1291,7 @@ pub fn process_tile(
                 }
             })
             .collect();
-        let anchor = dsms
-            .iter()
-            .find(|d| d.valid_cells() >= MIN_ALIGNMENT_POINTS);
-        let alignment = match anchor {
+        let alignment = match alignment_anchor(&reports).map(|k| &dsms[k]) {
             Some(anchor) if options.fusion.align_pairs => {
                 reference_ray_per_m(&reference.rpc, &gbox, &local_map)
                     .and_then(|ray| align_on_anchor(&mut map_points, anchor, ray))
@@ -1373,6 +1370,13 @@ pub fn process_tile(
     })
 }
 
+/// The pairwise DSM the others are aligned on: the first with enough valid cells.
+fn alignment_anchor(reports: &[PairTileReport]) -> Option<usize> {
+    reports
+        .iter()
+        .position(|r| r.valid_cells >= MIN_ALIGNMENT_POINTS)
+}
+
 /// Moves the anchor and the pairs aligned on it to their consensus ([`consensus_offset_m`]),
 /// and reports each one's offset from it. The move is vertical: it is small beside the
 /// offsets removed along the rays.
@@ -1382,10 +1386,7 @@ fn settle_heights(
     cloud: &mut [CloudPoint],
     dsm_pairs: &[(u16, f64)],
 ) {
-    let Some(anchor) = dsms
-        .iter()
-        .position(|d| d.valid_cells() >= MIN_ALIGNMENT_POINTS)
-    else {
+    let Some(anchor) = alignment_anchor(reports) else {
         return;
     };
     let above_anchor_m: Vec<Option<f64>> = (0..dsms.len())

@@ -976,23 +976,30 @@ async function exportArea() {
   );
 }
 
+/** POSTs `body` as JSON to the layer's `endpoint` while `panel` shows `waiting` in its
+ * `summary`: the answer, or null when refused (the panel then says why, as `what` failed). */
+async function postForPanel(panel, summary, endpoint, body, waiting, what) {
+  panel.hidden = false;
+  panel.dataset.state = "loading";
+  summary.textContent = waiting;
+  const response = await fetch(serviceUrl(`${layerPath}/${endpoint}`), {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify(body),
+  });
+  if (!response.ok) {
+    panel.dataset.state = "failed";
+    summary.textContent = `${what} failed: ${await problemDetail(response)}`;
+    return null;
+  }
+  return response.json();
+}
+
 async function computeArea() {
   const request = { geometry: areaPolygon(), heights: ui.heights.value };
   const a = ui.area;
-  a.hidden = false;
-  a.dataset.state = "loading";
-  ui.areaSummary.textContent = "computing…";
-  const response = await fetch(serviceUrl(`${layerPath}/statistics`), {
-    method: "POST",
-    headers: { "content-type": "application/json" },
-    body: JSON.stringify(request),
-  });
-  if (!response.ok) {
-    a.dataset.state = "failed";
-    ui.areaSummary.textContent = `statistics failed: ${await problemDetail(response)}`;
-    return;
-  }
-  const stats = await response.json();
+  const stats = await postForPanel(a, ui.areaSummary, "statistics", request, "computing…", "statistics");
+  if (!stats) return;
   a.dataset.request = JSON.stringify(request);
   for (const key of ["valid", "min_m", "max_m", "mean_m", "median_m", "zoom"]) {
     a.dataset[key.replace("_m", "")] = String(stats[key]);
@@ -1012,20 +1019,8 @@ async function computeArea() {
 async function compareArea() {
   const request = { reference: ui.compareReference.value, geometry: areaPolygon() };
   const c = ui.comparison;
-  c.hidden = false;
-  c.dataset.state = "loading";
-  ui.comparisonSummary.textContent = "comparing…";
-  const response = await fetch(serviceUrl(`${layerPath}/compare`), {
-    method: "POST",
-    headers: { "content-type": "application/json" },
-    body: JSON.stringify(request),
-  });
-  if (!response.ok) {
-    c.dataset.state = "failed";
-    ui.comparisonSummary.textContent = `compare failed: ${await problemDetail(response)}`;
-    return;
-  }
-  const result = await response.json();
+  const result = await postForPanel(c, ui.comparisonSummary, "compare", request, "comparing…", "compare");
+  if (!result) return;
   const figures = result.comparison;
   c.dataset.request = JSON.stringify(request);
   c.dataset.result = JSON.stringify(result);
@@ -1076,22 +1071,10 @@ async function computeProfile() {
     step_m: Number(profileStep(coordinates).toFixed(3)),
     heights: ui.heights.value,
   };
-  ui.profile.hidden = false;
   ui.profileDownloads.hidden = true;
   delete ui.profile.dataset.downloads;
-  ui.profile.dataset.state = "loading";
-  ui.profileSummary.textContent = "sampling…";
-  const response = await fetch(serviceUrl(`${layerPath}/profile`), {
-    method: "POST",
-    headers: { "content-type": "application/json" },
-    body: JSON.stringify(body),
-  });
-  if (!response.ok) {
-    ui.profile.dataset.state = "failed";
-    ui.profileSummary.textContent = `profile failed: ${await problemDetail(response)}`;
-    return;
-  }
-  const profile = await response.json();
+  const profile = await postForPanel(ui.profile, ui.profileSummary, "profile", body, "sampling…", "profile");
+  if (!profile) return;
   showProfile(body, profile);
   await offerDownloads(body);
 }

@@ -175,8 +175,7 @@ fn pixels_inside_both(
             let inside = pixels_inside(polygons, tile)
                 .into_iter()
                 .filter(|&i| {
-                    let x = grid.origin_x_m + ((i % grid.width) as f64 + 0.5) * grid.pixel_size_m;
-                    let y = grid.origin_y_m - ((i / grid.width) as f64 + 0.5) * grid.pixel_size_m;
+                    let (x, y) = grid.pixel_centre(i % grid.width, i / grid.width);
                     (x0..=x1).contains(&x) && (y0..=y1).contains(&y)
                 })
                 .collect();
