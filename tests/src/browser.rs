@@ -208,15 +208,22 @@ impl Browser {
     /// The contents of download `name` once the browser has finished saving it.
     pub fn downloaded(&self, name: &str, limit: Duration) -> Vec<u8> {
         let path = self.downloads_dir().join(name);
+        let partial = self.downloads_dir().join(format!("{name}.crdownload"));
         let started = Instant::now();
-        // Chromium writes `NAME.crdownload` and renames it when complete.
-        while !path.exists() {
-            assert!(
-                started.elapsed() < limit,
-                "no download {name} in {limit:?}: {:?}",
-                std::fs::read_dir(self.downloads_dir())
-                    .map(|d| d.flatten().map(|e| e.file_name()).collect::<Vec<_>>())
-            );
+        // Chromium first reserves NAME as an empty file, writes `NAME.crdownload` and renames
+        // it over NAME when complete: NAME alone, with content, is the finished download.
+        let finished = || !partial.exists() && std::fs::metadata(&path).is_ok_and(|m| m.len() > 0);
+        while !finished() {
+            if started.elapsed() >= limit {
+                assert!(
+                    path.exists(),
+                    "no download {name} in {limit:?}: {:?}",
+                    std::fs::read_dir(self.downloads_dir())
+                        .map(|d| d.flatten().map(|e| e.file_name()).collect::<Vec<_>>())
+                );
+                // Still empty or partial after the limit: the caller's checks say what is wrong.
+                break;
+            }
             std::thread::sleep(Duration::from_millis(100));
         }
         std::fs::read(path).unwrap()
