@@ -224,8 +224,25 @@ pub struct Coregistration {
     /// cells compared.
     pub nmad_before_m: f64,
     pub nmad_after_m: f64,
+    /// The same over the sloping cells only: what decides whether a shift is kept (on flat
+    /// cells a shift changes nothing but the smoothing of sub-cell resampling, so the NMAD
+    /// over all cells may rise a little while this one falls).
+    pub sloping_nmad_before_m: f64,
+    pub sloping_nmad_after_m: f64,
     /// Sloping cells the horizontal shift was fitted on (in the last iteration).
     pub cells_used: usize,
+    /// The horizontal shift the fit arrived at when it was not applied because it raised
+    /// the NMAD over all cells (what that NMAD would have been, m); `None` otherwise.
+    pub rejected: Option<RejectedShift>,
+}
+
+/// A horizontal shift that lowered the sloping cells' spread but raised that of all cells.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RejectedShift {
+    pub east_m: f64,
+    pub north_m: f64,
+    pub sloping_nmad_m: f64,
+    pub nmad_m: f64,
 }
 
 #[derive(Debug, Error, PartialEq)]
@@ -371,10 +388,21 @@ impl NuthKaab {
             }
         }
         // Where no shift lowers the spread the data do not determine one (flat ground, or
-        // differences that are not a shift): none is applied.
-        let horizontal_found = nmad_m < sloping_nmad_before_m;
+        // differences that are not a shift): none is applied. Nor where it lowers the sloping
+        // cells' spread but raises that of all cells: removing a real shift does not make
+        // the comparison as a whole worse (seen: 0.65 m for a 0.3 % fall on the slopes and
+        // a 2 % rise over all cells, on a DSM whose difference was a 2 m height offset).
+        let sloping_fell = nmad_m < sloping_nmad_before_m;
+        let shifted_nmad_m = nmad_of_differences(&dsm, reference, &select);
+        let horizontal_found = sloping_fell && shifted_nmad_m <= nmad_before_m;
+        let rejected = (sloping_fell && !horizontal_found).then_some(RejectedShift {
+            east_m,
+            north_m,
+            sloping_nmad_m: nmad_m,
+            nmad_m: shifted_nmad_m,
+        });
         if !horizontal_found {
-            (east_m, north_m, dsm) = (0.0, 0.0, unshifted);
+            (east_m, north_m, dsm, nmad_m) = (0.0, 0.0, unshifted, sloping_nmad_before_m);
         }
         let mut differences = differences(&dsm, reference, &select);
         let up_m = median(&mut differences);
@@ -388,7 +416,10 @@ impl NuthKaab {
             iterations,
             nmad_before_m,
             nmad_after_m: nmad_about(&differences, up_m),
+            sloping_nmad_before_m,
+            sloping_nmad_after_m: nmad_m,
             cells_used,
+            rejected,
         })
     }
 
@@ -570,6 +601,10 @@ mod tests {
         assert!((s.up_m - up).abs() < 0.02, "{s:?}");
         assert!(
             found.nmad_after_m < 0.05 && found.nmad_before_m > 1.0,
+            "{found:?}"
+        );
+        assert!(
+            found.horizontal_found && found.rejected.is_none(),
             "{found:?}"
         );
     }

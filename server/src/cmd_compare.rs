@@ -779,21 +779,41 @@ fn print_table(report: &Report) -> std::io::Result<()> {
             writeln!(
                 out,
                 "shift      east {:+.3} m, north {:+.3} m, up {:+.3} m (Nuth & Kääb, {} \
-                 iterations on {} sloping cells; NMAD {:.3} → {:.3} m); removed below",
+                 iterations on {} sloping cells, their NMAD {:.3} → {:.3} m; all cells' NMAD \
+                 {:.3} → {:.3} m); removed below",
                 s.east_m,
                 s.north_m,
                 s.up_m,
                 c.iterations,
                 c.cells_used,
+                c.sloping_nmad_before_m,
+                c.sloping_nmad_after_m,
                 c.nmad_before_m,
                 c.nmad_after_m
+            )?;
+        } else if let Some(r) = c.rejected {
+            writeln!(
+                out,
+                "shift      up {:+.3} m, removed below; no horizontal shift is applied: the \
+                 best one, east {:+.3} m, north {:+.3} m (Nuth & Kääb on {} sloping cells), \
+                 lowers their NMAD only from {:.3} to {:.3} m and raises all cells' from \
+                 {:.3} to {:.3} m, so the differences are not a shift",
+                s.up_m,
+                r.east_m,
+                r.north_m,
+                c.cells_used,
+                c.sloping_nmad_before_m,
+                r.sloping_nmad_m,
+                c.nmad_before_m,
+                r.nmad_m
             )?;
         } else {
             writeln!(
                 out,
                 "shift      up {:+.3} m, removed below; no horizontal shift lowers the spread \
-                 (Nuth & Kääb on {} sloping cells, NMAD {:.3} m), so none is applied",
-                s.up_m, c.cells_used, c.nmad_before_m
+                 (Nuth & Kääb on {} sloping cells, their NMAD {:.3} m; all cells' NMAD \
+                 {:.3} m), so none is applied",
+                s.up_m, c.cells_used, c.sloping_nmad_before_m, c.nmad_before_m
             )?;
         }
     }

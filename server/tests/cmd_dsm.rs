@@ -1324,3 +1324,101 @@ fn pairs_are_aligned_in_height_before_fusion() {
         "{unaligned:?} against {aligned:?}"
     );
 }
+
+/// A DSM off in height through a pointing error, compared with the truth by
+/// `compare --coregister`: its points lie on the reference's rays at the wrong height, and
+/// the fit on the slopes (walls, trees) finds a shift that hardly lowers their spread and
+/// spreads the differences over all cells. Such a shift is reported as rejected and not
+/// applied; the height offset is removed. (Same-pass seed 2 at 768 px is where it was seen:
+/// −0.46 m east, +0.46 m north for a 0.3 % fall on the slopes and a 2 % rise over all.)
+#[test]
+fn coregistration_does_not_apply_a_shift_that_spreads_the_differences() {
+    let cli = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_dsmtiles"))
+            .args(args)
+            .output()
+            .expect("running dsmtiles")
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("scene");
+    let scene_arg = scene.display().to_string();
+    let sim = cli(&[
+        "--log",
+        "warn",
+        "sim",
+        "--out",
+        &scene_arg,
+        "--seed",
+        "2",
+        "--views",
+        "3",
+        "--size",
+        "768",
+        "--same-pass",
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let biased = dir.path().join("view_01.tif");
+    with_pointing_error(&scene.join("view_01.tif"), &biased, 1.0, 1.5);
+    let dsm = dir.path().join("dsm.tif");
+    let (view_00, biased_arg, dsm_arg) = (
+        scene.join("view_00.tif").display().to_string(),
+        biased.display().to_string(),
+        dsm.display().to_string(),
+    );
+    let run = cli(&[
+        "--log",
+        "warn",
+        "dsm",
+        &view_00,
+        &biased_arg,
+        "--roi",
+        "64,64,640,640",
+        "-o",
+        &dsm_arg,
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let truth = scene.join("truth_dsm.tif").display().to_string();
+    let compare = cli(&[
+        "--log",
+        "error",
+        "compare",
+        &dsm_arg,
+        &truth,
+        "--coregister",
+        "--report",
+        "-",
+    ]);
+    assert!(
+        compare.status.success(),
+        "{}",
+        String::from_utf8_lossy(&compare.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&compare.stdout).unwrap();
+    let c = &report["coregistration"];
+    // The height offset the error makes along the epipolar lines is found and removed.
+    let up_m = c["shift"]["up_m"].as_f64().unwrap();
+    assert!(up_m > 1.0 && up_m < 3.0, "{c}");
+    assert_eq!(c["horizontal_found"], false, "{c}");
+    assert_eq!(
+        (
+            c["shift"]["east_m"].as_f64(),
+            c["shift"]["north_m"].as_f64()
+        ),
+        (Some(0.0), Some(0.0))
+    );
+    let rejected = &c["rejected"];
+    assert!(
+        rejected["sloping_nmad_m"].as_f64().unwrap() < c["sloping_nmad_before_m"].as_f64().unwrap()
+            && rejected["nmad_m"].as_f64().unwrap() > c["nmad_before_m"].as_f64().unwrap(),
+        "{c}"
+    );
+    assert_eq!(c["nmad_after_m"], c["nmad_before_m"], "{c}");
+}
