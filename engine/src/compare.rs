@@ -167,9 +167,18 @@ fn nmad_of_differences(
     reference: &Image<f32>,
     select: impl Fn(usize) -> bool,
 ) -> f64 {
+    median_and_nmad(dsm, reference, select).1
+}
+
+/// Median and NMAD of `dsm − reference` over the cells `select` keeps.
+fn median_and_nmad(
+    dsm: &Image<f32>,
+    reference: &Image<f32>,
+    select: impl Fn(usize) -> bool,
+) -> (f64, f64) {
     let mut d = differences(dsm, reference, select);
     let centre = median(&mut d);
-    nmad_about(&d, centre)
+    (centre, nmad_about(&d, centre))
 }
 
 fn nmad_about(values: &[f64], centre: f64) -> f64 {
@@ -361,8 +370,7 @@ impl NuthKaab {
         // a step helps is the sloping cells'.
         let sloping = |i: usize| select(i) && terrain.tan_slope[i].is_finite();
         let sloping_nmad_before_m = nmad_of_differences(&dsm, reference, sloping);
-        let nmad_before_m = nmad_of_differences(&dsm, reference, &select);
-        let unshifted = dsm.clone();
+        let (unshifted_up_m, nmad_before_m) = median_and_nmad(&dsm, reference, &select);
         let (mut east_m, mut north_m) = (0.0, 0.0);
         let mut iterations = 0;
         let mut cells_used = 0;
@@ -393,7 +401,11 @@ impl NuthKaab {
         // the comparison as a whole worse (seen: 0.65 m for a 0.3 % fall on the slopes and
         // a 2 % rise over all cells, on a DSM whose difference was a 2 m height offset).
         let sloping_fell = nmad_m < sloping_nmad_before_m;
-        let shifted_nmad_m = nmad_of_differences(&dsm, reference, &select);
+        let (shifted_up_m, shifted_nmad_m) = if sloping_fell {
+            median_and_nmad(&dsm, reference, &select)
+        } else {
+            (unshifted_up_m, nmad_before_m)
+        };
         let horizontal_found = sloping_fell && shifted_nmad_m <= nmad_before_m;
         let rejected = (sloping_fell && !horizontal_found).then_some(RejectedShift {
             east_m,
@@ -401,11 +413,12 @@ impl NuthKaab {
             sloping_nmad_m: nmad_m,
             nmad_m: shifted_nmad_m,
         });
-        if !horizontal_found {
-            (east_m, north_m, dsm, nmad_m) = (0.0, 0.0, unshifted, sloping_nmad_before_m);
-        }
-        let mut differences = differences(&dsm, reference, &select);
-        let up_m = median(&mut differences);
+        let (up_m, nmad_after_m) = if horizontal_found {
+            (shifted_up_m, shifted_nmad_m)
+        } else {
+            (east_m, north_m, nmad_m) = (0.0, 0.0, sloping_nmad_before_m);
+            (unshifted_up_m, nmad_before_m)
+        };
         Ok(Coregistration {
             shift: Shift {
                 east_m,
@@ -415,7 +428,7 @@ impl NuthKaab {
             horizontal_found,
             iterations,
             nmad_before_m,
-            nmad_after_m: nmad_about(&differences, up_m),
+            nmad_after_m,
             sloping_nmad_before_m,
             sloping_nmad_after_m: nmad_m,
             cells_used,

@@ -1333,18 +1333,10 @@ fn pairs_are_aligned_in_height_before_fusion() {
 /// −0.46 m east, +0.46 m north for a 0.3 % fall on the slopes and a 2 % rise over all.)
 #[test]
 fn coregistration_does_not_apply_a_shift_that_spreads_the_differences() {
-    let cli = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_dsmtiles"))
-            .args(args)
-            .output()
-            .expect("running dsmtiles")
-    };
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("scene");
     let scene_arg = scene.display().to_string();
-    let sim = cli(&[
-        "--log",
-        "warn",
+    common::succeed(&[
         "sim",
         "--out",
         &scene_arg,
@@ -1356,22 +1348,14 @@ fn coregistration_does_not_apply_a_shift_that_spreads_the_differences() {
         "768",
         "--same-pass",
     ]);
-    assert!(
-        sim.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sim.stderr)
-    );
     let biased = dir.path().join("view_01.tif");
     with_pointing_error(&scene.join("view_01.tif"), &biased, 1.0, 1.5);
-    let dsm = dir.path().join("dsm.tif");
     let (view_00, biased_arg, dsm_arg) = (
         scene.join("view_00.tif").display().to_string(),
         biased.display().to_string(),
-        dsm.display().to_string(),
+        dir.path().join("dsm.tif").display().to_string(),
     );
-    let run = cli(&[
-        "--log",
-        "warn",
+    common::succeed(&[
         "dsm",
         &view_00,
         &biased_arg,
@@ -1380,22 +1364,8 @@ fn coregistration_does_not_apply_a_shift_that_spreads_the_differences() {
         "-o",
         &dsm_arg,
     ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
     let truth = scene.join("truth_dsm.tif").display().to_string();
-    let compare = cli(&[
-        "--log",
-        "error",
-        "compare",
-        &dsm_arg,
-        &truth,
-        "--coregister",
-        "--report",
-        "-",
-    ]);
+    let compare = common::dsmtiles(&["compare", &dsm_arg, &truth, "--coregister", "--report", "-"]);
     assert!(
         compare.status.success(),
         "{}",
